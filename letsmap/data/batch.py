@@ -1,0 +1,99 @@
+"""One sample type and one batch type flow through every stage.
+
+A sample is a temporal window: timestep 0 is the frame the model maps, timesteps 1..T-1 are the
+future frames that supervise it. Cameras are ordered as the recipe lists them; camera 0 is the
+reference camera whose frame the BEV map and voxel grid live in. Conventions: see
+``letsmap.geometry`` (camera x right, y down, z forward; poses are X-to-world 4x4).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import torch
+from torch import Tensor
+
+
+@dataclass
+class Sample:
+    """One temporal window from a dataset (no batch dimension)."""
+
+    images: Tensor  # [T, C, 3, H, W] float32 in [0, 1]
+    intrinsics: Tensor  # [C, 3, 3] float32, pixels of the (resized/cropped) image
+    cam_to_ego: Tensor  # [C, 4, 4] float32, camera-to-ego (rig) transform
+    ego_poses: Tensor  # [T, 4, 4] float64, ego-to-world per timestep
+    sample_id: str  # dataset-specific id of timestep 0, e.g. "<seq>;<%010d frame>"
+    bev: Tensor | None = None  # [X, Z] int64 classes at t0, rows forward, 255 = ignore
+    depth: Tensor | None = None  # [T, C, H, W] float32 metres, 0 = invalid (evaluation only)
+    fv_semantics: Tensor | None = None  # [C, H, W] int64 FV classes at t0, 255 = ignore
+
+    def cam_to_world(self) -> Tensor:
+        """Camera-to-world poses ``[T, C, 4, 4]`` (float64)."""
+        return self.ego_poses[:, None] @ self.cam_to_ego.to(torch.float64)[None]
+
+
+@dataclass
+class Batch:
+    """Samples stacked along a leading batch dimension B; same fields and meaning as Sample."""
+
+    images: Tensor  # [B, T, C, 3, H, W]
+    intrinsics: Tensor  # [B, C, 3, 3]
+    cam_to_ego: Tensor  # [B, C, 4, 4]
+    ego_poses: Tensor  # [B, T, 4, 4] float64
+    sample_ids: list[str]
+    bev: Tensor | None = None  # [B, X, Z]
+    depth: Tensor | None = None  # [B, T, C, H, W]
+    fv_semantics: Tensor | None = None  # [B, C, H, W]
+
+    @property
+    def shape(self) -> tuple[int, int, int, int, int]:
+        """(B, T, C, H, W)."""
+        b, t, c, _, h, w = self.images.shape
+        return b, t, c, h, w
+
+    def cam_to_world(self) -> Tensor:
+        """Camera-to-world poses ``[B, T, C, 4, 4]`` (float64)."""
+        return self.ego_poses[:, :, None] @ self.cam_to_ego.to(torch.float64)[:, None]
+
+    def to(self, device: torch.device | str, non_blocking: bool = False) -> Batch:
+        """The same batch with every tensor moved to ``device``."""
+        moved = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            moved[f.name] = value.to(device, non_blocking=non_blocking) if isinstance(value, Tensor) else value
+        return Batch(**moved)
+
+    def pin_memory(self) -> Batch:
+        """Pinned copy, so the DataLoader's ``pin_memory=True`` works with this custom type."""
+        pinned = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            pinned[f.name] = value.pin_memory() if isinstance(value, Tensor) else value
+        return Batch(**pinned)
+
+
+def _stack_optional(samples: list[Sample], name: str) -> Tensor | None:
+    values = [getattr(s, name) for s in samples]
+    present = [v is not None for v in values]
+    if not any(present):
+        return None
+    if not all(present):
+        missing = [s.sample_id for s, p in zip(samples, present) if not p]
+        raise ValueError(f"collate: field '{name}' is missing in samples {missing} but present in others")
+    return torch.stack(values)
+
+
+def collate(samples: list[Sample]) -> Batch:
+    """Stack samples into a Batch; optional fields must be present in all or none."""
+    if not samples:
+        raise ValueError("collate: empty list of samples")
+    return Batch(
+        images=torch.stack([s.images for s in samples]),
+        intrinsics=torch.stack([s.intrinsics for s in samples]),
+        cam_to_ego=torch.stack([s.cam_to_ego for s in samples]),
+        ego_poses=torch.stack([s.ego_poses for s in samples]),
+        sample_ids=[s.sample_id for s in samples],
+        bev=_stack_optional(samples, "bev"),
+        depth=_stack_optional(samples, "depth"),
+        fv_semantics=_stack_optional(samples, "fv_semantics"),
+    )

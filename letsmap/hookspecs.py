@@ -1,0 +1,69 @@
+"""Typed pluggy hook specifications: one hook per slot, plus lifecycle hooks of the engine.
+
+A plugin module implements any subset of these with ``@letsmap.hookspecs.hookimpl`` and is
+listed under the ``letsmap`` entry-point group of its distribution.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import pluggy
+
+from letsmap.slots import PluginSpec
+
+PROJECT = "letsmap"
+hookspec = pluggy.HookspecMarker(PROJECT)
+hookimpl = pluggy.HookimplMarker(PROJECT)
+
+
+@hookspec
+def letsmap_backbones() -> Sequence[PluginSpec]:
+    """Image encoders: ``[N, 3, H, W]`` -> multi-scale features. Called once at plugin loading."""
+
+
+@hookspec
+def letsmap_adapters() -> Sequence[PluginSpec]:
+    """Pathway adapters over the backbone's multi-scale features. Called once at loading."""
+
+
+@hookspec
+def letsmap_fields() -> Sequence[PluginSpec]:
+    """Density fields: features + 3D points -> volumetric density. Called once at loading."""
+
+
+@hookspec
+def letsmap_liftings() -> Sequence[PluginSpec]:
+    """Lifting strategies: 2D features (+ density) -> voxel features. Called once at loading."""
+
+
+@hookspec
+def letsmap_pretexts() -> Sequence[PluginSpec]:
+    """Pretext tasks and losses (photometric, T-MAE, BEV cross-entropy, ...). Called once."""
+
+
+@hookspec
+def letsmap_heads() -> Sequence[PluginSpec]:
+    """Output heads (RGB reconstruction, BEV semantics, ...). Called once at loading."""
+
+
+@hookspec
+def letsmap_datasets() -> Sequence[PluginSpec]:
+    """Datasets yielding ``letsmap.data.Sample`` windows. Called once at loading."""
+
+
+@hookspec
+def letsmap_run_start(recipe: Mapping[str, Any], out_dir: Path) -> None:
+    """Called on rank 0 after the output folder is prepared and before the first stage runs."""
+
+
+@hookspec
+def letsmap_stage_end(stage: str, metrics: Mapping[str, float], out_dir: Path) -> None:
+    """Called on rank 0 when a stage has finished, with its last evaluation metrics."""
+
+
+@hookspec
+def letsmap_evaluated(stage: str, step: int, metrics: Mapping[str, float]) -> None:
+    """Called on rank 0 after every evaluation, with the all-reduced metrics."""
