@@ -78,7 +78,7 @@ def _stack_optional(samples: list[Sample], name: str) -> Tensor | None:
     if not any(present):
         return None
     if not all(present):
-        missing = [s.sample_id for s, p in zip(samples, present) if not p]
+        missing = [s.sample_id for s, p in zip(samples, present, strict=True) if not p]
         raise ValueError(f"collate: field '{name}' is missing in samples {missing} but present in others")
     return torch.stack(values)
 

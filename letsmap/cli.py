@@ -1,0 +1,136 @@
+"""The ``letsmap`` command line: recipes, plugins, schema (more commands join as the engine lands)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import tomli_w
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from letsmap.plugins import LoadedPlugins, load_plugins
+from letsmap.recipe import LoadedRecipe, RecipeError, load_recipe, recipe_schema
+
+app = typer.Typer(help="LetsMap: label-efficient semantic BEV mapping.", no_args_is_help=True)
+recipe_app = typer.Typer(help="Validate, show and run recipes.", no_args_is_help=True)
+app.add_typer(recipe_app, name="recipe")
+
+console = Console()
+err_console = Console(stderr=True)
+_state: dict[str, Any] = {"autoload": None}
+
+
+@app.callback()
+def main(
+    no_plugins: Annotated[
+        bool, typer.Option("--no-plugins", help="Do not autoload third-party plugins (built-ins still load).")
+    ] = False,
+) -> None:
+    _state["autoload"] = False if no_plugins else None
+
+
+def plugins_loaded() -> LoadedPlugins:
+    """Load plugins once per process, honouring --no-plugins."""
+    if "loaded" not in _state:
+        _state["loaded"] = load_plugins(autoload=_state["autoload"])
+    return _state["loaded"]
+
+
+def load_or_exit(path: Path, overrides: list[str]) -> LoadedRecipe:
+    """Load a recipe; on error print every problem and exit 1 before anything is written."""
+    try:
+        return load_recipe(path, plugins_loaded().registry, overrides)
+    except RecipeError as error:
+        err_console.print(f"[red]{error}[/red]", highlight=False)
+        raise typer.Exit(1) from None
+
+
+SetOption = Annotated[list[str], typer.Option("--set", help="Override: dotted.path=value (TOML value).")]
+
+
+@recipe_app.command("validate")
+def recipe_validate(recipes: Annotated[list[Path], typer.Argument(help="Recipe files.")]) -> None:
+    """Validate recipes; every error of every file in one report, exit 1 on any error."""
+    registry = plugins_loaded().registry
+    failures = 0
+    for path in recipes:
+        try:
+            load_recipe(path, registry)
+            console.print(f"{path}: ok")
+        except RecipeError as error:
+            failures += 1
+            err_console.print(str(error), highlight=False, markup=False)
+    if failures:
+        err_console.print(f"{failures} of {len(recipes)} recipe(s) invalid", style="red")
+        raise typer.Exit(1)
+
+
+@recipe_app.command("show")
+def recipe_show(
+    recipe: Path,
+    set_: SetOption = None,  # type: ignore[assignment]
+    format_: Annotated[Literal["json", "toml"], typer.Option("--format")] = "toml",
+) -> None:
+    """Print the fully resolved recipe with defaults filled in."""
+    loaded = load_or_exit(recipe, set_ or [])
+    data = loaded.recipe.model_dump(mode="json", exclude_none=True)
+    typer.echo(json.dumps(data, indent=2) if format_ == "json" else tomli_w.dumps(data))
+
+
+@recipe_app.command("run")
+def recipe_run(
+    recipe: Path,
+    set_: SetOption = None,  # type: ignore[assignment]
+    out: Annotated[Path | None, typer.Option("--out", help="Output folder (default runs/<name>).")] = None,
+) -> None:
+    """Run a recipe's stages."""
+    loaded = load_or_exit(recipe, set_ or [])
+    registry = plugins_loaded().registry
+    built = build_plugins(loaded.recipe, registry)
+    console.print(f"recipe '{loaded.recipe.name}': built {', '.join(built)}")
+    err_console.print("training is not available yet: the engine has not landed; nothing was trained.")
+    raise typer.Exit(2)
+
+
+def build_plugins(recipe: Any, registry: Any) -> list[str]:
+    """Build every plugin config in the recipe through its slot's factory; names of what was built."""
+    model = recipe.model
+    built = [f"data:{recipe.data.kind}"]
+    registry.build("dataset", recipe.data)
+    parts = [("backbone", "backbone", model.backbone), ("lifting", "lifting", model.lifting)]
+    if model.geometric is not None:
+        parts += [
+            ("adapter", "geometric.adapter", model.geometric.adapter),
+            ("field", "geometric.field", model.geometric.field),
+        ]
+    if model.semantic is not None:
+        parts.append(("adapter", "semantic.adapter", model.semantic.adapter))
+    parts += [("head", f"heads.{name}", head) for name, head in model.heads.items()]
+    for slot, where, config in parts:
+        registry.build(slot, config)
+        built.append(f"{where}:{config.kind}")
+    return built
+
+
+@app.command("plugins")
+def plugins_table() -> None:
+    """List every registered kind: slot, kind, providing distribution, capabilities."""
+    loaded = plugins_loaded()
+    table = Table(title="LetsMap plugins")
+    for column in ("slot", "kind", "provider", "capabilities"):
+        table.add_column(column)
+    for entry in loaded.registry:
+        caps = ", ".join(f"{k}={v}" for k, v in entry.spec.capabilities.items())
+        table.add_row(entry.slot, entry.spec.kind, entry.provider, caps)
+    Console(width=200).print(table)
+    for message in loaded.skipped:
+        err_console.print(message, style="yellow", markup=False)
+
+
+@app.command("schema")
+def schema() -> None:
+    """Print the JSON Schema of recipes (for editors)."""
+    typer.echo(json.dumps(recipe_schema(plugins_loaded().registry), indent=2))

@@ -1,0 +1,360 @@
+"""Typed recipes: pydantic models whose plugin slots are discriminated unions on ``kind``.
+
+The recipe model is built once from the frozen registry (``recipe_model(registry)``), so a
+third-party kind validates exactly like a built-in. Files are TOML (comments for the header
+command, no implicit type coercions, a parser in the standard library) or JSON. A recipe may
+``extends = "base.toml"`` one base recipe (resolved relative to the file); tables merge deeply,
+lists replace. ``--set a.b.c=value`` overrides are applied after merging, values parsed as TOML.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any, Literal, Union
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
+
+from letsmap.registry import Registry
+from letsmap.slots import SLOTS, Slot
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+RECIPE_SUFFIXES = (".toml", ".json")
+
+
+class Strict(BaseModel):
+    """Base of every recipe section: unknown fields are errors."""
+
+    model_config = ConfigDict(extra="forbid")
+
+
+# --- core (non-plugin) sections ---------------------------------------------------------------
+
+
+class VoxelGridConfig(Strict):
+    """Metric voxel grid in the reference camera frame (x right, y down, z forward), metres."""
+
+    x_range: tuple[float, float] = (-28.56, 28.56)  # lateral
+    y_range: tuple[float, float] = (-17.0, 3.23)  # height (y down): 17 m up to ~3 m below the camera
+    z_range: tuple[float, float] = (0.0, 52.36)  # forward
+    voxel_size: float = Field(0.595, gt=0)
+
+
+class LabelsConfig(Strict):
+    """Which labelled frames a stage trains on (see letsmap.data.splits)."""
+
+    mode: Literal["all", "fraction", "per_group", "fixed"] = "all"
+    fraction: float = Field(1.0, gt=0, le=1)  # for mode 'fraction' (0.01 = 1 %)
+    set_index: int = Field(0, ge=0)  # which random set of that fraction (the paper uses 3)
+    seed: int = 0
+    fixed_name: str | None = None  # for mode 'fixed', e.g. SkyEye's "train_1"
+
+
+class OptimizerConfig(Strict):
+    name: Literal["sgd", "adamw"] = "sgd"
+    lr: float = Field(0.005, gt=0)
+    momentum: float = 0.9
+    weight_decay: float = 1e-4
+    betas: tuple[float, float] = (0.9, 0.999)
+
+
+class ScheduleConfig(Strict):
+    name: Literal["constant", "multistep", "cosine"] = "multistep"
+    milestones: list[float] = Field(default_factory=list)  # in epochs (fractions allowed)
+    factors: list[float] = Field(default_factory=list)  # multiplied in at each milestone
+    warmup_steps: int = Field(0, ge=0)
+    min_lr_ratio: float = 0.0  # cosine floor
+
+
+class StageRecipe(Strict):
+    """One training stage: its losses, data, length, optimiser and what trains."""
+
+    name: str
+    mode: Literal["pretrain", "finetune"]
+    pretext: list[Any] = Field(min_length=1)  # replaced by the pretext union in recipe_model()
+    loss_weights: dict[str, float] = Field(default_factory=dict)  # pretext kind -> weight (default 1)
+    labels: LabelsConfig = Field(default_factory=LabelsConfig)
+    train_split: str = "train"
+    val_split: str | None = "val"
+    epochs: float | None = Field(None, gt=0)
+    steps: int | None = Field(None, gt=0)  # overrides epochs when set
+    batch_size: int = Field(12, ge=1)
+    num_workers: int = Field(0, ge=0)
+    optimizer: OptimizerConfig = Field(default_factory=OptimizerConfig)
+    schedule: ScheduleConfig = Field(default_factory=ScheduleConfig)
+    clip_grad_norm: float | None = Field(None, gt=0)
+    init_from: str | None = None  # an earlier stage's name or a checkpoint path
+    init_keys: list[str] = Field(default_factory=list)  # key prefixes to take from init_from (all if empty)
+    trainable: list[str] | None = None  # module prefixes that train (None: the model's default)
+    eval_every: int | None = Field(None, ge=1)  # steps; None: at the end of the stage
+    log_every: int = Field(10, ge=1)
+    checkpoint_every: int | None = Field(None, ge=1)
+
+
+class RuntimeConfig(Strict):
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    precision: Literal["fp32", "bf16", "fp16"] = "fp32"
+    keep_last: int = Field(2, ge=1)
+    deterministic: bool = False
+
+
+# --- assembling the plugin unions ---------------------------------------------------------------
+
+
+def slot_union(registry: Registry, slot: Slot) -> Any:
+    """A discriminated union on ``kind`` over every config model registered in ``slot``."""
+    configs = [registry.spec(slot, kind).config for kind in registry.kinds(slot)]
+    if not configs:
+        return Annotated[Any, Field(json_schema_extra={"description": f"no {slot} plugin is installed"})]
+    if len(configs) == 1:
+        return configs[0]
+    return Annotated[Union[tuple(configs)], Field(discriminator="kind")]  # noqa: UP007
+
+
+def recipe_model(registry: Registry) -> type[BaseModel]:
+    """The Recipe model for this registry (memoised per registry object)."""
+    cached = _RECIPE_MODELS.get(id(registry))
+    if cached is not None and cached[0] is registry:
+        return cached[1]
+    strict = ConfigDict(extra="forbid")
+    u = {slot: slot_union(registry, slot) for slot in SLOTS}
+    head_union, pretext_union = u["head"], u["pretext"]
+    geometric = create_model(
+        "GeometricPathway", __config__=strict, adapter=(u["adapter"], ...), field=(u["field"], ...)
+    )
+    semantic = create_model("SemanticPathway", __config__=strict, adapter=(u["adapter"], ...))
+    model = create_model(
+        "ModelRecipe",
+        __config__=strict,
+        backbone=(u["backbone"], ...),
+        geometric=(geometric | None, None),
+        semantic=(semantic | None, None),
+        lifting=(u["lifting"], ...),
+        voxel_grid=(VoxelGridConfig, VoxelGridConfig()),
+        heads=(dict[str, head_union], {}),
+    )
+    stage = create_model("Stage", __base__=StageRecipe, pretext=(list[pretext_union], Field(min_length=1)))
+    recipe = create_model(
+        "Recipe",
+        __config__=strict,
+        name=(str, ...),
+        description=(str, ""),
+        seed=(int, 0),
+        data=(u["dataset"], ...),
+        model=(model, ...),
+        stages=(list[stage], Field(min_length=1)),
+        runtime=(RuntimeConfig, RuntimeConfig()),
+    )
+    _RECIPE_MODELS[id(registry)] = (registry, recipe)
+    return recipe
+
+
+_RECIPE_MODELS: dict[int, tuple[Registry, type[BaseModel]]] = {}
+
+
+# --- reading files ------------------------------------------------------------------------------
+
+
+class RecipeError(Exception):
+    """One or more problems with one recipe file, each naming the file and the field path."""
+
+    def __init__(self, path: Path | str, problems: Sequence[str]) -> None:
+        self.path, self.problems = Path(path), list(problems)
+        super().__init__("\n".join(f"{self.path}: {p}" for p in self.problems))
+
+
+def read_recipe_file(path: Path) -> dict[str, Any]:
+    """Parse one TOML or JSON file into a dict (no ``extends`` resolution)."""
+    if not path.is_file():
+        raise RecipeError(path, ["file not found"])
+    if path.suffix not in RECIPE_SUFFIXES:
+        raise RecipeError(path, [f"unsupported recipe format '{path.suffix}': use one of {RECIPE_SUFFIXES}"])
+    text = path.read_text(encoding="utf-8")
+    try:
+        data = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as error:
+        raise RecipeError(path, [f"cannot parse: {error}"]) from error
+    if not isinstance(data, dict):
+        raise RecipeError(path, ["a recipe must be a table/object at the top level"])
+    return data
+
+
+def deep_merge(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:
+    """Tables merge key by key, anything else (lists included) is replaced by the override."""
+    merged = dict(base)
+    for key, value in override.items():
+        if isinstance(value, Mapping) and isinstance(merged.get(key), Mapping):
+            merged[key] = deep_merge(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def load_raw(path: Path, _chain: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """The recipe dict with its ``extends`` chain resolved relative to each file."""
+    path = path.resolve()
+    if path in _chain:
+        raise RecipeError(path, [f"circular extends: {' -> '.join(str(p) for p in (*_chain, path))}"])
+    data = read_recipe_file(path)
+    base = data.pop("extends", None)
+    if base is None:
+        return data
+    if not isinstance(base, str):
+        raise RecipeError(path, ["extends: must be one path (a string) to a base recipe"])
+    base_path = (path.parent / base).resolve()
+    if not base_path.is_file():
+        raise RecipeError(path, [f"extends: base recipe not found: {base_path}"])
+    return deep_merge(load_raw(base_path, (*_chain, path)), data)
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``a.b.c=value`` -> (["a", "b", "c"], value); the value is read as TOML, else as a string."""
+    if "=" not in text:
+        raise ValueError(f"--set '{text}': expected dotted.path=value")
+    key, raw = text.split("=", 1)
+    parts = key.strip().split(".")
+    if not all(parts):
+        raise ValueError(f"--set '{text}': empty segment in the dotted path")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return parts, value
+
+
+def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    """Apply ``--set`` overrides; integer segments index into lists (``stages.0.epochs=3``)."""
+    for text in overrides:
+        parts, value = parse_override(text)
+        node: Any = data
+        for i, part in enumerate(parts):
+            last = i == len(parts) - 1
+            if isinstance(node, list):
+                if not part.isdigit() or int(part) >= len(node):
+                    raise ValueError(f"--set '{text}': '{part}' is not an index of a list of {len(node)}")
+                if last:
+                    node[int(part)] = value
+                else:
+                    node = node[int(part)]
+            elif isinstance(node, dict):
+                if last:
+                    node[part] = value
+                else:
+                    node = node.setdefault(part, {})
+            else:
+                raise ValueError(f"--set '{text}': '{'.'.join(parts[:i])}' is not a table")
+    return data
+
+
+# --- validation with one readable report -------------------------------------------------------
+
+
+def _field_path(loc: Sequence[Any]) -> str:
+    """pydantic's loc without the union tags it inserts (e.g. 'resnet' or 'function-after')."""
+    return ".".join(str(p) for p in loc)
+
+
+def _slot_of(loc: Sequence[Any]) -> Slot | None:
+    names = [p for p in loc if isinstance(p, str)]
+    if names[:1] == ["data"]:
+        return "dataset"
+    if names[:2] == ["model", "backbone"]:
+        return "backbone"
+    if names[:2] == ["model", "lifting"]:
+        return "lifting"
+    if names[:2] == ["model", "heads"]:
+        return "head"
+    if names[:1] == ["stages"] and "pretext" in names:
+        return "pretext"
+    if names[:2] in (["model", "geometric"], ["model", "semantic"]) and len(names) > 2:
+        return "field" if names[2] == "field" else "adapter"
+    return None
+
+
+def describe_errors(error: ValidationError, registry: Registry, data: Mapping[str, Any]) -> list[str]:
+    """Turn pydantic errors into lines naming the field path and, for kinds, the valid kinds."""
+    problems = []
+    for item in error.errors(include_url=False):
+        loc = list(item["loc"])
+        kind_error = item["type"] in ("union_tag_invalid", "union_tag_not_found") or (
+            loc and loc[-1] == "kind" and item["type"] == "literal_error"
+        )
+        slot = _slot_of(loc)
+        if kind_error and slot is not None:
+            if loc[-1] != "kind":
+                loc.append("kind")
+            valid = registry.kinds(slot)
+            given = item.get("input")
+            given = given.get("kind") if isinstance(given, Mapping) else given
+            near = difflib.get_close_matches(str(given), valid, n=1) if given is not None else []
+            hint = f"; did you mean '{near[0]}'?" if near else ""
+            problems.append(f"{_field_path(loc)}: unknown {slot} kind {given!r}; valid kinds: {', '.join(valid)}{hint}")
+            continue
+        problems.append(
+            f"{_field_path(_without_union_tags(loc, data))}: {item['msg']} (got {_short(item.get('input'))})"
+        )
+    return problems
+
+
+def _without_union_tags(loc: Sequence[Any], data: Any) -> list[Any]:
+    """pydantic puts the union tag (the kind) after a discriminated field; walk the data to drop it."""
+    clean, node = [], data
+    for part in loc:
+        if isinstance(node, Mapping) and part not in node and node.get("kind") == part:
+            continue  # a tag, not a key
+        clean.append(part)
+        if isinstance(node, Mapping):
+            node = node.get(part)
+        elif isinstance(node, list) and isinstance(part, int) and part < len(node):
+            node = node[part]
+        else:
+            node = None
+    return clean
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+@dataclass(frozen=True)
+class LoadedRecipe:
+    """A validated recipe and where it came from."""
+
+    path: Path
+    recipe: BaseModel
+    raw: dict[str, Any]
+
+
+def validate_recipe(data: dict[str, Any], registry: Registry, path: Path | str = "<recipe>") -> BaseModel:
+    """Validate a recipe dict; RecipeError lists every problem."""
+    try:
+        return recipe_model(registry).model_validate(data)
+    except ValidationError as error:
+        raise RecipeError(path, describe_errors(error, registry, data)) from None
+
+
+def load_recipe(path: Path | str, registry: Registry, overrides: Sequence[str] = ()) -> LoadedRecipe:
+    """Read, extend, override and validate one recipe file."""
+    path = Path(path)
+    raw = load_raw(path)
+    try:
+        raw = apply_overrides(raw, overrides)
+    except ValueError as error:
+        raise RecipeError(path, [str(error)]) from None
+    return LoadedRecipe(path=path, recipe=validate_recipe(raw, registry, path), raw=raw)
+
+
+def recipe_schema(registry: Registry) -> dict[str, Any]:
+    """JSON Schema of recipes for editors (JSON files validate against it as they are)."""
+    schema = recipe_model(registry).model_json_schema()
+    schema["properties"]["extends"] = {"type": "string", "description": "path of one base recipe"}
+    return schema
