@@ -19,7 +19,7 @@ recipe_app = typer.Typer(help="Validate, show and run recipes.", no_args_is_help
 app.add_typer(recipe_app, name="recipe")
 
 console = Console()
-err_console = Console(stderr=True)
+err_console = Console(stderr=True, soft_wrap=True)
 _state: dict[str, Any] = {"autoload": None}
 
 
@@ -44,7 +44,7 @@ def load_or_exit(path: Path, overrides: list[str]) -> LoadedRecipe:
     try:
         return load_recipe(path, plugins_loaded().registry, overrides)
     except RecipeError as error:
-        err_console.print(f"[red]{error}[/red]", highlight=False)
+        typer.echo(str(error), err=True)
         raise typer.Exit(1) from None
 
 
@@ -62,7 +62,7 @@ def recipe_validate(recipes: Annotated[list[Path], typer.Argument(help="Recipe f
             console.print(f"{path}: ok")
         except RecipeError as error:
             failures += 1
-            err_console.print(str(error), highlight=False, markup=False)
+            typer.echo(str(error), err=True)
     if failures:
         err_console.print(f"{failures} of {len(recipes)} recipe(s) invalid", style="red")
         raise typer.Exit(1)
@@ -127,10 +127,14 @@ def plugins_table() -> None:
         table.add_row(entry.slot, entry.spec.kind, entry.provider, caps)
     Console(width=200).print(table)
     for message in loaded.skipped:
-        err_console.print(message, style="yellow", markup=False)
+        typer.echo(message, err=True)
 
 
 @app.command("schema")
 def schema() -> None:
     """Print the JSON Schema of recipes (for editors)."""
     typer.echo(json.dumps(recipe_schema(plugins_loaded().registry), indent=2))
+
+
+if __name__ == "__main__":
+    app()

@@ -1,0 +1,113 @@
+"""The plugin manager: entry points, broken plugins, autoload switch, a real third-party install."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import toy_plugins
+
+from letsmap.plugins import DISABLE_AUTOLOAD_ENV, PluginLoadWarning, load_plugins
+from letsmap.registry import RegistryError
+
+EXAMPLE_PACKAGE = Path(__file__).resolve().parents[2] / "examples" / "letsmap-example-head"
+
+
+def write_distribution(site: Path, name: str, entry_points: dict[str, str], modules: dict[str, str]) -> None:
+    """Lay out an installed distribution (dist-info + modules) by hand, as pip would."""
+    info = site / f"{name.replace('-', '_')}-0.1.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {name}\nVersion: 0.1\n")
+    lines = "\n".join(f"{k} = {v}" for k, v in entry_points.items())
+    (info / "entry_points.txt").write_text(f"[letsmap]\n{lines}\n")
+    for module, source in modules.items():
+        (site / f"{module}.py").write_text(source)
+
+
+def test_extra_module_kinds_are_registered_with_their_provider() -> None:
+    loaded = load_plugins(autoload=False, extra_modules=[toy_plugins])
+    entry = loaded.registry.get("backbone", "toy_backbone")
+    assert entry.provider == "toy_plugins"
+
+
+def test_broken_entry_point_warns_naming_distribution_and_error(tmp_path: Path, monkeypatch) -> None:
+    write_distribution(tmp_path, "broken-plugin", {"oops": "module_that_does_not_exist"}, {})
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.warns(PluginLoadWarning, match="broken-plugin:oops.*ModuleNotFoundError"):
+        loaded = load_plugins(autoload=True)
+    assert any("broken-plugin" in s for s in loaded.skipped)
+
+
+def test_autoload_off_skips_third_party_entry_points(tmp_path: Path, monkeypatch) -> None:
+    write_distribution(tmp_path, "broken-plugin", {"oops": "module_that_does_not_exist"}, {})
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setenv(DISABLE_AUTOLOAD_ENV, "1")
+    loaded = load_plugins()
+    assert loaded.skipped == ()
+
+
+def test_duplicate_kind_across_distributions_names_both(tmp_path: Path, monkeypatch) -> None:
+    source = Path(toy_plugins.__file__).read_text()
+    write_distribution(tmp_path, "dup-one", {"a": "dup_one"}, {"dup_one": source})
+    write_distribution(tmp_path, "dup-two", {"b": "dup_two"}, {"dup_two": source})
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(RegistryError, match="provided twice: by 'dup-(one|two)' and by 'dup-(one|two)'"):
+        load_plugins(autoload=True)
+
+
+def test_hook_that_raises_is_skipped_with_a_warning(tmp_path: Path, monkeypatch) -> None:
+    source = (
+        "from letsmap.hookspecs import hookimpl\n"
+        "@hookimpl\n"
+        "def letsmap_heads():\n"
+        "    raise RuntimeError('no weights here')\n"
+    )
+    write_distribution(tmp_path, "raising-plugin", {"r": "raising_plugin"}, {"raising_plugin": source})
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.warns(PluginLoadWarning, match="raising-plugin.*letsmap_heads raised RuntimeError: no weights"):
+        load_plugins(autoload=True)
+
+
+def _run_cli(site: Path, *args: str, env_extra: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")])}
+    env.update(env_extra or {})
+    return subprocess.run(
+        [sys.executable, "-m", "letsmap.cli", *args], capture_output=True, text=True, env=env, timeout=120
+    )
+
+
+@pytest.fixture(scope="module")
+def installed_example(tmp_path_factory) -> Path:
+    """pip-install the example third-party package into a separate folder for real."""
+    site = tmp_path_factory.mktemp("site")
+    result = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
+         "--target", str(site), str(EXAMPLE_PACKAGE)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert any(site.glob("letsmap_example_head-*.dist-info/entry_points.txt"))
+    return site
+
+
+def test_installed_example_package_shows_in_plugins(installed_example: Path) -> None:
+    result = _run_cli(installed_example, "plugins")
+    assert result.returncode == 0, result.stderr
+    row = next(line for line in result.stdout.splitlines() if "mlp_bev" in line)
+    assert "letsmap-example-head" in row and "head" in row
+
+
+def test_no_plugins_flag_hides_the_example_package(installed_example: Path) -> None:
+    result = _run_cli(installed_example, "--no-plugins", "plugins")
+    assert result.returncode == 0, result.stderr
+    assert "mlp_bev" not in result.stdout
+
+
+def test_broken_entry_point_does_not_break_the_cli(tmp_path: Path) -> None:
+    write_distribution(tmp_path, "broken-plugin", {"oops": "module_that_does_not_exist"}, {})
+    result = _run_cli(tmp_path, "plugins")
+    assert result.returncode == 0
+    assert "broken-plugin:oops" in result.stderr and "skipped" in result.stderr

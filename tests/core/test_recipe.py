@@ -1,0 +1,116 @@
+"""Recipes: discriminated slot unions, one report of every error, extends, overrides, formats."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import tomli_w
+from recipe_fixtures import toy_plugins_loaded, toy_recipe
+
+from letsmap.recipe import RecipeError, apply_overrides, deep_merge, load_recipe, recipe_schema, validate_recipe
+
+
+@pytest.fixture(scope="module")
+def registry():
+    return toy_plugins_loaded().registry
+
+
+def test_valid_recipe_builds_typed_configs(registry) -> None:
+    recipe = validate_recipe(toy_recipe(), registry)
+    assert type(recipe.model.backbone).__name__ == "ToyToy_BackboneConfig"
+    assert recipe.model.backbone.depth == 2
+    assert recipe.stages[0].optimizer.name == "sgd" and recipe.stages[0].optimizer.momentum == 0.9
+    assert recipe.model.semantic is None
+
+
+def test_second_kind_of_a_slot_is_picked_by_the_discriminator(registry) -> None:
+    data = toy_recipe()
+    data["model"]["backbone"] = {"kind": "toy_backbone_b"}
+    assert validate_recipe(data, registry).model.backbone.depth == 3
+
+
+def test_one_report_names_misspelled_kind_unknown_field_and_wrong_type(registry) -> None:
+    data = toy_recipe()
+    data["model"]["backbone"] = {"kind": "toy_backbon"}
+    data["model"]["lifting"]["bogus"] = 1
+    data["model"]["geometric"]["adapter"]["width"] = "wide"
+    with pytest.raises(RecipeError) as info:
+        validate_recipe(data, registry, "my.toml")
+    problems = info.value.problems
+    assert len(problems) == 3
+    text = str(info.value)
+    assert "my.toml: model.backbone.kind: unknown backbone kind 'toy_backbon'" in text
+    assert "valid kinds: toy_backbone, toy_backbone_b; did you mean 'toy_backbone'?" in text
+    assert "my.toml: model.lifting.bogus: Extra inputs are not permitted" in text
+    assert "my.toml: model.geometric.adapter.width: Input should be a valid integer" in text
+
+
+def test_misspelled_kind_in_a_list_and_a_dict_slot(registry) -> None:
+    data = toy_recipe()
+    data["stages"][0]["pretext"][0]["kind"] = "toy_pretxt"
+    data["model"]["heads"]["bev"]["kind"] = "toy_hed"
+    with pytest.raises(RecipeError) as info:
+        validate_recipe(data, registry)
+    text = str(info.value)
+    assert "stages.0.pretext.0.kind: unknown pretext kind 'toy_pretxt'; valid kinds: toy_pretext" in text
+    assert "model.heads.bev.kind: unknown head kind 'toy_hed'; valid kinds: toy_head" in text
+
+
+def test_extends_resolves_relative_to_the_file_and_merges_tables(tmp_path: Path, registry) -> None:
+    (tmp_path / "base").mkdir()
+    (tmp_path / "base" / "base.toml").write_text(tomli_w.dumps(toy_recipe()))
+    child = {"extends": "base/base.toml", "name": "child", "model": {"backbone": {"depth": 7}}}
+    (tmp_path / "child.toml").write_text(tomli_w.dumps(child))
+    loaded = load_recipe(tmp_path / "child.toml", registry)
+    assert loaded.recipe.name == "child"
+    assert loaded.recipe.model.backbone.depth == 7
+    assert loaded.recipe.model.backbone.kind == "toy_backbone"  # kept from the base
+
+
+def test_circular_extends_is_an_error(tmp_path: Path, registry) -> None:
+    (tmp_path / "a.toml").write_text('extends = "b.toml"\n')
+    (tmp_path / "b.toml").write_text('extends = "a.toml"\n')
+    with pytest.raises(RecipeError, match="circular extends"):
+        load_recipe(tmp_path / "a.toml", registry)
+
+
+def test_json_recipe_and_overrides(tmp_path: Path, registry) -> None:
+    path = tmp_path / "r.json"
+    path.write_text(json.dumps(toy_recipe()))
+    loaded = load_recipe(path, registry, ["stages.0.epochs=3", "model.backbone.depth=5", "name=renamed"])
+    assert loaded.recipe.stages[0].epochs == 3
+    assert loaded.recipe.model.backbone.depth == 5
+    assert loaded.recipe.name == "renamed"
+
+
+def test_override_errors_are_reported(tmp_path: Path, registry) -> None:
+    path = tmp_path / "r.json"
+    path.write_text(json.dumps(toy_recipe()))
+    with pytest.raises(RecipeError, match="not an index"):
+        load_recipe(path, registry, ["stages.4.epochs=3"])
+    with pytest.raises(ValueError, match="expected dotted.path=value"):
+        apply_overrides({}, ["nothing"])
+
+
+def test_deep_merge_replaces_lists() -> None:
+    assert deep_merge({"a": {"b": 1, "c": [1, 2]}}, {"a": {"c": [3]}}) == {"a": {"b": 1, "c": [3]}}
+
+
+def test_unparseable_and_missing_files(tmp_path: Path, registry) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = \n")
+    with pytest.raises(RecipeError, match="cannot parse"):
+        load_recipe(bad, registry)
+    with pytest.raises(RecipeError, match="file not found"):
+        load_recipe(tmp_path / "none.toml", registry)
+    (tmp_path / "r.yaml").write_text("name: x\n")
+    with pytest.raises(RecipeError, match="unsupported recipe format"):
+        load_recipe(tmp_path / "r.yaml", registry)
+
+
+def test_schema_lists_the_kinds_of_each_slot(registry) -> None:
+    text = json.dumps(recipe_schema(registry))
+    for kind in ("toy_backbone", "toy_backbone_b", "toy_pretext", "toy_dataset"):
+        assert f'"const": "{kind}"' in text
