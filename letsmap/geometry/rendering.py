@@ -1,0 +1,35 @@
+"""Volume rendering along rays: weights from densities, expected depth, features and opacity.
+
+alpha_i = 1 - exp(-sigma_i * delta_i), T_i = prod_{j<i} (1 - alpha_j) = exp(-sum_{j<i} sigma_j delta_j),
+w_i = T_i * alpha_i, with delta_i = d_{i+1} - d_i and a large last delta (the ray ends in a wall).
+The transmittance is computed from the summed optical depth, which is exact and stable.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+
+def render_weights(sigma: Tensor, distances: Tensor, last_delta: float = 1e10) -> Tensor:
+    """Compositing weights ``[..., S]`` from densities and ascending distances ``[..., S]``."""
+    deltas = torch.cat([distances[..., 1:] - distances[..., :-1], torch.full_like(distances[..., :1], last_delta)], -1)
+    optical_depth = sigma * deltas  # [..., S]
+    alpha = 1 - torch.exp(-optical_depth)
+    before = torch.cat([torch.zeros_like(optical_depth[..., :1]), optical_depth[..., :-1]], dim=-1).cumsum(dim=-1)
+    return alpha * torch.exp(-before)
+
+
+def expected_depth(weights: Tensor, distances: Tensor) -> Tensor:
+    """Expected termination distance ``[...]`` along each ray (0 contribution where opacity is 0)."""
+    return (weights * distances).sum(dim=-1)
+
+
+def expected_values(weights: Tensor, values: Tensor) -> Tensor:
+    """Composite per-sample features or colours ``[..., S, F]`` -> ``[..., F]``."""
+    return (weights[..., None] * values).sum(dim=-2)
+
+
+def opacity(weights: Tensor) -> Tensor:
+    """Accumulated opacity ``[...]`` in [0, 1]: 0 for an empty ray, 1 for one that hits a surface."""
+    return weights.sum(dim=-1)

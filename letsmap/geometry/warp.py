@@ -1,0 +1,100 @@
+"""Image warping between two cameras: inverse (sample the source) and forward (splat the source).
+
+Naming follows view synthesis: the *target* view is the one being synthesised, the *source* view
+is the one whose image supplies the colours. Depths are camera-frame z (see ``camera``).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from letsmap.geometry.camera import backproject, pixel_grid, project
+from letsmap.geometry.sampling import Masked, sample_pixels
+from letsmap.geometry.se3 import transform_points
+
+_CORNER_OFFSETS = ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0))
+
+
+def _pixels_to_points(depth: Tensor, intrinsics: Tensor) -> Tensor:
+    """Back-project every pixel of a depth map ``[B, 1, H, W]`` -> camera-frame points ``[B, H*W, 3]``."""
+    batch, _, height, width = depth.shape
+    uv = pixel_grid(height, width, device=depth.device, dtype=depth.dtype).reshape(1, -1, 2)  # [1, HW, 2]
+    return backproject(uv, depth.reshape(batch, -1), intrinsics)
+
+
+def inverse_warp(
+    source_image: Tensor,
+    target_depth: Tensor,
+    target_intrinsics: Tensor,
+    source_intrinsics: Tensor,
+    target_to_source: Tensor,
+    min_depth: float = 1e-3,
+) -> Masked:
+    """Synthesise the target view by sampling the source image at ``K_s T d K_t^-1 p``.
+
+    source_image ``[B, C, Hs, Ws]``; target_depth ``[B, 1, H, W]`` (z in the target camera);
+    intrinsics ``[B, 3, 3]``; target_to_source ``[B, 4, 4]`` maps target-camera points into the
+    source camera. Returns the image ``[B, C, H, W]`` (bilinear, border padding) and validity
+    ``[B, 1, H, W]``: positive depth in both cameras and a projection inside the source image.
+    """
+    batch, _, height, width = target_depth.shape
+    points = transform_points(target_to_source, _pixels_to_points(target_depth, target_intrinsics))  # [B, HW, 3]
+    projection = project(points, source_intrinsics, min_depth)
+    sampled = sample_pixels(source_image, projection.uv)  # values [B, C, HW], valid [B, 1, HW]
+    valid = sampled.valid & (projection.depth > min_depth)[:, None] & (target_depth.reshape(batch, 1, -1) > min_depth)
+    return Masked(values=sampled.values.reshape(batch, -1, height, width), valid=valid.reshape(batch, 1, height, width))
+
+
+def forward_warp(
+    source_image: Tensor,
+    source_depth: Tensor,
+    source_intrinsics: Tensor,
+    target_intrinsics: Tensor,
+    source_to_target: Tensor,
+    target_size: tuple[int, int],
+    softness: float = 0.01,
+    min_weight: float = 0.1,
+    min_depth: float = 1e-3,
+) -> Masked:
+    """Splat the source image into the target view with a soft z-buffer, so the nearest surface wins.
+
+    Every source pixel is moved to its projection in the target and spread bilinearly over the
+    four neighbouring target pixels. Contributions to one target pixel are weighted by
+    ``bilinear * exp(-(z - z_front) / (softness * z_front))`` where z_front is the nearest depth
+    landing there: surfaces a few ``softness`` (relative depth) behind the front fade out. The
+    result is differentiable in the image and the depth (z_front is a constant).
+
+    source_image ``[B, C, H, W]``, source_depth ``[B, 1, H, W]``, intrinsics ``[B, 3, 3]``,
+    source_to_target ``[B, 4, 4]``. Returns the image ``[B, C, Ht, Wt]`` and validity
+    ``[B, 1, Ht, Wt]``: target pixels that received at least ``min_weight`` splat weight.
+    """
+    batch, channels, height, width = source_image.shape
+    target_height, target_width = target_size
+    points = transform_points(source_to_target, _pixels_to_points(source_depth, source_intrinsics))  # [B, N, 3]
+    projection = project(points, target_intrinsics, min_depth)
+    usable = (projection.depth > min_depth) & (source_depth.reshape(batch, -1) > min_depth)  # [B, N]
+
+    offsets = torch.tensor(_CORNER_OFFSETS, dtype=projection.uv.dtype, device=projection.uv.device)  # [4, 2]
+    corners = projection.uv.detach().floor()[:, :, None] + offsets  # [B, N, 4, 2]
+    bilinear = (1 - (projection.uv[:, :, None] - corners).abs()).prod(dim=-1)  # [B, N, 4]
+    u, v = corners[..., 0], corners[..., 1]
+    keep = usable[..., None] & (bilinear > 0) & (u >= 0) & (u <= target_width - 1) & (v >= 0) & (v <= target_height - 1)
+
+    batch_index = torch.arange(batch, device=source_image.device)[:, None, None]  # [B, 1, 1]
+    flat_index = ((batch_index * target_height + v.long()) * target_width + u.long())[keep]  # [M]
+    depth = projection.depth[..., None].expand_as(bilinear)[keep]  # [M]
+    per_pixel = source_image.reshape(batch, channels, -1).transpose(1, 2)  # [B, N, C]
+    colours = per_pixel[:, :, None].expand(-1, -1, 4, -1)[keep]  # [M, C]
+
+    num_targets = batch * target_height * target_width
+    front = torch.full((num_targets,), torch.inf, dtype=depth.dtype, device=depth.device)
+    front = front.scatter_reduce(0, flat_index, depth.detach(), reduce="amin")[flat_index]  # [M]
+    weight = bilinear[keep] * torch.exp(-(depth - front) / (softness * front))  # [M]
+    total = torch.zeros(num_targets, dtype=weight.dtype, device=weight.device).index_add(0, flat_index, weight)
+    summed = torch.zeros(num_targets, channels, dtype=colours.dtype, device=colours.device)
+    summed = summed.index_add(0, flat_index, weight[:, None] * colours)  # [B*Ht*Wt, C]
+    image = summed / total.clamp(min=1e-8)[:, None]
+    image = image.reshape(batch, target_height, target_width, channels).permute(0, 3, 1, 2)
+    valid = (total > min_weight).reshape(batch, 1, target_height, target_width)
+    return Masked(values=image, valid=valid)
