@@ -1,0 +1,169 @@
+"""Sweeps: one base recipe, a grid of overrides and seeds, run one by one, compared in one table.
+
+A sweep file (TOML or JSON)::
+
+    name = "labels"                                   # the table's title
+    base = "../kitti360/finetune.toml"               # relative to the sweep file
+    seeds = [0, 1, 2]                                 # each sets the recipe's ``seed``
+    seed_keys = ["stages.1.labels.set_index"]         # optional: also set to the seed's index
+    set = ["stages.0.steps=10"]                       # optional: overrides for every run
+    metric = "miou"                                   # the column the table sorts by and summarises
+    [grid]                                            # every combination is one arm
+    "stages.1.labels.fraction" = [0.01, 0.1]
+
+Each run writes into ``OUT/<arm>/seed<k>/``; a run whose ``result.json`` exists is skipped, so an
+interrupted sweep resumes where it stopped. The results are collected into ``OUT/results.md`` and
+``OUT/results.csv``: one row per arm, mean and standard deviation over seeds per metric.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import math
+import re
+import statistics
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from letsmap.recipe import RecipeError, read_recipe_file
+
+RunFunction = Callable[[Path, list[str], Path], Mapping[str, float]]  # (recipe, overrides, out) -> metrics
+
+
+class SweepConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    name: str
+    base: str
+    seeds: list[int] = Field(default_factory=lambda: [0], min_length=1)
+    seed_keys: list[str] = Field(default_factory=list)
+    set: list[str] = Field(default_factory=list)
+    metric: str = "miou"
+    grid: dict[str, list[Any]] = Field(default_factory=dict)
+    columns: list[str] | None = None  # metrics shown, in order (default: every metric of the first run)
+
+
+@dataclass(frozen=True)
+class SweepRun:
+    """One (arm, seed) pair: its overrides and output folder."""
+
+    arm: str
+    arm_overrides: tuple[str, ...]
+    seed: int
+    overrides: tuple[str, ...]
+    out: Path
+
+
+def load_sweep(path: Path) -> SweepConfig:
+    """Read and validate a sweep file."""
+    try:
+        return SweepConfig.model_validate(read_recipe_file(path))
+    except ValidationError as error:
+        problems = [f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in error.errors(include_url=False)]
+        raise RecipeError(path, problems) from None
+
+
+def _arm_name(assignment: Sequence[tuple[str, Any]]) -> str:
+    if not assignment:
+        return "base"
+    text = "_".join(f"{key.split('.')[-1]}={value}" for key, value in assignment)
+    return re.sub(r"[^A-Za-z0-9_.=-]+", "-", text)
+
+
+def plan_runs(sweep: SweepConfig, out: Path) -> list[SweepRun]:
+    """Every (arm, seed) combination in a stable order."""
+    keys = list(sweep.grid)
+    runs = []
+    for values in itertools.product(*(sweep.grid[k] for k in keys)) if keys else [()]:
+        assignment = list(zip(keys, values, strict=True))
+        arm = _arm_name(assignment)
+        arm_overrides = tuple(f"{k}={json.dumps(v)}" for k, v in assignment)
+        for index, seed in enumerate(sweep.seeds):
+            seed_overrides = (f"seed={seed}", *(f"{k}={index}" for k in sweep.seed_keys))
+            runs.append(
+                SweepRun(
+                    arm=arm,
+                    arm_overrides=arm_overrides,
+                    seed=seed,
+                    overrides=(*sweep.set, *arm_overrides, *seed_overrides),
+                    out=out / arm / f"seed{seed}",
+                )
+            )
+    return runs
+
+
+def run_sweep(sweep_path: Path, out: Path, run: RunFunction, log: Callable[[str], None] = print) -> Path:
+    """Run every pending run of a sweep, then write the comparison table; returns the Markdown path."""
+    sweep = load_sweep(sweep_path)
+    base = (sweep_path.parent / sweep.base).resolve()
+    runs = plan_runs(sweep, out)
+    for i, item in enumerate(runs, 1):
+        result_file = item.out / "result.json"
+        if result_file.is_file():
+            log(f"[{i}/{len(runs)}] {item.arm} seed {item.seed}: done before, skipped")
+            continue
+        log(f"[{i}/{len(runs)}] {item.arm} seed {item.seed}: running")
+        metrics = dict(run(base, list(item.overrides), item.out))
+        record = {"arm": item.arm, "seed": item.seed, "overrides": list(item.overrides), "metrics": metrics}
+        item.out.mkdir(parents=True, exist_ok=True)
+        temporary = result_file.with_suffix(".tmp")
+        temporary.write_text(json.dumps(record, indent=2))
+        temporary.replace(result_file)
+    return write_table(sweep, runs, out)
+
+
+@dataclass(frozen=True)
+class ArmSummary:
+    arm: str
+    overrides: tuple[str, ...]
+    n: int
+    mean: dict[str, float]
+    std: dict[str, float]
+
+
+def summarise(runs: Sequence[SweepRun]) -> list[ArmSummary]:
+    """Mean and (sample) standard deviation over seeds of every metric, per arm."""
+    by_arm: dict[str, list[dict[str, float]]] = {}
+    overrides: dict[str, tuple[str, ...]] = {}
+    for item in runs:
+        record = json.loads((item.out / "result.json").read_text())
+        by_arm.setdefault(item.arm, []).append(record["metrics"])
+        overrides[item.arm] = item.arm_overrides
+    summaries = []
+    for arm, results in by_arm.items():
+        names = list(results[0])
+        mean = {k: statistics.fmean(r[k] for r in results) for k in names}
+        std = {k: statistics.stdev([r[k] for r in results]) if len(results) > 1 else 0.0 for k in names}
+        summaries.append(ArmSummary(arm, overrides[arm], len(results), mean, std))
+    return summaries
+
+
+def write_table(sweep: SweepConfig, runs: Sequence[SweepRun], out: Path) -> Path:
+    """Markdown and CSV tables: one row per arm, ``mean ± std`` per metric (values in %, as the paper)."""
+    summaries = summarise(runs)
+    columns = sweep.columns or [sweep.metric, *[k for k in summaries[0].mean if k != sweep.metric]]
+    header = ["arm", "seeds", *columns]
+    lines = [f"# {sweep.name}", "", f"Mean ± std over seeds {sweep.seeds}; values ×100.", ""]
+    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    rows = []
+    for s in summaries:
+        cells = [f"{100 * s.mean[c]:.2f} ± {100 * s.std[c]:.2f}" if c in s.mean else "n/a" for c in columns]
+        lines.append("| " + " | ".join([s.arm, str(s.n), *cells]) + " |")
+        rows.append(
+            {"arm": s.arm, "seeds": s.n, **{f"{c}_mean": s.mean.get(c, math.nan) for c in columns},
+             **{f"{c}_std": s.std.get(c, math.nan) for c in columns}}
+        )  # fmt: skip
+    markdown = out / "results.md"
+    out.mkdir(parents=True, exist_ok=True)
+    markdown.write_text("\n".join(lines) + "\n")
+    with (out / "results.csv").open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    return markdown

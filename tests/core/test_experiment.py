@@ -1,0 +1,60 @@
+"""Sweeps: the run plan, skipping finished runs, and the mean/std table."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+from letsmap.experiment import load_sweep, plan_runs, run_sweep
+
+SWEEP = """
+name = "toy sweep"
+base = "base.toml"
+seeds = [0, 1, 2]
+seed_keys = ["stages.0.labels.set_index"]
+set = ["stages.0.steps=2"]
+metric = "miou"
+[grid]
+"stages.0.labels.fraction" = [0.01, 0.5]
+"""
+
+
+def fake_run(calls: list[list[str]]):
+    """Metrics computed from the overrides: miou = fraction + seed / 100."""
+
+    def run(recipe: Path, overrides: list[str], out: Path) -> dict[str, float]:
+        calls.append(overrides)
+        values = dict(o.split("=", 1) for o in overrides)
+        return {"miou": float(values["stages.0.labels.fraction"]) + int(values["seed"]) / 100, "road": 0.5}
+
+    return run
+
+
+def test_plan_has_every_arm_and_seed(tmp_path: Path) -> None:
+    (tmp_path / "sweep.toml").write_text(SWEEP)
+    runs = plan_runs(load_sweep(tmp_path / "sweep.toml"), tmp_path / "out")
+    assert len(runs) == 6
+    assert runs[0].overrides == (
+        "stages.0.steps=2", "stages.0.labels.fraction=0.01", "seed=0", "stages.0.labels.set_index=0"
+    )  # fmt: skip
+    assert runs[5].out == tmp_path / "out" / "fraction=0.5" / "seed2"
+
+
+def test_sweep_runs_skips_finished_and_tabulates(tmp_path: Path) -> None:
+    (tmp_path / "sweep.toml").write_text(SWEEP)
+    (tmp_path / "base.toml").write_text("")
+    calls: list[list[str]] = []
+    markdown = run_sweep(tmp_path / "sweep.toml", tmp_path / "out", fake_run(calls), log=lambda _: None)
+    assert len(calls) == 6
+    # a second invocation finds every result and runs nothing
+    run_sweep(tmp_path / "sweep.toml", tmp_path / "out", fake_run(calls), log=lambda _: None)
+    assert len(calls) == 6
+    text = markdown.read_text()
+    # fraction 0.01, seeds 0..2: miou 0.01, 0.02, 0.03 -> mean 2.00 %, std 1.00 %
+    assert "| fraction=0.01 | 3 | 2.00 ± 1.00 | 50.00 ± 0.00 |" in text
+    assert "| fraction=0.5 | 3 | 51.00 ± 1.00 | 50.00 ± 0.00 |" in text
+    rows = list(csv.DictReader((tmp_path / "out" / "results.csv").open()))
+    assert float(rows[1]["miou_mean"]) == 0.51
+    record = json.loads((tmp_path / "out" / "fraction=0.5" / "seed1" / "result.json").read_text())
+    assert record["metrics"]["miou"] == 0.51
