@@ -11,16 +11,17 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from letsmap.plugins import LoadedPlugins, load_plugins
+from letsmap.commands import weights as weights_commands
+from letsmap.commands.context import plugins_loaded, set_autoload
 from letsmap.recipe import LoadedRecipe, RecipeError, load_recipe, recipe_schema
 
 app = typer.Typer(help="LetsMap: label-efficient semantic BEV mapping.", no_args_is_help=True)
 recipe_app = typer.Typer(help="Validate, show and run recipes.", no_args_is_help=True)
 app.add_typer(recipe_app, name="recipe")
+app.add_typer(weights_commands.app, name="weights")
 
 console = Console()
 err_console = Console(stderr=True, soft_wrap=True)
-_state: dict[str, Any] = {"autoload": None}
 
 
 @app.callback()
@@ -29,14 +30,7 @@ def main(
         bool, typer.Option("--no-plugins", help="Do not autoload third-party plugins (built-ins still load).")
     ] = False,
 ) -> None:
-    _state["autoload"] = False if no_plugins else None
-
-
-def plugins_loaded() -> LoadedPlugins:
-    """Load plugins once per process, honouring --no-plugins."""
-    if "loaded" not in _state:
-        _state["loaded"] = load_plugins(autoload=_state["autoload"])
-    return _state["loaded"]
+    set_autoload(False if no_plugins else None)
 
 
 def load_or_exit(path: Path, overrides: list[str]) -> LoadedRecipe:

@@ -12,6 +12,7 @@ from recipe_fixtures import toy_plugins_loaded, toy_recipe
 from typer.testing import CliRunner
 
 from letsmap import cli
+from letsmap.commands import context
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -23,7 +24,7 @@ runner = CliRunner()
 
 @pytest.fixture(autouse=True)
 def toy_registry(monkeypatch):
-    monkeypatch.setitem(cli._state, "loaded", toy_plugins_loaded())
+    monkeypatch.setitem(context._state, "loaded", toy_plugins_loaded())
 
 
 def write(path: Path, data: dict) -> Path:
