@@ -1,0 +1,214 @@
+"""The backbone contract: normalised RGB (+ optional patch mask) -> three feature maps.
+
+Every backbone plugin returns a :class:`Backbone`. It takes images in ``[0, 1]`` and applies its
+own mean/std, so callers never need to know which normalisation a checkpoint was trained with.
+Its pretrained part lives in ``self.encoder``; when ``frozen`` that part keeps
+``requires_grad=False`` and eval mode even when a parent module calls ``.train()`` (the paper
+trains on top of a frozen DINOv2). Layers a backbone adds on top (e.g. a ViT's multi-scale
+reassembly) stay trainable.
+
+Checkpoints: :meth:`Backbone.load_checkpoint` reads safetensors or a ``torch.save`` state dict
+(``weights_only=True``), lets the backbone translate foreign key layouts, and matches keys
+strictly: missing, unexpected and mis-shaped keys are reported together in one
+:class:`CheckpointMismatchError`, and nothing is loaded unless ``strict=False`` is asked for.
+:meth:`Backbone.save_checkpoint` writes the LetsMap layout (``state_dict()`` as safetensors),
+which ``load_checkpoint`` reads back; ``letsmap weights convert`` is these two calls.
+
+Every backbone kind offers a ``tiny`` variant so that the shared test matrix and CPU
+experiments can build it in milliseconds.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from contextlib import AbstractContextManager, nullcontext
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_file, save_file
+from torch import Tensor, nn
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+LETSMAP_FORMAT = "letsmap-backbone"
+
+
+@dataclass
+class LoadReport:
+    """How a checkpoint's keys matched a module: everything that did not, in one place."""
+
+    source: str
+    layout: str  # which key layout the checkpoint was read as, e.g. "dinov2-official"
+    loaded: list[str] = field(default_factory=list)
+    missing: list[str] = field(default_factory=list)
+    unexpected: list[str] = field(default_factory=list)
+    mismatched: list[tuple[str, tuple[int, ...], tuple[int, ...]]] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not (self.missing or self.unexpected or self.mismatched)
+
+    def __str__(self) -> str:
+        lines = [f"checkpoint {self.source} (read as {self.layout}): {len(self.loaded)} tensors match"]
+        if self.missing:
+            lines.append(f"  missing in checkpoint ({len(self.missing)}): {', '.join(self.missing)}")
+        if self.unexpected:
+            lines.append(f"  unexpected in checkpoint ({len(self.unexpected)}): {', '.join(self.unexpected)}")
+        for key, want, got in self.mismatched:
+            lines.append(f"  wrong shape: {key}: model wants {list(want)}, checkpoint has {list(got)}")
+        return "\n".join(lines)
+
+
+class CheckpointMismatchError(ValueError):
+    """A strict load found missing, unexpected or mis-shaped keys; nothing was loaded."""
+
+    def __init__(self, report: LoadReport) -> None:
+        super().__init__(
+            f"{report}\nNothing was loaded. Check the variant, or pass strict=False to load the matching tensors only."
+        )
+        self.report = report
+
+
+def read_state_dict(path: Path) -> dict[str, Tensor]:
+    """Tensors of a ``.safetensors`` file or a ``torch.save``d flat state dict, on the CPU."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist or is not a file")
+    if path.suffix == ".safetensors":
+        return load_file(path)
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(state, Mapping) or not all(isinstance(v, Tensor) for v in state.values()):
+        raise ValueError(
+            f"checkpoint {path} is not a flat name -> tensor state dict (got {type(state).__name__}); "
+            "extract the backbone's state dict from a training checkpoint first"
+        )
+    return dict(state)
+
+
+def load_matching(
+    module: nn.Module, state: Mapping[str, Tensor], *, strict: bool, source: str, layout: str
+) -> LoadReport:
+    """Compare ``state`` with ``module``'s keys and shapes; load all of it, or the matching part.
+
+    With ``strict`` any mismatch raises :class:`CheckpointMismatchError` before a single tensor
+    is copied; otherwise the matching tensors are loaded and the report says what was skipped.
+    """
+    expected = module.state_dict()
+    report = LoadReport(source=source, layout=layout)
+    report.missing = sorted(k for k in expected if k not in state)
+    report.unexpected = sorted(k for k in state if k not in expected)
+    for key in sorted(k for k in state if k in expected):
+        want, got = tuple(expected[key].shape), tuple(state[key].shape)
+        if want == got:
+            report.loaded.append(key)
+        else:
+            report.mismatched.append((key, want, got))
+    if strict and not report.ok:
+        raise CheckpointMismatchError(report)
+    module.load_state_dict({k: state[k] for k in report.loaded}, strict=False)
+    return report
+
+
+def mask_to_pixels(mask: Tensor, granularity: int) -> Tensor:
+    """Cell mask ``[N, H/g, W/g]`` (True = masked) -> pixel mask ``[N, 1, H, W]``."""
+    return mask.repeat_interleave(granularity, 1).repeat_interleave(granularity, 2)[:, None]
+
+
+class Backbone(nn.Module):
+    """Image encoder with three output scales; see the module docstring for the contract.
+
+    Subclasses set ``self.encoder`` (the pretrained part) and implement :meth:`encode`; they call
+    :meth:`set_frozen` once their modules exist.
+    """
+
+    strides: tuple[int, int, int] = (8, 16, 32)
+
+    def __init__(self, channels: tuple[int, int, int], mask_granularity: int) -> None:
+        super().__init__()
+        self.channels = tuple(channels)
+        self.mask_granularity = mask_granularity
+        self.frozen = False
+        self.register_buffer("pixel_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("pixel_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+
+    @property
+    def input_multiple(self) -> int:
+        """Image height and width must be multiples of this (every stride and mask cell fit)."""
+        return math.lcm(max(self.strides), self.mask_granularity)
+
+    def set_frozen(self, frozen: bool) -> None:
+        """Freeze (or unfreeze) the pretrained ``encoder``; added layers stay trainable."""
+        self.frozen = frozen
+        self.encoder.requires_grad_(not frozen)
+        self.train(self.training)
+
+    def train(self, mode: bool = True) -> Backbone:
+        super().train(mode)
+        if self.frozen:
+            self.encoder.eval()
+        return self
+
+    def encoder_grad(self) -> AbstractContextManager[None]:
+        """No autograd graph through a frozen encoder: saves its activations' memory."""
+        return torch.no_grad() if self.frozen else nullcontext()
+
+    def forward(self, images: Tensor, mask: Tensor | None = None) -> list[Tensor]:
+        """``images [N, 3, H, W]`` in [0, 1], ``mask [N, H/g, W/g]`` bool -> ``[N, C_i, H/s_i, W/s_i]``."""
+        n, c, h, w = images.shape
+        m = self.input_multiple
+        if c != 3 or h % m or w % m:
+            raise ValueError(f"images must be [N, 3, H, W] with H, W multiples of {m}; got {list(images.shape)}")
+        g = self.mask_granularity
+        if mask is not None and (mask.dtype != torch.bool or tuple(mask.shape) != (n, h // g, w // g)):
+            raise ValueError(
+                f"mask must be bool [N, H/{g}, W/{g}] = {[n, h // g, w // g]}; got {mask.dtype} {list(mask.shape)}"
+            )
+        return self.encode((images - self.pixel_mean) / self.pixel_std, mask)
+
+    def encode(self, x: Tensor, mask: Tensor | None) -> list[Tensor]:
+        """Normalised images ``[N, 3, H, W]`` (+ mask) -> the three feature maps."""
+        raise NotImplementedError
+
+    def adapt_checkpoint(self, state: dict[str, Tensor]) -> tuple[nn.Module, dict[str, Tensor], str]:
+        """Which module a checkpoint loads into, its keys renamed for it, and the layout's name.
+
+        The default is the LetsMap layout: this backbone's own ``state_dict()``. Backbones that
+        read foreign layouts (official or HF checkpoints) override this.
+        """
+        return self, state, "letsmap"
+
+    def with_weights(self, path: Path | None, strict: bool) -> Backbone:
+        """This backbone after loading ``path`` (if given); what factories return."""
+        if path is not None:
+            self.load_checkpoint(path, strict=strict)
+        return self
+
+    def load_checkpoint(self, path: Path, strict: bool = True) -> LoadReport:
+        """Load weights from ``path`` (any layout :meth:`adapt_checkpoint` knows); see the module doc."""
+        target, state, layout = self.adapt_checkpoint(read_state_dict(path))
+        return load_matching(target, state, strict=strict, source=str(path), layout=layout)
+
+    def save_checkpoint(self, path: Path) -> None:
+        """Write ``state_dict()`` as safetensors (the LetsMap layout)."""
+        state = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
+        save_file(state, Path(path), metadata={"format": LETSMAP_FORMAT})
+
+
+class InputMaskedBackbone(Backbone):
+    """A backbone whose ``encoder`` maps ``[N, 3, H, W]`` to the three maps itself (a CNN).
+
+    Masking zeroes the masked pixels of the normalised input (SparK's convention for CNNs).
+    """
+
+    def __init__(self, encoder: nn.Module, channels: tuple[int, int, int], mask_granularity: int, frozen: bool) -> None:
+        super().__init__(channels=channels, mask_granularity=mask_granularity)
+        self.encoder = encoder
+        self.set_frozen(frozen)
+
+    def encode(self, x: Tensor, mask: Tensor | None) -> list[Tensor]:
+        if mask is not None:
+            x = x.masked_fill(mask_to_pixels(mask, self.mask_granularity), 0.0)
+        with self.encoder_grad():
+            return self.encoder(x)

@@ -1,0 +1,131 @@
+"""The ``dinov2`` backbone: DINOv2 ViT/14 (official weights) + DPT-style reassembly to strides 8/16/32.
+
+The paper uses a frozen ViT-B/14 (``vitb14``); ``vits14``/``vitl14``/``vitg14`` are the
+supplement's variants, ``*_reg`` their register-token versions, ``tiny`` a 2-block model for
+tests and CPU experiments. Weights load from official ``.pth`` files (chunked too), HF
+transformers checkpoints (``.safetensors`` or ``.bin``) and LetsMap safetensors.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from typing import Literal, get_args
+
+from pydantic import BaseModel, ConfigDict, model_validator
+from torch import Tensor, nn
+
+from letsmap.backbone import Backbone, LoadReport
+from letsmap.hookspecs import hookimpl
+from letsmap.slots import PluginSpec
+from plugins.backbones.dinov2_checkpoints import hf_to_official, is_hf_layout, is_official_layout, unchunk_blocks
+from plugins.backbones.reassembly import TokenReassembly, reassembly_channels
+from plugins.backbones.vit import PATCH_SIZE, VisionTransformer, VitArch
+
+DinoV2Variant = Literal[
+    "tiny", "tiny_reg",
+    "vits14", "vitb14", "vitl14", "vitg14",
+    "vits14_reg", "vitb14_reg", "vitl14_reg", "vitg14_reg",
+]  # fmt: skip
+VARIANTS: tuple[str, ...] = get_args(DinoV2Variant)
+REGISTER_TOKENS = 4
+
+_ARCHS: dict[str, VitArch] = {
+    "tiny": VitArch(dim=32, depth=2, heads=2, pos_grid=4),
+    "vits14": VitArch(dim=384, depth=12, heads=6),
+    "vitb14": VitArch(dim=768, depth=12, heads=12),
+    "vitl14": VitArch(dim=1024, depth=24, heads=16),
+    "vitg14": VitArch(dim=1536, depth=40, heads=24, ffn="swiglu"),
+}
+
+
+def arch_of(variant: str) -> VitArch:
+    """The architecture of a variant name; ``_reg`` adds the register tokens."""
+    base = variant.removesuffix("_reg")
+    return replace(_ARCHS[base], registers=REGISTER_TOKENS if variant.endswith("_reg") else 0)
+
+
+def default_out_blocks(depth: int) -> tuple[int, int, int]:
+    """Blocks at 1/3, 2/3 and the end of the depth (0-based), e.g. (3, 7, 11) for 12 blocks."""
+    return tuple(round(depth * k / 3) - 1 for k in (1, 2, 3))  # type: ignore[return-value]
+
+
+class DinoV2Config(BaseModel):
+    """A DINOv2 backbone; defaults are the paper's frozen ViT-B/14."""
+
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["dinov2"] = "dinov2"
+    variant: DinoV2Variant = "vitb14"
+    weights: Path | None = None  # official .pth, HF .safetensors/.bin, or LetsMap .safetensors
+    strict: bool = True  # refuse a checkpoint whose keys or shapes do not all match
+    frozen: bool = True  # ViT frozen (paper); the reassembly layers always train
+    out_blocks: tuple[int, int, int] | None = None  # 0-based blocks for strides 8/16/32
+
+    @model_validator(mode="after")
+    def _blocks_exist(self) -> DinoV2Config:
+        depth = arch_of(self.variant).depth
+        if self.out_blocks is not None and not all(0 <= b < depth for b in self.out_blocks):
+            raise ValueError(f"out_blocks {self.out_blocks}: {self.variant} has blocks 0..{depth - 1}")
+        return self
+
+    def blocks(self) -> tuple[int, int, int]:
+        return self.out_blocks or default_out_blocks(arch_of(self.variant).depth)
+
+
+class DinoV2Backbone(Backbone):
+    """DINOv2 encoder (``self.encoder``) + one :class:`TokenReassembly` per output stride."""
+
+    def __init__(self, arch: VitArch, out_blocks: tuple[int, int, int], frozen: bool) -> None:
+        super().__init__(channels=reassembly_channels(arch.dim), mask_granularity=PATCH_SIZE)
+        self.out_blocks = out_blocks
+        self.encoder = VisionTransformer(arch)
+        self.neck = nn.ModuleList(TokenReassembly(arch.dim, c) for c in self.channels)
+        self.set_frozen(frozen)
+
+    def encode(self, x: Tensor, mask: Tensor | None) -> list[Tensor]:
+        with self.encoder_grad():
+            grids = self.encoder(x, mask, self.out_blocks)  # 3 x [N, D, H/14, W/14]
+        h, w = x.shape[-2:]
+        return [layer(grid, (h // s, w // s)) for layer, grid, s in zip(self.neck, grids, self.strides, strict=True)]
+
+    def adapt_checkpoint(self, state: dict[str, Tensor]) -> tuple[nn.Module, dict[str, Tensor], str]:
+        """Official and HF checkpoints hold the ViT only; LetsMap ones the whole backbone."""
+        if is_hf_layout(state):
+            return self.encoder, hf_to_official(state), "dinov2-hf"
+        if is_official_layout(state):
+            state, chunked = unchunk_blocks(state)
+            return self.encoder, state, "dinov2-official-chunked" if chunked else "dinov2-official"
+        return super().adapt_checkpoint(state)
+
+
+def build_dinov2(config: DinoV2Config) -> Backbone:
+    backbone = DinoV2Backbone(arch_of(config.variant), config.blocks(), config.frozen)
+    return backbone.with_weights(config.weights, config.strict)
+
+
+def convert_checkpoint(src: Path, dst: Path, variant: DinoV2Variant) -> LoadReport:
+    """Official/HF checkpoint ``src`` -> LetsMap safetensors ``dst`` (strict; the neck gets its init)."""
+    backbone = build_dinov2(DinoV2Config(variant=variant))
+    report = backbone.load_checkpoint(src, strict=True)
+    backbone.save_checkpoint(dst)
+    return report
+
+
+@hookimpl
+def letsmap_backbones() -> list[PluginSpec]:
+    return [
+        PluginSpec(
+            kind="dinov2",
+            config=DinoV2Config,
+            factory=build_dinov2,
+            capabilities={
+                "strides": Backbone.strides,
+                "channels": reassembly_channels(arch_of(DinoV2Config().variant).dim),
+                "channels_by_variant": {v: reassembly_channels(arch_of(v).dim) for v in VARIANTS},
+                "mask_granularity": PATCH_SIZE,
+                "variants": VARIANTS,
+                "frozen_by_default": True,
+            },
+            summary="DINOv2 ViT/14 (official/HF weights), DPT-style reassembly to strides 8/16/32",
+        )
+    ]

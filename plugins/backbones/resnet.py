@@ -1,0 +1,166 @@
+"""The ``resnet`` backbone: ResNet-18/34/50/101 giving C3, C4, C5 (strides 8, 16, 32).
+
+Module names follow torchvision's ResNet (``conv1``, ``bn1``, ``layerK.M.convJ``,
+``downsample``; stride on the 3x3 conv of a bottleneck), so a torchvision ImageNet state dict
+loads into ``encoder``; its classifier ``fc.*`` is dropped because no output uses it. Masked
+pixels are zeroed at the (normalised) input, as SparK does for CNNs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal, get_args
+
+from pydantic import BaseModel, ConfigDict
+from torch import Tensor, nn
+
+from letsmap.backbone import Backbone, InputMaskedBackbone
+from letsmap.hookspecs import hookimpl
+from letsmap.slots import PluginSpec
+
+ResNetVariant = Literal["tiny", "resnet18", "resnet34", "resnet50", "resnet101"]
+VARIANTS: tuple[str, ...] = get_args(ResNetVariant)
+MASK_GRANULARITY = 32  # one mask cell per C5 position
+
+
+@dataclass(frozen=True)
+class ResNetArch:
+    bottleneck: bool
+    blocks: tuple[int, int, int, int]
+    width: int = 64  # channels of the stem and of layer1's 3x3 convs
+
+    @property
+    def channels(self) -> tuple[int, int, int]:
+        """Output channels of layer2..4 (C3..C5)."""
+        expansion = 4 if self.bottleneck else 1
+        return tuple(self.width * 2**k * expansion for k in (1, 2, 3))  # type: ignore[return-value]
+
+
+ARCHS: dict[str, ResNetArch] = {
+    "tiny": ResNetArch(bottleneck=False, blocks=(1, 1, 1, 1), width=8),
+    "resnet18": ResNetArch(bottleneck=False, blocks=(2, 2, 2, 2)),
+    "resnet34": ResNetArch(bottleneck=False, blocks=(3, 4, 6, 3)),
+    "resnet50": ResNetArch(bottleneck=True, blocks=(3, 4, 6, 3)),
+    "resnet101": ResNetArch(bottleneck=True, blocks=(3, 4, 23, 3)),
+}
+
+
+def conv_bn(c_in: int, c_out: int, kernel: int, stride: int = 1) -> tuple[nn.Conv2d, nn.BatchNorm2d]:
+    return nn.Conv2d(c_in, c_out, kernel, stride, padding=kernel // 2, bias=False), nn.BatchNorm2d(c_out)
+
+
+class BasicBlock(nn.Module):
+    expansion = 1
+
+    def __init__(self, c_in: int, width: int, stride: int) -> None:
+        super().__init__()
+        self.conv1, self.bn1 = conv_bn(c_in, width, 3, stride)
+        self.conv2, self.bn2 = conv_bn(width, width, 3)
+        self.relu = nn.ReLU(inplace=True)
+        self.downsample = shortcut(c_in, width, stride)
+
+    def forward(self, x: Tensor) -> Tensor:
+        out = self.relu(self.bn1(self.conv1(x)))
+        out = self.bn2(self.conv2(out))
+        return self.relu(out + (x if self.downsample is None else self.downsample(x)))
+
+
+class Bottleneck(nn.Module):
+    expansion = 4
+
+    def __init__(self, c_in: int, width: int, stride: int) -> None:
+        super().__init__()
+        self.conv1, self.bn1 = conv_bn(c_in, width, 1)
+        self.conv2, self.bn2 = conv_bn(width, width, 3, stride)
+        self.conv3, self.bn3 = conv_bn(width, width * 4, 1)
+        self.relu = nn.ReLU(inplace=True)
+        self.downsample = shortcut(c_in, width * 4, stride)
+
+    def forward(self, x: Tensor) -> Tensor:
+        out = self.relu(self.bn1(self.conv1(x)))
+        out = self.relu(self.bn2(self.conv2(out)))
+        out = self.bn3(self.conv3(out))
+        return self.relu(out + (x if self.downsample is None else self.downsample(x)))
+
+
+def shortcut(c_in: int, c_out: int, stride: int) -> nn.Sequential | None:
+    """Projection shortcut (1x1 conv + BN) where the shape changes, identity otherwise."""
+    return None if stride == 1 and c_in == c_out else nn.Sequential(*conv_bn(c_in, c_out, 1, stride))
+
+
+class ResNet(nn.Module):
+    """Stem (stride 4) + four stages; returns the outputs of stages 2-4 (strides 8, 16, 32)."""
+
+    def __init__(self, arch: ResNetArch) -> None:
+        super().__init__()
+        block = Bottleneck if arch.bottleneck else BasicBlock
+        self.conv1 = nn.Conv2d(3, arch.width, 7, 2, padding=3, bias=False)
+        self.bn1 = nn.BatchNorm2d(arch.width)
+        self.relu = nn.ReLU(inplace=True)
+        self.maxpool = nn.MaxPool2d(3, 2, padding=1)
+        c_in = arch.width
+        for index, count in enumerate(arch.blocks):
+            width, stride = arch.width * 2**index, 1 if index == 0 else 2
+            stage = []
+            for b in range(count):
+                stage.append(block(c_in, width, stride if b == 0 else 1))
+                c_in = width * block.expansion
+            self.add_module(f"layer{index + 1}", nn.Sequential(*stage))
+        for module in self.modules():
+            if isinstance(module, nn.Conv2d):
+                nn.init.kaiming_normal_(module.weight, mode="fan_out", nonlinearity="relu")
+
+    def forward(self, x: Tensor) -> list[Tensor]:
+        x = self.layer1(self.maxpool(self.relu(self.bn1(self.conv1(x)))))  # [N, C, H/4, W/4]
+        c3 = self.layer2(x)  # [N, C3, H/8, W/8]
+        c4 = self.layer3(c3)  # [N, C4, H/16, W/16]
+        return [c3, c4, self.layer4(c4)]  # + [N, C5, H/32, W/32]
+
+
+class ResNetConfig(BaseModel):
+    """A ResNet backbone for the backbone-swap baselines (trained with them unless frozen)."""
+
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["resnet"] = "resnet"
+    variant: ResNetVariant = "resnet50"
+    weights: Path | None = None  # torchvision ImageNet .pth or LetsMap .safetensors
+    strict: bool = True
+    frozen: bool = False  # baselines fine-tune their native encoder; set True for the paper's protocol
+
+
+class ResNetBackbone(InputMaskedBackbone):
+    """A ResNet that also reads torchvision state dicts."""
+
+    def __init__(self, arch: ResNetArch, frozen: bool) -> None:
+        super().__init__(ResNet(arch), arch.channels, MASK_GRANULARITY, frozen)
+
+    def adapt_checkpoint(self, state: dict[str, Tensor]) -> tuple[nn.Module, dict[str, Tensor], str]:
+        """A torchvision state dict (``conv1.weight`` at top level) loads into the encoder."""
+        if "conv1.weight" in state:
+            return self.encoder, {k: v for k, v in state.items() if not k.startswith("fc.")}, "torchvision"
+        return super().adapt_checkpoint(state)
+
+
+def build_resnet(config: ResNetConfig) -> Backbone:
+    return ResNetBackbone(ARCHS[config.variant], config.frozen).with_weights(config.weights, config.strict)
+
+
+@hookimpl
+def letsmap_backbones() -> list[PluginSpec]:
+    return [
+        PluginSpec(
+            kind="resnet",
+            config=ResNetConfig,
+            factory=build_resnet,
+            capabilities={
+                "strides": Backbone.strides,
+                "channels": ARCHS[ResNetConfig().variant].channels,
+                "channels_by_variant": {v: ARCHS[v].channels for v in VARIANTS},
+                "mask_granularity": MASK_GRANULARITY,
+                "variants": VARIANTS,
+                "frozen_by_default": False,
+            },
+            summary="ResNet-18/34/50/101 (torchvision layout), C3-C5 at strides 8/16/32",
+        )
+    ]

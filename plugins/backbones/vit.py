@@ -1,0 +1,201 @@
+"""The DINOv2 vision transformer, with the official module names so official checkpoints load as is.
+
+Pre-norm blocks with LayerScale, qkv bias, LayerNorm eps 1e-6, an MLP (or SwiGLU for ViT-g)
+with ratio 4, optional register tokens (token order: cls, registers, patches; no positional
+embedding on registers), and a ``[1, D]`` mask token that replaces masked patch tokens before the
+positional embedding is added. Attention goes through ``F.scaled_dot_product_attention``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+PATCH_SIZE = 14
+LAYER_NORM_EPS = 1e-6
+
+
+@dataclass(frozen=True)
+class VitArch:
+    """Every architectural setting of one DINOv2 model."""
+
+    dim: int
+    depth: int
+    heads: int
+    ffn: Literal["mlp", "swiglu"] = "mlp"
+    registers: int = 0
+    pos_grid: int = 37  # side of the square positional-embedding grid (official img_size 518 / 14)
+    layer_scale_init: float = 1e-5
+
+    @property
+    def interpolate_offset(self) -> float:
+        """Official pos-embed resampling: scale (n + 0.1) / M, except register models (size n)."""
+        return 0.0 if self.registers else 0.1
+
+    @property
+    def interpolate_antialias(self) -> bool:
+        return self.registers > 0
+
+
+def interpolate_pos_embed(pos_embed: Tensor, grid: tuple[int, int], offset: float, antialias: bool) -> Tensor:
+    """Resample ``pos_embed [1, 1 + M*M, D]`` to a ``grid = (h, w)`` patch grid, as DINOv2 does.
+
+    Bicubic in float32. With ``offset`` the scale factors are ``((h + offset)/M, (w + offset)/M)``
+    (so source sample positions differ from a plain resize to ``(h, w)``); with offset 0 the
+    target size is given directly. An ``M x M`` grid is returned unchanged.
+    """
+    cls_pos, patch_pos = pos_embed[:, :1], pos_embed[:, 1:]
+    m, dim, (h, w) = math.isqrt(patch_pos.shape[1]), pos_embed.shape[-1], grid
+    if (h, w) == (m, m):
+        return pos_embed
+    square = patch_pos.float().reshape(1, m, m, dim).permute(0, 3, 1, 2)  # [1, D, M, M]
+    if offset:
+        scale = ((h + offset) / m, (w + offset) / m)
+        resampled = F.interpolate(square, scale_factor=scale, mode="bicubic", antialias=antialias)
+    else:
+        resampled = F.interpolate(square, size=(h, w), mode="bicubic", antialias=antialias)
+    if tuple(resampled.shape[-2:]) != (h, w):
+        raise RuntimeError(f"pos-embed resampling gave {tuple(resampled.shape[-2:])}, wanted {(h, w)}")
+    patch_pos = resampled.permute(0, 2, 3, 1).reshape(1, h * w, dim)
+    return torch.cat([cls_pos.float(), patch_pos], dim=1).to(pos_embed.dtype)
+
+
+class PatchEmbed(nn.Module):
+    """Non-overlapping 14x14 patches -> tokens."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.proj = nn.Conv2d(3, dim, kernel_size=PATCH_SIZE, stride=PATCH_SIZE)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.proj(x)  # [N, 3, H, W] -> [N, D, H/14, W/14]
+
+
+class Attention(nn.Module):
+    def __init__(self, dim: int, heads: int) -> None:
+        super().__init__()
+        self.heads = heads
+        self.qkv = nn.Linear(dim, 3 * dim)
+        self.proj = nn.Linear(dim, dim)
+
+    def forward(self, x: Tensor) -> Tensor:
+        n, t, d = x.shape
+        q, k, v = self.qkv(x).view(n, t, 3, self.heads, d // self.heads).permute(2, 0, 3, 1, 4)
+        out = F.scaled_dot_product_attention(q, k, v)  # [N, heads, T, D/heads]
+        return self.proj(out.transpose(1, 2).reshape(n, t, d))
+
+
+class LayerScale(nn.Module):
+    def __init__(self, dim: int, init: float) -> None:
+        super().__init__()
+        self.gamma = nn.Parameter(torch.full((dim,), init))
+
+    def forward(self, x: Tensor) -> Tensor:
+        return x * self.gamma
+
+
+class Mlp(nn.Module):
+    def __init__(self, dim: int, hidden: int) -> None:
+        super().__init__()
+        self.fc1 = nn.Linear(dim, hidden)
+        self.fc2 = nn.Linear(hidden, dim)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.fc2(F.gelu(self.fc1(x)))
+
+
+class SwiGLU(nn.Module):
+    """Gated FFN of ViT-g: the hidden width is 2/3 of the MLP's, rounded up to a multiple of 8."""
+
+    def __init__(self, dim: int, hidden: int) -> None:
+        super().__init__()
+        hidden = (int(hidden * 2 / 3) + 7) // 8 * 8
+        self.w12 = nn.Linear(dim, 2 * hidden)  # gate and value halves fused
+        self.w3 = nn.Linear(hidden, dim)
+
+    def forward(self, x: Tensor) -> Tensor:
+        gate, value = self.w12(x).chunk(2, dim=-1)
+        return self.w3(F.silu(gate) * value)
+
+
+class Block(nn.Module):
+    def __init__(self, arch: VitArch) -> None:
+        super().__init__()
+        ffn = SwiGLU if arch.ffn == "swiglu" else Mlp
+        self.norm1 = nn.LayerNorm(arch.dim, eps=LAYER_NORM_EPS)
+        self.attn = Attention(arch.dim, arch.heads)
+        self.ls1 = LayerScale(arch.dim, arch.layer_scale_init)
+        self.norm2 = nn.LayerNorm(arch.dim, eps=LAYER_NORM_EPS)
+        self.mlp = ffn(arch.dim, 4 * arch.dim)
+        self.ls2 = LayerScale(arch.dim, arch.layer_scale_init)
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = x + self.ls1(self.attn(self.norm1(x)))
+        return x + self.ls2(self.mlp(self.norm2(x)))
+
+
+class VisionTransformer(nn.Module):
+    """DINOv2 ViT/14 returning the final-normed patch tokens of chosen blocks as grids."""
+
+    def __init__(self, arch: VitArch) -> None:
+        super().__init__()
+        self.arch = arch
+        dim = arch.dim
+        self.cls_token = nn.Parameter(torch.zeros(1, 1, dim))
+        self.pos_embed = nn.Parameter(torch.zeros(1, 1 + arch.pos_grid**2, dim))
+        self.register_tokens = nn.Parameter(torch.zeros(1, arch.registers, dim)) if arch.registers else None
+        self.mask_token = nn.Parameter(torch.zeros(1, dim))
+        self.patch_embed = PatchEmbed(dim)
+        self.blocks = nn.ModuleList(Block(arch) for _ in range(arch.depth))
+        self.norm = nn.LayerNorm(dim, eps=LAYER_NORM_EPS)
+        self._init_weights()
+
+    def _init_weights(self) -> None:
+        """Random init in the spirit of the official one (real use loads pretrained weights)."""
+        nn.init.trunc_normal_(self.pos_embed, std=0.02)
+        nn.init.normal_(self.cls_token, std=1e-6)
+        if self.register_tokens is not None:
+            nn.init.normal_(self.register_tokens, std=1e-6)
+        for module in self.modules():
+            if isinstance(module, nn.Linear):
+                nn.init.trunc_normal_(module.weight, std=0.02)
+                nn.init.zeros_(module.bias)
+
+    def embed(self, x: Tensor, mask: Tensor | None) -> Tensor:
+        """Images ``[N, 3, H, W]`` (+ mask ``[N, H/14, W/14]``) -> tokens ``[N, 1 + R + h*w, D]``."""
+        patches = self.patch_embed(x)  # [N, D, h, w]
+        n, _, h, w = patches.shape
+        tokens = patches.flatten(2).transpose(1, 2)  # [N, h*w, D]
+        if mask is not None:
+            tokens = torch.where(mask.reshape(n, h * w, 1), self.mask_token.to(tokens.dtype)[None], tokens)
+        tokens = torch.cat([self.cls_token.expand(n, -1, -1), tokens], dim=1)
+        arch = self.arch
+        tokens = tokens + interpolate_pos_embed(
+            self.pos_embed, (h, w), arch.interpolate_offset, arch.interpolate_antialias
+        )
+        if self.register_tokens is not None:
+            registers = self.register_tokens.expand(n, -1, -1)
+            tokens = torch.cat([tokens[:, :1], registers, tokens[:, 1:]], dim=1)
+        return tokens
+
+    def forward(self, x: Tensor, mask: Tensor | None, blocks: Sequence[int]) -> list[Tensor]:
+        """Final-normed patch tokens after each of ``blocks`` (0-based), as ``[N, D, H/14, W/14]``.
+
+        Blocks after the last requested one are not run.
+        """
+        n, _, height, width = x.shape
+        h, w = height // PATCH_SIZE, width // PATCH_SIZE
+        tokens = self.embed(x, mask)
+        wanted, grids = set(blocks), {}
+        for index, block in enumerate(self.blocks[: max(blocks) + 1]):
+            tokens = block(tokens)
+            if index in wanted:
+                patch_tokens = self.norm(tokens[:, 1 + self.arch.registers :])  # [N, h*w, D]
+                grids[index] = patch_tokens.transpose(1, 2).reshape(n, -1, h, w)
+        return [grids[index] for index in blocks]
