@@ -23,6 +23,20 @@ def _pixels_to_points(depth: Tensor, intrinsics: Tensor) -> Tensor:
     return backproject(uv, depth.reshape(batch, -1), intrinsics)
 
 
+def _front_depth(flat_index: Tensor, depth: Tensor, bilinear: Tensor, num_targets: int) -> Tensor:
+    """Nearest depth ``[M]`` covering the target pixel of each of M splat contributions.
+
+    A surface covers a target pixel when one of its source pixels lands within half a pixel of
+    it (bilinear weight >= 0.25); far-off contributions only count where nothing covers the
+    pixel, so a grazing neighbour cannot hide the surface that is really there.
+    """
+    empty = torch.full((num_targets,), torch.inf, dtype=depth.dtype, device=depth.device)
+    covering = torch.where(bilinear >= 0.25, depth, torch.inf)
+    front_covering = empty.scatter_reduce(0, flat_index, covering, reduce="amin")[flat_index]
+    front_any = empty.scatter_reduce(0, flat_index, depth, reduce="amin")[flat_index]
+    return torch.where(torch.isfinite(front_covering), front_covering, front_any)
+
+
 def inverse_warp(
     source_image: Tensor,
     target_depth: Tensor,
@@ -61,9 +75,9 @@ def forward_warp(
 
     Every source pixel is moved to its projection in the target and spread bilinearly over the
     four neighbouring target pixels. Contributions to one target pixel are weighted by
-    ``bilinear * exp(-(z - z_front) / (softness * z_front))`` where z_front is the nearest depth
-    landing there: surfaces a few ``softness`` (relative depth) behind the front fade out. The
-    result is differentiable in the image and the depth (z_front is a constant).
+    ``bilinear * exp(-max(z - z_front, 0) / (softness * z_front))`` where z_front is the nearest
+    surface covering that pixel (``_front_depth``): surfaces a few ``softness`` (relative depth)
+    behind the front fade out. Differentiable in the image and the depth (z_front is a constant).
 
     source_image ``[B, C, H, W]``, source_depth ``[B, 1, H, W]``, intrinsics ``[B, 3, 3]``,
     source_to_target ``[B, 4, 4]``. Returns the image ``[B, C, Ht, Wt]`` and validity
@@ -88,9 +102,9 @@ def forward_warp(
     colours = per_pixel[:, :, None].expand(-1, -1, 4, -1)[keep]  # [M, C]
 
     num_targets = batch * target_height * target_width
-    front = torch.full((num_targets,), torch.inf, dtype=depth.dtype, device=depth.device)
-    front = front.scatter_reduce(0, flat_index, depth.detach(), reduce="amin")[flat_index]  # [M]
-    weight = bilinear[keep] * torch.exp(-(depth - front) / (softness * front))  # [M]
+    bilinear = bilinear[keep]  # [M]
+    front = _front_depth(flat_index, depth.detach(), bilinear.detach(), num_targets)  # [M]
+    weight = bilinear * torch.exp(-(depth - front).clamp(min=0) / (softness * front))  # [M]
     total = torch.zeros(num_targets, dtype=weight.dtype, device=weight.device).index_add(0, flat_index, weight)
     summed = torch.zeros(num_targets, channels, dtype=colours.dtype, device=colours.device)
     summed = summed.index_add(0, flat_index, weight[:, None] * colours)  # [B*Ht*Wt, C]

@@ -1,0 +1,146 @@
+"""Voxel grids: centres and layout, uniform lifting, resampling, perspective and BEV collapse."""
+
+import torch
+
+from letsmap.geometry import (
+    BevSpec,
+    VoxelGridSpec,
+    collapse_bev,
+    collapse_perspective,
+    intrinsics_matrix,
+    lift_uniform,
+    make_pose,
+    relative_pose,
+    resample_grid,
+    resize_intrinsics,
+)
+
+SPEC = VoxelGridSpec(voxel_size=0.5, nx=6, ny=3, nz=8, x_min=-1.5, y_min=-0.5, z_min=1.0)
+IDENTITY = torch.eye(4)[None]
+CAMERA = intrinsics_matrix(16.0, 16.0, 15.5, 11.5)[None]  # 32 x 24 image
+
+
+def translation(x: float, y: float, z: float) -> torch.Tensor:
+    return make_pose(torch.eye(3), torch.tensor([x, y, z]))[None]
+
+
+def test_centres_layout_is_y_z_x_with_xyz_coordinates() -> None:
+    centres = SPEC.centres()
+    assert centres.shape == (3, 8, 6, 3) and SPEC.shape == (3, 8, 6)
+    torch.testing.assert_close(centres[0, 0, 0], torch.tensor([-1.25, -0.25, 1.25]))
+    torch.testing.assert_close(centres[2, 7, 5], torch.tensor([1.25, 0.75, 4.75]))
+
+
+def test_normalise_maps_centres_like_pixels_and_extent_to_unit_cube() -> None:
+    coords = SPEC.normalise(SPEC.centres())
+    torch.testing.assert_close(coords[1, 3, 0], torch.tensor([1 / 6 - 1, 7 / 8 - 1, 0.0]))  # (x_n, z_n, y_n)
+    corners = SPEC.normalise(torch.tensor([[SPEC.x_min, SPEC.y_min, SPEC.z_min], [SPEC.x_max, SPEC.y_max, SPEC.z_max]]))
+    torch.testing.assert_close(corners, torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]]))
+
+
+def test_bev_spec_derivation_and_skyeye_grid() -> None:
+    assert SPEC.bev_spec() == BevSpec(resolution=0.5, rows=8, cols=6, x_min=-1.5, z_max=5.0)
+    assert SPEC.bev_spec(upsample=4) == BevSpec(resolution=0.125, rows=32, cols=24, x_min=-1.5, z_max=5.0)
+    skyeye = VoxelGridSpec.kitti360_skyeye()
+    assert skyeye.shape == (34, 88, 96)
+    assert skyeye.bev_spec(upsample=8) == BevSpec.kitti360_skyeye()
+
+
+def test_collapse_bev_layout_matches_the_bev_spec_cell_centres() -> None:
+    centres = SPEC.centres().permute(3, 0, 1, 2)[None]  # [1, 3, Y, Z, X]: features = coordinates
+    bev = collapse_bev(centres)  # [1, 3, rows, cols]
+    cells = SPEC.bev_spec().cell_centres()  # [rows, cols, (x, z)]
+    assert bev.shape == (1, 3, 8, 6)
+    torch.testing.assert_close(bev[0, 0], cells[..., 0])
+    torch.testing.assert_close(bev[0, 2], cells[..., 1])
+    torch.testing.assert_close(bev[0, 1], torch.full((8, 6), 0.25))  # mean height
+
+
+def test_collapse_bev_weighted_mean_ignores_zero_weight_voxels() -> None:
+    volume = torch.zeros(1, 1, *SPEC.shape)
+    volume[:, :, 0] = 6.0  # top slice
+    weights = torch.zeros(1, 1, *SPEC.shape)
+    weights[:, :, 0] = 1.0
+    torch.testing.assert_close(collapse_bev(volume, weights), torch.full((1, 1, 8, 6), 6.0))
+    torch.testing.assert_close(collapse_bev(volume), torch.full((1, 1, 8, 6), 2.0))
+
+
+def test_lift_uniform_takes_the_feature_at_each_projected_centre() -> None:
+    features = torch.arange(12.0).expand(1, 1, 8, 12).clone()  # value = column u of an 8 x 12 map
+    camera = resize_intrinsics(CAMERA, (24, 32), (8, 12))  # fx = 6, cx = 5.5 at the feature stride
+    lifted = lift_uniform(features, camera, IDENTITY, SPEC)
+    assert lifted.values.shape == (1, 1, 3, 8, 6) and lifted.valid.shape == (1, 1, 3, 8, 6)
+    centres = SPEC.centres()
+    u = 6.0 * centres[..., 0] / centres[..., 2] + 5.5  # hand projection of every centre
+    inside = (u >= -0.5) & (u <= 11.5) & ((6.0 * centres[..., 1] / centres[..., 2]).abs() <= 4.0)
+    assert torch.equal(lifted.valid[0, 0], inside)
+    expected = u.clamp(0, 11) * inside  # border padding between the outermost centre and the edge
+    torch.testing.assert_close(lifted.values[0, 0], expected)
+
+
+def test_lift_uniform_marks_voxels_behind_a_moved_camera_invalid() -> None:
+    # a camera 3 m ahead of the reference sees only voxels with z > 3
+    lifted = lift_uniform(torch.ones(1, 2, 24, 32), CAMERA, translation(0.0, 0.0, -3.0), SPEC)
+    behind = SPEC.centres()[..., 2] <= 3.0
+    assert not lifted.valid[0, 0][behind].any()
+    assert (lifted.values[0, :, behind] == 0).all()
+
+
+def test_resample_identity_is_identity() -> None:
+    volume = torch.rand(2, 4, *SPEC.shape)
+    resampled = resample_grid(volume, SPEC, IDENTITY.expand(2, 4, 4))
+    torch.testing.assert_close(resampled.values, volume)
+    assert resampled.valid.all()
+
+
+def test_resample_by_one_voxel_shifts_by_one_voxel_along_each_axis() -> None:
+    volume = torch.rand(1, 2, *SPEC.shape)
+    step = SPEC.voxel_size
+    for axis, offset in ((4, (step, 0.0, 0.0)), (2, (0.0, step, 0.0)), (3, (0.0, 0.0, step))):
+        resampled = resample_grid(volume, SPEC, translation(*offset))  # target voxel i reads source i + 1
+        kept = volume.shape[axis] - 1
+        torch.testing.assert_close(resampled.values.narrow(axis, 0, kept), volume.narrow(axis, 1, kept))
+        assert resampled.valid.narrow(axis, 0, kept).all() and not resampled.valid.narrow(axis, kept, 1).any()
+        assert (resampled.values.narrow(axis, kept, 1) == 0).all()
+
+
+def test_resample_into_a_future_pose_uses_the_relative_pose() -> None:
+    # the camera drives one voxel forward: what was at z + s in frame 0 is at z in frame 1
+    pose_0 = make_pose(torch.eye(3, dtype=torch.float64), torch.tensor([10.0, 0.0, 100.0], dtype=torch.float64))
+    pose_1 = make_pose(torch.eye(3, dtype=torch.float64), torch.tensor([10.0, 0.0, 100.5], dtype=torch.float64))
+    volume = torch.rand(1, 1, *SPEC.shape)
+    warped = resample_grid(volume, SPEC, relative_pose(pose_1, pose_0)[None])
+    torch.testing.assert_close(warped.values[:, :, :, :-1], volume[:, :, :, 1:])
+
+
+def test_resample_into_another_spec_takes_the_overlapping_voxels() -> None:
+    target = VoxelGridSpec(voxel_size=0.5, nx=2, ny=1, nz=2, x_min=-0.5, y_min=0.0, z_min=2.0)
+    volume = torch.rand(1, 1, *SPEC.shape)
+    resampled = resample_grid(volume, SPEC, IDENTITY, target_spec=target)
+    # target x cells start at source column 2, y at row 1, z at slice 2
+    torch.testing.assert_close(resampled.values, volume[:, :, 1:2, 2:4, 2:4])
+
+
+def test_lift_then_collapse_perspective_of_a_constant_returns_the_constant() -> None:
+    lifted = lift_uniform(torch.full((1, 3, 24, 32), 0.7), CAMERA, IDENTITY, SPEC)
+    depths = torch.linspace(0.5, 6.0, 23)
+    collapsed = collapse_perspective(lifted.values, SPEC, CAMERA, IDENTITY, (24, 32), depths, lifted.valid.float())
+    assert collapsed.values.shape == (1, 3, 24, 32) and collapsed.valid.shape == (1, 1, 24, 32)
+    valid = collapsed.valid.expand_as(collapsed.values)
+    torch.testing.assert_close(collapsed.values[valid], torch.full_like(collapsed.values[valid], 0.7))
+    # rays through the grid: x / z stays within [-1.5, 1.5] / [1, 5] near z = 5 -> about u in 15.5 +- 16 * 1.5 / 5
+    assert collapsed.valid[0, 0, 10:14, 12:20].all()
+    chunked = collapse_perspective(
+        lifted.values, SPEC, CAMERA, IDENTITY, (24, 32), depths, lifted.valid.float(), chunk_size=100
+    )
+    torch.testing.assert_close(chunked.values, collapsed.values)
+    assert torch.equal(chunked.valid, collapsed.valid)
+
+
+def test_collapse_perspective_misses_rays_that_never_cross_the_grid() -> None:
+    # a grid far to the right (x in [3, 6]) is out of reach for rays pointing left of the centre
+    right = VoxelGridSpec(voxel_size=0.5, nx=6, ny=2, nz=4, x_min=3.0, y_min=-0.5, z_min=2.0)
+    volume = torch.rand(1, 2, *right.shape)
+    collapsed = collapse_perspective(volume, right, CAMERA, IDENTITY, (24, 32), torch.linspace(1.0, 5.0, 30))
+    assert not collapsed.valid[..., :16].any()  # u < 15.5 means x < 0
+    assert collapsed.valid[0, 0, 11, 31]  # u = 31: x / z = 0.97, crosses the grid at z ~ 3.1 .. 4 (y ~ 0)

@@ -1,0 +1,114 @@
+"""Inverse and forward warping of a textured fronto-parallel plane rendered analytically."""
+
+import math
+
+import torch
+
+from letsmap.geometry import (
+    axis_angle_to_rotation,
+    forward_warp,
+    intrinsics_matrix,
+    inverse_warp,
+    invert_pose,
+    make_pose,
+    pixel_grid,
+    relative_pose,
+)
+
+HEIGHT, WIDTH, PLANE_Z = 48, 64, 8.0
+INTRINSICS = intrinsics_matrix(60.0, 60.0, 31.5, 23.5).to(torch.float64)
+
+
+def texture(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Smooth intensity in [0.05, 0.95] on the plane (periods of 8+ pixels at this depth)."""
+    return 0.5 + 0.25 * torch.sin(2 * math.pi * x / 1.3) * torch.cos(2 * math.pi * y / 1.7) + 0.2 * torch.sin(x + y)
+
+
+def render_plane(cam_to_world: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Exact image and camera-frame depth ``[1, 1, H, W]`` of the world plane z = PLANE_Z."""
+    uv = pixel_grid(HEIGHT, WIDTH, dtype=torch.float64).reshape(-1, 2)
+    rays = torch.cat([uv, torch.ones_like(uv[:, :1])], -1) @ torch.linalg.inv(INTRINSICS).T  # camera z = 1
+    rotation, centre = cam_to_world[:3, :3], cam_to_world[:3, 3]
+    world_rays = rays @ rotation.T
+    depth = (PLANE_Z - centre[2]) / world_rays[:, 2]  # camera z of the hit, since rays have z = 1
+    hits = centre + world_rays * depth[:, None]
+    image = texture(hits[:, 0], hits[:, 1])
+    return image.reshape(1, 1, HEIGHT, WIDTH).float(), depth.reshape(1, 1, HEIGHT, WIDTH).float()
+
+
+POSE_A = make_pose(torch.eye(3, dtype=torch.float64), torch.zeros(3, dtype=torch.float64))
+POSE_B = make_pose(
+    axis_angle_to_rotation(torch.tensor([0.0, 0.03, 0.0], dtype=torch.float64)),
+    torch.tensor([0.4, -0.2, 0.5], dtype=torch.float64),
+)
+K = INTRINSICS.float()[None]
+
+
+def mean_error(warped: torch.Tensor, valid: torch.Tensor, truth: torch.Tensor) -> float:
+    assert valid.float().mean() > 0.7  # most of the view overlaps
+    return (warped - truth).abs()[valid].mean().item()
+
+
+def test_inverse_warp_reproduces_the_target_and_wrong_depth_does_not() -> None:
+    image_a, depth_a = render_plane(POSE_A)
+    image_b, _ = render_plane(POSE_B)
+    a_to_b = relative_pose(POSE_A, POSE_B)[None]
+    good = inverse_warp(image_b, depth_a, K, K, a_to_b)
+    bad = inverse_warp(image_b, depth_a * 1.2, K, K, a_to_b)
+    good_error = mean_error(good.values, good.valid, image_a)
+    assert good_error < 0.01  # 1% of the [0, 1] intensity range
+    assert mean_error(bad.values, bad.valid, image_a) > 5 * good_error
+
+
+def test_forward_warp_reproduces_the_target_and_wrong_depth_does_not() -> None:
+    image_a, depth_a = render_plane(POSE_A)
+    image_b, _ = render_plane(POSE_B)
+    a_to_b = relative_pose(POSE_A, POSE_B)[None]
+    good = forward_warp(image_a, depth_a, K, K, a_to_b, (HEIGHT, WIDTH))
+    bad = forward_warp(image_a, depth_a * 1.2, K, K, a_to_b, (HEIGHT, WIDTH))
+    good_error = mean_error(good.values, good.valid, image_b)
+    assert good_error < 0.01
+    assert mean_error(bad.values, bad.valid, image_b) > 5 * good_error
+
+
+def test_identity_warps_are_exact_and_fully_valid() -> None:
+    image = torch.rand(2, 3, 6, 7)
+    depth = torch.rand(2, 1, 6, 7) + 1.0
+    camera = intrinsics_matrix(5.0, 5.0, 3.0, 2.5).expand(2, 3, 3)
+    identity = torch.eye(4).expand(2, 4, 4)
+    for warped in (
+        inverse_warp(image, depth, camera, camera, identity),
+        forward_warp(image, depth, camera, camera, identity, (6, 7)),
+    ):
+        torch.testing.assert_close(warped.values, image)
+        assert warped.valid.all()
+
+
+def test_forward_warp_nearest_surface_wins() -> None:
+    # background at z = 10 (colour 0) with a near square at z = 2 (colour 1) in the source view
+    camera = intrinsics_matrix(20.0, 20.0, 15.5, 15.5)[None]
+    depth = torch.full((1, 1, 32, 32), 10.0)
+    depth[..., 12:20, 12:20] = 2.0
+    image = (depth < 5).float()
+    # the target camera sits 0.5 m to the left: the near square shifts 20 * 0.5 / 2 = 5 px right,
+    # the background 1 px right, so background pixels land under the square as well
+    source_to_target = invert_pose(make_pose(torch.eye(3), torch.tensor([-0.5, 0.0, 0.0])))[None]
+    warped = forward_warp(image, depth, camera, camera, source_to_target, (32, 32))
+    square = warped.values[0, 0, 13:19, 18:24]
+    torch.testing.assert_close(square, torch.ones_like(square), atol=1e-3, rtol=0)
+    left_of_square = warped.values[0, 0, 13:19, 12:16]  # uncovered background (shifted by 1 px)
+    torch.testing.assert_close(left_of_square, torch.zeros_like(left_of_square), atol=1e-3, rtol=0)
+
+
+def test_warps_pass_gradients_to_the_depth() -> None:
+    image_a, depth_a = render_plane(POSE_A)
+    image_b, _ = render_plane(POSE_B)
+    a_to_b = relative_pose(POSE_A, POSE_B)[None]
+    for warp in ("inverse", "forward"):
+        depth = (depth_a * 1.1).requires_grad_(True)
+        if warp == "inverse":
+            warped, truth = inverse_warp(image_b, depth, K, K, a_to_b), image_a
+        else:
+            warped, truth = forward_warp(image_a, depth, K, K, a_to_b, (HEIGHT, WIDTH)), image_b
+        (warped.values - truth).abs()[warped.valid].mean().backward()
+        assert torch.isfinite(depth.grad).all() and depth.grad.abs().sum() > 0
