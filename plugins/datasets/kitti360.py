@@ -1,0 +1,280 @@
+"""KITTI-360 (raw images, calibration, poses) with the KITTI-360-BEV labels as temporal windows.
+
+A window starting at frame f of a sequence takes the posed frames at positions
+``index(f) + offset`` for each configured offset (frames without a pose are skipped, so
+offsets count posed frames). Cameras: the rectified stereo pair image_00/01 and the fisheyes
+image_02/03 resampled into virtual pinhole views with the intrinsics of image_00 (the
+paper's "one forward-facing perspective image from either fisheye camera"); all cameras of a
+timestep come from the same frame index. The ego frame is KITTI-360's pose (IMU) frame.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+
+from letsmap.data.batch import Sample
+from letsmap.data.formats import (
+    VOID,
+    DataFormatError,
+    LabelMetadata,
+    kitti360_layout,
+    percentage_split_path,
+    read_bev_label,
+    read_cam_to_pose,
+    read_front_label,
+    read_mei_yaml,
+    read_metadata,
+    read_perspective,
+    read_poses,
+    read_rgb,
+    read_split,
+    split_path,
+)
+from letsmap.data.formats.bev_release import metadata_path
+from letsmap.data.formats.errors import require_dir
+from letsmap.data.image_fit import FitMode, ImageFit
+from letsmap.data.source import DatasetSource
+from letsmap.hookspecs import hookimpl
+from letsmap.slots import PluginSpec
+from plugins.datasets.fisheye import resample, virtual_pinhole_maps, virtual_view_rotation
+
+log = logging.getLogger(__name__)
+
+Kitti360Camera = Literal["image_00", "image_01", "image_02", "image_03"]
+
+
+class Kitti360Config(BaseModel):
+    """Where KITTI-360 and its BEV labels are, and how windows are cut and images fitted."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    kind: Literal["kitti360"] = "kitti360"
+    root: Path = Field(description="KITTI-360 root with data_2d_raw/, data_poses/, calibration/")
+    bev_root: Path | None = Field(None, description="KITTI-360-BEV label root (metadata_ortho.bin, bev_msk/)")
+    cameras: list[Kitti360Camera] = Field(
+        default_factory=lambda: ["image_00", "image_02", "image_03"], min_length=1,
+        description="camera 0 is the reference camera of the BEV map",
+    )
+    timesteps: list[int] = Field(default_factory=lambda: [0, 1, 2, 3], min_length=1)
+    image_size: tuple[int, int] = (448, 1344)
+    fit: FitMode = "cover_crop"
+    sequences: list[str] | None = Field(None, description="None: every folder of data_2d_raw/")
+    val_sequences: list[str] = Field(default_factory=lambda: ["2013_05_28_drive_0010_sync"])
+    fisheye_rotation_deg: tuple[float, float] = Field(
+        (0.0, -15.0), description="(yaw, pitch) of image_02's virtual view; image_03 mirrors the yaw"
+    )
+    fv_masks: bool = Field(False, description="also return front_msk_seam FV masks (void where absent)")
+
+
+@dataclass(frozen=True)
+class _Camera:
+    """Everything needed to turn one decoded frame of a camera into model input."""
+
+    name: str
+    intrinsics: np.ndarray  # [3, 3] of the fitted / virtual view
+    cam_to_ego: np.ndarray  # [4, 4]
+    source_size: tuple[int, int]  # (H, W) of the files on disk
+    fit: ImageFit | None  # perspective cameras
+    maps: tuple[np.ndarray, np.ndarray] | None  # fisheye cameras: cv2.remap maps
+
+
+def _load_cameras(config: Kitti360Config) -> list[_Camera]:
+    perspective = read_perspective(kitti360_layout.perspective_path(config.root))
+    cam_to_pose = read_cam_to_pose(kitti360_layout.cam_to_pose_path(config.root))
+    for name in config.cameras:
+        if name not in cam_to_pose:
+            raise DataFormatError(kitti360_layout.cam_to_pose_path(config.root), f"no line for camera {name}")
+    reference = perspective["image_00"]
+    reference_size = (reference.size[1], reference.size[0])
+    reference_fit = ImageFit.plan(reference_size, config.image_size, config.fit)
+    view_intrinsics = reference_fit.intrinsics(reference.intrinsics)
+    cameras = []
+    for name in config.cameras:
+        if name in kitti360_layout.PERSPECTIVE_CAMERAS:
+            camera = perspective[name]
+            size = (camera.size[1], camera.size[0])
+            fit = ImageFit.plan(size, config.image_size, config.fit)
+            rect_to_raw = np.eye(4)
+            rect_to_raw[:3, :3] = camera.rectification.T  # inv(R_rect)
+            cameras.append(_Camera(name, fit.intrinsics(camera.intrinsics), cam_to_pose[name] @ rect_to_raw,
+                                   size, fit, None))
+        else:
+            mei = read_mei_yaml(kitti360_layout.fisheye_yaml_path(config.root, name))
+            yaw, pitch = config.fisheye_rotation_deg
+            rotation = virtual_view_rotation(yaw if name == "image_02" else -yaw, pitch)
+            virtual_to_raw = np.eye(4)
+            virtual_to_raw[:3, :3] = rotation
+            maps = virtual_pinhole_maps(mei, view_intrinsics, config.image_size, rotation)
+            cameras.append(_Camera(name, view_intrinsics, cam_to_pose[name] @ virtual_to_raw,
+                                   (mei.height, mei.width), None, maps))
+    return cameras
+
+
+def _frames_on_disk(root: Path, sequence: str, camera: str) -> set[int]:
+    folder = kitti360_layout.image_path(root, sequence, camera, 0).parent
+    require_dir(folder, f"the {camera} images of {sequence} as <%010d>.png")
+    return {int(name[:-4]) for name in os.listdir(folder) if name.endswith(".png") and name[:-4].isdigit()}
+
+
+class Kitti360Source(DatasetSource):
+    """KITTI-360 windows; calibration, poses and label metadata are read once here."""
+
+    def __init__(self, config: Kitti360Config) -> None:
+        self.config = config
+        self.cameras = _load_cameras(config)
+        raw = require_dir(config.root / "data_2d_raw", "one folder per sequence, e.g. 2013_05_28_drive_0000_sync")
+        sequences = config.sequences if config.sequences is not None else sorted(p.name for p in raw.iterdir()
+                                                                                   if p.is_dir())
+        self.poses: dict[str, dict[int, np.ndarray]] = {}
+        self.frames: dict[str, list[int]] = {}  # posed frames in order
+        self.position: dict[str, dict[int, int]] = {}
+        self.windows: dict[str, list[str]] = {}  # sequence -> ids of complete windows
+        self.window_ids: set[str] = set()
+        for sequence in sequences:
+            self._index_sequence(sequence)
+        self.ortho = LabelMetadata(images={})
+        self.front = LabelMetadata(images={})
+        self.bev_shape: tuple[int, int] | None = None
+        if config.bev_root is not None:
+            self._index_labels(config.bev_root)
+
+    def _index_sequence(self, sequence: str) -> None:
+        poses = read_poses(kitti360_layout.poses_path(self.config.root, sequence))
+        on_disk = [_frames_on_disk(self.config.root, sequence, c.name) for c in self.cameras]
+        imaged = set.intersection(*on_disk)
+        frames = sorted(poses)
+        lowest, span = min(self.config.timesteps), max(self.config.timesteps)
+        starts = range(max(0, -lowest), max(0, len(frames) - span))
+        windows, incomplete = [], 0
+        for index in starts:
+            if all(frames[index + offset] in imaged for offset in self.config.timesteps):
+                windows.append(kitti360_layout.sample_id_of(sequence, frames[index]))
+            else:
+                incomplete += 1
+        unposed = len(set.union(*on_disk) - set(poses))
+        log.info(
+            "kitti360 %s: %d posed frames -> %d windows; skipped: %d frames with images but no pose, "
+            "%d windows missing an image, %d frames too close to the sequence ends",
+            sequence, len(frames), len(windows), unposed, incomplete, len(frames) - len(starts),
+        )
+        if incomplete:
+            log.warning("kitti360 %s: %d windows dropped because an image file is missing", sequence, incomplete)
+        self.poses[sequence] = poses
+        self.frames[sequence] = frames
+        self.position[sequence] = {frame: index for index, frame in enumerate(frames)}
+        self.windows[sequence] = windows
+        self.window_ids.update(windows)
+
+    def _index_labels(self, bev_root: Path) -> None:
+        self.ortho = read_metadata(bev_root, "ortho")
+        if not self.ortho.images:
+            raise DataFormatError(metadata_path(bev_root, "ortho"), "its 'images' list is empty")
+        first = next(iter(self.ortho.images.values()))
+        stored_rows, stored_cols = first["size"]
+        self.bev_shape = (stored_cols, stored_rows)  # in-memory [X, Z] is the stored array rotated
+        if self.config.fv_masks:
+            self.front = read_metadata(bev_root, "front")
+        unusable = len(set(self.ortho.images) - self.window_ids)
+        if unusable:
+            log.info("kitti360: %d of %d BEV labels have no complete window here (not used)",
+                     unusable, len(self.ortho.images))
+
+    def _sequences_of(self, split: str) -> list[str]:
+        if split == "val":
+            return [s for s in self.config.val_sequences if s in self.windows]
+        if split == "train":
+            return [s for s in self.windows if s not in self.config.val_sequences]
+        raise ValueError(f"kitti360: unknown split {split!r}; expected 'train' or 'val'")
+
+    def ids(self, split: str) -> list[str]:
+        return [i for s in self._sequences_of(split) for i in self.windows[s]]
+
+    def labelled_ids(self, split: str) -> list[str]:
+        return [i for i in self.ids(split) if i in self.ortho.images]
+
+    def group(self, sample_id: str) -> str:
+        return kitti360_layout.sequence_of(sample_id)[0]
+
+    def fixed_split(self, name: str) -> list[str]:
+        if self.config.bev_root is None:
+            raise ValueError("kitti360: fixed splits live in the label release; set bev_root")
+        percentage = name.removeprefix("train_")
+        if percentage != name and percentage.replace(".", "", 1).isdigit():
+            return read_split(percentage_split_path(self.config.bev_root, float(percentage)))
+        return read_split(split_path(self.config.bev_root, name))
+
+    def _frames_of_window(self, sample_id: str) -> tuple[str, list[int]]:
+        sequence, frame = kitti360_layout.sequence_of(sample_id)
+        index = self.position.get(sequence, {}).get(frame)
+        if index is None or sample_id not in self.window_ids:
+            raise KeyError(f"kitti360: {sample_id} is not the start of a complete window (pose/images missing?)")
+        return sequence, [self.frames[sequence][index + offset] for offset in self.config.timesteps]
+
+    def _image(self, camera: _Camera, sequence: str, frame: int) -> np.ndarray:
+        path = kitti360_layout.image_path(self.config.root, sequence, camera.name, frame)
+        rgb = read_rgb(path)
+        if rgb.shape[:2] != camera.source_size:
+            raise DataFormatError(path, f"image is {rgb.shape[:2]}, calibration says {camera.source_size} (H, W)")
+        return camera.fit.image(rgb) if camera.fit is not None else resample(rgb, camera.maps)
+
+    def window(self, sample_id: str) -> Sample:
+        sequence, frames = self._frames_of_window(sample_id)
+        images = np.stack([np.stack([self._image(c, sequence, f) for c in self.cameras]) for f in frames])
+        sample = Sample(
+            images=torch.from_numpy(images).permute(0, 1, 4, 2, 3).float().div_(255),  # [T, C, 3, H, W]
+            intrinsics=torch.tensor(np.stack([c.intrinsics for c in self.cameras]), dtype=torch.float32),
+            cam_to_ego=torch.tensor(np.stack([c.cam_to_ego for c in self.cameras]), dtype=torch.float32),
+            ego_poses=torch.tensor(np.stack([self.poses[sequence][f] for f in frames]), dtype=torch.float64),
+            sample_id=sample_id,
+        )
+        if self.config.bev_root is not None:
+            sample.bev = torch.from_numpy(self._bev(sample_id))
+        if self.config.fv_masks:
+            sample.fv_semantics = torch.from_numpy(self._fv(sample_id))
+        return sample
+
+    def _bev(self, sample_id: str) -> np.ndarray:
+        """``[X, Z]`` int64 classes; all void for a window without a label (counted in labelled_ids)."""
+        record = self.ortho.images.get(sample_id)
+        if record is None:
+            return np.full(self.bev_shape, VOID, dtype=np.int64)
+        bev = read_bev_label(self.config.bev_root, record)
+        if bev.shape != self.bev_shape:
+            raise DataFormatError(self.config.bev_root / "metadata_ortho.bin",
+                                  f"{sample_id}: BEV label {bev.shape} differs from the first label {self.bev_shape}")
+        return bev
+
+    def _fv(self, sample_id: str) -> np.ndarray:
+        """``[C, H, W]`` int64 FV classes of the reference camera (image_00 masks); void elsewhere."""
+        height, width = self.config.image_size
+        masks = np.full((len(self.cameras), height, width), VOID, dtype=np.int64)
+        record = self.front.images.get(sample_id)
+        if record is not None and self.cameras[0].name == "image_00":
+            masks[0] = self.cameras[0].fit.labels(read_front_label(self.config.bev_root, record))
+        return masks
+
+
+def build_kitti360(config: Kitti360Config) -> Kitti360Source:
+    """Factory: index the dataset once (fails early, naming any missing path)."""
+    return Kitti360Source(config)
+
+
+@hookimpl
+def letsmap_datasets() -> list[PluginSpec]:
+    return [
+        PluginSpec(
+            kind="kitti360",
+            config=Kitti360Config,
+            factory=build_kitti360,
+            capabilities={"cameras": ["image_00", "image_01", "image_02", "image_03"], "bev_labels": True},
+            summary="KITTI-360 raw + KITTI-360-BEV labels: stereo and virtual-pinhole fisheye windows",
+        )
+    ]
