@@ -58,12 +58,14 @@ def sample_along_rays(
 ) -> Tensor:
     """Ascending distances ``[*shape, S]`` in [near, far], S bins linear in depth or in disparity.
 
-    Stratified: one uniform draw inside each bin (training); otherwise the bin centres
-    (evaluation, deterministic). Disparity spacing puts more samples near the camera.
+    Stratified: one uniform draw inside each bin (training), made on the generator's device and
+    moved to ``device``; otherwise the bin centres (evaluation, deterministic). Disparity spacing
+    puts more samples near the camera.
     """
     edges = torch.arange(num_samples, device=device, dtype=torch.float32) / num_samples  # [S] bin starts in [0, 1)
     if stratified:
-        jitter = torch.rand(*shape, num_samples, generator=generator, device=device)
+        draw_device = generator.device if generator is not None else device
+        jitter = torch.rand(*shape, num_samples, generator=generator, device=draw_device).to(device)
     else:
         jitter = torch.full((*shape, num_samples), 0.5, device=device)
     fraction = edges + jitter / num_samples  # [*shape, S]

@@ -6,6 +6,7 @@ import torch
 import torch.nn.functional as F
 
 from letsmap.geometry import (
+    Projection,
     axis_angle_to_rotation,
     backproject,
     crop_intrinsics,
@@ -36,6 +37,7 @@ def test_projection_matches_opencv_on_random_cameras_and_points() -> None:
         world_to_camera = make_pose(axis_angle_to_rotation(torch.from_numpy(rvec)), torch.from_numpy(tvec))
         points = transform_points(world_to_camera, torch.from_numpy(world))
         projection = project(points, torch.from_numpy(camera))
+        assert isinstance(projection, Projection)
         np.testing.assert_allclose(projection.uv.numpy(), expected[:, 0], rtol=1e-9, atol=1e-7)
         assert (projection.depth > 0).all()
         round_trip = backproject(projection.uv, projection.depth, torch.from_numpy(camera))
