@@ -1,0 +1,154 @@
+"""Vectorised ray caster: one ray per pixel centre against the ground plane and the primitives.
+
+Rays are parametrised by camera-frame depth (direction (a, b, 1) with a = (u - cx)/fx,
+b = (v - cy)/fy), so the hit parameter *is* the KITTI depth. Work stays local: the town's
+spatial index gives the primitives near the camera, each is projected to the image and only
+the rays inside its screen rectangle are tested, front to back, skipping primitives whose
+nearest corner lies behind everything already hit in their rectangle (occlusion culling).
+Arithmetic is elementwise float32 (no BLAS reductions), so results do not depend on threads.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from letsmap.synthetic.classes import SKY
+from letsmap.synthetic.shading import shade
+from letsmap.synthetic.town import BOX, GROUND_TO_FV, Primitives, Town
+
+_NEAR = 0.05  # m: hits closer than this (camera inside an object) are ignored
+MAX_DEPTH = 255.0  # m: KITTI depth PNGs hold at most 65535 / 256 m; farther hits are "no depth"
+
+
+@dataclass(frozen=True)
+class View:
+    """What one camera sees."""
+
+    rgb: np.ndarray  # [H, W, 3] uint8
+    depth: np.ndarray  # [H, W] float32 metres (camera z), 0 = no surface (sky or beyond MAX_DEPTH)
+    fv_class: np.ndarray  # [H, W] uint8 KITTI-360 FV train id
+
+
+@dataclass(frozen=True)
+class Hits:
+    """Per pixel: depth of the first hit and what was hit (-1 ground, -2 nothing, >= 0 primitive)."""
+
+    depth: np.ndarray  # [H, W] float32, inf where nothing
+    primitive: np.ndarray  # [H, W] int64
+    directions: tuple[np.ndarray, np.ndarray, np.ndarray]  # world ray directions, each [H, W] float32
+    origin: np.ndarray  # [3] float64 camera centre in the world
+
+
+def _screen_rectangles(prims: Primitives, rotation_wc: np.ndarray, origin: np.ndarray, intrinsics: np.ndarray,
+                       height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel rectangles [N, 4] (u0, u1, v0, v1, half-open) of the primitives and their nearest depth [N]."""
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
+    c, s = np.cos(prims.yaw), np.sin(prims.yaw)
+    local = signs[None] * prims.half[:, None, :]  # [N, 8, 3]
+    corners = np.stack([prims.center[:, None, 0] + c[:, None] * local[..., 0] - s[:, None] * local[..., 1],
+                        prims.center[:, None, 1] + s[:, None] * local[..., 0] + c[:, None] * local[..., 1],
+                        prims.center[:, None, 2] + local[..., 2]], -1)
+    cam = np.einsum("ji,nkj->nki", rotation_wc, corners - origin)  # world -> camera: R^T (p - o)
+    z = cam[..., 2]
+    fx, fy, cx, cy = intrinsics[0, 0], intrinsics[1, 1], intrinsics[0, 2], intrinsics[1, 2]
+    zs = np.maximum(z, 1e-6)
+    u, v = fx * cam[..., 0] / zs + cx, fy * cam[..., 1] / zs + cy
+    straddles = (z <= _NEAR).any(1)  # a corner behind the camera: test the whole image
+    rect = np.stack([np.floor(u.min(1) + 0.5), np.ceil(u.max(1) + 0.5),
+                     np.floor(v.min(1) + 0.5), np.ceil(v.max(1) + 0.5)], -1)
+    rect[straddles] = (0, width, 0, height)
+    rect[:, 0:2] = np.clip(rect[:, 0:2], 0, width)
+    rect[:, 2:4] = np.clip(rect[:, 2:4], 0, height)
+    rect[(z <= _NEAR).all(1)] = 0  # entirely behind
+    return rect.astype(np.int64), np.where(straddles, 0.0, z.min(1))
+
+
+def cast_rays(town: Town, prims: Primitives, candidates: np.ndarray, cam_to_world: np.ndarray,
+              intrinsics: np.ndarray, height: int, width: int) -> Hits:
+    """First hit of every pixel's ray among the ground and the ``candidates`` primitives."""
+    rotation = cam_to_world[:3, :3]
+    origin = cam_to_world[:3, 3].astype(np.float64)
+    fx, fy, cx, cy = intrinsics[0, 0], intrinsics[1, 1], intrinsics[0, 2], intrinsics[1, 2]
+    a = ((np.arange(width) - cx) / fx).astype(np.float32)  # [W]
+    b = ((np.arange(height) - cy) / fy).astype(np.float32)  # [H]
+    r = rotation.astype(np.float32)
+    directions = tuple(r[i, 0] * a[None, :] + r[i, 1] * b[:, None] + r[i, 2] for i in range(3))  # [H, W]
+    down = directions[2] < -1e-6
+    with np.errstate(divide="ignore"):
+        depth = np.where(down, np.float32(-origin[2]) / directions[2], np.float32(np.inf)).astype(np.float32)
+    primitive = np.where(down, -1, -2).astype(np.int64)
+
+    sub = prims.take(candidates)
+    rect, nearest = _screen_rectangles(sub, rotation, origin, intrinsics, height, width)
+    for k in np.argsort(nearest, kind="stable"):
+        u0, u1, v0, v1 = rect[k]
+        if u1 <= u0 or v1 <= v0:
+            continue
+        zwin = depth[v0:v1, u0:u1]
+        if nearest[k] >= zwin.max():
+            continue  # hidden behind what is already drawn there
+        t = _intersect(sub, k, rotation, origin, a[u0:u1], b[v0:v1])
+        closer = t < zwin
+        zwin[closer] = t[closer]
+        primitive[v0:v1, u0:u1][closer] = candidates[k]
+    return Hits(depth=depth, primitive=primitive, directions=directions, origin=origin)
+
+
+def _intersect(prims: Primitives, k: int, rotation: np.ndarray, origin: np.ndarray, a: np.ndarray,
+               b: np.ndarray) -> np.ndarray:
+    """Depth [h, w] of the hit of rays (a[None, :], b[:, None], 1) with primitive k (inf if none)."""
+    yaw = float(prims.yaw[k])
+    c, s = np.cos(yaw), np.sin(yaw)
+    to_local = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world -> primitive axes
+    m = (to_local @ rotation).astype(np.float32)  # camera direction -> local direction
+    o = to_local @ (origin - prims.center[k])  # camera centre in the primitive's frame
+    d = [m[i, 0] * a[None, :] + m[i, 1] * b[:, None] + m[i, 2] for i in range(3)]  # [h, w] each
+    half = prims.half[k]
+    inf = np.float32(np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if prims.kind[k] == BOX:
+            near, far = None, None
+            for i in range(3):
+                inv = np.float32(1.0) / d[i]
+                t0 = (np.float32(-half[i] - o[i])) * inv
+                t1 = (np.float32(half[i] - o[i])) * inv
+                lo, hi = np.minimum(t0, t1), np.maximum(t0, t1)
+                near = lo if near is None else np.maximum(near, lo)
+                far = hi if far is None else np.minimum(far, hi)
+            hit = (near <= far) & (near > _NEAR)
+            return np.where(hit, near, inf)
+        radius, z0, z1 = half[0], -half[2], half[2]
+        qa = d[0] * d[0] + d[1] * d[1]
+        qb = np.float32(2.0 * o[0]) * d[0] + np.float32(2.0 * o[1]) * d[1]
+        qc = np.float32(o[0] * o[0] + o[1] * o[1] - radius * radius)
+        disc = qb * qb - np.float32(4.0) * qa * qc
+        side = (-qb - np.sqrt(np.maximum(disc, 0))) / (np.float32(2.0) * qa)
+        z = np.float32(o[2]) + side * d[2]
+        side_hit = (disc >= 0) & (side > _NEAR) & (z >= z0) & (z <= z1)
+        t = np.where(side_hit, side, inf)
+        if o[2] > z1:  # seen from above: the top cap can be hit
+            cap = np.float32(z1 - o[2]) / d[2]
+            px, py = np.float32(o[0]) + cap * d[0], np.float32(o[1]) + cap * d[1]
+            cap_hit = (cap > _NEAR) & (px * px + py * py <= np.float32(radius * radius))
+            t = np.where(cap_hit & (cap < t), cap, t)
+        return t
+
+
+def render_view(town: Town, prims: Primitives, candidates: np.ndarray, cam_to_world: np.ndarray,
+                intrinsics: np.ndarray, height: int, width: int) -> View:
+    """Image, depth and FV classes of one pinhole camera (pose camera-to-world [4, 4])."""
+    hits = cast_rays(town, prims, candidates, cam_to_world, intrinsics, height, width)
+    surface = hits.primitive >= -1
+    ground = hits.primitive == -1
+    on_object = hits.primitive >= 0
+    dx, dy, dz = hits.directions
+    points = [np.float32(hits.origin[i]) + np.where(surface, hits.depth, 0) * d for i, d in enumerate((dx, dy, dz))]
+    ground_kind = town.ground_class(points[0][ground], points[1][ground])
+    fv_class = np.full((height, width), SKY, dtype=np.uint8)
+    fv_class[ground] = GROUND_TO_FV[ground_kind]
+    fv_class[on_object] = prims.fv_class[hits.primitive[on_object]]
+    rgb = shade(town, prims, hits, points, ground_kind, focal=float(intrinsics[0, 0]))
+    depth = np.where(surface & (hits.depth < MAX_DEPTH), hits.depth, 0).astype(np.float32)
+    return View(rgb=rgb, depth=depth, fv_class=fv_class)
