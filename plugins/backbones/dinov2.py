@@ -15,7 +15,7 @@ from typing import Literal, get_args
 from pydantic import BaseModel, ConfigDict, model_validator
 from torch import Tensor, nn
 
-from letsmap.backbone import Backbone, LoadReport
+from letsmap.backbone import Backbone
 from letsmap.hookspecs import hookimpl
 from letsmap.slots import PluginSpec
 from plugins.backbones.dinov2_checkpoints import hf_to_official, is_hf_layout, is_official_layout, unchunk_blocks
@@ -101,14 +101,6 @@ class DinoV2Backbone(Backbone):
 def build_dinov2(config: DinoV2Config) -> Backbone:
     backbone = DinoV2Backbone(arch_of(config.variant), config.blocks(), config.frozen)
     return backbone.with_weights(config.weights, config.strict)
-
-
-def convert_checkpoint(src: Path, dst: Path, variant: DinoV2Variant) -> LoadReport:
-    """Official/HF checkpoint ``src`` -> LetsMap safetensors ``dst`` (strict; the neck gets its init)."""
-    backbone = build_dinov2(DinoV2Config(variant=variant))
-    report = backbone.load_checkpoint(src, strict=True)
-    backbone.save_checkpoint(dst)
-    return report
 
 
 @hookimpl

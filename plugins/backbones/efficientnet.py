@@ -127,8 +127,9 @@ class EfficientNet(nn.Module):
                 c_in = c_out
             self.stages.append(nn.Sequential(*blocks))
         for module in self.modules():
-            if isinstance(module, nn.Conv2d):
-                nn.init.kaiming_normal_(module.weight, mode="fan_out")
+            if isinstance(module, nn.Conv2d):  # He init over the fan-out of one group (depthwise-aware)
+                out, _, kh, kw = module.weight.shape
+                nn.init.normal_(module.weight, std=math.sqrt(2.0 / (out // module.groups * kh * kw)))
 
     def forward(self, x: Tensor) -> list[Tensor]:
         x = self.stem(x)  # [N, C, H/2, W/2]
