@@ -1,0 +1,188 @@
+"""nuScenes camera windows (keyframes, optionally sweeps) with PanopticBEV-release BEV labels.
+
+Ids are sample tokens of the t0 keyframe. A window follows ``sample.next`` (keyframes, 2 Hz)
+or, with ``sweeps``, camera 0's ``sample_data.next`` (every frame, ~12 Hz; camera i > 0
+takes the frame of its own chain at the same step). Per timestep the ego pose is camera 0's
+``ego_pose`` record; ``cam_to_ego`` is each camera's ``calibrated_sensor``. For several
+cameras this ignores the few milliseconds between their exposures (the paper uses CAM_FRONT
+only). BEV labels come from the release root in the KITTI-360-BEV shape, keyed by sample token.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+
+from letsmap.data.batch import Sample
+from letsmap.data.formats import VOID, LabelMetadata, pose_matrix, read_bev_label, read_metadata, read_rgb, read_split
+from letsmap.data.formats import split_path as release_split_path
+from letsmap.data.formats.errors import DataFormatError
+from letsmap.data.formats.nuscenes_tables import read_table
+from letsmap.data.image_fit import FitMode, ImageFit
+from letsmap.data.source import DatasetSource
+from letsmap.hookspecs import hookimpl
+from letsmap.slots import PluginSpec
+
+log = logging.getLogger(__name__)
+
+
+class NuScenesConfig(BaseModel):
+    """Where nuScenes and its BEV labels are, and how windows are cut and images fitted."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    kind: Literal["nuscenes"] = "nuscenes"
+    root: Path = Field(description="nuScenes root with samples/, sweeps/ and the table folder")
+    version: str = "v1.0-trainval"
+    bev_root: Path | None = Field(None, description="PanopticBEV nuScenes label root (metadata_ortho.bin, bev_msk/)")
+    cameras: list[str] = Field(default_factory=lambda: ["CAM_FRONT"], min_length=1)
+    timesteps: list[int] = Field(default_factory=lambda: [0, 1, 2, 3], min_length=1)
+    sweeps: bool = Field(False, description="step through every camera frame instead of keyframes only")
+    image_size: tuple[int, int] = (448, 896)
+    fit: FitMode = "cover_crop"
+    val_scenes: list[str] = Field(default_factory=list, description="scene names of the val split (PON split)")
+
+
+class NuScenesSource(DatasetSource):
+    """nuScenes windows; the tables are read once and reduced to the configured cameras."""
+
+    def __init__(self, config: NuScenesConfig) -> None:
+        if any(t < 0 for t in config.timesteps):
+            raise ValueError("nuscenes: timesteps must be >= 0 (windows follow 'next' links)")
+        self.config = config
+        tables = {name: read_table(config.root, config.version, name)
+                  for name in ("scene", "sample", "sample_data", "calibrated_sensor", "ego_pose", "sensor")}
+        channel_of_sensor = {t: r["channel"] for t, r in tables["sensor"].items()}
+        self.calibration = tables["calibrated_sensor"]
+        self.ego_pose = tables["ego_pose"]
+        self.scene_name = {t: r["name"] for t, r in tables["scene"].items()}
+        self.samples = tables["sample"]
+        wanted = set(config.cameras)
+        self.frames: dict[str, dict[str, Any]] = {}  # sample_data token -> record (configured cameras)
+        self.keyframe: dict[tuple[str, str], str] = {}  # (sample token, channel) -> sample_data token
+        for token, record in tables["sample_data"].items():
+            channel = channel_of_sensor[self.calibration[record["calibrated_sensor_token"]]["sensor_token"]]
+            if channel in wanted:
+                self.frames[token] = record
+                if record["is_key_frame"]:
+                    self.keyframe[(record["sample_token"], channel)] = token
+        self.windows: list[str] = []
+        dropped = 0
+        for sample_token in self.samples:
+            if self._window_frames(sample_token) is None:
+                dropped += 1
+            else:
+                self.windows.append(sample_token)
+        log.info("nuscenes: %d samples -> %d windows; %d dropped (window runs past the scene end or a "
+                 "configured camera has no frame)", len(self.samples), len(self.windows), dropped)
+        self.ortho = read_metadata(config.bev_root, "ortho") if config.bev_root else LabelMetadata(images={})
+        self.bev_shape: tuple[int, int] | None = None
+        if self.ortho.images:
+            rows, cols = next(iter(self.ortho.images.values()))["size"]
+            self.bev_shape = (cols, rows)
+
+    def _next(self, table: dict[str, dict[str, Any]], token: str, steps: int) -> str | None:
+        for _ in range(steps):
+            token = table[token].get("next", "")
+            if not token or token not in table:
+                return None
+        return token
+
+    def _window_frames(self, sample_token: str) -> list[list[str]] | None:
+        """sample_data tokens ``[T][C]`` of the window, or None if it is incomplete."""
+        starts = [self.keyframe.get((sample_token, c)) for c in self.config.cameras]
+        if None in starts:
+            return None
+        window = []
+        for offset in self.config.timesteps:
+            if self.config.sweeps:
+                step = [self._next(self.frames, s, offset) for s in starts]
+            else:
+                later = self._next(self.samples, sample_token, offset)
+                step = [self.keyframe.get((later, c)) if later else None for c in self.config.cameras]
+            if None in step:
+                return None
+            window.append(step)
+        return window
+
+    def ids(self, split: str) -> list[str]:
+        if split not in ("train", "val"):
+            raise ValueError(f"nuscenes: unknown split {split!r}; expected 'train' or 'val'")
+        if split == "val" and not self.config.val_scenes:
+            raise ValueError("nuscenes: no val scenes configured; set val_scenes (the PON val split names)")
+        val = set(self.config.val_scenes)
+        return [t for t in self.windows if (self.group(t) in val) == (split == "val")]
+
+    def labelled_ids(self, split: str) -> list[str]:
+        return [t for t in self.ids(split) if t in self.ortho.images]
+
+    def group(self, sample_id: str) -> str:
+        return self.scene_name[self.samples[sample_id]["scene_token"]]
+
+    def fixed_split(self, name: str) -> list[str]:
+        if self.config.bev_root is None:
+            raise ValueError("nuscenes: fixed splits live in the label release; set bev_root")
+        return read_split(release_split_path(self.config.bev_root, name))
+
+    def window(self, sample_id: str) -> Sample:
+        frames = self._window_frames(sample_id) if sample_id in self.samples else None
+        if frames is None:
+            raise KeyError(f"nuscenes: {sample_id} is not the start of a complete window")
+        fits = []
+        images = []  # [T][C] fitted RGB
+        for step in frames:
+            row = []
+            for c, token in enumerate(step):
+                record = self.frames[token]
+                path = self.config.root / record["filename"]
+                rgb = read_rgb(path)
+                if c >= len(fits):
+                    fits.append(ImageFit.plan(rgb.shape[:2], self.config.image_size, self.config.fit))
+                elif rgb.shape[:2] != fits[c].source:
+                    raise DataFormatError(path, f"image is {rgb.shape[:2]}, earlier frames were {fits[c].source}")
+                row.append(fits[c].image(rgb))
+            images.append(np.stack(row))
+        first = [self.frames[token] for token in frames[0]]
+        calibrations = [self.calibration[r["calibrated_sensor_token"]] for r in first]
+        intrinsics = [
+            fit.intrinsics(np.array(cal["camera_intrinsic"])) for fit, cal in zip(fits, calibrations, strict=True)
+        ]
+        sample = Sample(
+            images=torch.from_numpy(np.stack(images)).permute(0, 1, 4, 2, 3).float().div_(255),
+            intrinsics=torch.tensor(np.stack(intrinsics), dtype=torch.float32),
+            cam_to_ego=torch.tensor(np.stack([pose_matrix(cal) for cal in calibrations]), dtype=torch.float32),
+            ego_poses=torch.tensor(
+                np.stack([pose_matrix(self.ego_pose[self.frames[step[0]]["ego_pose_token"]]) for step in frames]),
+                dtype=torch.float64,
+            ),
+            sample_id=sample_id,
+        )
+        if self.config.bev_root is not None:
+            record = self.ortho.images.get(sample_id)
+            bev = read_bev_label(self.config.bev_root, record) if record else np.full(self.bev_shape, VOID)
+            sample.bev = torch.from_numpy(bev.astype(np.int64))
+        return sample
+
+
+def build_nuscenes(config: NuScenesConfig) -> NuScenesSource:
+    """Factory: read the tables once (fails early, naming any missing path)."""
+    return NuScenesSource(config)
+
+
+@hookimpl
+def letsmap_datasets() -> list[PluginSpec]:
+    return [
+        PluginSpec(
+            kind="nuscenes",
+            config=NuScenesConfig,
+            factory=build_nuscenes,
+            capabilities={"cameras": ["CAM_FRONT", "CAM_FRONT_LEFT", "CAM_FRONT_RIGHT", "CAM_BACK",
+                                      "CAM_BACK_LEFT", "CAM_BACK_RIGHT"], "bev_labels": True},
+            summary="nuScenes camera windows through prev/next with PanopticBEV-release BEV labels",
+        )
+    ]
