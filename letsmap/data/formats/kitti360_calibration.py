@@ -58,10 +58,13 @@ class RectifiedCamera:
 
 
 def read_perspective(path: Path) -> dict[str, RectifiedCamera]:
-    """perspective.txt -> {"image_00": ..., "image_01": ...} (P_rect, R_rect, S_rect per camera)."""
+    """perspective.txt -> {"image_00": ..., "image_01": ...} (P_rect, R_rect, S_rect per camera).
+
+    image_02/03 are added when the file has their keys (the synthetic world's pinhole side views).
+    """
     entries = _read_key_values(path, "KITTI-360 perspective.txt with P_rect_0X, R_rect_0X, S_rect_0X")
     cameras: dict[str, RectifiedCamera] = {}
-    for index in ("00", "01"):
+    for index in ("00", "01") + tuple(i for i in ("02", "03") if f"P_rect_{i}" in entries):
         size = _take(entries, f"S_rect_{index}", 2, path)
         cameras[f"image_{index}"] = RectifiedCamera(
             projection=_take(entries, f"P_rect_{index}", 12, path).reshape(3, 4),
@@ -72,9 +75,9 @@ def read_perspective(path: Path) -> dict[str, RectifiedCamera]:
 
 
 def write_perspective(path: Path, cameras: dict[str, RectifiedCamera]) -> None:
-    """Write perspective.txt for image_00 and image_01 (only the rectified keys)."""
+    """Write perspective.txt for image_00 and image_01 (and image_02/03 if given; only rectified keys)."""
     lines = []
-    for name in ("image_00", "image_01"):
+    for name in sorted(cameras):
         camera, index = cameras[name], name[-2:]
         lines.append(f"S_rect_{index}: {_format_values(np.array(camera.size, dtype=np.float64))}")
         lines.append(f"R_rect_{index}: {_format_values(camera.rectification)}")

@@ -14,12 +14,23 @@ def frame_name(frame: int) -> str:
     return f"{frame:010d}"
 
 
-def image_path(root: Path, sequence: str, camera: str, frame: int) -> Path:
-    """``data_2d_raw/<seq>/image_00|01/data_rect/<frame>.png`` or ``image_02|03/data_rgb/...``."""
+def image_path(root: Path, sequence: str, camera: str, frame: int, rectified: bool | None = None) -> Path:
+    """``data_2d_raw/<seq>/image_00|01/data_rect/<frame>.png`` or ``image_02|03/data_rgb/...``.
+
+    ``rectified=True`` puts a side camera in ``image_02|03/data_rect/`` too: the synthetic
+    world's deviation, which writes pinhole side views (calibrated by P_rect_02/03).
+    """
     if camera not in CAMERAS:
         raise ValueError(f"unknown KITTI-360 camera {camera!r}; expected one of {CAMERAS}")
-    folder = "data_rect" if camera in PERSPECTIVE_CAMERAS else "data_rgb"
+    if rectified is None:
+        rectified = camera in PERSPECTIVE_CAMERAS
+    folder = "data_rect" if rectified else "data_rgb"
     return root / "data_2d_raw" / sequence / camera / folder / f"{frame_name(frame)}.png"
+
+
+def depth_path(root: Path, sequence: str, camera: str, frame: int) -> Path:
+    """``data_depth/<seq>/image_0X/<frame>.png``: KITTI depth PNG (written by the synthetic world)."""
+    return root / "data_depth" / sequence / camera / f"{frame_name(frame)}.png"
 
 
 def poses_path(root: Path, sequence: str) -> Path:
