@@ -64,8 +64,12 @@ def write_tree(
     frames: range = range(0, 8),
     unposed: tuple[int, ...] = (3,),
     bev_shape: tuple[int, int] = (6, 5),
+    noise: bool = False,
 ) -> Kitti360Tree:
-    """Two sequences of ``frames``; ``unposed`` frames have images but no pose; BEV on even frames."""
+    """Two sequences of ``frames``; ``unposed`` frames have images but no pose; BEV on even frames.
+
+    ``noise`` adds pixel noise (realistic PNG decoding cost for benchmarks; breaks the patterns).
+    """
     rng = np.random.default_rng(7)
     tree = Kitti360Tree(root=base / "KITTI-360", bev_root=base / "KITTI-360-BEV")
     height, width = image_size
@@ -97,6 +101,8 @@ def write_tree(
             for index, camera in enumerate(kitti360_layout.CAMERAS):
                 path = kitti360_layout.image_path(tree.root, sequence, camera, frame)
                 image = perspective_image(frame, index, image_size) if index < 2 else fish
+                if noise:
+                    image = image ^ rng.integers(0, 64, size=image.shape, dtype=np.uint8)
                 formats.write_rgb(path, image)
             if frame % 2 == 0 and frame in poses:
                 sample_id = kitti360_layout.sample_id_of(sequence, frame)
