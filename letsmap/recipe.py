@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, model_validator
 
 from letsmap.registry import Registry
 from letsmap.slots import SLOTS, Slot
@@ -72,6 +72,14 @@ class ScheduleConfig(Strict):
     factors: list[float] = Field(default_factory=list)  # multiplied in at each milestone
     warmup_steps: int = Field(0, ge=0)
     min_lr_ratio: float = 0.0  # cosine floor
+
+    @model_validator(mode="after")
+    def _milestones_match_factors(self) -> ScheduleConfig:
+        if len(self.milestones) != len(self.factors):
+            raise ValueError(f"{len(self.milestones)} milestones but {len(self.factors)} factors: give one factor each")
+        if any(b <= a for a, b in zip(self.milestones, self.milestones[1:])):
+            raise ValueError(f"milestones must increase, got {self.milestones}")
+        return self
 
 
 class StageRecipe(Strict):

@@ -1,0 +1,115 @@
+"""Which windows a stage trains and evaluates on, and the exact order its batches come in.
+
+The order is a pure function of (seed, stage index, epoch), so a resumed run skips the
+batches it has already seen and continues with the same ones an uninterrupted run would see.
+The recipe's ``batch_size`` is global: each of the ``world_size`` ranks takes an equal slice of
+every global batch, so a multi-process run sees the same samples per step as one process.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import torch
+from torch.utils.data import DataLoader
+
+from letsmap.data.batch import Batch, collate
+from letsmap.data.source import DatasetSource, WindowDataset
+from letsmap.data.splits import LabelSplit, choose_fixed, choose_one_per_group, choose_percentage
+from letsmap.recipe import StageRecipe
+
+
+def choose_stage_labels(source: DatasetSource, stage: StageRecipe) -> LabelSplit:
+    """The labelled training windows of a finetuning stage, as its ``labels`` section says.
+
+    The random set is drawn with seed ``labels.seed + labels.set_index`` (sets 0, 1, 2 = the
+    paper's three random sets); for one seed, smaller fractions are subsets of larger ones.
+    """
+    labels = stage.labels
+    pool = source.labelled_ids(stage.train_split)
+    if labels.mode == "all":
+        return choose_percentage(pool, 100.0, labels.seed)
+    if labels.mode == "fraction":
+        return choose_percentage(pool, 100.0 * labels.fraction, labels.seed + labels.set_index)
+    if labels.mode == "per_group":
+        return choose_one_per_group(pool, source.group, labels.seed + labels.set_index)
+    if labels.fixed_name is None:
+        raise ValueError(f"stage '{stage.name}': labels.mode = 'fixed' needs labels.fixed_name (e.g. 'train_1')")
+    return choose_fixed(pool, labels.fixed_name, source.fixed_split(labels.fixed_name))
+
+
+def stage_train_ids(source: DatasetSource, stage: StageRecipe) -> tuple[list[str], LabelSplit | None]:
+    """Pretraining sees every window of its split (no labels); finetuning the chosen labelled ones."""
+    if stage.mode == "pretrain":
+        return source.ids(stage.train_split), None
+    split = choose_stage_labels(source, stage)
+    return list(split.ids), split
+
+
+def stage_val_ids(source: DatasetSource, stage: StageRecipe) -> list[str]:
+    """Evaluation windows: the labelled ones for finetuning (mIoU needs labels), all for pretraining."""
+    if stage.val_split is None:
+        return []
+    return source.labelled_ids(stage.val_split) if stage.mode == "finetune" else source.ids(stage.val_split)
+
+
+class EpochOrder:
+    """Global batches of a stage: a seeded permutation per epoch, the incomplete last batch dropped."""
+
+    def __init__(self, count: int, global_batch: int, world_size: int, rank: int, seed: int) -> None:
+        if global_batch % world_size:
+            raise ValueError(f"batch_size {global_batch} is not divisible by the {world_size} processes")
+        if count < global_batch:
+            raise ValueError(f"{count} training windows are fewer than one batch of {global_batch}")
+        self.count, self.global_batch, self.seed = count, global_batch, seed
+        self.world_size, self.rank = world_size, rank
+        self.steps_per_epoch = count // global_batch
+
+    def permutation(self, epoch: int) -> torch.Tensor:
+        generator = torch.Generator().manual_seed(self.seed * 100_003 + epoch)
+        return torch.randperm(self.count, generator=generator)
+
+    def rank_batches(self, epoch: int, skip: int = 0) -> list[list[int]]:
+        """This rank's index lists for the batches ``skip..`` of ``epoch``."""
+        order = self.permutation(epoch).tolist()
+        per_rank = self.global_batch // self.world_size
+        batches = []
+        for b in range(skip, self.steps_per_epoch):
+            start = b * self.global_batch + self.rank * per_rank
+            batches.append(order[start : start + per_rank])
+        return batches
+
+
+def train_batches(
+    source: DatasetSource, ids: list[str], order: EpochOrder, start_step: int, num_workers: int, pin: bool
+) -> Iterator[Batch]:
+    """Batches from global step ``start_step`` on, epoch after epoch, without end."""
+    dataset = WindowDataset(source, ids)
+    epoch, skip = divmod(start_step, order.steps_per_epoch)
+    while True:
+        loader = DataLoader(
+            dataset,
+            batch_sampler=order.rank_batches(epoch, skip),
+            collate_fn=collate,
+            num_workers=num_workers,
+            pin_memory=pin,
+            generator=torch.Generator().manual_seed(order.seed * 100_003 + epoch),  # not the global RNG
+        )
+        yield from loader
+        epoch, skip = epoch + 1, 0
+
+
+def eval_batches(
+    source: DatasetSource, ids: list[str], batch_size: int, world_size: int, rank: int, num_workers: int
+) -> DataLoader:
+    """This rank's share of the evaluation windows (every window exactly once over all ranks)."""
+    mine = ids[rank::world_size]
+    per_rank = max(1, batch_size // world_size)
+    batches = [list(range(i, min(i + per_rank, len(mine)))) for i in range(0, len(mine), per_rank)]
+    return DataLoader(
+        WindowDataset(source, mine),
+        batch_sampler=batches,
+        collate_fn=collate,
+        num_workers=num_workers,
+        generator=torch.Generator().manual_seed(0),  # worker seeds must not draw from the training RNG
+    )

@@ -1,0 +1,196 @@
+"""Checkpoints: one safetensors file holding model, optimiser and RNG tensors plus JSON metadata.
+
+The metadata (key ``letsmap``) carries the resolved recipe, plugin versions, git revision, the
+training position and every non-tensor piece of optimiser state, and a SHA-256 of all tensor
+bytes so a damaged file is caught on load. Writes go to a temporary file in the same folder,
+then are renamed over the target, so a crash never leaves a half-written checkpoint behind.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import shutil
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import save_file
+from torch import Tensor
+
+FORMAT = "letsmap-checkpoint/1"
+MODEL_PREFIX, OPTIM_PREFIX, RNG_PREFIX = "model/", "optim/", "rng/"
+_STEP_FILE = re.compile(r"step_(\d+)\.safetensors$")
+
+
+class CheckpointError(Exception):
+    """A checkpoint that cannot be read or does not fit; the message names the file."""
+
+
+@dataclass
+class Checkpoint:
+    """What a checkpoint file holds, split back into its parts."""
+
+    path: Path
+    model: dict[str, Tensor]
+    meta: dict[str, Any]
+    optimizer: dict[str, Any] | None = None  # a torch optimizer state_dict
+    rng: dict[str, Tensor] = field(default_factory=dict)
+
+
+def _tensor_digest(tensors: Mapping[str, Tensor]) -> str:
+    digest = hashlib.sha256()
+    for key in sorted(tensors):
+        t = tensors[key].contiguous()
+        digest.update(key.encode())
+        digest.update(str(t.dtype).encode() + str(tuple(t.shape)).encode())
+        digest.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return digest.hexdigest()
+
+
+def _flatten_optimizer(state: Mapping[str, Any]) -> tuple[dict[str, Tensor], dict[str, Any]]:
+    """A torch optimizer state_dict -> (tensors keyed optim/<param>/<name>, JSON-able rest)."""
+    tensors: dict[str, Tensor] = {}
+    scalars: dict[str, dict[str, Any]] = {}
+    for index, entries in state["state"].items():
+        for name, value in entries.items():
+            if isinstance(value, Tensor):
+                tensors[f"{OPTIM_PREFIX}{index}/{name}"] = value
+            else:
+                scalars.setdefault(str(index), {})[name] = value
+    return tensors, {"param_groups": state["param_groups"], "scalars": scalars}
+
+
+def _unflatten_optimizer(tensors: Mapping[str, Tensor], rest: Mapping[str, Any]) -> dict[str, Any]:
+    state: dict[int, dict[str, Any]] = {}
+    for key, value in tensors.items():
+        index, name = key[len(OPTIM_PREFIX) :].split("/", 1)
+        state.setdefault(int(index), {})[name] = value
+    for index, entries in rest["scalars"].items():
+        state.setdefault(int(index), {}).update(entries)
+    return {"state": state, "param_groups": rest["param_groups"]}
+
+
+def _own_storage(tensors: Mapping[str, Tensor]) -> dict[str, Tensor]:
+    """CPU, contiguous, and no two entries sharing memory (safetensors refuses shared storage)."""
+    out, seen = {}, set()
+    for key, value in tensors.items():
+        t = value.detach().to("cpu").contiguous()
+        ptr = t.untyped_storage().data_ptr()
+        if ptr in seen and t.numel():
+            t = t.clone()
+        seen.add(t.untyped_storage().data_ptr())
+        out[key] = t
+    return out
+
+
+def save_checkpoint(
+    path: Path,
+    model_state: Mapping[str, Tensor],
+    meta: Mapping[str, Any],
+    optimizer_state: Mapping[str, Any] | None = None,
+    rng: Mapping[str, Tensor] | None = None,
+) -> Path:
+    """Write a checkpoint atomically; ``meta`` must be JSON-serialisable."""
+    tensors = {f"{MODEL_PREFIX}{k}": v for k, v in model_state.items()}
+    full_meta: dict[str, Any] = {**meta, "format": FORMAT}
+    if optimizer_state is not None:
+        optim_tensors, full_meta["optimizer"] = _flatten_optimizer(optimizer_state)
+        tensors.update(optim_tensors)
+    tensors.update({f"{RNG_PREFIX}{k}": v for k, v in (rng or {}).items()})
+    tensors = _own_storage(tensors)
+    full_meta["sha256"] = _tensor_digest(tensors)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        save_file(tensors, str(tmp), metadata={"letsmap": json.dumps(full_meta)})
+        with open(tmp, "rb") as handle:
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def read_meta(path: Path) -> dict[str, Any]:
+    """Only the metadata of a checkpoint (cheap: the header alone is read)."""
+    try:
+        with safe_open(str(path), framework="pt") as handle:
+            raw = (handle.metadata() or {}).get("letsmap")
+    except (SafetensorError, OSError, ValueError) as error:
+        raise CheckpointError(f"{path}: not a readable checkpoint ({error}); is it truncated or corrupted?") from None
+    if raw is None:
+        raise CheckpointError(f"{path}: safetensors file without LetsMap metadata; not a LetsMap checkpoint")
+    try:
+        meta = json.loads(raw)
+    except json.JSONDecodeError as error:
+        raise CheckpointError(f"{path}: checkpoint metadata is not valid JSON ({error})") from None
+    if meta.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: checkpoint format {meta.get('format')!r}, expected {FORMAT!r}")
+    return meta
+
+
+def load_checkpoint(path: Path | str, device: torch.device | str = "cpu") -> Checkpoint:
+    """Read and verify a checkpoint; CheckpointError names the file on any damage."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint file not found")
+    meta = read_meta(path)
+    try:
+        with safe_open(str(path), framework="pt", device="cpu") as handle:
+            tensors = {key: handle.get_tensor(key) for key in handle.keys()}  # noqa: SIM118
+    except (SafetensorError, OSError, ValueError, RuntimeError) as error:
+        raise CheckpointError(f"{path}: cannot read tensors ({error}); the file is truncated or corrupted") from None
+    if _tensor_digest(tensors) != meta.get("sha256"):
+        raise CheckpointError(f"{path}: tensor data does not match its checksum; the file is corrupted")
+    parts: dict[str, dict[str, Tensor]] = {MODEL_PREFIX: {}, OPTIM_PREFIX: {}, RNG_PREFIX: {}}
+    for key, value in tensors.items():
+        prefix = next(p for p in parts if key.startswith(p))
+        parts[prefix][key if prefix == OPTIM_PREFIX else key[len(prefix) :]] = value
+    model = {k: v.to(device) for k, v in parts[MODEL_PREFIX].items()}
+    optimizer = _unflatten_optimizer(parts[OPTIM_PREFIX], meta["optimizer"]) if "optimizer" in meta else None
+    return Checkpoint(path=path, model=model, meta=meta, optimizer=optimizer, rng=parts[RNG_PREFIX])
+
+
+class CheckpointFolder:
+    """The checkpoints of one stage: ``step_<n>.safetensors`` (last K kept), ``best`` and ``final``."""
+
+    def __init__(self, root: Path, keep_last: int) -> None:
+        self.root, self.keep_last = root, keep_last
+
+    def step_path(self, step: int) -> Path:
+        return self.root / f"step_{step:08d}.safetensors"
+
+    @property
+    def best_path(self) -> Path:
+        return self.root / "best.safetensors"
+
+    @property
+    def final_path(self) -> Path:
+        return self.root / "final.safetensors"
+
+    def steps(self) -> list[int]:
+        """Steps that have a checkpoint, ascending."""
+        if not self.root.is_dir():
+            return []
+        return sorted(int(m.group(1)) for p in self.root.iterdir() if (m := _STEP_FILE.match(p.name)))
+
+    def latest(self) -> Path | None:
+        steps = self.steps()
+        return self.step_path(steps[-1]) if steps else None
+
+    def prune(self) -> None:
+        """Delete step checkpoints beyond the newest ``keep_last``."""
+        for step in self.steps()[: -self.keep_last]:
+            self.step_path(step).unlink(missing_ok=True)
+
+    def copy_to(self, source: Path, target: Path) -> None:
+        """Copy a written checkpoint to ``best``/``final`` atomically."""
+        tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}")
+        shutil.copyfile(source, tmp)
+        os.replace(tmp, target)

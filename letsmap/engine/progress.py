@@ -1,0 +1,65 @@
+"""What a user sees while training: a rich progress bar (loss, LR, throughput, ETA) and JSONL metrics."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+
+class MetricsLog:
+    """Appends one JSON object per line to ``metrics.jsonl`` (rank 0 only)."""
+
+    def __init__(self, path: Path | None) -> None:
+        self.path = path
+
+    def write(self, record: dict[str, Any]) -> None:
+        if self.path is None:
+            return
+        clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in record.items()}
+        with open(self.path, "a", encoding="utf-8") as handle:
+            handle.write(json.dumps({"time": round(time.time(), 3), **clean}) + "\n")
+
+
+class StageProgress:
+    """A progress bar over a stage's steps; silent when ``enabled`` is false (other ranks, tests)."""
+
+    def __init__(self, stage: str, total_steps: int, start_step: int, enabled: bool) -> None:
+        self._progress = Progress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("loss {task.fields[loss]}  lr {task.fields[lr]}  {task.fields[speed]} samples/s"),
+            TimeElapsedColumn(),
+            TextColumn("ETA"),
+            TimeRemainingColumn(),
+            console=Console(stderr=True),
+            disable=not enabled,
+        )
+        self._task = self._progress.add_task(
+            stage, total=total_steps, completed=start_step, loss="-", lr="-", speed="-"
+        )
+        self._last = time.perf_counter()
+
+    def __enter__(self) -> StageProgress:
+        self._progress.start()
+        return self
+
+    def __exit__(
+        self, kind: type[BaseException] | None, error: BaseException | None, trace: TracebackType | None
+    ) -> None:
+        self._progress.stop()
+
+    def advance(self, loss: float, lr: float, samples: int) -> float:
+        """One step done; returns the throughput in samples per second since the last step."""
+        now = time.perf_counter()
+        speed = samples / max(now - self._last, 1e-9)
+        self._last = now
+        self._progress.update(self._task, advance=1, loss=f"{loss:.4f}", lr=f"{lr:.2e}", speed=f"{speed:.1f}")
+        return speed

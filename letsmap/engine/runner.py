@@ -1,0 +1,515 @@
+"""The one generic stage runner: every recipe is a list of stages run in order by this code.
+
+A stage starts from the weights the previous stage ended with (its ``final`` checkpoint), then
+``init_from`` overwrites the keys it names; it trains the modules ``trainable`` names (or the
+model's default for its mode) on the sum of ``loss_weights[kind] * loss`` of its pretext tasks.
+Rank 0 logs and writes; every rank computes. Failure behaviour: a non-finite loss stops with
+``TrainingDiverged`` before it touches the weights (the last checkpoint stays good); a stop
+request (Ctrl-C) finishes the step, writes a checkpoint and raises ``RunInterrupted``.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.distributed as dist
+from torch import Tensor, nn
+from torch.nn.parallel import DistributedDataParallel
+
+import letsmap
+from letsmap.engine.batches import EpochOrder, eval_batches, stage_train_ids, stage_val_ids, train_batches
+from letsmap.engine.checkpoint import Checkpoint, CheckpointFolder, load_checkpoint, read_meta, save_checkpoint
+from letsmap.engine.distributed import DistContext, all_reduce_sum, barrier, init_distributed, shutdown
+from letsmap.engine.evaluation import EvalResult, evaluate
+from letsmap.engine.metrics import write_tables
+from letsmap.engine.optim import build_optimizer, lr_factor, set_lr
+from letsmap.engine.pictures import write_evaluation_pictures
+from letsmap.engine.precision import MixedPrecision
+from letsmap.engine.progress import MetricsLog, StageProgress
+from letsmap.engine.provenance import git_revision, plugin_versions
+from letsmap.engine.rng import capture_rng, restore_rng, seed_everything
+from letsmap.engine.run_folder import RunFolder
+from letsmap.plugins import LoadedPlugins
+from letsmap.recipe import StageRecipe
+from letsmap.registry import Registry
+
+ModelFactory = Callable[[Any, Registry], nn.Module]
+PretextFactory = Callable[[list[Any], Registry], list[nn.Module]]
+
+
+class RecipeRunError(ValueError):
+    """A recipe that validates but cannot run as written (checked before anything is written)."""
+
+
+class TrainingDiverged(RuntimeError):
+    """The loss became NaN or Inf; the weights of the last checkpoint are untouched."""
+
+
+class RunInterrupted(RuntimeError):
+    """The run was stopped on request after writing a checkpoint it can be resumed from."""
+
+    def __init__(self, message: str, checkpoint: Path) -> None:
+        super().__init__(message)
+        self.checkpoint = checkpoint
+
+
+@dataclass(frozen=True)
+class ModelBuilders:
+    """How the model and the pretext tasks are built (``letsmap.model`` unless a test swaps in a toy)."""
+
+    build_model: ModelFactory
+    build_pretexts: PretextFactory
+
+
+def letsmap_builders() -> ModelBuilders:
+    from letsmap import model
+
+    return ModelBuilders(build_model=model.build_model, build_pretexts=model.build_pretexts)
+
+
+@dataclass
+class RunControls:
+    """Ways to steer a run from outside: a stop request (Ctrl-C sets it) and a per-step callback."""
+
+    stop: threading.Event = field(default_factory=threading.Event)
+    on_step: Callable[[str, int], None] | None = None  # (stage name, steps done) after every step
+
+
+def check_runnable(recipe: Any) -> None:
+    """Cross-field checks a recipe schema cannot express; raises RecipeRunError listing all."""
+    problems = []
+    names = [s.name for s in recipe.stages]
+    for index, stage in enumerate(recipe.stages):
+        where = f"stages.{index} ('{stage.name}')"
+        if names.count(stage.name) > 1:
+            problems.append(f"{where}: stage names must be unique")
+        if stage.steps is None and stage.epochs is None:
+            problems.append(f"{where}: set 'epochs' or 'steps'")
+        if stage.init_from is not None and stage.init_from in names and names.index(stage.init_from) >= index:
+            problems.append(f"{where}: init_from '{stage.init_from}' must be an earlier stage")
+        if stage.init_from is not None and stage.init_from not in names and not Path(stage.init_from).is_file():
+            problems.append(f"{where}: init_from '{stage.init_from}' is neither an earlier stage nor a checkpoint file")
+        kinds = {p.kind for p in stage.pretext}
+        for kind in stage.loss_weights:
+            if kind not in kinds:
+                problems.append(f"{where}: loss_weights names '{kind}', not a pretext of this stage ({sorted(kinds)})")
+    if problems:
+        raise RecipeRunError("\n".join(problems))
+
+
+class Objective(nn.Module):
+    """Model + pretext tasks as one module, so DDP sees every forward: returns the weighted loss."""
+
+    def __init__(self, model: nn.Module, pretexts: nn.ModuleList, weights: dict[str, float]) -> None:
+        super().__init__()
+        self.model, self.pretexts, self.weights = model, pretexts, weights
+
+    def forward(self, batch: Any) -> tuple[Tensor, dict[str, float]]:
+        total: Tensor | float = 0.0
+        logs: dict[str, float] = {}
+        for pretext in self.pretexts:
+            out = pretext(self.model, batch)
+            total = total + self.weights.get(pretext.kind, 1.0) * out.loss
+            logs[f"loss/{pretext.kind}"] = float(out.loss.detach())
+            logs.update({f"{pretext.kind}/{k}": float(v) for k, v in out.logs.items()})
+        return total, logs  # type: ignore[return-value]
+
+
+def prefix_match(name: str, prefixes: Sequence[str]) -> bool:
+    """``name`` is one of ``prefixes`` or lies under one (``heads.bev`` matches ``heads.bev.conv.weight``)."""
+    return any(name == p or name.startswith(p + ".") for p in prefixes)
+
+
+def select_trainable(model: nn.Module, prefixes: Sequence[str]) -> list[nn.Parameter]:
+    """Freeze every parameter outside ``prefixes``; each prefix must match at least one parameter."""
+    names = [n for n, _ in model.named_parameters()]
+    unmatched = [p for p in prefixes if not any(prefix_match(n, [p]) for n in names)]
+    if unmatched:
+        modules = sorted({n.rsplit(".", 1)[0] for n in names})
+        raise RecipeRunError(f"trainable prefixes {unmatched} match no parameter; modules with parameters: {modules}")
+    params = []
+    for name, param in model.named_parameters():
+        param.requires_grad_(prefix_match(name, prefixes))
+        if param.requires_grad:
+            params.append(param)
+    return params
+
+
+def load_model_keys(model: nn.Module, checkpoint: Checkpoint, prefixes: Sequence[str]) -> list[str]:
+    """Copy the checkpoint's model keys under ``prefixes`` (all when empty) into ``model``; returns them."""
+    state = {k: v for k, v in checkpoint.model.items() if not prefixes or prefix_match(k, prefixes)}
+    if not state:
+        raise RecipeRunError(f"{checkpoint.path}: no model key matches init_keys {list(prefixes)}")
+    result = model.load_state_dict(state, strict=False)
+    if result.unexpected_keys:
+        raise RecipeRunError(f"{checkpoint.path}: keys not in this model: {result.unexpected_keys[:10]}")
+    return sorted(state)
+
+
+@contextmanager
+def stop_on_sigint(stop: threading.Event) -> Iterator[None]:
+    """First Ctrl-C asks the run to stop after the current step; a second one aborts at once."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: object) -> None:
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+class Runner:
+    """Runs the stages of one validated recipe into one run folder."""
+
+    def __init__(
+        self,
+        recipe: Any,
+        plugins: LoadedPlugins,
+        folder: RunFolder,
+        builders: ModelBuilders,
+        ctx: DistContext,
+        controls: RunControls,
+        show_progress: bool,
+    ) -> None:
+        self.recipe, self.folder, self.builders, self.ctx, self.controls = recipe, folder, builders, ctx, controls
+        self.registry: Registry = plugins.registry
+        self.hooks = plugins.manager.hook
+        self.show_progress = show_progress and ctx.is_main
+        self.precision = MixedPrecision(recipe.runtime.precision, ctx.device)
+        self.resolved = recipe.model_dump(mode="json")
+        self.provenance = {
+            "recipe": self.resolved,
+            "plugins": plugin_versions(self.registry),
+            "git_revision": git_revision(),
+            "letsmap_version": letsmap.__version__,
+        }
+        if recipe.runtime.deterministic:
+            torch.use_deterministic_algorithms(True)
+        seed_everything(recipe.seed)
+        self.source = self.registry.build("dataset", recipe.data)
+        self.model = builders.build_model(recipe.model, self.registry).to(ctx.device)
+        self.log = MetricsLog(folder.metrics if ctx.is_main else None)
+        self.camera: dict[str, Any] | None = None
+        self._previous_bev: Any = None  # the last evaluation's picture BEV maps: the improvement map's baseline
+
+    # --- the run ---------------------------------------------------------------------------------
+
+    def run(self) -> dict[str, dict[str, float]]:
+        """Every stage in order; returns each stage's final evaluation metrics."""
+        if self.ctx.is_main:
+            self.hooks.letsmap_run_start(recipe=self.resolved, out_dir=self.folder.root)
+        results = {}
+        for index, stage in enumerate(self.recipe.stages):
+            results[stage.name] = self.run_stage(index, stage)
+        return results
+
+    def checkpoints(self, stage: StageRecipe) -> CheckpointFolder:
+        return CheckpointFolder(self.folder.checkpoints(stage.name), self.recipe.runtime.keep_last)
+
+    def run_stage(self, index: int, stage: StageRecipe) -> dict[str, float]:
+        folder = self.checkpoints(stage)
+        if folder.final_path.is_file():  # finished before this (resumed) run
+            return dict(read_meta(folder.final_path).get("metrics", {}))
+        self._previous_bev = None
+        pretexts = nn.ModuleList(self.builders.build_pretexts(list(stage.pretext), self.registry)).to(self.ctx.device)
+        if hasattr(self.model, "set_mode"):
+            self.model.set_mode(stage.mode)
+        train_ids, labels = stage_train_ids(self.source, stage)
+        if labels is not None and self.ctx.is_main:
+            self.folder.labels(stage.name).parent.mkdir(parents=True, exist_ok=True)
+            self.folder.labels(stage.name).write_text(labels.to_json() + "\n", encoding="utf-8")
+        val_ids = stage_val_ids(self.source, stage)
+        ctx = self.ctx
+        order = EpochOrder(len(train_ids), stage.batch_size, ctx.world_size, ctx.rank, self.recipe.seed + index)
+        total = stage.steps or math.ceil(stage.epochs * order.steps_per_epoch)
+        if self.camera is None:
+            self.camera = self._record_camera(train_ids[0])
+
+        resume_from = folder.latest()
+        checkpoint = load_checkpoint(resume_from, self.ctx.device) if resume_from is not None else None
+        if checkpoint is not None:
+            load_model_keys(self.model, checkpoint, [])
+        else:
+            self._initial_weights(index, stage)
+        prefixes = stage.trainable if stage.trainable is not None else self.model.default_trainable(stage.mode)
+        params = select_trainable(self.model, prefixes)
+        optimizer = build_optimizer(params, stage.optimizer)
+        start = 0
+        if checkpoint is not None:
+            start = int(checkpoint.meta["step"])
+            optimizer.load_state_dict(checkpoint.optimizer)
+            self.precision.load_state_dict(checkpoint.meta.get("grad_scaler", {}))
+            self._restore_rng(checkpoint)
+        else:
+            seed_everything(self.recipe.seed * 1000 + index * 10 + self.ctx.rank)
+
+        objective = Objective(self.model, pretexts, dict(stage.loss_weights))
+        trained: nn.Module = objective
+        if self.ctx.distributed:
+            ids = [self.ctx.device.index] if self.ctx.device.type == "cuda" else None
+            trained = DistributedDataParallel(objective, device_ids=ids, find_unused_parameters=True)
+        batches = train_batches(
+            self.source, train_ids, order, start, stage.num_workers, pin=self.ctx.device.type == "cuda"
+        )
+        state = _StageState(index, stage, folder, optimizer, params, pretexts, val_ids, order.steps_per_epoch, total)
+        metrics = self._train(state, trained, batches, start)
+        if self.ctx.is_main:
+            self.hooks.letsmap_stage_end(stage=stage.name, metrics=metrics, out_dir=self.folder.root)
+        return metrics
+
+    def _train(self, state: _StageState, trained: nn.Module, batches: Iterator[Any], start: int) -> dict[str, float]:
+        stage = state.stage
+        per_rank = stage.batch_size // self.ctx.world_size
+        trained.train()
+        metrics: dict[str, float] = {}
+        with StageProgress(stage.name, state.total, start, self.show_progress) as progress:
+            for step in range(start, state.total):
+                batch = next(batches).to(self.ctx.device, non_blocking=True)
+                lr = set_lr(
+                    state.optimizer,
+                    stage.optimizer.lr,
+                    lr_factor(step, stage.schedule, state.steps_per_epoch, state.total),
+                )
+                state.optimizer.zero_grad(set_to_none=True)
+                with self.precision.autocast():
+                    loss, logs = trained(batch)
+                if self.controls.on_step is not None:
+                    self.controls.on_step(stage.name, step)
+                flags = all_reduce_sum(
+                    torch.tensor(
+                        [float(loss.detach()), float(not torch.isfinite(loss)), float(self.controls.stop.is_set())],
+                        dtype=torch.float64,
+                        device=self.ctx.device,
+                    )
+                )
+                if flags[1] > 0:
+                    self._diverged(state, step, float(loss.detach()), logs)
+                self.precision.backward(loss)
+                if stage.clip_grad_norm is not None:
+                    self.precision.unscale(state.optimizer)
+                    nn.utils.clip_grad_norm_(state.params, stage.clip_grad_norm)
+                self.precision.step(state.optimizer)
+                done = step + 1
+                mean_loss = float(flags[0]) / self.ctx.world_size
+                speed = progress.advance(mean_loss, lr, stage.batch_size)
+                if done % stage.log_every == 0 or done == state.total:
+                    self.log.write(
+                        {
+                            "stage": stage.name,
+                            "step": done,
+                            "loss": mean_loss,
+                            "lr": lr,
+                            "samples_per_s": speed,
+                            "samples_per_rank": per_rank,
+                            **logs,
+                        }
+                    )
+                if done == state.total:
+                    break
+                if stage.eval_every is not None and done % stage.eval_every == 0:
+                    metrics = self._evaluate(state, done)
+                if flags[2] > 0:
+                    path = self._save(state, done, metrics)
+                    raise RunInterrupted(
+                        f"stopped on request in stage '{stage.name}' after step {done}; checkpoint {path}; "
+                        "continue with --resume",
+                        path,
+                    )
+                if stage.checkpoint_every is not None and done % stage.checkpoint_every == 0:
+                    self._save(state, done, metrics)
+        metrics = self._evaluate(state, state.total)
+        path = self._save(state, state.total, metrics)
+        if self.ctx.is_main:
+            state.folder.copy_to(path, state.folder.final_path)
+        barrier()
+        return metrics
+
+    # --- pieces ----------------------------------------------------------------------------------
+
+    def _initial_weights(self, index: int, stage: StageRecipe) -> None:
+        """Weights of the previous stage's end, then ``init_from`` (filtered by ``init_keys``) on top."""
+        if index > 0:
+            previous = self.checkpoints(self.recipe.stages[index - 1]).final_path
+            load_model_keys(self.model, load_checkpoint(previous, self.ctx.device), [])
+        if stage.init_from is None:
+            return
+        names = [s.name for s in self.recipe.stages]
+        if stage.init_from in names:
+            path = self.checkpoints(self.recipe.stages[names.index(stage.init_from)]).final_path
+        else:
+            path = Path(stage.init_from)
+        taken = load_model_keys(self.model, load_checkpoint(path, self.ctx.device), stage.init_keys)
+        self.log.write({"stage": stage.name, "event": "init_from", "checkpoint": str(path), "keys": len(taken)})
+
+    def _record_camera(self, sample_id: str) -> dict[str, Any]:
+        """Image size and intrinsics of camera 0 in training, kept in checkpoints for ``letsmap infer``."""
+        sample = self.source.window(sample_id)
+        height, width = sample.images.shape[-2:]
+        return {"height": int(height), "width": int(width), "intrinsics": sample.intrinsics[0].tolist()}
+
+    def _diverged(self, state: _StageState, step: int, loss: float, logs: dict[str, float]) -> None:
+        last = state.folder.latest()
+        where = f"stage '{state.stage.name}', step {step + 1}"
+        self.log.write({"stage": state.stage.name, "step": step + 1, "event": "diverged", "loss": loss, **logs})
+        keep = f"the last good checkpoint is {last}" if last is not None else "no checkpoint had been written yet"
+        raise TrainingDiverged(
+            f"{where}: the loss is not finite ({loss}; per-task losses {logs}); stopped before updating the "
+            f"weights, {keep}. Lower the learning rate, set clip_grad_norm, or use fp32."
+        )
+
+    def _rng_states(self) -> dict[str, Tensor]:
+        """Every rank's generator states, gathered to all ranks, keyed ``<rank>/<generator>``."""
+        mine = {k: v.cpu() for k, v in capture_rng().items()}
+        gathered: list[Any] = [mine]
+        if self.ctx.distributed:
+            gathered = [None] * self.ctx.world_size
+            dist.all_gather_object(gathered, mine)
+        return {f"{rank}/{k}": v for rank, states in enumerate(gathered) for k, v in states.items()}
+
+    def _restore_rng(self, checkpoint: Checkpoint) -> None:
+        if int(checkpoint.meta.get("world_size", 1)) != self.ctx.world_size:
+            raise RecipeRunError(
+                f"{checkpoint.path}: written by {checkpoint.meta.get('world_size')} processes; resume it with as many "
+                f"(--nproc), not {self.ctx.world_size}, to continue exactly"
+            )
+        prefix = f"{self.ctx.rank}/"
+        restore_rng({k[len(prefix) :]: v for k, v in checkpoint.rng.items() if k.startswith(prefix)})
+
+    def _save(self, state: _StageState, step: int, metrics: dict[str, float]) -> Path:
+        """A step checkpoint from rank 0 (every rank takes part in gathering the RNG states)."""
+        path = state.folder.step_path(step)
+        rng = self._rng_states()
+        if self.ctx.is_main:
+            meta = {
+                **self.provenance,
+                "stage": state.stage.name,
+                "stage_index": state.index,
+                "step": step,
+                "total_steps": state.total,
+                "world_size": self.ctx.world_size,
+                "metrics": metrics,
+                "grad_scaler": self.precision.state_dict(),
+                "camera": self.camera,
+                "saved_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
+            }
+            save_checkpoint(path, self.model.state_dict(), meta, state.optimizer.state_dict(), rng)
+            state.folder.prune()
+            if state.is_best(metrics):
+                state.folder.copy_to(path, state.folder.best_path)
+        barrier()
+        return path
+
+    def _evaluate(self, state: _StageState, step: int) -> dict[str, float]:
+        """Evaluate on the stage's validation windows; rank 0 writes metrics, tables and pictures."""
+        if not state.val_ids:
+            return {}
+        stage = state.stage
+        loader = eval_batches(
+            self.source, state.val_ids, stage.batch_size, self.ctx.world_size, self.ctx.rank, stage.num_workers
+        )
+        devices = [self.ctx.device.index or 0] if self.ctx.device.type == "cuda" else []
+        with torch.random.fork_rng(devices=devices):  # evaluation must not shift the training randomness
+            result = evaluate(
+                self.model,
+                list(state.pretexts),
+                loader,
+                self.ctx.device,
+                self.precision,
+                semantic=stage.mode == "finetune",
+                keep_pictures=self.ctx.is_main,
+            )
+        self.model.train()
+        if self.ctx.is_main:
+            self._report(state, step, result)
+            self.hooks.letsmap_evaluated(stage=stage.name, step=step, metrics=result.metrics)
+        return result.metrics
+
+    def _report(self, state: _StageState, step: int, result: EvalResult) -> None:
+        stage = state.stage
+        self.log.write({"stage": stage.name, "step": step, "event": "eval", **result.metrics})
+        state.evaluations[f"{stage.name} @ step {step}"] = result.metrics
+        write_tables(self.folder.eval_dir, stage.name, state.evaluations)
+        if result.pictures is not None:
+            p = result.pictures
+            write_evaluation_pictures(
+                self.folder.pictures(stage.name, step),
+                p.images,
+                p.visuals,
+                p.bev_prediction,
+                p.bev_truth,
+                self._previous_bev,
+            )
+            self._previous_bev = p.bev_prediction
+
+
+@dataclass
+class _StageState:
+    """Everything one stage's training loop works with."""
+
+    index: int
+    stage: StageRecipe
+    folder: CheckpointFolder
+    optimizer: torch.optim.Optimizer
+    params: list[nn.Parameter]
+    pretexts: nn.ModuleList
+    val_ids: list[str]
+    steps_per_epoch: int
+    total: int
+    evaluations: dict[str, dict[str, float]] = field(default_factory=dict)
+    best: float | None = None
+
+    def is_best(self, metrics: dict[str, float]) -> bool:
+        """mIoU when there is one, else lowest depth AbsRel; records the new best."""
+        if "miou" in metrics:
+            score = metrics["miou"]
+        elif "depth/abs_rel" in metrics:
+            score = -metrics["depth/abs_rel"]
+        else:
+            return False
+        if self.best is not None and score <= self.best:
+            return False
+        self.best = score
+        return True
+
+
+def run_recipe(
+    recipe: Any,
+    plugins: LoadedPlugins,
+    out: Path,
+    *,
+    resume: bool = False,
+    overwrite: bool = False,
+    builders: ModelBuilders | None = None,
+    controls: RunControls | None = None,
+    show_progress: bool = True,
+) -> dict[str, dict[str, float]]:
+    """Run a validated recipe into ``out`` (in one process, or in each of torchrun's processes)."""
+    check_runnable(recipe)
+    ctx = init_distributed(recipe.runtime.device)
+    controls = controls or RunControls()
+    try:
+        folder = RunFolder(Path(out))
+        runner = Runner(recipe, plugins, folder, builders or letsmap_builders(), ctx, controls, show_progress)
+        if ctx.is_main:
+            folder.prepare(runner.resolved, resume=resume, overwrite=overwrite)
+        barrier()
+        with stop_on_sigint(controls.stop):
+            return runner.run()
+    finally:
+        shutdown(ctx)

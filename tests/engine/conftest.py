@@ -1,0 +1,6 @@
+"""Make the engine tests' toy model path importable (also in spawned DDP workers)."""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
