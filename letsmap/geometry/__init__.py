@@ -24,7 +24,7 @@ Public API
 ----------
 se3:        make_pose, axis_angle_to_rotation, invert_pose, compose_poses, relative_pose, transform_points
 camera:     Projection, intrinsics_matrix, resize_intrinsics, crop_intrinsics, project, backproject, pixel_grid
-sampling:   Masked, pixels_to_grid, in_image, sample_pixels
+sampling:   Masked, pixels_to_grid, in_image, sample_pixels, grid_sample_float32
 warp:       inverse_warp, forward_warp (soft z-buffer splatting)
 rays:       ray_directions, distance_to_depth, sample_patches, sample_along_rays, ray_points
 rendering:  render_weights, expected_depth, expected_values, opacity
@@ -47,7 +47,7 @@ from letsmap.geometry.camera import (
 from letsmap.geometry.chunking import map_chunks
 from letsmap.geometry.rays import distance_to_depth, ray_directions, ray_points, sample_along_rays, sample_patches
 from letsmap.geometry.rendering import expected_depth, expected_values, opacity, render_weights
-from letsmap.geometry.sampling import Masked, in_image, pixels_to_grid, sample_pixels
+from letsmap.geometry.sampling import Masked, grid_sample_float32, in_image, pixels_to_grid, sample_pixels
 from letsmap.geometry.se3 import (
     axis_angle_to_rotation,
     compose_poses,
@@ -80,6 +80,7 @@ __all__ = [
     "expected_depth",
     "expected_values",
     "forward_warp",
+    "grid_sample_float32",
     "in_image",
     "intrinsics_matrix",
     "invert_pose",

@@ -66,7 +66,8 @@ def project(points: Tensor, intrinsics: Tensor, min_depth: float = 1e-3) -> Proj
 def backproject(uv: Tensor, depth: Tensor, intrinsics: Tensor) -> Tensor:
     """Camera-frame points ``[..., N, 3]`` = depth * K^-1 [u, v, 1] for pixels ``[..., N, 2]``, depth ``[..., N]``."""
     homogeneous = torch.cat([uv, torch.ones_like(uv[..., :1])], dim=-1)  # [..., N, 3]
-    rays = homogeneous @ torch.linalg.inv(intrinsics.to(uv.dtype)).transpose(-1, -2)  # z = 1
+    inverse = torch.linalg.inv(intrinsics.to(torch.float64)).to(uv.dtype)  # exact even for half inputs
+    rays = homogeneous @ inverse.transpose(-1, -2)  # z = 1
     return rays * depth[..., None]
 
 

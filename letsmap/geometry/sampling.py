@@ -43,7 +43,24 @@ def sample_pixels(
     """Sample images ``[B, C, H, W]`` at pixels ``[B, *S, 2]`` -> values ``[B, C, *S]``, valid ``[B, 1, *S]``."""
     batch, _, height, width = image.shape
     sample_shape = uv.shape[1:-1]
-    grid = pixels_to_grid(uv.reshape(batch, 1, -1, 2), height, width).to(image.dtype)  # [B, 1, N, 2]
-    values = F.grid_sample(image, grid, mode=mode, padding_mode=padding_mode, align_corners=False)  # [B, C, 1, N]
+    grid = pixels_to_grid(uv.reshape(batch, 1, -1, 2), height, width)  # [B, 1, N, 2]
+    values = grid_sample_float32(image, grid, mode=mode, padding_mode=padding_mode)  # [B, C, 1, N]
     valid = in_image(uv, height, width)[:, None]  # [B, 1, *S]
     return Masked(values=values.reshape(batch, -1, *sample_shape), valid=valid)
+
+
+def grid_sample_float32(
+    source: Tensor,
+    grid: Tensor,
+    mode: Literal["bilinear", "nearest"] = "bilinear",
+    padding_mode: Literal["zeros", "border", "reflection"] = "zeros",
+) -> Tensor:
+    """grid_sample (align_corners=False) with the grid and the arithmetic in at least float32.
+
+    Half-precision grids cannot address pixels of wide images (bfloat16 steps are 1/128 of the
+    extent near the edge), so reduced-precision sources are sampled in float32 and cast back,
+    as CUDA autocast does for grid_sample.
+    """
+    dtype = torch.promote_types(source.dtype, torch.float32)
+    sampled = F.grid_sample(source.to(dtype), grid.to(dtype), mode=mode, padding_mode=padding_mode, align_corners=False)
+    return sampled.to(source.dtype)

@@ -12,13 +12,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor
 
 from letsmap.geometry.bev import BevSpec
 from letsmap.geometry.camera import backproject, pixel_grid, project
 from letsmap.geometry.chunking import map_chunks
-from letsmap.geometry.sampling import Masked, sample_pixels
+from letsmap.geometry.sampling import Masked, grid_sample_float32, sample_pixels
 from letsmap.geometry.se3 import transform_points
 
 
@@ -89,8 +88,8 @@ def _sample_grid(volume: Tensor, spec: VoxelGridSpec, points: Tensor) -> Masked:
 
     Zero outside the grid; valid where the point lies inside the grid's extent.
     """
-    coords = spec.normalise(points).to(volume.dtype)  # [B, N, 3]
-    sampled = F.grid_sample(volume, coords[:, None, None], mode="bilinear", padding_mode="zeros", align_corners=False)
+    coords = spec.normalise(points)  # [B, N, 3]
+    sampled = grid_sample_float32(volume, coords[:, None, None])  # [B, F, 1, 1, N]
     inside = (coords.abs() <= 1).all(dim=-1)[:, None]  # [B, 1, N]
     return Masked(values=sampled[:, :, 0, 0], valid=inside)
 
@@ -106,7 +105,7 @@ def lift_uniform(
     and validity ``[B, 1, Y, Z, X]``: in front of the camera and inside the image.
     """
     batch = features.shape[0]
-    centres = spec.centres(device=features.device, dtype=features.dtype).reshape(1, -1, 3)  # [1, N, 3]
+    centres = spec.centres(device=features.device).reshape(1, -1, 3)  # [1, N, 3]
     projection = project(transform_points(grid_to_camera, centres), intrinsics, min_depth)  # uv [B, N, 2]
     sampled = sample_pixels(features, projection.uv)  # values [B, F, N], valid [B, 1, N]
     valid = sampled.valid & (projection.depth > min_depth)[:, None]
@@ -128,7 +127,7 @@ def resample_grid(
     """
     target_spec = target_spec or spec
     batch = volume.shape[0]
-    centres = target_spec.centres(device=volume.device, dtype=volume.dtype).reshape(1, -1, 3)  # [1, N, 3]
+    centres = target_spec.centres(device=volume.device).reshape(1, -1, 3)  # [1, N, 3]
     sampled = _sample_grid(volume, spec, transform_points(target_to_source, centres).expand(batch, -1, -1))
     return Masked(
         values=sampled.values.reshape(batch, -1, *target_spec.shape),
@@ -160,8 +159,8 @@ def collapse_perspective(
     if weights is None:
         weights = torch.ones_like(volume[:, :1])
     weighted = torch.cat([volume * weights, weights], dim=1)  # [B, F+1, Y, Z, X]
-    depths = depths.to(volume.dtype).expand(batch, -1)  # [B, S]
-    uv = pixel_grid(height, width, device=volume.device, dtype=volume.dtype).reshape(1, -1, 2)
+    depths = depths.to(torch.float32).expand(batch, -1)  # [B, S]; geometry in float32 even for half volumes
+    uv = pixel_grid(height, width, device=volume.device).reshape(1, -1, 2)
     rays = backproject(uv, torch.ones_like(uv[..., 0]), intrinsics).expand(batch, -1, -1)  # [B, HW, 3], z = 1
 
     def ray_sums(ray_chunk: Tensor) -> Tensor:  # [B, R, 3] -> [B, R, F+1]

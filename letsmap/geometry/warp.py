@@ -17,10 +17,13 @@ _CORNER_OFFSETS = ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0))
 
 
 def _pixels_to_points(depth: Tensor, intrinsics: Tensor) -> Tensor:
-    """Back-project every pixel of a depth map ``[B, 1, H, W]`` -> camera-frame points ``[B, H*W, 3]``."""
+    """Back-project every pixel of a depth map ``[B, 1, H, W]`` -> float32 camera-frame points ``[B, H*W, 3]``.
+
+    Float32 even under mixed precision: half types cannot hold pixel indices above 2048 (bfloat16: 256).
+    """
     batch, _, height, width = depth.shape
-    uv = pixel_grid(height, width, device=depth.device, dtype=depth.dtype).reshape(1, -1, 2)  # [1, HW, 2]
-    return backproject(uv, depth.reshape(batch, -1), intrinsics)
+    uv = pixel_grid(height, width, device=depth.device).reshape(1, -1, 2)  # [1, HW, 2]
+    return backproject(uv, depth.reshape(batch, -1).float(), intrinsics)
 
 
 def _front_depth(flat_index: Tensor, depth: Tensor, bilinear: Tensor, num_targets: int) -> Tensor:
@@ -98,7 +101,7 @@ def forward_warp(
     batch_index = torch.arange(batch, device=source_image.device)[:, None, None]  # [B, 1, 1]
     flat_index = ((batch_index * target_height + v.long()) * target_width + u.long())[keep]  # [M]
     depth = projection.depth[..., None].expand_as(bilinear)[keep]  # [M]
-    per_pixel = source_image.reshape(batch, channels, -1).transpose(1, 2)  # [B, N, C]
+    per_pixel = source_image.reshape(batch, channels, -1).transpose(1, 2).float()  # [B, N, C]
     colours = per_pixel[:, :, None].expand(-1, -1, 4, -1)[keep]  # [M, C]
 
     num_targets = batch * target_height * target_width
@@ -109,6 +112,6 @@ def forward_warp(
     summed = torch.zeros(num_targets, channels, dtype=colours.dtype, device=colours.device)
     summed = summed.index_add(0, flat_index, weight[:, None] * colours)  # [B*Ht*Wt, C]
     image = summed / total.clamp(min=1e-8)[:, None]
-    image = image.reshape(batch, target_height, target_width, channels).permute(0, 3, 1, 2)
+    image = image.reshape(batch, target_height, target_width, channels).permute(0, 3, 1, 2).to(source_image.dtype)
     valid = (total > min_weight).reshape(batch, 1, target_height, target_width)
     return Masked(values=image, valid=valid)

@@ -2,7 +2,7 @@
 
 import torch
 
-from letsmap.geometry import in_image, pixels_to_grid, sample_pixels
+from letsmap.geometry import grid_sample_float32, in_image, pixels_to_grid, sample_pixels
 
 
 def test_pixels_to_grid_puts_centres_inside_and_edges_at_minus_one_and_one() -> None:
@@ -32,3 +32,11 @@ def test_sample_pixels_keeps_extra_sample_dims() -> None:
     sampled = sample_pixels(image, uv)
     assert sampled.values.shape == (2, 3, 4, 7) and sampled.valid.shape == (2, 1, 4, 7)
     torch.testing.assert_close(sampled.values[:, :, 1, 2], image[:, :, 0, 0])
+
+
+def test_grid_sample_float32_addresses_wide_bfloat16_images_exactly() -> None:
+    image = torch.rand(1, 1, 1, 1000).to(torch.bfloat16)
+    grid = pixels_to_grid(torch.tensor([[[[997.0, 0.0]]]]), height=1, width=1000)  # [1, 1, 1, 2]
+    sampled = grid_sample_float32(image, grid)
+    assert sampled.dtype == torch.bfloat16
+    assert sampled[0, 0, 0, 0] == image[0, 0, 0, 997]

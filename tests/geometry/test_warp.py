@@ -112,3 +112,18 @@ def test_warps_pass_gradients_to_the_depth() -> None:
             warped, truth = forward_warp(image_a, depth, K, K, a_to_b, (HEIGHT, WIDTH)), image_b
         (warped.values - truth).abs()[warped.valid].mean().backward()
         assert torch.isfinite(depth.grad).all() and depth.grad.abs().sum() > 0
+
+
+def test_warps_keep_pixel_geometry_exact_for_bfloat16_inputs() -> None:
+    # bfloat16 cannot represent pixel index 257; geometry must still be computed in float32
+    width = 300
+    image = torch.rand(1, 1, 4, width).to(torch.bfloat16)
+    depth = torch.full((1, 1, 4, width), 5.0, dtype=torch.bfloat16)
+    camera = intrinsics_matrix(100.0, 100.0, width / 2 - 0.5, 1.5)[None]
+    identity = torch.eye(4)[None]
+    for warped in (
+        inverse_warp(image, depth, camera, camera, identity),
+        forward_warp(image, depth, camera, camera, identity, (4, width)),
+    ):
+        assert warped.values.dtype == torch.bfloat16
+        torch.testing.assert_close(warped.values, image)
