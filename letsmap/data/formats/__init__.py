@@ -20,6 +20,9 @@ How our Sample maps onto these files (what the kitti360 plugin computes):
 padded), ``ego_poses[t] = poses.txt[frame]`` (IMU-to-world). A generator with pinhole K,
 camera-to-rig ``cam_to_ego`` and rig-to-world poses therefore writes ``P_rect = [K | 0]``,
 ``R_rect = I``, ``calib_cam_to_pose[image_0X] = cam_to_ego`` and the poses as they are.
+Pinhole views standing for the fisheyes go to image_02/03 with ``pinhole_as_mei(K)`` as their
+yaml (xi = 0 makes MEI a pinhole); read them with ``fisheye_rotation_deg = (0, 0)`` and the
+same K as image_00, and they come back unchanged (tests/data/test_generator_round_trip.py).
 
 KITTI-360-BEV / PanopticBEV label root (``bev_release``; layout in its docstring)::
 
@@ -74,6 +77,7 @@ from letsmap.data.formats.images import (
 from letsmap.data.formats.kitti360_calibration import (
     MeiCalibration,
     RectifiedCamera,
+    pinhole_as_mei,
     read_cam_to_pose,
     read_mei_yaml,
     read_perspective,
@@ -99,6 +103,7 @@ __all__ = [
     "image_map_path",
     "metadata_path",
     "percentage_split_path",
+    "pinhole_as_mei",
     "pose_matrix",
     "read_bev_label",
     "read_cam_to_pose",

@@ -170,3 +170,17 @@ def write_mei_yaml(path: Path, mei: MeiCalibration) -> None:
         lines.extend(f"   {key}: {getattr(mei, key)!r}" for key in keys)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")
+
+
+def pinhole_as_mei(camera_name: str, intrinsics: np.ndarray, width: int, height: int) -> MeiCalibration:
+    """The MEI calibration of a plain pinhole camera (xi = 0, no distortion).
+
+    With xi = 0 the MEI projection is ``gamma * x / z + u0``, so a generator that renders
+    image_02/03 as pinhole views can store them in the fisheye layout and the kitti360 plugin
+    (fisheye_rotation_deg = (0, 0), same K as image_00) gives them back unchanged.
+    """
+    k = np.asarray(intrinsics, dtype=np.float64)
+    return MeiCalibration(
+        camera_name, width, height, xi=0.0, k1=0.0, k2=0.0, p1=0.0, p2=0.0,
+        gamma1=float(k[0, 0]), gamma2=float(k[1, 1]), u0=float(k[0, 2]), v0=float(k[1, 2]),
+    )
