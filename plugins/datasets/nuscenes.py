@@ -21,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from letsmap.data.batch import Sample
 from letsmap.data.formats import VOID, LabelMetadata, pose_matrix, read_bev_label, read_metadata, read_rgb, read_split
 from letsmap.data.formats import split_path as release_split_path
+from letsmap.data.formats.bev_release import metadata_path
 from letsmap.data.formats.errors import DataFormatError
 from letsmap.data.formats.nuscenes_tables import read_table
 from letsmap.data.image_fit import FitMode, ImageFit
@@ -80,11 +81,14 @@ class NuScenesSource(DatasetSource):
                 self.windows.append(sample_token)
         log.info("nuscenes: %d samples -> %d windows; %d dropped (window runs past the scene end or a "
                  "configured camera has no frame)", len(self.samples), len(self.windows), dropped)
-        self.ortho = read_metadata(config.bev_root, "ortho") if config.bev_root else LabelMetadata(images={})
+        self.ortho = LabelMetadata(images={})
         self.bev_shape: tuple[int, int] | None = None
-        if self.ortho.images:
+        if config.bev_root is not None:
+            self.ortho = read_metadata(config.bev_root, "ortho")
+            if not self.ortho.images:
+                raise DataFormatError(metadata_path(config.bev_root, "ortho"), "its 'images' list is empty")
             rows, cols = next(iter(self.ortho.images.values()))["size"]
-            self.bev_shape = (cols, rows)
+            self.bev_shape = (cols, rows)  # in-memory [X, Z] is the stored array rotated
 
     def _next(self, table: dict[str, dict[str, Any]], token: str, steps: int) -> str | None:
         for _ in range(steps):
