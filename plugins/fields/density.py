@@ -1,0 +1,103 @@
+"""Image-conditioned density field (pixelNeRF / BehindTheScenes style) of the geometric pathway.
+
+For a point x in the reference camera: project it to u_x, sample the adapter's feature f(u_x)
+(bilinear, border padding), encode the normalised projection and the normalised inverse distance
+with sinusoids gamma, and map [f, gamma] through a 2-layer MLP; sigma = softplus. Points behind the
+camera or projecting outside the image have sigma = 0: the image says nothing about them.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+from torch import Tensor, nn
+
+from letsmap.geometry.camera import project
+from letsmap.geometry.chunking import map_chunks
+from letsmap.geometry.sampling import pixels_to_grid, sample_pixels
+from letsmap.hookspecs import hookimpl
+from letsmap.parts import DensityField, FeatureMap, FieldBuilder
+from letsmap.slots import PluginSpec
+
+
+class DensityFieldConfig(BaseModel):
+    """Defaults from BehindTheScenes: 64 hidden, 6 frequencies (1.5 * 2^k), 3-80 m, 64 samples."""
+
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["density"] = "density"
+    hidden: int = Field(64, ge=1)
+    frequencies: int = Field(6, ge=0)
+    base_frequency: float = Field(1.5, gt=0)
+    near: float = Field(3.0, gt=0)
+    far: float = Field(80.0, gt=0)
+    samples_per_ray: int = Field(64, ge=2)
+    chunk_size: int = Field(65536, ge=1)  # points per MLP evaluation
+
+    @model_validator(mode="after")
+    def _near_before_far(self) -> DensityFieldConfig:
+        if self.far <= self.near:
+            raise ValueError(f"far ({self.far}) must be larger than near ({self.near})")
+        return self
+
+
+def sinusoidal_encoding(x: Tensor, frequencies: int, base: float) -> Tensor:
+    """``[..., D]`` -> ``[..., D * (1 + 2 * frequencies)]``: x, sin(base 2^k x), cos(base 2^k x)."""
+    scales = base * 2.0 ** torch.arange(frequencies, dtype=x.dtype, device=x.device)  # [F]
+    angles = (x[..., None] * scales).flatten(-2)  # [..., D * F]
+    return torch.cat([x, torch.sin(angles), torch.cos(angles)], dim=-1)
+
+
+class ImageConditionedDensity(DensityField):
+    """sigma(x) = softplus(MLP([f(u_x), gamma(u_x, d_x)])), chunked over points."""
+
+    def __init__(self, config: DensityFieldConfig, in_channels: int) -> None:
+        super().__init__()
+        self.near, self.far, self.samples_per_ray = config.near, config.far, config.samples_per_ray
+        self.frequencies, self.base_frequency = config.frequencies, config.base_frequency
+        self.chunk_size = config.chunk_size
+        code_width = 3 * (1 + 2 * config.frequencies)
+        self.mlp = nn.Sequential(
+            nn.Linear(in_channels + code_width, config.hidden), nn.ReLU(), nn.Linear(config.hidden, 1)
+        )
+
+    def forward(self, features: FeatureMap, points: Tensor, intrinsics: Tensor, image_size: tuple[int, int]) -> Tensor:
+        def density(chunk: Tensor) -> Tensor:
+            return self._density(features, chunk, intrinsics, image_size)
+
+        return map_chunks(density, points, chunk_size=self.chunk_size, dim=1)  # [B, N]
+
+    def _density(self, features: FeatureMap, points: Tensor, intrinsics: Tensor, image_size: tuple[int, int]) -> Tensor:
+        height, width = image_size
+        projection = project(points, intrinsics)  # uv [B, N, 2], depth [B, N]
+        uv_feature = (projection.uv + 0.5) / features.stride - 0.5  # same point in feature-map pixels
+        sampled = sample_pixels(features.features, uv_feature)  # values [B, C, N], valid [B, 1, N]
+        inside = sampled.valid[:, 0] & (projection.depth > 1e-3)  # [B, N]
+        uv_normalised = pixels_to_grid(projection.uv, height, width)  # [B, N, 2] in [-1, 1] inside the image
+        distance = points.norm(dim=-1).clamp(min=1e-3)
+        inverse = (1 / distance - 1 / self.far) / (1 / self.near - 1 / self.far) * 2 - 1  # [B, N], -1 at far, 1 at near
+        position = torch.cat([uv_normalised, inverse[..., None]], dim=-1)  # [B, N, 3]
+        code = sinusoidal_encoding(position, self.frequencies, self.base_frequency)
+        sigma = F.softplus(self.mlp(torch.cat([sampled.values.transpose(1, 2), code], dim=-1)))[..., 0]  # [B, N]
+        return sigma * inside.to(sigma.dtype)
+
+
+def build_density_field(config: DensityFieldConfig) -> FieldBuilder:
+    """The part builder: binds the config, receives the geometric adapter's channel count."""
+    return partial(ImageConditionedDensity, config)
+
+
+@hookimpl
+def letsmap_fields() -> list[PluginSpec]:
+    return [
+        PluginSpec(
+            kind="density",
+            config=DensityFieldConfig,
+            factory=build_density_field,
+            capabilities={"output": "sigma >= 0 (softplus)", "encoding": "sin/cos of (u, v, inverse distance)"},
+            summary="image-conditioned density field: 2-layer MLP on sampled features + sinusoidal code",
+        )
+    ]

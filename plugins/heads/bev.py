@@ -1,0 +1,85 @@
+"""BEV semantic head: collapse the voxel grid along height, then a small 2D conv net -> class logits.
+
+Height collapse options: ``mean`` (mean over the valid voxels of each column), ``learned``
+(a softmax-weighted mean with one learned weight per height cell) or ``conv`` (a 3D conv whose
+kernel spans the whole height, i.e. a linear map of the full column). Output rows and columns
+follow the BEV convention (``letsmap.geometry.bev``), ``upsample`` BEV pixels per voxel.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from pydantic import BaseModel, ConfigDict, Field
+from torch import Tensor, nn
+
+from letsmap.geometry.voxels import collapse_bev
+from letsmap.hookspecs import hookimpl
+from letsmap.parts import BevPrediction, HeadBuilder, HeadInputs, VoxelFeatures
+from letsmap.slots import PluginSpec
+
+
+class BevHeadConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["bev"] = "bev"
+    classes: int = Field(8, ge=1)  # KITTI-360-BEV: road, sidewalk, building, terrain, person, 2-wheeler, car, truck
+    collapse: Literal["mean", "learned", "conv"] = "mean"
+    hidden: int = Field(128, ge=1)
+    layers: int = Field(2, ge=1)
+    upsample: int = Field(1, ge=1)
+
+
+class BevHead(nn.Module):
+    """VoxelFeatures ``[B, F, Y, Z, X]`` -> BevPrediction ``[B, K, Z * u, X * u]``."""
+
+    def __init__(self, config: BevHeadConfig, inputs: HeadInputs) -> None:
+        super().__init__()
+        self.collapse, self.upsample = config.collapse, config.upsample
+        height = inputs.grid.ny
+        if config.collapse == "learned":
+            self.height_logits = nn.Parameter(torch.zeros(height))
+        elif config.collapse == "conv":
+            self.height_conv = nn.Conv3d(inputs.channels, inputs.channels, kernel_size=(height, 1, 1))
+        layers: list[nn.Module] = []
+        width = inputs.channels
+        for _ in range(config.layers):
+            layers += [nn.Conv2d(width, config.hidden, 3, padding=1), nn.BatchNorm2d(config.hidden), nn.ReLU()]
+            width = config.hidden
+        layers.append(nn.Conv2d(width, config.classes, 1))
+        self.layers = nn.Sequential(*layers)
+
+    def _collapse(self, voxels: VoxelFeatures) -> Tensor:
+        valid = voxels.valid.to(voxels.features.dtype)
+        if self.collapse == "mean":
+            return collapse_bev(voxels.features, valid)
+        if self.collapse == "learned":
+            per_height = self.height_logits.softmax(0)[None, None, :, None, None]  # [1, 1, Y, 1, 1]
+            return collapse_bev(voxels.features, valid * per_height)
+        return collapse_bev(self.height_conv(voxels.features))  # [B, F, 1, Z, X] -> [B, F, Z, X]
+
+    def forward(self, voxels: VoxelFeatures) -> BevPrediction:
+        logits = self.layers(self._collapse(voxels))  # [B, K, rows, cols]
+        if self.upsample > 1:
+            logits = F.interpolate(logits, scale_factor=self.upsample, mode="bilinear", align_corners=False)
+        return BevPrediction(logits=logits)
+
+
+def build_bev_head(config: BevHeadConfig) -> HeadBuilder:
+    """The part builder: receives the voxel feature width and the grid."""
+    return partial(BevHead, config)
+
+
+@hookimpl
+def letsmap_heads() -> list[PluginSpec]:
+    return [
+        PluginSpec(
+            kind="bev",
+            config=BevHeadConfig,
+            factory=build_bev_head,
+            capabilities={"input": "VoxelFeatures", "output": "BevPrediction", "collapse": ["mean", "learned", "conv"]},
+            summary="semantic BEV head: height collapse (mean / learned / conv) + 2D convs",
+        )
+    ]

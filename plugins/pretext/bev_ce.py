@@ -1,0 +1,82 @@
+"""BEV cross-entropy (finetuning): pixelwise CE against ``batch.bev``, 255 ignored.
+
+Options: per-class weights and online hard example mining (keep the hardest ``ohem`` share of
+the labelled pixels, SkyEye uses 0.25). Logits are resized (bilinear) to the label raster when the
+head predicts at another resolution.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from pydantic import BaseModel, ConfigDict, Field
+
+from letsmap.data.batch import Batch
+from letsmap.hookspecs import hookimpl
+from letsmap.model import LetsMapModel
+from letsmap.parts import PretextOutput, PretextTask
+from letsmap.slots import PluginSpec
+
+IGNORE = 255
+
+
+class BevCrossEntropyConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["bev_ce"] = "bev_ce"
+    class_weights: list[float] | None = None
+    ohem: float | None = Field(None, gt=0, le=1)  # share of the hardest labelled pixels kept
+
+
+class BevCrossEntropy(PretextTask):
+    kind = "bev_ce"
+
+    def __init__(self, config: BevCrossEntropyConfig) -> None:
+        super().__init__()
+        self.ohem = config.ohem
+        weights = None if config.class_weights is None else torch.tensor(config.class_weights)
+        self.register_buffer("class_weights", weights, persistent=False)
+
+    def forward(self, model: LetsMapModel, batch: Batch) -> PretextOutput:
+        if batch.bev is None:
+            raise ValueError(f"bev_ce: batch {batch.sample_ids[:3]}... has no BEV labels (batch.bev is None)")
+        logits = model.predict_bev(batch).logits  # [B, K, rows, cols]
+        target = batch.bev.long()  # [B, rows', cols']
+        if logits.shape[-2:] != target.shape[-2:]:
+            logits = F.interpolate(logits, size=target.shape[-2:], mode="bilinear", align_corners=False)
+        if self.class_weights is not None and self.class_weights.numel() != logits.shape[1]:
+            raise ValueError(f"bev_ce: {self.class_weights.numel()} class weights for {logits.shape[1]} classes")
+        losses = F.cross_entropy(logits, target, weight=self.class_weights, ignore_index=IGNORE, reduction="none")
+        labelled = target != IGNORE
+        losses = losses[labelled]  # [M]
+        if losses.numel() == 0:
+            loss = logits.sum() * 0.0  # no labelled pixel: a zero that keeps the graph
+        elif self.ohem is not None:
+            loss = losses.topk(max(1, int(self.ohem * losses.numel()))).values.mean()
+        else:
+            loss = losses.mean()
+        prediction = logits.argmax(dim=1)
+        accuracy = (prediction == target)[labelled].float().mean().item() if labelled.any() else float("nan")
+        return PretextOutput(
+            loss=loss,
+            logs={"bev_ce": loss.item(), "bev_pixel_accuracy": accuracy},
+            visuals={"bev_prediction": prediction.detach()},
+        )
+
+
+def build_bev_ce(config: BevCrossEntropyConfig) -> BevCrossEntropy:
+    return BevCrossEntropy(config)
+
+
+@hookimpl
+def letsmap_pretexts() -> list[PluginSpec]:
+    return [
+        PluginSpec(
+            kind="bev_ce",
+            config=BevCrossEntropyConfig,
+            factory=build_bev_ce,
+            capabilities={"needs": ["bev"], "heads": ["bev"], "stage": "finetune"},
+            summary="BEV cross-entropy with ignore 255, optional class weights and OHEM",
+        )
+    ]

@@ -1,0 +1,198 @@
+"""Photometric pretext of the geometric pathway: view synthesis with the rendered depth of camera 0 at t0.
+
+Per step, ``num_patches`` random ``patch_size`` squares of the reference image I_0 (camera 0, t0)
+are rendered: only those rays go through the field, which bounds memory at any image size. Their
+depth D is written into an otherwise empty depth map (0 = no depth), and every other image of the
+window (other cameras, other timesteps), a *source* s, is related to I_0 by the relative pose
+T_{0->s} = inv(pose_s) @ pose_0:
+
+- inverse warping: sample I_s at K_s T_{0->s} D K_0^-1 p and compare with I_0(p);
+- forward warping: splat the rendered pixels of I_0 into view s (soft z-buffer) and compare with
+  I_s where the splat landed; the residual is read back at each rendered pixel's projection, so it
+  is indexed by the pixels of I_0 too.
+
+For each of the two, the per-pixel error is the minimum over the sources (occlusion, pixels out of
+view); pixels that no source sees are dropped. The error is L1 (the paper); ``ssim_weight`` > 0
+mixes in (1 - SSIM) / 2 on 3x3 windows (monodepth2 uses 0.85), and ``auto_mask`` drops pixels
+whose unwarped source already matches better than any warp (static scenes, ego standing still).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+from torch import Tensor
+
+from letsmap.data.batch import Batch
+from letsmap.geometry.camera import backproject, pixel_grid, project
+from letsmap.geometry.rays import sample_patches
+from letsmap.geometry.sampling import sample_pixels
+from letsmap.geometry.se3 import relative_pose, transform_points
+from letsmap.geometry.warp import forward_warp, inverse_warp
+from letsmap.hookspecs import hookimpl
+from letsmap.model import LetsMapModel
+from letsmap.parts import PretextOutput, PretextTask
+from letsmap.slots import PluginSpec
+
+
+class PhotometricConfig(BaseModel):
+    """64 patches of 8x8 = 4096 rays per image, as BehindTheScenes."""
+
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["photometric"] = "photometric"
+    num_patches: int = Field(64, ge=1)
+    patch_size: int = Field(8, ge=1)
+    inverse: bool = True
+    forward: bool = True
+    ssim_weight: float = Field(0.0, ge=0, le=1)  # 0 = L1 only (the paper)
+    auto_mask: bool = False
+    splat_softness: float = Field(0.01, gt=0)
+
+    @model_validator(mode="after")
+    def _some_warp(self) -> PhotometricConfig:
+        if not (self.inverse or self.forward):
+            raise ValueError("photometric: enable at least one of inverse and forward warping")
+        return self
+
+
+def ssim_distance(a: Tensor, b: Tensor) -> Tensor:
+    """(1 - SSIM) / 2 on 3x3 windows, ``[B, C, H, W]`` -> ``[B, C, H, W]`` in [0, 1]."""
+    c1, c2 = 0.01**2, 0.03**2
+    a, b = F.pad(a, (1, 1, 1, 1), mode="reflect"), F.pad(b, (1, 1, 1, 1), mode="reflect")
+    mu_a, mu_b = F.avg_pool2d(a, 3, 1), F.avg_pool2d(b, 3, 1)
+    var_a = F.avg_pool2d(a * a, 3, 1) - mu_a**2
+    var_b = F.avg_pool2d(b * b, 3, 1) - mu_b**2
+    cov = F.avg_pool2d(a * b, 3, 1) - mu_a * mu_b
+    ssim = ((2 * mu_a * mu_b + c1) * (2 * cov + c2)) / ((mu_a**2 + mu_b**2 + c1) * (var_a + var_b + c2))
+    return ((1 - ssim) / 2).clamp(0, 1)
+
+
+def photometric_error(synthesised: Tensor, reference: Tensor, ssim_weight: float) -> Tensor:
+    """Per-pixel error ``[B, 1, H, W]``: L1 mean over channels, optionally mixed with SSIM."""
+    error = (synthesised - reference).abs().mean(dim=1, keepdim=True)
+    if ssim_weight > 0:
+        error = ssim_weight * ssim_distance(synthesised, reference).mean(1, keepdim=True) + (1 - ssim_weight) * error
+    return error
+
+
+def min_over_views(errors: list[Tensor], valids: list[Tensor]) -> tuple[Tensor, Tensor]:
+    """Pixelwise minimum over the views where valid: error ``[B, 1, H, W]``, any-valid ``[B, 1, H, W]``."""
+    stacked = torch.stack([e.masked_fill(~v, torch.inf) for e, v in zip(errors, valids, strict=True)])
+    best = stacked.min(dim=0).values
+    seen = torch.isfinite(best)
+    return best.masked_fill(~seen, 0.0), seen
+
+
+class PhotometricLoss(PretextTask):
+    kind = "photometric"
+
+    def __init__(self, config: PhotometricConfig) -> None:
+        super().__init__()
+        self.config = config
+
+    def forward(self, model: LetsMapModel, batch: Batch) -> PretextOutput:
+        batch_size, steps, cameras, height, width = batch.shape
+        if steps * cameras < 2:
+            raise ValueError("photometric: the window needs a second image (camera or timestep)")
+        reference = batch.images[:, 0, 0]  # [B, 3, H, W]
+        geometry = model.geometric_features(model.encode(reference))
+        uv = sample_patches(batch_size, height, width, self.config.num_patches, self.config.patch_size)
+        uv = uv.to(reference.device)  # [B, R, 2]
+        rays = model.render_rays(geometry, batch.intrinsics[:, 0], uv, (height, width), stratified=model.training)
+        return self.loss_from_depth(batch, rays.uv, rays.depth)
+
+    def loss_from_depth(self, batch: Batch, uv: Tensor, depth: Tensor) -> PretextOutput:
+        """The loss for depths ``[B, R]`` of camera 0 at t0 at pixels ``uv [B, R, 2]`` (e.g. the true depth)."""
+        config = self.config
+        batch_size, steps, cameras, height, width = batch.shape
+        reference = batch.images[:, 0, 0]
+        index = uv[..., 1].long() * width + uv[..., 0].long()  # [B, R]
+        depth_map = torch.zeros(batch_size, height * width, dtype=depth.dtype, device=depth.device)
+        depth_map = depth_map.scatter(1, index, depth).reshape(batch_size, 1, height, width)
+        rendered = torch.zeros(batch_size, height * width, dtype=torch.bool, device=depth.device)
+        rendered = rendered.scatter(1, index, True).reshape(batch_size, 1, height, width)
+
+        poses = batch.cam_to_world()  # [B, T, C, 4, 4] float64
+        intrinsics = batch.intrinsics  # [B, C, 3, 3]
+        inverse_errors, inverse_valid, forward_errors, forward_valid, identity_errors = [], [], [], [], []
+        for t in range(steps):
+            for c in range(cameras):
+                if t == 0 and c == 0:
+                    continue
+                source = batch.images[:, t, c]
+                to_source = relative_pose(poses[:, 0, 0], poses[:, t, c])  # [B, 4, 4]
+                if config.inverse:
+                    warped = inverse_warp(source, depth_map, intrinsics[:, 0], intrinsics[:, c], to_source)
+                    inverse_errors.append(photometric_error(warped.values, reference, config.ssim_weight))
+                    inverse_valid.append(warped.valid & rendered)
+                if config.forward:
+                    error, valid = self._forward_error(
+                        reference, source, depth_map, intrinsics[:, 0], intrinsics[:, c], to_source
+                    )
+                    forward_errors.append(error)
+                    forward_valid.append(valid & rendered)
+                if config.auto_mask:
+                    identity_errors.append(photometric_error(source, reference, config.ssim_weight))
+
+        keep = rendered
+        if config.auto_mask:
+            identity = torch.stack(identity_errors).min(dim=0).values  # [B, 1, H, W]
+            best_warp = min_over_views(inverse_errors or forward_errors, inverse_valid or forward_valid)[0]
+            keep = keep & (best_warp < identity)
+        terms, logs = [], {}
+        warps = (("inverse", inverse_errors, inverse_valid), ("forward", forward_errors, forward_valid))
+        for name, errors, valids in warps:
+            if not errors:
+                continue
+            error, seen = min_over_views(errors, valids)
+            used = seen & keep
+            term = (error * used).sum() / used.sum().clamp(min=1)
+            terms.append(term)
+            logs[f"photometric_{name}"] = term.item()
+            logs[f"photometric_{name}_coverage"] = (used.sum() / rendered.sum().clamp(min=1)).item()
+        loss = torch.stack(terms).sum()
+        logs["photometric"] = loss.item()
+        if batch.depth is not None:
+            truth = batch.depth[:, 0, 0].reshape(batch_size, -1).gather(1, index)  # [B, R]
+            known = truth > 0
+            if known.any():
+                logs["depth_abs_rel"] = ((depth - truth).abs() / truth.clamp(min=1e-6))[known].mean().item()
+        return PretextOutput(loss=loss, logs=logs, visuals={"depth_patches": depth_map[:, 0].detach()})
+
+    def _forward_error(
+        self, reference: Tensor, source: Tensor, depth_map: Tensor, k_ref: Tensor, k_src: Tensor, to_source: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """Splat I_0 into view s, compare with I_s, read the residual back at each reference pixel's projection."""
+        batch_size, _, height, width = reference.shape
+        splat = forward_warp(
+            reference, depth_map, k_ref, k_src, to_source, (height, width), softness=self.config.splat_softness
+        )
+        residual = photometric_error(splat.values, source, self.config.ssim_weight) * splat.valid  # [B, 1, H, W]
+        uv = pixel_grid(height, width, device=reference.device).reshape(1, -1, 2)
+        points = transform_points(to_source, backproject(uv, depth_map.reshape(batch_size, -1), k_ref))  # [B, HW, 3]
+        projection = project(points, k_src)
+        both = torch.cat([residual, splat.valid.to(residual.dtype)], dim=1)  # [B, 2, H, W]
+        pulled = sample_pixels(both, projection.uv)  # values [B, 2, HW] (bilinear), valid [B, 1, HW]
+        landed = (pulled.values[:, 1:] > 0.5) & pulled.valid & (projection.depth > 1e-3)[:, None]
+        error = pulled.values[:, :1] / pulled.values[:, 1:].clamp(min=1e-6)
+        return error.reshape(batch_size, 1, height, width), landed.reshape(batch_size, 1, height, width)
+
+
+def build_photometric(config: PhotometricConfig) -> PhotometricLoss:
+    return PhotometricLoss(config)
+
+
+@hookimpl
+def letsmap_pretexts() -> list[PluginSpec]:
+    return [
+        PluginSpec(
+            kind="photometric",
+            config=PhotometricConfig,
+            factory=build_photometric,
+            capabilities={"needs": ["geometric"], "stage": "pretrain"},
+            summary="photometric loss of inverse and forward warps with the rendered depth, min over views",
+        )
+    ]

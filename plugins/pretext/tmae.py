@@ -1,0 +1,172 @@
+"""Temporal masked autoencoding (T-MAE), the semantic pathway's pretext task.
+
+1. A random mask hides ``mask_ratio`` of the non-overlapping ``mask_patch`` squares of I_0
+   (camera 0, t0); the patch is a multiple of the backbone's mask granularity.
+2. ``model.lift`` builds V_0 from the masked image's semantic features times the density of the
+   unmasked image's geometric pathway; masked voxels hold the mask token [M].
+3. For each timestep i, V_0 is seen from camera 0 at t_i: the rays of that camera (at the RGB
+   head's feature stride) are sampled at ``collapse_samples`` depths, mapped into the t0 grid by
+   T_{i->0} = inv(pose_0) @ pose_i and averaged over the valid voxels of V_0. That is the paper's
+   warp V_{0->i} = T_{0->i} V_0 followed by the perspective collapse, done as one trilinear
+   resampling instead of two. The RGB head turns the feature image into pixels.
+4. L2 against per-patch normalised pixels (MAE's norm_pix: mean and variance over each
+   ``mask_patch`` square, all channels), summed over timesteps (each a mean over its pixels).
+
+Which pixels are supervised: at t0 only the masked patches (the visible ones are the input), and
+only where the pixel's ray meets a valid voxel of V_0 (a voxel inside the t0 view); at t_i > 0
+every pixel whose ray meets a valid voxel of V_0: the rest of the future frame (what lies beyond
+or outside the grid, or was outside the t0 view) carries no information the grid could hold.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from pydantic import BaseModel, ConfigDict, Field
+from torch import Tensor
+
+from letsmap.backbone import mask_to_pixels
+from letsmap.data.batch import Batch
+from letsmap.geometry.camera import resize_intrinsics
+from letsmap.geometry.se3 import relative_pose
+from letsmap.geometry.voxels import collapse_perspective
+from letsmap.hookspecs import hookimpl
+from letsmap.model import LetsMapModel
+from letsmap.parts import PretextOutput, PretextTask, Reconstruction
+from letsmap.slots import PluginSpec
+
+
+class TmaeConfig(BaseModel):
+    """Paper: mask ratio 0.75, mask patch 28 px (2x2 ViT/14 patches), window of 4 timesteps."""
+
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["tmae"] = "tmae"
+    mask_ratio: float = Field(0.75, ge=0, lt=1)
+    mask_patch: int = Field(28, ge=1)
+    timesteps: int | None = Field(None, ge=1)  # reconstruct t0..t_{n-1}; None = the whole window
+    head: str = "rgb"
+    collapse_samples: int | None = Field(None, ge=2)  # depths per ray; None = 2 per voxel of forward extent
+    ray_chunk: int = Field(16384, ge=1)
+    norm_eps: float = Field(1e-6, gt=0)
+
+
+def random_patch_mask(
+    batch: int, height: int, width: int, patch: int, ratio: float, granularity: int, device: torch.device
+) -> Tensor:
+    """Mask ``[B, H/g, W/g]`` bool (True = masked) hiding ``round(ratio * P)`` of the P patches per image."""
+    rows, cols = height // patch, width // patch
+    count = rows * cols
+    scores = torch.rand(batch, count, device=device)
+    hidden = scores.argsort(dim=1)[:, : round(ratio * count)]  # [B, M]
+    mask = torch.zeros(batch, count, dtype=torch.bool, device=device).scatter(1, hidden, True)
+    cells = patch // granularity
+    return mask.reshape(batch, rows, cols).repeat_interleave(cells, 1).repeat_interleave(cells, 2)
+
+
+def patch_statistics(images: Tensor, patch: int, eps: float) -> tuple[Tensor, Tensor]:
+    """Per-patch mean and std ``[N, 1, H, W]`` (each pixel gets its patch's values), over all channels."""
+    mean = F.avg_pool2d(images.mean(1, keepdim=True), patch)
+    mean_sq = F.avg_pool2d((images**2).mean(1, keepdim=True), patch)
+    std = (mean_sq - mean**2).clamp(min=0).add(eps).sqrt()
+    return _repeat_cells(mean, patch), _repeat_cells(std, patch)
+
+
+def _repeat_cells(cells: Tensor, size: int) -> Tensor:
+    """Each cell of ``[N, 1, h, w]`` repeated over a ``size`` square -> ``[N, 1, h * size, w * size]``."""
+    return cells.repeat_interleave(size, -2).repeat_interleave(size, -1)
+
+
+class TemporalMae(PretextTask):
+    kind = "tmae"
+
+    def __init__(self, config: TmaeConfig) -> None:
+        super().__init__()
+        self.config = config
+
+    def reconstruct(self, model: LetsMapModel, batch: Batch, mask: Tensor) -> Reconstruction:
+        """Predicted (normalised) images of camera 0 at t0..t_{n-1} from the masked I_0."""
+        config = self.config
+        _, steps, _, height, width = batch.shape
+        steps = min(steps, config.timesteps or steps)
+        voxels = model.lift(batch.images[:, 0, 0], batch.intrinsics[:, 0], mask)
+        head = model.head(config.head)
+        stride = head.stride
+        feature_size = (height // stride, width // stride)
+        intrinsics = resize_intrinsics(batch.intrinsics[:, 0], (height, width), feature_size)
+        grid = model.grid
+        samples = config.collapse_samples or 2 * grid.nz
+        depths = torch.linspace(grid.voxel_size / 2, grid.z_max, samples, device=voxels.features.device)
+        poses = batch.cam_to_world()[:, :, 0]  # [B, T, 4, 4] camera 0
+        images, covered = [], []
+        for t in range(steps):
+            collapsed = collapse_perspective(
+                voxels.features,
+                grid,
+                intrinsics,
+                relative_pose(poses[:, t], poses[:, 0]),
+                feature_size,
+                depths,
+                weights=voxels.valid.to(voxels.features.dtype),
+                chunk_size=config.ray_chunk,
+            )  # values [B, F, h, w], valid [B, 1, h, w]
+            images.append(head(collapsed.values, (height, width)))
+            covered.append(F.interpolate(collapsed.valid.float(), size=(height, width), mode="nearest") > 0.5)
+        return Reconstruction(images=torch.stack(images, 1), covered=torch.stack(covered, 1))
+
+    def forward(self, model: LetsMapModel, batch: Batch) -> PretextOutput:
+        config = self.config
+        batch_size, _, _, height, width = batch.shape
+        granularity = model.backbone.mask_granularity
+        if config.mask_patch % granularity:
+            raise ValueError(
+                f"tmae: mask_patch {config.mask_patch} must be a multiple of the backbone's mask "
+                f"granularity {granularity}"
+            )
+        if height % config.mask_patch or width % config.mask_patch:
+            raise ValueError(f"tmae: image size {height}x{width} must be a multiple of mask_patch {config.mask_patch}")
+        mask = random_patch_mask(
+            batch_size, height, width, config.mask_patch, config.mask_ratio, granularity, batch.images.device
+        )
+        reconstruction = self.reconstruct(model, batch, mask)
+        masked_pixels = mask_to_pixels(mask, granularity)  # [B, 1, H, W]
+        terms, logs = [], {}
+        for t in range(reconstruction.images.shape[1]):
+            target = batch.images[:, t, 0]
+            mean, std = patch_statistics(target, config.mask_patch, config.norm_eps)
+            error = ((reconstruction.images[:, t] - (target - mean) / std) ** 2).mean(1, keepdim=True)
+            supervised = reconstruction.covered[:, t] & (masked_pixels if t == 0 else True)
+            if supervised.any():
+                term = (error * supervised).sum() / supervised.sum()
+                terms.append(term)
+                logs[f"rgb_t{t}"] = term.item()
+            logs[f"rgb_t{t}_supervised"] = supervised.float().mean().item()
+        if not terms:
+            raise ValueError("tmae: no pixel is supervised (no masked patch at t0 and no ray meets the grid)")
+        loss = torch.stack(terms).sum()
+        logs["rgb"] = loss.item()
+        first = batch.images[:, 0, 0]
+        mean, std = patch_statistics(first, config.mask_patch, config.norm_eps)
+        visuals = {
+            "masked_input": (first * ~masked_pixels).detach(),
+            "reconstruction": (reconstruction.images[:, 0] * std + mean).clamp(0, 1).detach(),
+        }
+        return PretextOutput(loss=loss, logs=logs, visuals=visuals)
+
+
+def build_tmae(config: TmaeConfig) -> TemporalMae:
+    return TemporalMae(config)
+
+
+@hookimpl
+def letsmap_pretexts() -> list[PluginSpec]:
+    return [
+        PluginSpec(
+            kind="tmae",
+            config=TmaeConfig,
+            factory=build_tmae,
+            capabilities={"needs": ["semantic"], "heads": ["rgb"], "stage": "pretrain"},
+            summary="temporal masked autoencoding: masked I_0 -> voxel grid -> RGB of t0..t_n",
+        )
+    ]
