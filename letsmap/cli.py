@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 import tomli_w
 import typer
 from rich.console import Console
 from rich.table import Table
 
+from letsmap.commands import engine as engine_commands
 from letsmap.commands import weights as weights_commands
 from letsmap.commands.context import plugins_loaded, set_autoload
 from letsmap.recipe import LoadedRecipe, RecipeError, load_recipe, recipe_schema
@@ -76,37 +77,21 @@ def recipe_show(
 
 @recipe_app.command("run")
 def recipe_run(
+    ctx: typer.Context,
     recipe: Path,
     set_: SetOption = None,  # type: ignore[assignment]
     out: Annotated[Path | None, typer.Option("--out", help="Output folder (default runs/<name>).")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out where it stopped.")] = False,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Delete the run in --out and start over.")] = False,
+    nproc: Annotated[int, typer.Option("--nproc", min=1, help="Processes (DDP through torchrun).")] = 1,
 ) -> None:
-    """Run a recipe's stages."""
-    loaded = load_or_exit(recipe, set_ or [])
-    registry = plugins_loaded().registry
-    built = build_plugins(loaded.recipe, registry)
-    console.print(f"recipe '{loaded.recipe.name}': built {', '.join(built)}")
-    err_console.print("training is not available yet: the engine has not landed; nothing was trained.")
-    raise typer.Exit(2)
+    """Run a recipe's stages: train, checkpoint, evaluate (exit 3: loss diverged, 130: stopped)."""
+    no_plugins = bool(ctx.find_root().params.get("no_plugins"))
+    engine_commands.run(recipe, set_ or [], out, resume, overwrite, nproc, no_plugins)
 
 
-def build_plugins(recipe: Any, registry: Any) -> list[str]:
-    """Build every plugin config in the recipe through its slot's factory; names of what was built."""
-    model = recipe.model
-    built = [f"data:{recipe.data.kind}"]
-    registry.build("dataset", recipe.data)
-    parts = [("backbone", "backbone", model.backbone), ("lifting", "lifting", model.lifting)]
-    if model.geometric is not None:
-        parts += [
-            ("adapter", "geometric.adapter", model.geometric.adapter),
-            ("field", "geometric.field", model.geometric.field),
-        ]
-    if model.semantic is not None:
-        parts.append(("adapter", "semantic.adapter", model.semantic.adapter))
-    parts += [("head", f"heads.{name}", head) for name, head in model.heads.items()]
-    for slot, where, config in parts:
-        registry.build(slot, config)
-        built.append(f"{where}:{config.kind}")
-    return built
+app.command("eval")(engine_commands.eval_command)
+app.command("infer")(engine_commands.infer_command)
 
 
 @app.command("plugins")

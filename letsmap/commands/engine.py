@@ -1,0 +1,110 @@
+"""Engine commands: ``letsmap recipe run`` (with ``--nproc`` through torchrun), ``letsmap eval``, ``letsmap infer``.
+
+Exit codes: 0 done, 1 a recipe / folder / checkpoint problem (nothing trained), 3 the loss
+diverged (last good checkpoint kept), 130 stopped by Ctrl-C after writing a checkpoint.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from letsmap.commands.context import plugins_loaded
+from letsmap.engine.checkpoint import CheckpointError
+from letsmap.engine.distributed import launch_torchrun
+from letsmap.engine.metrics import markdown_table
+from letsmap.engine.offline import evaluate_checkpoint, infer_images
+from letsmap.engine.run_folder import RunFolderError
+from letsmap.engine.runner import RecipeRunError, RunInterrupted, TrainingDiverged, run_recipe
+from letsmap.recipe import LoadedRecipe, RecipeError, load_recipe
+
+EXIT_PROBLEM, EXIT_DIVERGED, EXIT_INTERRUPTED = 1, 3, 130
+
+
+def _load(path: Path, overrides: list[str]) -> LoadedRecipe:
+    try:
+        return load_recipe(path, plugins_loaded().registry, overrides)
+    except RecipeError as error:
+        typer.echo(str(error), err=True)
+        raise typer.Exit(EXIT_PROBLEM) from None
+
+
+def run(
+    recipe: Path,
+    overrides: list[str],
+    out: Path | None,
+    resume: bool,
+    overwrite: bool,
+    nproc: int,
+    no_plugins: bool,
+) -> None:
+    """Validate, then train every stage of ``recipe`` into ``out`` (default ``runs/<name>``)."""
+    loaded = _load(recipe, overrides)
+    out = out or Path("runs") / loaded.recipe.name
+    if nproc > 1 and "WORLD_SIZE" not in os.environ:
+        args = ["letsmap.cli", *(["--no-plugins"] if no_plugins else []), "recipe", "run", str(recipe)]
+        args += [f"--set={o}" for o in overrides] + ["--out", str(out)]
+        args += ["--resume"] * resume + ["--overwrite"] * overwrite
+        raise typer.Exit(launch_torchrun(nproc, args))
+    try:
+        results = run_recipe(loaded.recipe, plugins_loaded(), out, resume=resume, overwrite=overwrite)
+    except (RecipeRunError, RunFolderError, CheckpointError) as error:
+        typer.echo(f"error: {error}", err=True)
+        raise typer.Exit(EXIT_PROBLEM) from None
+    except TrainingDiverged as error:
+        typer.echo(f"training diverged: {error}", err=True)
+        raise typer.Exit(EXIT_DIVERGED) from None
+    except RunInterrupted as error:
+        typer.echo(str(error), err=True)
+        raise typer.Exit(EXIT_INTERRUPTED) from None
+    if int(os.environ.get("RANK", "0")) == 0:
+        typer.echo(markdown_table({name: metrics for name, metrics in results.items()}))
+        typer.echo(f"run folder: {out}")
+
+
+def eval_command(
+    recipe: Annotated[Path, typer.Argument(help="Recipe whose data and model the checkpoint belongs to.")],
+    checkpoint: Annotated[Path, typer.Option("--checkpoint", help="A .safetensors checkpoint of a run.")],
+    set_: Annotated[list[str], typer.Option("--set", help="Override: dotted.path=value (TOML value).")] = None,  # type: ignore[assignment]
+    stage: Annotated[str | None, typer.Option(help="Stage whose validation split to use (default: last).")] = None,
+    out: Annotated[Path | None, typer.Option("--out", help="Output folder (default: the checkpoint's).")] = None,
+) -> None:
+    """Evaluate a checkpoint: IoU per class, mIoU and depth metrics as JSON and a Markdown table."""
+    loaded = _load(recipe, set_ or [])
+    try:
+        metrics = evaluate_checkpoint(loaded.recipe, checkpoint, plugins_loaded(), out or checkpoint.parent, stage)
+    except (CheckpointError, RecipeRunError, ValueError) as error:
+        typer.echo(f"error: {error}", err=True)
+        raise typer.Exit(EXIT_PROBLEM) from None
+    typer.echo(markdown_table({checkpoint.name: metrics}))
+
+
+def infer_command(
+    images: Annotated[list[Path], typer.Argument(help="Front camera images.")],
+    checkpoint: Annotated[Path, typer.Option("--checkpoint", help="A finetuned .safetensors checkpoint.")],
+    out: Annotated[Path, typer.Option("--out", help="Folder for <image>_bev.png and <image>_bev.npy.")],
+    intrinsics: Annotated[
+        str | None, typer.Option(help="fx,fy,cx,cy of the given images (default: the training camera's).")
+    ] = None,
+    fit: Annotated[str, typer.Option(help="stretch or cover_crop onto the training image size.")] = "cover_crop",
+) -> None:
+    """Predict BEV maps of single images: colour PNGs in the KITTI-360 palette and uint8 class arrays."""
+    parsed = None
+    if intrinsics is not None:
+        values = [float(v) for v in intrinsics.split(",")]
+        if len(values) != 4:
+            typer.echo(f"--intrinsics: expected fx,fy,cx,cy, got {intrinsics!r}", err=True)
+            raise typer.Exit(EXIT_PROBLEM)
+        parsed = (values[0], values[1], values[2], values[3])
+    if fit not in ("stretch", "cover_crop"):
+        typer.echo(f"--fit: expected stretch or cover_crop, got {fit!r}", err=True)
+        raise typer.Exit(EXIT_PROBLEM)
+    try:
+        written = infer_images(checkpoint, images, out, plugins_loaded(), parsed, fit)  # type: ignore[arg-type]
+    except (CheckpointError, ValueError) as error:
+        typer.echo(f"error: {error}", err=True)
+        raise typer.Exit(EXIT_PROBLEM) from None
+    typer.echo(f"wrote {len(written)} files to {out}")

@@ -1,0 +1,133 @@
+"""Using a trained checkpoint outside training: ``letsmap eval`` and ``letsmap infer``.
+
+Inference needs no dataset: the model is rebuilt from the recipe stored in the checkpoint, and
+the camera (image size, intrinsics) is the one recorded from the training data, unless given.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from torch import nn
+
+from letsmap.data.batch import Batch
+from letsmap.data.image_fit import FitMode, ImageFit
+from letsmap.engine.batches import eval_batches, stage_val_ids
+from letsmap.engine.checkpoint import CheckpointError, load_checkpoint
+from letsmap.engine.distributed import pick_device
+from letsmap.engine.evaluation import evaluate
+from letsmap.engine.metrics import write_tables
+from letsmap.engine.pictures import write_bev, write_evaluation_pictures
+from letsmap.engine.precision import MixedPrecision
+from letsmap.engine.runner import ModelBuilders, letsmap_builders, load_model_keys
+from letsmap.plugins import LoadedPlugins
+from letsmap.recipe import RecipeError, validate_recipe
+
+
+def restore_model(
+    recipe: Any, checkpoint_path: Path, plugins: LoadedPlugins, builders: ModelBuilders, device: torch.device
+) -> nn.Module:
+    """Build the recipe's model and load every model key of the checkpoint into it (eval mode)."""
+    checkpoint = load_checkpoint(checkpoint_path, device)
+    model = builders.build_model(recipe.model, plugins.registry).to(device)
+    load_model_keys(model, checkpoint, [])
+    if hasattr(model, "set_mode"):
+        model.set_mode("finetune")
+    return model.eval()
+
+
+def evaluate_checkpoint(
+    recipe: Any,
+    checkpoint_path: Path,
+    plugins: LoadedPlugins,
+    out: Path,
+    stage_name: str | None = None,
+    builders: ModelBuilders | None = None,
+) -> dict[str, float]:
+    """Evaluate on the validation split of a stage (default: the last one); write JSON, Markdown, pictures."""
+    names = [s.name for s in recipe.stages]
+    if stage_name is not None and stage_name not in names:
+        raise ValueError(f"no stage '{stage_name}' in recipe '{recipe.name}': stages are {names}")
+    stage = recipe.stages[names.index(stage_name) if stage_name is not None else -1]
+    device = pick_device(recipe.runtime.device, 0)
+    precision = MixedPrecision(recipe.runtime.precision, device)
+    builders = builders or letsmap_builders()
+    model = restore_model(recipe, checkpoint_path, plugins, builders, device)
+    source = plugins.registry.build("dataset", recipe.data)
+    val_ids = stage_val_ids(source, stage)
+    if not val_ids:
+        raise ValueError(f"stage '{stage.name}' has no validation windows (val_split = {stage.val_split!r})")
+    pretexts = [p.to(device) for p in builders.build_pretexts(list(stage.pretext), plugins.registry)]
+    loader = eval_batches(source, val_ids, stage.batch_size, 1, 0, stage.num_workers)
+    result = evaluate(model, pretexts, loader, device, precision, semantic=stage.mode == "finetune", keep_pictures=True)
+    label = checkpoint_path.stem if checkpoint_path.stem not in ("final", "best") else checkpoint_path.parent.name
+    write_tables(out, f"eval_{label}", {f"{recipe.name} ({checkpoint_path.name})": result.metrics})
+    if result.pictures is not None:
+        p = result.pictures
+        write_evaluation_pictures(out / f"pictures_{label}", p.images, p.visuals, p.bev_prediction, p.bev_truth, None)
+    return result.metrics
+
+
+def infer_images(
+    checkpoint_path: Path,
+    images: Sequence[Path],
+    out: Path,
+    plugins: LoadedPlugins,
+    intrinsics: tuple[float, float, float, float] | None = None,
+    fit: FitMode = "cover_crop",
+    builders: ModelBuilders | None = None,
+    device_request: str = "auto",
+) -> list[Path]:
+    """BEV maps of single front images: ``<stem>_bev.png`` (KITTI-360 palette) and ``<stem>_bev.npy`` (uint8).
+
+    ``intrinsics`` (fx, fy, cx, cy) describe the given images; without them the training camera's
+    intrinsics are used, which assumes the images come from that camera at the training size.
+    """
+    checkpoint = load_checkpoint(checkpoint_path)
+    try:
+        recipe = validate_recipe(checkpoint.meta["recipe"], plugins.registry, checkpoint_path)
+    except RecipeError as error:
+        problem = f"{checkpoint_path}: its recipe does not validate with the installed plugins: {error}"
+        raise CheckpointError(problem) from None
+    camera = checkpoint.meta.get("camera")
+    if camera is None:
+        raise CheckpointError(f"{checkpoint_path}: no training camera recorded; cannot size the input images")
+    stems = [p.stem for p in images]
+    if len(set(stems)) != len(stems):
+        raise ValueError(f"input images must have distinct file names, got {stems}")
+    device = pick_device(device_request, 0)
+    model = restore_model(recipe, checkpoint_path, plugins, builders or letsmap_builders(), device)
+    target = (camera["height"], camera["width"])
+    out.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    for path in images:
+        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise ValueError(f"{path}: cannot read this image")
+        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        plan = ImageFit.plan(rgb.shape[:2], target, fit)
+        if intrinsics is not None:
+            fx, fy, cx, cy = intrinsics
+            k = plan.intrinsics(np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], dtype=np.float64))
+        else:
+            k = np.array(camera["intrinsics"], dtype=np.float64)
+        image = torch.from_numpy(np.ascontiguousarray(plan.image(rgb))).permute(2, 0, 1).float() / 255.0
+        batch = Batch(
+            images=image[None, None, None].to(device),  # [1, 1, 1, 3, H, W]
+            intrinsics=torch.from_numpy(k).float()[None, None].to(device),
+            cam_to_ego=torch.eye(4, device=device)[None, None],
+            ego_poses=torch.eye(4, dtype=torch.float64, device=device)[None, None],
+            sample_ids=[path.stem],
+        )
+        with torch.no_grad():
+            classes = model.predict_bev(batch).logits.argmax(1)[0].cpu().numpy().astype(np.uint8)  # [R, C]
+        array_path, picture_path = out / f"{path.stem}_bev.npy", out / f"{path.stem}_bev.png"
+        np.save(array_path, classes)
+        write_bev(picture_path, classes)
+        written += [picture_path, array_path]
+    return written
