@@ -53,8 +53,8 @@ class ImageFit:
         k = crop_intrinsics(resize_intrinsics(k, self.source, self.resized), self.top, self.left)
         return k.numpy()
 
-    def labels(self, mask: np.ndarray) -> np.ndarray:
-        """Integer mask ``[h, w]`` -> ``[H, W]`` with nearest-neighbour resizing (labels stay labels)."""
+    def nearest(self, mask: np.ndarray) -> np.ndarray:
+        """Label mask or depth map ``[h, w]`` -> ``[H, W]`` by nearest neighbour (values are not blended)."""
         if mask.shape[:2] != self.source:
             raise ValueError(f"ImageFit planned for {self.source}, got a mask of {mask.shape[:2]}")
         if self.resized != self.source:

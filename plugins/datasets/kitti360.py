@@ -6,6 +6,8 @@ offsets count posed frames). Cameras: the rectified stereo pair image_00/01 and 
 image_02/03 resampled into virtual pinhole views with the intrinsics of image_00 (the
 paper's "one forward-facing perspective image from either fisheye camera"); all cameras of a
 timestep come from the same frame index. The ego frame is KITTI-360's pose (IMU) frame.
+``side_cameras="pinhole"`` reads image_02/03 as rectified pinhole views (data_rect/ and
+P_rect_02/03), the synthetic world's layout; ``depth`` adds its data_depth/ maps.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from letsmap.data.formats import (
     percentage_split_path,
     read_bev_label,
     read_cam_to_pose,
+    read_depth_png,
     read_front_label,
     read_mei_yaml,
     read_metadata,
@@ -71,7 +74,11 @@ class Kitti360Config(BaseModel):
     fisheye_rotation_deg: tuple[float, float] = Field(
         (0.0, -15.0), description="(yaw, pitch) of image_02's virtual view; image_03 mirrors the yaw"
     )
+    side_cameras: Literal["fisheye", "pinhole"] = Field(
+        "fisheye", description="image_02/03 as MEI fisheyes (data_rgb + yaml) or pinhole views (data_rect + P_rect)"
+    )
     fv_masks: bool = Field(False, description="also return front_msk_seam FV masks (void where absent)")
+    depth: bool = Field(False, description="also return data_depth/ KITTI depth PNGs (synthetic world only)")
 
 
 @dataclass(frozen=True)
@@ -79,6 +86,7 @@ class _Camera:
     """Everything needed to turn one decoded frame of a camera into model input."""
 
     name: str
+    rectified: bool  # images in data_rect/ (pinhole) rather than data_rgb/ (fisheye)
     intrinsics: np.ndarray  # [3, 3] of the fitted / virtual view
     cam_to_ego: np.ndarray  # [4, 4]
     source_size: tuple[int, int]  # (H, W) of the files on disk
@@ -98,13 +106,16 @@ def _load_cameras(config: Kitti360Config) -> list[_Camera]:
     view_intrinsics = reference_fit.intrinsics(reference.intrinsics)
     cameras = []
     for name in config.cameras:
-        if name in kitti360_layout.PERSPECTIVE_CAMERAS:
+        if name in kitti360_layout.PERSPECTIVE_CAMERAS or config.side_cameras == "pinhole":
+            if name not in perspective:
+                raise DataFormatError(kitti360_layout.perspective_path(config.root),
+                                      f"no P_rect/R_rect/S_rect for {name} (side_cameras='pinhole' needs them)")
             camera = perspective[name]
             size = (camera.size[1], camera.size[0])
             fit = ImageFit.plan(size, config.image_size, config.fit)
             rect_to_raw = np.eye(4)
             rect_to_raw[:3, :3] = camera.rectification.T  # inv(R_rect)
-            cameras.append(_Camera(name, fit.intrinsics(camera.intrinsics), cam_to_pose[name] @ rect_to_raw,
+            cameras.append(_Camera(name, True, fit.intrinsics(camera.intrinsics), cam_to_pose[name] @ rect_to_raw,
                                    size, fit, None))
         else:
             mei = read_mei_yaml(kitti360_layout.fisheye_yaml_path(config.root, name))
@@ -113,14 +124,14 @@ def _load_cameras(config: Kitti360Config) -> list[_Camera]:
             virtual_to_raw = np.eye(4)
             virtual_to_raw[:3, :3] = rotation
             maps = virtual_pinhole_maps(mei, view_intrinsics, config.image_size, rotation)
-            cameras.append(_Camera(name, view_intrinsics, cam_to_pose[name] @ virtual_to_raw,
+            cameras.append(_Camera(name, False, view_intrinsics, cam_to_pose[name] @ virtual_to_raw,
                                    (mei.height, mei.width), None, maps))
     return cameras
 
 
-def _frames_on_disk(root: Path, sequence: str, camera: str) -> set[int]:
-    folder = kitti360_layout.image_path(root, sequence, camera, 0).parent
-    require_dir(folder, f"the {camera} images of {sequence} as <%010d>.png")
+def _frames_on_disk(root: Path, sequence: str, camera: _Camera) -> set[int]:
+    folder = kitti360_layout.image_path(root, sequence, camera.name, 0, rectified=camera.rectified).parent
+    require_dir(folder, f"the {camera.name} images of {sequence} as <%010d>.png")
     return {int(name[:-4]) for name in os.listdir(folder) if name.endswith(".png") and name[:-4].isdigit()}
 
 
@@ -130,6 +141,8 @@ class Kitti360Source(DatasetSource):
     def __init__(self, config: Kitti360Config) -> None:
         self.config = config
         self.cameras = _load_cameras(config)
+        if config.depth and not all(c.rectified for c in self.cameras):
+            raise ValueError("kitti360: depth maps are only read for pinhole cameras (side_cameras='pinhole')")
         raw = require_dir(config.root / "data_2d_raw", "one folder per sequence, e.g. 2013_05_28_drive_0000_sync")
         sequences = config.sequences if config.sequences is not None else sorted(p.name for p in raw.iterdir()
                                                                                    if p.is_dir())
@@ -148,7 +161,7 @@ class Kitti360Source(DatasetSource):
 
     def _index_sequence(self, sequence: str) -> None:
         poses = read_poses(kitti360_layout.poses_path(self.config.root, sequence))
-        on_disk = [_frames_on_disk(self.config.root, sequence, c.name) for c in self.cameras]
+        on_disk = [_frames_on_disk(self.config.root, sequence, c) for c in self.cameras]
         imaged = set.intersection(*on_disk)
         frames = sorted(poses)
         lowest, span = min(self.config.timesteps), max(self.config.timesteps)
@@ -219,7 +232,7 @@ class Kitti360Source(DatasetSource):
         return sequence, [self.frames[sequence][index + offset] for offset in self.config.timesteps]
 
     def _image(self, camera: _Camera, sequence: str, frame: int) -> np.ndarray:
-        path = kitti360_layout.image_path(self.config.root, sequence, camera.name, frame)
+        path = kitti360_layout.image_path(self.config.root, sequence, camera.name, frame, rectified=camera.rectified)
         rgb = read_rgb(path)
         if rgb.shape[:2] != camera.source_size:
             raise DataFormatError(path, f"image is {rgb.shape[:2]}, calibration says {camera.source_size} (H, W)")
@@ -239,7 +252,17 @@ class Kitti360Source(DatasetSource):
             sample.bev = torch.from_numpy(self._bev(sample_id))
         if self.config.fv_masks:
             sample.fv_semantics = torch.from_numpy(self._fv(sample_id))
+        if self.config.depth:
+            sample.depth = torch.from_numpy(np.stack([np.stack([self._depth(c, sequence, f) for c in self.cameras])
+                                                      for f in frames]))  # [T, C, H, W]
         return sample
+
+    def _depth(self, camera: _Camera, sequence: str, frame: int) -> np.ndarray:
+        path = kitti360_layout.depth_path(self.config.root, sequence, camera.name, frame)
+        depth = read_depth_png(path)
+        if depth.shape != camera.source_size:
+            raise DataFormatError(path, f"depth map is {depth.shape}, calibration says {camera.source_size} (H, W)")
+        return camera.fit.nearest(depth)
 
     def _bev(self, sample_id: str) -> np.ndarray:
         """``[X, Z]`` int64 classes; all void for a window without a label (counted in labelled_ids)."""
@@ -258,7 +281,7 @@ class Kitti360Source(DatasetSource):
         masks = np.full((len(self.cameras), height, width), VOID, dtype=np.int64)
         record = self.front.images.get(sample_id)
         if record is not None and self.cameras[0].name == "image_00":
-            masks[0] = self.cameras[0].fit.labels(read_front_label(self.config.bev_root, record))
+            masks[0] = self.cameras[0].fit.nearest(read_front_label(self.config.bev_root, record))
         return masks
 
 
