@@ -26,18 +26,19 @@ def _pixels_to_points(depth: Tensor, intrinsics: Tensor) -> Tensor:
     return backproject(uv, depth.reshape(batch, -1).float(), intrinsics)
 
 
-def _front_depth(flat_index: Tensor, depth: Tensor, bilinear: Tensor, num_targets: int) -> Tensor:
-    """Nearest depth ``[M]`` covering the target pixel of each of M splat contributions.
+def _front_depth(flat_index: Tensor, depth: Tensor, bilinear: Tensor, keep: Tensor, num_targets: int) -> Tensor:
+    """Nearest depth ``[M]`` covering the target pixel of each of M splat contributions (1 where dropped).
 
     A surface covers a target pixel when one of its source pixels lands within half a pixel of
     it (bilinear weight >= 0.25); far-off contributions only count where nothing covers the
     pixel, so a grazing neighbour cannot hide the surface that is really there.
     """
     empty = torch.full((num_targets,), torch.inf, dtype=depth.dtype, device=depth.device)
-    covering = torch.where(bilinear >= 0.25, depth, torch.inf)
+    covering = torch.where(keep & (bilinear >= 0.25), depth, torch.inf)
     front_covering = empty.scatter_reduce(0, flat_index, covering, reduce="amin")[flat_index]
-    front_any = empty.scatter_reduce(0, flat_index, depth, reduce="amin")[flat_index]
-    return torch.where(torch.isfinite(front_covering), front_covering, front_any)
+    front_any = empty.scatter_reduce(0, flat_index, torch.where(keep, depth, torch.inf), reduce="amin")[flat_index]
+    front = torch.where(torch.isfinite(front_covering), front_covering, front_any)
+    return torch.where(keep, front, 1.0)
 
 
 def inverse_warp(
@@ -98,19 +99,23 @@ def forward_warp(
     u, v = corners[..., 0], corners[..., 1]
     keep = usable[..., None] & (bilinear > 0) & (u >= 0) & (u <= target_width - 1) & (v >= 0) & (v <= target_height - 1)
 
+    # Dense over all 4N contributions (no boolean indexing: no host sync, static shapes);
+    # dropped ones get index 0, weight 0 and a finite stand-in depth so no NaN reaches autograd.
     batch_index = torch.arange(batch, device=source_image.device)[:, None, None]  # [B, 1, 1]
-    flat_index = ((batch_index * target_height + v.long()) * target_width + u.long())[keep]  # [M]
-    depth = projection.depth[..., None].expand_as(bilinear)[keep]  # [M]
-    per_pixel = source_image.reshape(batch, channels, -1).transpose(1, 2).float()  # [B, N, C]
-    colours = per_pixel[:, :, None].expand(-1, -1, 4, -1)[keep]  # [M, C]
+    flat_index = (batch_index * target_height + v.long().clamp(0, target_height - 1)) * target_width
+    flat_index = (flat_index + u.long().clamp(0, target_width - 1)).reshape(-1)  # [4BN]
+    keep = keep.reshape(-1)
+    depth = torch.where(keep, projection.depth[..., None].expand_as(bilinear).reshape(-1), 1.0)  # [4BN]
+    bilinear = bilinear.reshape(-1)
+    colours = source_image.reshape(batch, channels, -1).transpose(1, 2).float()[:, :, None].expand(-1, -1, 4, -1)
 
     num_targets = batch * target_height * target_width
-    bilinear = bilinear[keep]  # [M]
-    front = _front_depth(flat_index, depth.detach(), bilinear.detach(), num_targets)  # [M]
-    weight = bilinear * torch.exp(-(depth - front).clamp(min=0) / (softness * front))  # [M]
+    front = _front_depth(flat_index, depth.detach(), bilinear.detach(), keep, num_targets)  # [4BN]
+    occlusion = torch.exp(-(depth - front).clamp(min=0) / (softness * front))
+    weight = torch.where(keep, bilinear * occlusion, 0.0)  # [4BN]
     total = torch.zeros(num_targets, dtype=weight.dtype, device=weight.device).index_add(0, flat_index, weight)
     summed = torch.zeros(num_targets, channels, dtype=colours.dtype, device=colours.device)
-    summed = summed.index_add(0, flat_index, weight[:, None] * colours)  # [B*Ht*Wt, C]
+    summed = summed.index_add(0, flat_index, weight[:, None] * colours.reshape(-1, channels))  # [B*Ht*Wt, C]
     image = summed / total.clamp(min=1e-8)[:, None]
     image = image.reshape(batch, target_height, target_width, channels).permute(0, 3, 1, 2).to(source_image.dtype)
     valid = (total > min_weight).reshape(batch, 1, target_height, target_width)

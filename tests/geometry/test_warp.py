@@ -127,3 +127,13 @@ def test_warps_keep_pixel_geometry_exact_for_bfloat16_inputs() -> None:
     ):
         assert warped.values.dtype == torch.bfloat16
         torch.testing.assert_close(warped.values, image)
+
+
+def test_forward_warp_of_a_view_that_misses_the_target_is_empty_and_finite() -> None:
+    image_a, depth_a = render_plane(POSE_A)
+    depth = depth_a.clone().requires_grad_(True)
+    behind = make_pose(torch.eye(3), torch.tensor([0.0, 0.0, -20.0]))[None]  # the plane ends up behind the target
+    warped = forward_warp(image_a, depth, K, K, behind, (HEIGHT, WIDTH))
+    assert not warped.valid.any() and (warped.values == 0).all()
+    warped.values.sum().backward()
+    assert torch.isfinite(depth.grad).all()
