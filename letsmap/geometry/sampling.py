@@ -14,6 +14,10 @@ import torch.nn.functional as F
 from torch import Tensor
 
 
+SampleMode = Literal["bilinear", "nearest"]
+PaddingMode = Literal["zeros", "border", "reflection"]
+
+
 class Masked(NamedTuple):
     """Values with a boolean validity mask of the same shape but a channel dim of 1."""
 
@@ -37,8 +41,8 @@ def in_image(uv: Tensor, height: int, width: int) -> Tensor:
 def sample_pixels(
     image: Tensor,
     uv: Tensor,
-    mode: Literal["bilinear", "nearest"] = "bilinear",
-    padding_mode: Literal["zeros", "border", "reflection"] = "border",
+    mode: SampleMode = "bilinear",
+    padding_mode: PaddingMode = "border",
 ) -> Masked:
     """Sample images ``[B, C, H, W]`` at pixels ``[B, *S, 2]`` -> values ``[B, C, *S]``, valid ``[B, 1, *S]``."""
     batch, _, height, width = image.shape
@@ -52,8 +56,8 @@ def sample_pixels(
 def grid_sample_float32(
     source: Tensor,
     grid: Tensor,
-    mode: Literal["bilinear", "nearest"] = "bilinear",
-    padding_mode: Literal["zeros", "border", "reflection"] = "zeros",
+    mode: SampleMode = "bilinear",
+    padding_mode: PaddingMode = "zeros",
 ) -> Tensor:
     """grid_sample (align_corners=False) with the grid and the arithmetic in at least float32.
 
