@@ -117,7 +117,7 @@ def test_warps_pass_gradients_to_the_depth() -> None:
 def test_warps_keep_pixel_geometry_exact_for_bfloat16_inputs() -> None:
     # bfloat16 cannot represent pixel index 257; geometry must still be computed in float32
     width = 300
-    image = torch.rand(1, 1, 4, width).to(torch.bfloat16)
+    image = torch.rand(1, 1, 4, width, generator=torch.Generator().manual_seed(0)).to(torch.bfloat16)
     depth = torch.full((1, 1, 4, width), 5.0, dtype=torch.bfloat16)
     camera = intrinsics_matrix(100.0, 100.0, width / 2 - 0.5, 1.5)[None]
     identity = torch.eye(4)[None]
@@ -126,7 +126,8 @@ def test_warps_keep_pixel_geometry_exact_for_bfloat16_inputs() -> None:
         forward_warp(image, depth, camera, camera, identity, (4, width)),
     ):
         assert warped.values.dtype == torch.bfloat16
-        torch.testing.assert_close(warped.values, image)
+        # float32 round-off may move a value by one bfloat16 step; a bfloat16 grid is off by pixels
+        torch.testing.assert_close(warped.values, image, atol=1e-2, rtol=0)
 
 
 def test_forward_warp_of_a_view_that_misses_the_target_is_empty_and_finite() -> None:
