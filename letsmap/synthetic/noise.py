@@ -44,8 +44,8 @@ class ValueNoise:
         total = np.zeros_like(a)
         amplitude = np.float32(1.0)
         for cell in cells:
-            # full strength while a cell spans >= 2 pixels, gone once it spans <= 1 pixel
-            fade = np.clip(np.float32(2.0) - footprint * np.float32(1.0 / cell), 0.0, 1.0).astype(np.float32)
+            # full strength while a cell spans >= 3 pixels, gone once it spans <= 1.5 pixels
+            fade = np.clip(np.float32(cell / 1.5) / footprint - np.float32(1.0), 0.0, 1.0).astype(np.float32)
             offset = np.float32(37.0 * cell)  # decorrelates octaves that share the table
             total += amplitude * fade * self.octave(a + offset, b - offset, cell)
             amplitude *= np.float32(0.5)

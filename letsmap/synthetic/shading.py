@@ -17,6 +17,7 @@ from letsmap.synthetic.town import (
     GROUND_ROAD,
     GROUND_SIDEWALK,
     GROUND_TERRAIN,
+    MARKING_HALF_WIDTH,
     PATTERN_BUS,
     PATTERN_FACADE,
     Primitives,
@@ -76,17 +77,33 @@ def _object_surfaces(prims: Primitives, ids: np.ndarray, px: np.ndarray, py: np.
     return normal, a, b, vertical
 
 
+def _pulse_coverage(x: np.ndarray, period: np.ndarray | float, lo: float, hi: float, width: np.ndarray
+                    ) -> np.ndarray:
+    """Mean over [x - width/2, x + width/2] of the periodic pulse "lo <= frac(x / period) < hi".
+
+    Box-filtering the pulse over the pixel footprint anti-aliases windows analytically, so a
+    window pattern far away fades to its average instead of flickering between views.
+    """
+
+    def integral(t: np.ndarray) -> np.ndarray:  # of the pulse from 0 to t
+        cycles = np.floor(t / period)
+        within = t - cycles * period
+        return cycles * (hi - lo) * period + np.clip(within - lo * period, 0, (hi - lo) * period)
+
+    width = np.maximum(width, np.float32(1e-4))
+    return (integral(x + width / 2) - integral(x - width / 2)) / width
+
+
 def _patterns(prims: Primitives, ids: np.ndarray, albedo: np.ndarray, a: np.ndarray, pz: np.ndarray,
-              vertical: np.ndarray) -> np.ndarray:
-    """Windows on facades and the window band of buses (glass replaces the albedo)."""
+              vertical: np.ndarray, footprint: np.ndarray) -> np.ndarray:
+    """Windows on facades and the window band of buses, blended in by their pixel coverage."""
     pattern = prims.pattern[ids]
-    spacing = prims.pattern_scale[ids]
-    column = np.mod(a / spacing, 1.0)
-    floor = np.mod(pz / np.float32(3.0), 1.0)
-    window = (pattern == PATTERN_FACADE) & vertical & (pz > 1.0) & (column > 0.3) & (column < 0.7) \
-        & (floor > 0.35) & (floor < 0.8)
-    window |= (pattern == PATTERN_BUS) & vertical & (pz > 1.3) & (pz < 2.4)
-    return np.where(window[:, None], _GLASS, albedo)
+    facade = (pattern == PATTERN_FACADE) & vertical & (pz > 1.0)
+    coverage = _pulse_coverage(a, prims.pattern_scale[ids], 0.3, 0.7, footprint) \
+        * _pulse_coverage(pz, np.float32(3.0), 0.35, 0.8, footprint)
+    band = np.clip((np.minimum(pz - 1.3, 2.4 - pz) + footprint / 2) / footprint, 0, 1)  # bus windows
+    glass = np.where(facade, coverage, 0) + np.where((pattern == PATTERN_BUS) & vertical, band, 0)
+    return albedo + (_GLASS - albedo) * glass[:, None].astype(np.float32)
 
 
 def shade(town: Town, prims: Primitives, hits: Hits, points: list[np.ndarray], ground_kind: np.ndarray,
@@ -106,18 +123,27 @@ def shade(town: Town, prims: Primitives, hits: Hits, points: list[np.ndarray], g
     normal, a, b, vertical = _object_surfaces(prims, ids, px, py, pz)
     gx, gy = points[0][ground], points[1][ground]
 
+    def footprint(normal: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """Size (m) of a pixel on the surface: distance / focal, stretched by the incidence."""
+        cos = np.abs(normal[:, 0] * dx[mask] + normal[:, 1] * dy[mask] + normal[:, 2] * dz[mask]) / length[mask]
+        return hits.depth[mask] * length[mask] / (np.float32(focal) * np.maximum(cos, np.float32(0.1)))
+
     def lit(albedo: np.ndarray, grain: np.ndarray, a: np.ndarray, b: np.ndarray, normal: np.ndarray,
-            mask: np.ndarray) -> np.ndarray:
-        d = np.stack([dx[mask], dy[mask], dz[mask]], -1) / length[mask][:, None]
-        cos = np.abs(np.sum(normal * d, -1))
-        footprint = hits.depth[mask] * length[mask] / (np.float32(focal) * np.maximum(cos, np.float32(0.1)))
-        texture = np.float32(1.0) + grain * town.noise.fbm(a, b, footprint, _OCTAVES)
+            size: np.ndarray) -> np.ndarray:
+        texture = np.float32(1.0) + grain * town.noise.fbm(a, b, size, _OCTAVES)
         light = AMBIENT + SUN * np.maximum(np.sum(normal * town.sun, -1), 0)
         return albedo * (texture * light)[:, None]
 
     ground_normal = np.broadcast_to(np.array([0, 0, 1], dtype=np.float32), (len(gx), 3))
-    colour[ground] = lit(_GROUND_ALBEDO[ground_kind], _GROUND_GRAIN[ground_kind], gx, gy, ground_normal, ground)
-    albedo = _patterns(prims, ids, prims.albedo[ids], a, pz, vertical)
+    ground_size = footprint(ground_normal, ground)
+    albedo = _GROUND_ALBEDO[ground_kind]
+    marking = (ground_kind == GROUND_MARKING)[:, None]  # thinner than a pixel far away: fade it
+    road = _GROUND_ALBEDO[GROUND_ROAD]
+    visible = np.clip(np.float32(2 * MARKING_HALF_WIDTH) / ground_size, 0, 1)[:, None]
+    albedo = np.where(marking, road + (albedo - road) * visible, albedo)
+    colour[ground] = lit(albedo, _GROUND_GRAIN[ground_kind], gx, gy, ground_normal, ground_size)
+    object_size = footprint(normal, objects)
+    albedo = _patterns(prims, ids, prims.albedo[ids], a, pz, vertical, object_size)
     offset = prims.texture_offset[ids]
-    colour[objects] = lit(albedo, np.float32(0.25), a + offset, b - offset, normal, objects)
+    colour[objects] = lit(albedo, np.float32(0.25), a + offset, b - offset, normal, object_size)
     return np.clip(colour * np.float32(255.0) + np.float32(0.5), 0, 255).astype(np.uint8)

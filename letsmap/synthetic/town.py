@@ -89,7 +89,7 @@ class Primitives:
 
 
 @dataclass
-class _PartList:
+class PrimitiveList:
     """Accumulates primitives while a town is built."""
 
     rows: list[tuple] = field(default_factory=list)
@@ -125,6 +125,12 @@ class Movers:
     speed: np.ndarray  # [K] m per frame (signed: negative drives towards s = 0)
     lateral: np.ndarray  # [K] signed offset from the centre line (left of +s is positive)
     local: np.ndarray  # [P, 4] per primitive of the movers: along, across, z, yaw relative to the object
+
+    @staticmethod
+    def none() -> Movers:
+        """No moving objects (the static default)."""
+        empty = np.zeros(0, dtype=np.int64)
+        return Movers(empty, empty, empty, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros((0, 4)))
 
 
 @dataclass
@@ -352,7 +358,7 @@ class _TownBuilder:
                  rng: np.random.Generator) -> None:
         self.roads, self.ground, self.origin, self.rng = roads, ground, origin, rng
         self.occupancy = _Occupancy(ground, origin)
-        self.parts = _PartList()
+        self.parts = PrimitiveList()
 
     def _near_crossing(self, road: Road, s: float, margin: float) -> bool:
         return any(abs(s - cs) < margin for cs, _ in road.crossings)
@@ -476,8 +482,7 @@ def generate_town(blocks: int, block_size: float, moving_objects: bool, rng: np.
     builder.street_furniture()
     builder.trees(int((blocks * block_size) ** 2 / 300.0))
     static_count = len(builder.parts.rows)
-    movers = builder.movers() if moving_objects else Movers(
-        *(np.zeros(0, dtype=np.int64),) * 3, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros((0, 4)))
+    movers = builder.movers() if moving_objects else Movers.none()
     elevation, azimuth = rng.uniform(0.6, 1.0), rng.uniform(0, 2 * np.pi)
     sun = np.array([math.cos(elevation) * math.cos(azimuth), math.cos(elevation) * math.sin(azimuth),
                     math.sin(elevation)], dtype=np.float32)

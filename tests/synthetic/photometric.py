@@ -38,8 +38,8 @@ def warp_error(root: Path, sequence: str, target: tuple[str, int], source: tuple
     """(mean |I_target - warped I_source| in [0, 1] over non-occluded pixels, fraction of such pixels).
 
     A target pixel counts when its written depth is valid, it projects inside the source image
-    and the source's own written depth there agrees with the projected depth within ``tolerance``
-    (relative), i.e. the surface is not occluded in the source view.
+    among valid source depths, and the source's written depth there (bilinear) agrees with the
+    projected depth within ``tolerance`` (relative), i.e. it is not occluded in the source view.
     """
     k_t, pose_t = cam_to_world(root, sequence, *target)
     k_s, pose_s = cam_to_world(root, sequence, *source)
