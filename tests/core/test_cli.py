@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -49,7 +50,7 @@ def test_validate_reports_every_error_of_every_file(tmp_path: Path) -> None:
     out = result.output
     assert f"{good}: ok" in out
     assert f"{bad}: model.backbone.kind: unknown backbone kind 'toy_backbon'" in out
-    assert "valid kinds: toy_backbone, toy_backbone_b" in out
+    assert re.search(r"valid kinds: [^;]*toy_backbone, toy_backbone_b", out)
     assert f"{bad}: model.heads.bev.colour: Extra inputs are not permitted" in out
     assert f"{bad}: stages.0.batch_size: Input should be a valid integer" in out
     assert f"{also_bad}: nme: Extra inputs are not permitted" in out

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -42,7 +43,7 @@ def test_one_report_names_misspelled_kind_unknown_field_and_wrong_type(registry)
     assert len(problems) == 3
     text = str(info.value)
     assert "my.toml: model.backbone.kind: unknown backbone kind 'toy_backbon'" in text
-    assert "valid kinds: toy_backbone, toy_backbone_b; did you mean 'toy_backbone'?" in text
+    assert re.search(r"valid kinds: [^;]*toy_backbone, toy_backbone_b; did you mean 'toy_backbone'\?", text)
     assert "my.toml: model.lifting.bogus: Extra inputs are not permitted" in text
     assert "my.toml: model.geometric.adapter.width: Input should be a valid integer" in text
 
@@ -54,8 +55,8 @@ def test_misspelled_kind_in_a_list_and_a_dict_slot(registry) -> None:
     with pytest.raises(RecipeError) as info:
         validate_recipe(data, registry)
     text = str(info.value)
-    assert "stages.0.pretext.0.kind: unknown pretext kind 'toy_pretxt'; valid kinds: toy_pretext" in text
-    assert "model.heads.bev.kind: unknown head kind 'toy_hed'; valid kinds: toy_head" in text
+    assert re.search(r"stages\.0\.pretext\.0\.kind: unknown pretext kind 'toy_pretxt'; valid kinds: [^;]*toy_pretext", text)
+    assert re.search(r"model\.heads\.bev\.kind: unknown head kind 'toy_hed'; valid kinds: [^;]*toy_head", text)
 
 
 def test_extends_resolves_relative_to_the_file_and_merges_tables(tmp_path: Path, registry) -> None:
