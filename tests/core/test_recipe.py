@@ -55,7 +55,8 @@ def test_misspelled_kind_in_a_list_and_a_dict_slot(registry) -> None:
     with pytest.raises(RecipeError) as info:
         validate_recipe(data, registry)
     text = str(info.value)
-    assert re.search(r"stages\.0\.pretext\.0\.kind: unknown pretext kind 'toy_pretxt'; valid kinds: [^;]*toy_pretext", text)
+    pattern = r"stages\.0\.pretext\.0\.kind: unknown pretext kind 'toy_pretxt'; valid kinds: [^;]*toy_pretext"
+    assert re.search(pattern, text)
     assert re.search(r"model\.heads\.bev\.kind: unknown head kind 'toy_hed'; valid kinds: [^;]*toy_head", text)
 
 
