@@ -28,7 +28,7 @@ from torch.nn.parallel import DistributedDataParallel
 import letsmap
 from letsmap.engine.batches import EpochOrder, eval_batches, stage_train_ids, stage_val_ids, train_batches
 from letsmap.engine.checkpoint import Checkpoint, CheckpointFolder, load_checkpoint, read_meta, save_checkpoint
-from letsmap.engine.distributed import DistContext, all_reduce_sum, barrier, init_distributed, shutdown
+from letsmap.engine.distributed import DistContext, all_reduce_sum, any_rank, barrier, init_distributed, shutdown
 from letsmap.engine.evaluation import EvalResult, evaluate
 from letsmap.engine.metrics import write_tables
 from letsmap.engine.optim import build_optimizer, lr_factor, set_lr
@@ -37,7 +37,7 @@ from letsmap.engine.precision import MixedPrecision
 from letsmap.engine.progress import MetricsLog, StageProgress
 from letsmap.engine.provenance import git_revision, plugin_versions
 from letsmap.engine.rng import capture_rng, restore_rng, seed_everything
-from letsmap.engine.run_folder import RunFolder
+from letsmap.engine.run_folder import RunFolder, RunFolderError
 from letsmap.plugins import LoadedPlugins
 from letsmap.recipe import StageRecipe
 from letsmap.registry import Registry
@@ -289,11 +289,9 @@ class Runner:
                 state.optimizer.zero_grad(set_to_none=True)
                 with self.precision.autocast():
                     loss, logs = trained(batch)
-                if self.controls.on_step is not None:
-                    self.controls.on_step(stage.name, step)
                 flags = all_reduce_sum(
                     torch.tensor(
-                        [float(loss.detach()), float(not torch.isfinite(loss)), float(self.controls.stop.is_set())],
+                        [float(loss.detach()), float(not torch.isfinite(loss))],
                         dtype=torch.float64,
                         device=self.ctx.device,
                     )
@@ -306,6 +304,9 @@ class Runner:
                     nn.utils.clip_grad_norm_(state.params, stage.clip_grad_norm)
                 self.precision.step(state.optimizer)
                 done = step + 1
+                if self.controls.on_step is not None:
+                    self.controls.on_step(stage.name, done)
+                stop = any_rank(self.controls.stop.is_set(), self.ctx.device)
                 mean_loss = float(flags[0]) / self.ctx.world_size
                 speed = progress.advance(mean_loss, lr, stage.batch_size)
                 if done % stage.log_every == 0 or done == state.total:
@@ -324,7 +325,7 @@ class Runner:
                     break
                 if stage.eval_every is not None and done % stage.eval_every == 0:
                     metrics = self._evaluate(state, done)
-                if flags[2] > 0:
+                if stop:
                     path = self._save(state, done, metrics)
                     raise RunInterrupted(
                         f"stopped on request in stage '{stage.name}' after step {done}; checkpoint {path}; "
@@ -434,7 +435,6 @@ class Runner:
                 semantic=stage.mode == "finetune",
                 keep_pictures=self.ctx.is_main,
             )
-        self.model.train()
         if self.ctx.is_main:
             self._report(state, step, result)
             self.hooks.letsmap_evaluated(stage=stage.name, step=step, metrics=result.metrics)
@@ -506,9 +506,14 @@ def run_recipe(
     try:
         folder = RunFolder(Path(out))
         runner = Runner(recipe, plugins, folder, builders or letsmap_builders(), ctx, controls, show_progress)
+        problem: RunFolderError | None = None
         if ctx.is_main:
-            folder.prepare(runner.resolved, resume=resume, overwrite=overwrite)
-        barrier()
+            try:
+                folder.prepare(runner.resolved, resume=resume, overwrite=overwrite)
+            except RunFolderError as error:
+                problem = error
+        if any_rank(problem is not None, ctx.device):
+            raise problem or RunFolderError(f"{out}: rank 0 could not prepare the output folder")
         with stop_on_sigint(controls.stop):
             return runner.run()
     finally:

@@ -1,0 +1,116 @@
+"""The stage runner on the toy model path: output layout, exact resume, failure behaviour."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+import toy_engine
+from engine_fixtures import final_weights, max_difference, toy_plugins, toy_recipe
+
+from letsmap.engine.checkpoint import load_checkpoint
+from letsmap.engine.run_folder import RunFolderError
+from letsmap.engine.runner import RecipeRunError, RunControls, RunInterrupted, TrainingDiverged, run_recipe
+from letsmap.recipe import validate_recipe
+
+
+def run(out: Path, *overrides: str, **options) -> dict:
+    plugins = toy_plugins()
+    return run_recipe(
+        toy_recipe(plugins, *overrides), plugins, out, builders=toy_engine.TOY_BUILDERS, show_progress=False, **options
+    )
+
+
+def test_two_stage_run_writes_the_documented_layout(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    results = run(out)
+    assert set(results) == {"pretrain", "finetune"}
+    assert 0.0 <= results["finetune"]["miou"] <= 1.0 and "depth/abs_rel" in results["pretrain"]
+    assert json.loads((out / "recipe.json").read_text())["name"] == "toy-engine"
+    labels = json.loads((out / "labels" / "finetune.json").read_text())
+    assert len(labels["ids"]) == 8 and labels["pool_size"] == 16  # fraction 0.5 of 16 labelled windows
+    for stage in ("pretrain", "finetune"):
+        assert (out / "checkpoints" / stage / "final.safetensors").is_file()
+        assert (out / "eval" / f"{stage}.md").is_file() and (out / "eval" / f"{stage}.json").is_file()
+    assert "| Road | Side. | Build. |" in (out / "eval" / "finetune.md").read_text()
+    pictures = {p.name for p in (out / "pictures" / "finetune").rglob("*.png")}
+    assert {"0_input.png", "0_bev_prediction.png", "0_bev_truth.png", "0_improvement.png", "0_depth.png"} <= pictures
+    assert {"0_masked_input.png", "0_reconstruction.png"} <= {p.name for p in (out / "pictures").rglob("*.png")}
+    records = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert any(r.get("event") == "eval" and "miou" in r for r in records)
+    assert all({"loss", "lr", "samples_per_s"} <= r.keys() for r in records if "loss" in r and "event" not in r)
+    meta = load_checkpoint(out / "checkpoints" / "finetune" / "final.safetensors").meta
+    assert meta["recipe"]["name"] == "toy-engine" and meta["git_revision"] and "dataset:toy_windows" in meta["plugins"]
+    # the finetune stage started from the pretrained weights: the frozen backbone is the pretrained one
+    pre, fine = final_weights(out, "pretrain"), final_weights(out, "finetune")
+    assert max_difference({"w": pre["backbone.weight"]}, {"w": fine["backbone.weight"]}) == 0.0
+
+
+def test_interrupted_and_resumed_equals_uninterrupted(tmp_path: Path) -> None:
+    straight = tmp_path / "straight"
+    run(straight, "stages.0.checkpoint_every=2")
+
+    stopped = tmp_path / "stopped"
+    controls = RunControls()
+
+    def stop_at_step_3(stage: str, done: int) -> None:
+        if stage == "pretrain" and done == 3:
+            controls.stop.set()  # what Ctrl-C does
+
+    controls.on_step = stop_at_step_3
+    with pytest.raises(RunInterrupted, match="after step 3") as info:
+        run(stopped, "stages.0.checkpoint_every=2", controls=controls)
+    assert info.value.checkpoint.name == "step_00000003.safetensors"
+    assert not (stopped / "checkpoints" / "pretrain" / "final.safetensors").exists()
+    with pytest.raises(RunFolderError, match="--resume"):
+        run(stopped, "stages.0.checkpoint_every=2")
+    run(stopped, "stages.0.checkpoint_every=2", resume=True)
+    assert max_difference(final_weights(straight), final_weights(stopped)) <= 1e-6
+    assert max_difference(final_weights(straight, "pretrain"), final_weights(stopped, "pretrain")) <= 1e-6
+
+
+def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path: Path) -> None:
+    out = tmp_path / "nan"
+    with pytest.raises(TrainingDiverged, match=r"stage 'pretrain', step 5: the loss is not finite.*step_00000004"):
+        run(out, "stages.0.checkpoint_every=2", "stages.0.pretext.0.nan_after=4")
+    folder = out / "checkpoints" / "pretrain"
+    assert sorted(p.name for p in folder.glob("step_*")) == ["step_00000002.safetensors", "step_00000004.safetensors"]
+    good = load_checkpoint(folder / "step_00000004.safetensors")
+    assert all(v.isfinite().all() for v in good.model.values())
+
+
+def test_recipe_problems_write_nothing_and_existing_folders_are_refused(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    with pytest.raises(RecipeRunError, match="init_from 'finetune' must be an earlier stage"):
+        run(out, "stages.0.init_from='finetune'")
+    with pytest.raises(RecipeRunError, match="loss_weights names 'nope'"):
+        run(out, "stages.0.loss_weights={nope = 1.0}")
+    assert not out.exists()
+    out.mkdir()
+    (out / "precious.txt").write_text("keep me")
+    with pytest.raises(RunFolderError, match="exists"):
+        run(out)
+    with pytest.raises(RunFolderError, match="not a LetsMap run folder"):
+        run(out, overwrite=True)
+    assert (out / "precious.txt").read_text() == "keep me"
+
+
+def test_init_from_a_checkpoint_takes_only_the_named_keys(tmp_path: Path) -> None:
+    donor_run = tmp_path / "donor"
+    run(donor_run)
+    donor = final_weights(donor_run, "pretrain")
+    data = toy_engine.toy_recipe()
+    data["stages"] = [data["stages"][1] | {"init_from": str(donor_run / "checkpoints/pretrain/final.safetensors")}]
+    data["stages"][0]["init_keys"] = ["geometric.adapter"]
+    plugins = toy_plugins()
+    out = tmp_path / "partial"
+    run_recipe(
+        validate_recipe(data, plugins.registry), plugins, out, builders=toy_engine.TOY_BUILDERS, show_progress=False
+    )
+    mine = final_weights(out)
+    records = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["keys"] for r in records if r.get("event") == "init_from"] == [2]  # adapter weight and bias
+    assert torch.equal(mine["geometric.adapter.weight"], donor["geometric.adapter.weight"])  # taken, then frozen
+    assert not torch.equal(mine["geometric.field.weight"], donor["geometric.field.weight"])  # not taken
