@@ -11,6 +11,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from letsmap.commands import data as data_commands
 from letsmap.commands import engine as engine_commands
 from letsmap.commands import weights as weights_commands
 from letsmap.commands.context import plugins_loaded, set_autoload
@@ -20,6 +21,7 @@ app = typer.Typer(help="LetsMap: label-efficient semantic BEV mapping.", no_args
 recipe_app = typer.Typer(help="Validate, show and run recipes.", no_args_is_help=True)
 app.add_typer(recipe_app, name="recipe")
 app.add_typer(weights_commands.app, name="weights")
+app.add_typer(data_commands.app, name="data")
 
 console = Console()
 err_console = Console(stderr=True, soft_wrap=True)
