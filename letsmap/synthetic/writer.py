@@ -59,6 +59,16 @@ def sequence_name(index: int) -> str:
     return f"2013_05_28_drive_{index:04d}_sync"
 
 
+def validation_count(options: SynthOptions) -> int:
+    """How many of the last sequences form the val split (none when there is a single sequence)."""
+    return options.val_sequences if options.sequences > 1 else 0
+
+
+def validation_sequences(options: SynthOptions) -> list[str]:
+    """Names of the val-split sequences."""
+    return [sequence_name(i) for i in range(options.sequences - validation_count(options), options.sequences)]
+
+
 @dataclass(frozen=True)
 class SequenceWorld:
     """Everything one sequence's frames are rendered from."""
@@ -126,7 +136,7 @@ def _frames_in_order(world: SequenceWorld, options: SynthOptions, roots: tuple[P
 
 def _write_splits(bev_root: Path, ids_per_sequence: list[list[str]], options: SynthOptions) -> None:
     """train/val by sequence (the last val_sequences are val), train_all = both, nested-free subsets."""
-    validation = options.val_sequences if options.sequences > 1 else 0
+    validation = validation_count(options)
     train = [i for ids in ids_per_sequence[: len(ids_per_sequence) - validation] for i in ids]
     val = [i for ids in ids_per_sequence[len(ids_per_sequence) - validation:] for i in ids]
     write_split(split_path(bev_root, "train"), train)

@@ -1,0 +1,97 @@
+"""The procedural synthetic world as a dataset: generated once into a cache, read as KITTI-360.
+
+The config holds the generator options and a cache folder. The factory hashes the options
+that change the files (not ``workers``), generates into ``<cache>/<hash>/`` if that folder is
+not complete yet (into a temporary sibling, renamed when done, so an interrupted run never
+leaves a half dataset that looks complete), and returns the kitti360 plugin's source reading
+it with pinhole side cameras and the written depth maps.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from letsmap.data.image_fit import FitMode
+from letsmap.hookspecs import hookimpl
+from letsmap.slots import PluginSpec
+from letsmap.synthetic import SynthOptions, dataset_roots, generate_dataset
+from letsmap.synthetic.writer import validation_sequences
+from plugins.datasets.kitti360 import Kitti360Camera, Kitti360Config, Kitti360Source, build_kitti360
+
+_OPTIONS_FILE = "synth_options.json"
+
+
+class SyntheticConfig(BaseModel):
+    """Generator options, where the generated data is cached, and how windows are read."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    kind: Literal["synthetic"] = "synthetic"
+    cache: Path = Field(Path(".cache/letsmap/synthetic"), description="generated datasets live in <cache>/<hash>/")
+    world: SynthOptions = Field(default_factory=SynthOptions, description="generator options (letsmap data synth)")
+    cameras: list[Kitti360Camera] = Field(
+        default_factory=lambda: ["image_00", "image_02", "image_03"], min_length=1,
+        description="camera 0 is the reference camera of the BEV map",
+    )
+    timesteps: list[int] = Field(default_factory=lambda: [0, 1, 2, 3], min_length=1)
+    image_size: tuple[int, int] | None = Field(None, description="(H, W) fed to the model; None: as generated")
+    fit: FitMode = "cover_crop"
+    fv_masks: bool = False
+    depth: bool = Field(True, description="return the exact ground-truth depth (for evaluation)")
+
+
+def options_hash(options: SynthOptions) -> str:
+    """Hex digest of the options that determine the generated files."""
+    text = json.dumps(options.fingerprint_fields(), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def ensure_generated(cache: Path, options: SynthOptions) -> Path:
+    """``<cache>/<hash>``, generating it first if absent; a complete folder has its options file."""
+    folder = cache / options_hash(options)
+    if (folder / _OPTIONS_FILE).is_file():
+        return folder
+    partial = cache / f"{folder.name}.partial-{os.getpid()}"
+    shutil.rmtree(partial, ignore_errors=True)
+    generate_dataset(partial, options)
+    (partial / _OPTIONS_FILE).write_text(json.dumps(options.fingerprint_fields(), indent=1, sort_keys=True))
+    try:
+        partial.rename(folder)
+    except OSError:  # another process finished the same dataset first: keep theirs
+        if not (folder / _OPTIONS_FILE).is_file():
+            raise
+        shutil.rmtree(partial)
+    return folder
+
+
+def build_synthetic(config: SyntheticConfig) -> Kitti360Source:
+    """Factory: generate (once) and index the synthetic dataset through the kitti360 reader."""
+    world = config.world
+    root, bev_root = dataset_roots(ensure_generated(config.cache, world))
+    return build_kitti360(Kitti360Config(
+        root=root, bev_root=bev_root, cameras=config.cameras, timesteps=config.timesteps,
+        image_size=config.image_size or (world.height, world.width), fit=config.fit,
+        val_sequences=validation_sequences(world),
+        side_cameras="pinhole", fv_masks=config.fv_masks, depth=config.depth,
+    ))  # fmt: skip
+
+
+@hookimpl
+def letsmap_datasets() -> list[PluginSpec]:
+    return [
+        PluginSpec(
+            kind="synthetic",
+            config=SyntheticConfig,
+            factory=build_synthetic,
+            capabilities={"cameras": ["image_00", "image_01", "image_02", "image_03"], "bev_labels": True,
+                          "depth": True},
+            summary="procedural driving world, generated once into a cache, read as KITTI-360 + KITTI-360-BEV",
+        )
+    ]
