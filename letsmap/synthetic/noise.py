@@ -47,6 +47,7 @@ class ValueNoise:
             # full strength while a cell spans >= 3 pixels, gone once it spans <= 1.5 pixels
             fade = np.clip(np.float32(cell / 1.5) / footprint - np.float32(1.0), 0.0, 1.0).astype(np.float32)
             offset = np.float32(37.0 * cell)  # decorrelates octaves that share the table
-            total += amplitude * fade * self.octave(a + offset, b - offset, cell)
+            live = np.flatnonzero(fade > 0)  # fine octaves vanish on most far or grazing pixels
+            total[live] += amplitude * fade[live] * self.octave(a[live] + offset, b[live] - offset, cell)
             amplitude *= np.float32(0.5)
         return total

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from letsmap.synthetic.classes import SKY
-from letsmap.synthetic.shading import shade
+from letsmap.synthetic.shading import Rays, shade_ground, shade_objects, shade_sky, to_uint8
 from letsmap.synthetic.town import BOX, GROUND_TO_FV, Primitives, Town
 
 _NEAR = 0.05  # m: hits closer than this (camera inside an object) are ignored
@@ -140,15 +140,29 @@ def render_view(town: Town, prims: Primitives, candidates: np.ndarray, cam_to_wo
                 intrinsics: np.ndarray, height: int, width: int) -> View:
     """Image, depth and FV classes of one pinhole camera (pose camera-to-world [4, 4])."""
     hits = cast_rays(town, prims, candidates, cam_to_world, intrinsics, height, width)
-    surface = hits.primitive >= -1
-    ground = hits.primitive == -1
-    on_object = hits.primitive >= 0
-    dx, dy, dz = hits.directions
-    points = [np.float32(hits.origin[i]) + np.where(surface, hits.depth, 0) * d for i, d in enumerate((dx, dy, dz))]
-    ground_kind = town.ground_class(points[0][ground], points[1][ground])
-    fv_class = np.full((height, width), SKY, dtype=np.uint8)
+    primitive, depth = hits.primitive.ravel(), hits.depth.ravel()
+    direction = np.stack([d.ravel() for d in hits.directions])  # [3, H*W]
+    length = np.sqrt(direction[0] * direction[0] + direction[1] * direction[1] + direction[2] * direction[2])
+    origin = hits.origin.astype(np.float32)[:, None]
+    sky, ground, objects = (np.flatnonzero(primitive == -2), np.flatnonzero(primitive == -1),
+                            np.flatnonzero(primitive >= 0))
+
+    def rays(index: np.ndarray) -> Rays:
+        d = direction[:, index]
+        return Rays(direction=d, length=length[index], depth=depth[index], point=origin + depth[index] * d)
+
+    ground_rays, object_rays = rays(ground), rays(objects)
+    ids = primitive[objects]
+    ground_kind = town.ground_class(ground_rays.point[0], ground_rays.point[1])
+    focal = float(intrinsics[0, 0])
+    colour = np.empty((height * width, 3), dtype=np.float32)
+    colour[sky] = shade_sky(direction[:, sky], length[sky])
+    colour[ground] = shade_ground(town, ground_rays, ground_kind, focal)
+    colour[objects] = shade_objects(town, prims, ids, object_rays, focal)
+    fv_class = np.full(height * width, SKY, dtype=np.uint8)
     fv_class[ground] = GROUND_TO_FV[ground_kind]
-    fv_class[on_object] = prims.fv_class[hits.primitive[on_object]]
-    rgb = shade(town, prims, hits, points, ground_kind, focal=float(intrinsics[0, 0]))
-    depth = np.where(surface & (hits.depth < MAX_DEPTH), hits.depth, 0).astype(np.float32)
-    return View(rgb=rgb, depth=depth, fv_class=fv_class)
+    fv_class[objects] = prims.fv_class[ids]
+    valid = (primitive >= -1) & (depth < MAX_DEPTH)
+    return View(rgb=to_uint8(colour).reshape(height, width, 3),
+                depth=np.where(valid, depth, 0).astype(np.float32).reshape(height, width),
+                fv_class=fv_class.reshape(height, width))

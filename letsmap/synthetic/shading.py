@@ -7,7 +7,7 @@ the pixel sampling. The sky (no surface) is a gradient over the ray's elevation.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -24,9 +24,6 @@ from letsmap.synthetic.town import (
     Town,
 )
 
-if TYPE_CHECKING:
-    from letsmap.synthetic.raycast import Hits
-
 AMBIENT, SUN = np.float32(0.45), np.float32(0.6)
 _GROUND_ALBEDO = np.zeros((4, 3), dtype=np.float32)
 _GROUND_ALBEDO[GROUND_TERRAIN] = (0.33, 0.45, 0.22)
@@ -41,39 +38,61 @@ _HORIZON = np.array((0.78, 0.85, 0.93), dtype=np.float32)
 _ZENITH = np.array((0.35, 0.55, 0.85), dtype=np.float32)
 
 
-def _object_surfaces(prims: Primitives, ids: np.ndarray, px: np.ndarray, py: np.ndarray, pz: np.ndarray
+@dataclass(frozen=True)
+class Rays:
+    """Some rays of a view, flattened: world directions (z = 1 in the camera), hit depth and point."""
+
+    direction: np.ndarray  # [3, N] float32 world direction of the ray (a, b, 1) of each pixel
+    length: np.ndarray  # [N] float32 |direction|
+    depth: np.ndarray  # [N] float32 camera-z depth of the hit
+    point: np.ndarray  # [3, N] float32 world hit point
+
+    def footprint(self, normal: np.ndarray, focal: float) -> np.ndarray:
+        """[N] size (m) of the pixel on the surface: distance / focal, stretched by the incidence."""
+        cos = np.abs(normal[0] * self.direction[0] + normal[1] * self.direction[1] + normal[2] * self.direction[2])
+        cos /= self.length
+        return self.depth * self.length / (np.float32(focal) * np.maximum(cos, np.float32(0.1)))
+
+
+def _object_surfaces(prims: Primitives, ids: np.ndarray, point: np.ndarray
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Normals [N, 3], surface coordinates a, b [N] and a "vertical face" flag [N] at object hits."""
+    """Normals [3, N], surface coordinates a, b [N] and a "vertical face" flag [N] at object hits."""
+    px, py, pz = point
     yaw = prims.yaw[ids]
     c, s = np.cos(yaw).astype(np.float32), np.sin(yaw).astype(np.float32)
-    ox = px - prims.center[ids, 0].astype(np.float32)
-    oy = py - prims.center[ids, 1].astype(np.float32)
-    qx, qy = c * ox + s * oy, -s * ox + c * oy
-    qz = pz - prims.center[ids, 2].astype(np.float32)
+    centre = prims.center[ids].astype(np.float32)
     half = prims.half[ids].astype(np.float32)
+    ox, oy = px - centre[:, 0], py - centre[:, 1]
+    qx, qy, qz = c * ox + s * oy, -s * ox + c * oy, pz - centre[:, 2]
     box = prims.kind[ids] == BOX
-    ratios = np.abs(np.stack([qx, qy, qz], -1)) / half  # which face a box hit lies on
-    face = np.argmax(ratios, -1)
-    sign = np.where(np.take_along_axis(np.stack([qx, qy, qz], -1), face[:, None], -1)[:, 0] >= 0, 1, -1)
-    sign = sign.astype(np.float32)
-    normal = np.zeros((len(ids), 3), dtype=np.float32)
-    normal[:, 0] = np.where(face == 0, sign * c, np.where(face == 1, -sign * s, 0))
-    normal[:, 1] = np.where(face == 0, sign * s, np.where(face == 1, sign * c, 0))
-    normal[:, 2] = np.where(face == 2, sign, 0)
-    a = np.where(face == 0, qy, qx)
-    b = np.where(face == 2, qy, pz)
-    vertical = face != 2
+    # the face a box hit lies on: the axis where the hit is relatively farthest out
+    rx, ry, rz = np.abs(qx) / half[:, 0], np.abs(qy) / half[:, 1], np.abs(qz) / half[:, 2]
+    face_x = (rx >= ry) & (rx >= rz)
+    face_z = ~face_x & (rz >= ry)
+    face_y = ~face_x & ~face_z
+    sx = np.where(qx >= 0, np.float32(1), np.float32(-1))
+    sy = np.where(qy >= 0, np.float32(1), np.float32(-1))
+    sz = np.where(qz >= 0, np.float32(1), np.float32(-1))
+    zero = np.float32(0)
+    normal = np.stack([np.where(face_x, sx * c, np.where(face_y, -sy * s, zero)),
+                       np.where(face_x, sx * s, np.where(face_y, sy * c, zero)),
+                       np.where(face_z, sz, zero)])
+    a = np.where(face_x, qy, qx)
+    b = np.where(face_z, qy, pz)
+    vertical = ~face_z
     # cylinders: radial normal on the side, up on the top cap
-    radius = half[:, 0]
-    cap = (~box) & (qz >= half[:, 2] - 1e-3) & (qx * qx + qy * qy < (radius * 0.999) ** 2)
-    radial = np.maximum(np.sqrt(ox * ox + oy * oy), 1e-6)
-    cyl = ~box
-    normal[cyl, 0] = np.where(cap[cyl], 0, ox[cyl] / radial[cyl])
-    normal[cyl, 1] = np.where(cap[cyl], 0, oy[cyl] / radial[cyl])
-    normal[cyl, 2] = np.where(cap[cyl], 1, 0)
-    a = np.where(cyl, qx + qy, a)
-    b = np.where(cyl, np.where(cap, qx - qy, pz), b)
-    vertical = np.where(cyl, ~cap, vertical)
+    cylinder = ~box
+    if cylinder.any():
+        radius = half[:, 0]
+        cap = cylinder & (qz >= half[:, 2] - 1e-3) & (qx * qx + qy * qy < (radius * 0.999) ** 2)
+        radial = np.maximum(np.sqrt(ox * ox + oy * oy), np.float32(1e-6))
+        side = cylinder & ~cap
+        normal[0] = np.where(side, ox / radial, np.where(cap, zero, normal[0]))
+        normal[1] = np.where(side, oy / radial, np.where(cap, zero, normal[1]))
+        normal[2] = np.where(cap, np.float32(1), np.where(side, zero, normal[2]))
+        a = np.where(cylinder, qx + qy, a)
+        b = np.where(cap, qx - qy, np.where(cylinder, pz, b))
+        vertical = np.where(cylinder, ~cap, vertical)
     return normal, a, b, vertical
 
 
@@ -106,44 +125,42 @@ def _patterns(prims: Primitives, ids: np.ndarray, albedo: np.ndarray, a: np.ndar
     return albedo + (_GLASS - albedo) * glass[:, None].astype(np.float32)
 
 
-def shade(town: Town, prims: Primitives, hits: Hits, points: list[np.ndarray], ground_kind: np.ndarray,
-          focal: float) -> np.ndarray:
-    """RGB uint8 [H, W, 3] for the rays of ``hits`` hitting ``points`` (world x, y, z, each [H, W])."""
-    height, width = hits.depth.shape
-    dx, dy, dz = hits.directions
-    length = np.sqrt(dx * dx + dy * dy + dz * dz)
-    colour = np.empty((height, width, 3), dtype=np.float32)
-    elevation = np.clip(-dz / length * np.float32(-2.5), 0, 1)[..., None]  # -dz: z is up, so +dz is up
-    colour[:] = _HORIZON + (_ZENITH - _HORIZON) * elevation
+def _lit(town: Town, albedo: np.ndarray, grain: np.ndarray | np.float32, a: np.ndarray, b: np.ndarray,
+         normal: np.ndarray, footprint: np.ndarray) -> np.ndarray:
+    """Albedo [N, 3] x world-anchored texture x (ambient + sun * cos) -> linear colour [N, 3]."""
+    texture = np.float32(1.0) + grain * town.noise.fbm(a, b, footprint, _OCTAVES)
+    sun = town.sun
+    cos = normal[0] * sun[0] + normal[1] * sun[1] + normal[2] * sun[2]
+    return albedo * (texture * (AMBIENT + SUN * np.maximum(cos, 0)))[:, None]
 
-    ground = hits.primitive == -1
-    ids = hits.primitive[hits.primitive >= 0]
-    objects = hits.primitive >= 0
-    px, py, pz = (p[objects] for p in points)
-    normal, a, b, vertical = _object_surfaces(prims, ids, px, py, pz)
-    gx, gy = points[0][ground], points[1][ground]
 
-    def footprint(normal: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """Size (m) of a pixel on the surface: distance / focal, stretched by the incidence."""
-        cos = np.abs(normal[:, 0] * dx[mask] + normal[:, 1] * dy[mask] + normal[:, 2] * dz[mask]) / length[mask]
-        return hits.depth[mask] * length[mask] / (np.float32(focal) * np.maximum(cos, np.float32(0.1)))
+def shade_sky(direction: np.ndarray, length: np.ndarray) -> np.ndarray:
+    """Colour [N, 3] of rays that hit nothing: a gradient from horizon to zenith (z is up)."""
+    elevation = np.clip(direction[2] / length * np.float32(2.5), 0, 1)[:, None]
+    return _HORIZON + (_ZENITH - _HORIZON) * elevation
 
-    def lit(albedo: np.ndarray, grain: np.ndarray, a: np.ndarray, b: np.ndarray, normal: np.ndarray,
-            size: np.ndarray) -> np.ndarray:
-        texture = np.float32(1.0) + grain * town.noise.fbm(a, b, size, _OCTAVES)
-        light = AMBIENT + SUN * np.maximum(np.sum(normal * town.sun, -1), 0)
-        return albedo * (texture * light)[:, None]
 
-    ground_normal = np.broadcast_to(np.array([0, 0, 1], dtype=np.float32), (len(gx), 3))
-    ground_size = footprint(ground_normal, ground)
+def shade_ground(town: Town, rays: Rays, ground_kind: np.ndarray, focal: float) -> np.ndarray:
+    """Colour [N, 3] of ground hits of kind GROUND_* [N]."""
+    normal = np.array([0, 0, 1], dtype=np.float32)[:, None]
+    footprint = rays.footprint(normal, focal)
     albedo = _GROUND_ALBEDO[ground_kind]
-    marking = (ground_kind == GROUND_MARKING)[:, None]  # thinner than a pixel far away: fade it
     road = _GROUND_ALBEDO[GROUND_ROAD]
-    visible = np.clip(np.float32(2 * MARKING_HALF_WIDTH) / ground_size, 0, 1)[:, None]
+    visible = np.clip(np.float32(2 * MARKING_HALF_WIDTH) / footprint, 0, 1)[:, None]
+    marking = (ground_kind == GROUND_MARKING)[:, None]  # thinner than a pixel far away: fade it
     albedo = np.where(marking, road + (albedo - road) * visible, albedo)
-    colour[ground] = lit(albedo, _GROUND_GRAIN[ground_kind], gx, gy, ground_normal, ground_size)
-    object_size = footprint(normal, objects)
-    albedo = _patterns(prims, ids, prims.albedo[ids], a, pz, vertical, object_size)
+    return _lit(town, albedo, _GROUND_GRAIN[ground_kind], rays.point[0], rays.point[1], normal, footprint)
+
+
+def shade_objects(town: Town, prims: Primitives, ids: np.ndarray, rays: Rays, focal: float) -> np.ndarray:
+    """Colour [N, 3] of hits on primitives ``ids`` [N]."""
+    normal, a, b, vertical = _object_surfaces(prims, ids, rays.point)
+    footprint = rays.footprint(normal, focal)
+    albedo = _patterns(prims, ids, prims.albedo[ids], a, rays.point[2], vertical, footprint)
     offset = prims.texture_offset[ids]
-    colour[objects] = lit(albedo, np.float32(0.25), a + offset, b - offset, normal, object_size)
+    return _lit(town, albedo, np.float32(0.25), a + offset, b - offset, normal, footprint)
+
+
+def to_uint8(colour: np.ndarray) -> np.ndarray:
+    """Linear colour in [0, 1] -> uint8 (rounded, clipped)."""
     return np.clip(colour * np.float32(255.0) + np.float32(0.5), 0, 255).astype(np.uint8)
