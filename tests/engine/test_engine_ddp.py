@@ -1,0 +1,57 @@
+"""Two CPU processes (gloo) train the toy recipe like one process with the same global batch."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+from pathlib import Path
+
+import torch
+import torch.multiprocessing as mp
+import toy_engine
+from engine_fixtures import final_weights, max_difference, toy_plugins, toy_recipe
+
+from letsmap.engine.runner import run_recipe
+
+DETERMINISTIC = ("stages.0.pretext.0.noise=0.0",)  # no per-rank randomness in the loss
+
+
+def _worker(rank: int, world_size: int, port: int, out: str) -> None:
+    os.environ.update(
+        MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE=str(world_size)
+    )
+    torch.set_num_threads(1)
+    plugins = toy_plugins()
+    run_recipe(
+        toy_recipe(plugins, *DETERMINISTIC), plugins, Path(out), builders=toy_engine.TOY_BUILDERS, show_progress=False
+    )
+    torch.save(toy_engine.BUILT[-1].state_dict(), Path(out) / f"rank{rank}.pt")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_gloo_ranks_match_each_other_and_one_process(tmp_path: Path) -> None:
+    ddp = tmp_path / "ddp"
+    mp.spawn(_worker, args=(2, _free_port(), str(ddp)), nprocs=2, join=True)
+    rank0, rank1 = (torch.load(ddp / f"rank{r}.pt") for r in range(2))
+    assert max_difference(rank0, rank1) == 0.0
+
+    single = tmp_path / "single"
+    plugins = toy_plugins()
+    run_recipe(
+        toy_recipe(plugins, *DETERMINISTIC), plugins, single, builders=toy_engine.TOY_BUILDERS, show_progress=False
+    )
+    assert max_difference(final_weights(single), rank0) <= 1e-5
+    assert max_difference(final_weights(single), final_weights(ddp)) <= 1e-5
+    # the weights did move, so the comparison is not between two untouched initialisations
+    assert max_difference(final_weights(single, "pretrain"), final_weights(single)) > 1e-4
+    # evaluation is all-reduced: every validation window counted once over both ranks
+    ddp_eval, single_eval = (json.loads((run / "eval" / "finetune.json").read_text()) for run in (ddp, single))
+    for row, metrics in single_eval.items():
+        assert ddp_eval[row].keys() == metrics.keys()
+        assert all(abs(ddp_eval[row][k] - v) <= 1e-6 for k, v in metrics.items())
