@@ -86,7 +86,8 @@ class Attention(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         n, t, d = x.shape
-        q, k, v = self.qkv(x).view(n, t, 3, self.heads, d // self.heads).permute(2, 0, 3, 1, 4)
+        # dense [3, N, heads, T, D/heads]: SDPA's CPU kernels run a few % faster than on strided views
+        q, k, v = self.qkv(x).view(n, t, 3, self.heads, d // self.heads).permute(2, 0, 3, 1, 4).contiguous()
         out = F.scaled_dot_product_attention(q, k, v)  # [N, heads, T, D/heads]
         return self.proj(out.transpose(1, 2).reshape(n, t, d))
 

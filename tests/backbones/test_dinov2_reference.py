@@ -20,6 +20,7 @@ import torch
 import torch.nn.functional as F
 
 from plugins.backbones.dinov2 import DinoV2Backbone, arch_of
+from plugins.backbones.dinov2_checkpoints import hf_to_official
 from plugins.backbones.vit import VisionTransformer, VitArch
 
 transformers = pytest.importorskip("transformers")
@@ -162,3 +163,14 @@ def test_masked_forward_matches_hf_bool_masked_pos(tmp_path: Path, monkeypatch: 
     mask = torch.rand(2, IMAGE_HW[0] // 14, IMAGE_HW[1] // 14, generator=torch.Generator().manual_seed(2)) < 0.5
     expected = hf_patch_features(reference, images(), registers=0, bool_masked_pos=mask.flatten(1))
     assert (our_features(backbone.encoder, images(), mask) - expected).abs().max() <= 1e-4
+
+
+@pytest.mark.parametrize("swiglu", [False, True])
+def test_in_memory_hf_state_dict_names_translate_too(swiglu: bool) -> None:
+    """``model.state_dict()`` names (``q_proj``, ``gate_proj`` ... in transformers >= 5) load as well."""
+    reference = hf_model(registers=4, swiglu=swiglu)
+    arch = VitArch(dim=DIM, depth=DEPTH, heads=HEADS, ffn="swiglu" if swiglu else "mlp", registers=4, pos_grid=POS_GRID)
+    encoder = VisionTransformer(arch)
+    encoder.load_state_dict(hf_to_official(reference.state_dict()), strict=True)
+    expected = hf_patch_features(reference, images(), registers=4)
+    assert (our_features(encoder, images()) - expected).abs().max() <= 1e-4
