@@ -6,8 +6,10 @@ from pathlib import Path
 
 import pytest
 import torch
+from typer.testing import CliRunner
 
 from letsmap.backbone import CheckpointMismatchError
+from letsmap.cli import app
 from plugins.backbones.dinov2 import DinoV2Config, build_dinov2
 from plugins.backbones.resnet import ResNetConfig, build_resnet
 
@@ -100,3 +102,14 @@ def test_resnet_reads_the_torchvision_layout(tmp_path: Path) -> None:
     torch.save(state, tmp_path / "resnet18.pth")
     target = build_resnet(ResNetConfig(variant="resnet18", weights=tmp_path / "resnet18.pth"))
     assert all(torch.equal(v, target.encoder.state_dict()[k]) for k, v in source.encoder.state_dict().items())
+
+
+def test_weights_convert_command_writes_a_loadable_letsmap_file(tmp_path: Path) -> None:
+    official = tiny_dinov2(seed=4).encoder.state_dict()
+    torch.save(official, tmp_path / "official.pth")
+    out = tmp_path / "tiny.safetensors"
+    command = ["weights", "convert", str(tmp_path / "official.pth"), str(out), "-o", "variant=tiny"]
+    result = CliRunner().invoke(app, command)
+    assert result.exit_code == 0, result.output
+    converted = build_dinov2(DinoV2Config(variant="tiny", weights=out))
+    assert all(torch.equal(v, converted.encoder.state_dict()[k]) for k, v in official.items())
