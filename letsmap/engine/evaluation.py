@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from letsmap.data.batch import Batch
@@ -62,7 +63,9 @@ def evaluate(
         with precision.autocast():
             logits = model.predict_bev(batch).logits if semantic and batch.bev is not None else None
             rendered = model.predict_depth(batch) if batch.depth is not None and has_geometry(model) else None
-        prediction = logits.argmax(1) if logits is not None else None  # [B, R, C]
+        if logits is not None and logits.shape[-2:] != batch.bev.shape[-2:]:  # labels finer than the grid
+            logits = F.interpolate(logits.float(), size=batch.bev.shape[-2:], mode="bilinear", align_corners=False)
+        prediction = logits.argmax(1) if logits is not None else None  # [B, R, C] at the labels' resolution
         if confusion is not None and prediction is not None:
             confusion.update(prediction, batch.bev)
         if rendered is not None:

@@ -82,7 +82,7 @@ def write_evaluation_pictures(
     """One set of pictures per sample (at most ``limit``) under ``directory/<i>_<what>.png``.
 
     ``images [B, 3, H, W]`` is the reference camera at t0; ``visuals`` the pretexts' pictures
-    (``[B, 3, H, W]`` images, ``[B, H, W]`` depth under a key containing "depth"); BEV maps ``[B, R, C]``.
+    (``[B, 3, H, W]`` images, ``[B, H, W]`` float depth, ``[B, R, C]`` integer class maps); BEV maps ``[B, R, C]``.
     """
     written: list[Path] = []
 
@@ -94,7 +94,10 @@ def write_evaluation_pictures(
     for i in range(min(limit, images.shape[0])):
         put(f"{i}_input", image_rgb(images[i]))
         for key, value in sorted(visuals.items()):
-            put(f"{i}_{key}", depth_rgb(value[i]) if value.dim() == 3 else image_rgb(value[i]))
+            if not value.is_floating_point():  # a class map, e.g. a pretext's BEV prediction
+                put(f"{i}_{key}", enlarge(colourise_bev(value[i].numpy())))
+            else:
+                put(f"{i}_{key}", depth_rgb(value[i]) if value.dim() == 3 else image_rgb(value[i]))
         if bev_prediction is not None:
             put(f"{i}_bev_prediction", enlarge(colourise_bev(bev_prediction[i])))
         if bev_truth is not None:

@@ -129,12 +129,16 @@ def prefix_match(name: str, prefixes: Sequence[str]) -> bool:
     return any(name == p or name.startswith(p + ".") for p in prefixes)
 
 
-def select_trainable(model: nn.Module, prefixes: Sequence[str]) -> list[nn.Parameter]:
-    """Freeze every parameter outside ``prefixes``; each prefix must match at least one parameter."""
+def select_trainable(model: nn.Module, prefixes: Sequence[str], strict: bool) -> list[nn.Parameter]:
+    """Freeze every parameter outside ``prefixes``; when ``strict`` each prefix must match a parameter.
+
+    A recipe's own ``trainable`` list is strict (a typo must not silently freeze a module); the
+    model's default list may name modules that happen to have no parameters (e.g. uniform lifting).
+    """
     names = [n for n, _ in model.named_parameters()]
     unmatched = [p for p in prefixes if not any(prefix_match(n, [p]) for n in names)]
-    if unmatched:
-        modules = sorted({n.rsplit(".", 1)[0] for n in names})
+    if unmatched and strict:
+        modules = sorted({".".join(n.split(".")[:2]) for n in names})
         raise RecipeRunError(f"trainable prefixes {unmatched} match no parameter; modules with parameters: {modules}")
     params = []
     for name, param in model.named_parameters():
@@ -248,7 +252,7 @@ class Runner:
         else:
             self._initial_weights(index, stage)
         prefixes = stage.trainable if stage.trainable is not None else self.model.default_trainable(stage.mode)
-        params = select_trainable(self.model, prefixes)
+        params = select_trainable(self.model, prefixes, strict=stage.trainable is not None)
         optimizer = build_optimizer(params, stage.optimizer)
         start = 0
         if checkpoint is not None:
