@@ -19,9 +19,6 @@ from dataclasses import asdict, dataclass
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
-
-from letsmap.data.source import DatasetSource
 
 log = logging.getLogger(__name__)
 
@@ -88,25 +85,3 @@ def choose_fixed(pool: list[str], name: str, listed: list[str]) -> LabelSplit:
     if not kept:
         raise ValueError(f"fixed split {name}: none of its {len(listed)} ids is a usable labelled window")
     return LabelSplit("fixed", len(available), tuple(sorted(kept)), fixed_name=name)
-
-
-class LabelChoice(BaseModel):
-    """Recipe block saying which labels finetuning uses."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    method: Literal["percentage", "one_per_group", "fixed"] = "percentage"
-    percentage: float = Field(1.0, gt=0, le=100, description="used by method=percentage")
-    seed: int = Field(0, description="random set index: seeds 0, 1, 2 are the paper's 3 sets")
-    fixed_name: str = Field("train_1", description="split file name for method=fixed")
-    split: str = "train"
-
-
-def choose_labels(source: DatasetSource, choice: LabelChoice) -> LabelSplit:
-    """Apply ``choice`` to the labelled windows of ``source`` in ``choice.split``."""
-    pool = source.labelled_ids(choice.split)
-    if choice.method == "percentage":
-        return choose_percentage(pool, choice.percentage, choice.seed)
-    if choice.method == "one_per_group":
-        return choose_one_per_group(pool, source.group, choice.seed)
-    return choose_fixed(pool, choice.fixed_name, source.fixed_split(choice.fixed_name))

@@ -6,7 +6,9 @@ import logging
 
 import pytest
 
-from letsmap.data.splits import LabelChoice, LabelSplit, choose_fixed, choose_labels, choose_percentage
+from letsmap.data.splits import LabelSplit, choose_fixed, choose_percentage
+from letsmap.engine.batches import choose_stage_labels
+from letsmap.recipe import LabelsConfig, StageRecipe
 
 POOL = [f"seq{s};{f:010d}" for s in range(3) for f in range(200)]  # 600 labelled frames
 
@@ -41,7 +43,7 @@ def test_fixed_split_keeps_usable_ids_and_counts_the_rest(caplog: pytest.LogCapt
 
 
 class _Source:
-    """Just the DatasetSource methods choose_labels uses."""
+    """Just the DatasetSource methods label selection uses."""
 
     def labelled_ids(self, split: str) -> list[str]:
         return POOL if split == "train" else []
@@ -53,10 +55,15 @@ class _Source:
         return POOL[:4]
 
 
-def test_choose_labels_dispatches_on_the_recipe_block() -> None:
+def _stage(split: str = "train", **labels: object) -> StageRecipe:
+    return StageRecipe(name="finetune", mode="finetune", pretext=[{}], train_split=split, labels=LabelsConfig(**labels))
+
+
+def test_stage_labels_dispatch_on_the_recipe_block() -> None:
     source = _Source()
-    assert len(choose_labels(source, LabelChoice(method="one_per_group")).ids) == 3
-    assert choose_labels(source, LabelChoice(method="fixed")).ids == tuple(POOL[:4])
-    assert choose_labels(source, LabelChoice(percentage=10, seed=1)) == choose_percentage(POOL, 10, 1)
+    assert len(choose_stage_labels(source, _stage(mode="per_group")).ids) == 3
+    assert choose_stage_labels(source, _stage(mode="fixed", fixed_name="train_1")).ids == tuple(POOL[:4])
+    chosen = choose_stage_labels(source, _stage(mode="fraction", fraction=0.1, set_index=1))
+    assert chosen == choose_percentage(POOL, 10, 1)
     with pytest.raises(ValueError, match="no labelled frames"):
-        choose_labels(source, LabelChoice(split="val"))
+        choose_stage_labels(source, _stage(split="val", mode="all"))
