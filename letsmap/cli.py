@@ -13,6 +13,7 @@ from rich.table import Table
 
 from letsmap.commands import data as data_commands
 from letsmap.commands import engine as engine_commands
+from letsmap.commands import experiment as experiment_commands
 from letsmap.commands import weights as weights_commands
 from letsmap.commands.context import plugins_loaded, set_autoload
 from letsmap.recipe import LoadedRecipe, RecipeError, load_recipe, recipe_schema
@@ -22,6 +23,7 @@ recipe_app = typer.Typer(help="Validate, show and run recipes.", no_args_is_help
 app.add_typer(recipe_app, name="recipe")
 app.add_typer(weights_commands.app, name="weights")
 app.add_typer(data_commands.app, name="data")
+app.add_typer(experiment_commands.app, name="experiment")
 
 console = Console()
 err_console = Console(stderr=True, soft_wrap=True)

@@ -1,0 +1,40 @@
+"""``letsmap experiment run SWEEP``: every arm x seed of a sweep through the engine, then one table."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from letsmap.commands.context import plugins_loaded
+from letsmap.engine.runner import run_recipe
+from letsmap.experiment import run_sweep
+from letsmap.recipe import RecipeError, load_recipe
+
+app = typer.Typer(help="Sweeps over recipes.", no_args_is_help=True)
+
+
+def run_one(recipe: Path, overrides: list[str], out: Path) -> Mapping[str, float]:
+    """Train one sweep run (resuming a run folder left by an interrupted sweep); last stage's metrics."""
+    loaded = load_recipe(recipe, plugins_loaded().registry, overrides)
+    resume = (out / "recipe.json").is_file()
+    results = run_recipe(loaded.recipe, plugins_loaded(), out, resume=resume)
+    return results[loaded.recipe.stages[-1].name]
+
+
+@app.command("run")
+def run(
+    sweep: Annotated[Path, typer.Argument(help="Sweep file (TOML or JSON), see letsmap.experiment.")],
+    out: Annotated[Path | None, typer.Option("--out", help="Output folder (default runs/sweeps/<file stem>).")] = None,
+) -> None:
+    """Run a sweep (finished runs are skipped) and write results.md / results.csv."""
+    out = out or Path("runs") / "sweeps" / sweep.stem
+    try:
+        table = run_sweep(sweep, out, run_one, log=typer.echo)
+    except RecipeError as error:
+        typer.echo(str(error), err=True)
+        raise typer.Exit(1) from None
+    typer.echo(table.read_text())
+    typer.echo(f"tables: {table} and {table.with_suffix('.csv')}")
