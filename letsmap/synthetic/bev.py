@@ -13,6 +13,7 @@ from letsmap.synthetic.classes import (
     BEV_ROAD,
     BEV_SIDEWALK,
     BEV_TERRAIN,
+    VOID,
     fv_to_bev_lookup,
 )
 from letsmap.synthetic.options import BevOptions
@@ -58,7 +59,7 @@ def bev_truth(town: Town, prims: Primitives, candidates: np.ndarray, cam_to_worl
     c1 = np.ceil((lateral + radius - options.x_min) / options.resolution).astype(np.int64) + 1
     r0 = np.floor((options.z_max - forward - radius) / options.resolution).astype(np.int64)
     r1 = np.ceil((options.z_max - forward + radius) / options.resolution).astype(np.int64) + 1
-    order = np.argsort(_FV_TO_BEV[sub.fv_class] != 255, kind="stable")  # void things first, classes on top
+    order = np.argsort(_FV_TO_BEV[sub.fv_class] != VOID, kind="stable")  # void things first, classes on top
     for k in order:
         rows = slice(max(r0[k], 0), min(r1[k], options.rows))
         cols = slice(max(c0[k], 0), min(c1[k], options.cols))

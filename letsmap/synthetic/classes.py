@@ -14,11 +14,6 @@ VOID = 255
 ROAD, SIDEWALK, BUILDING, WALL, FENCE, POLE = 0, 1, 2, 3, 4, 5
 VEGETATION, TERRAIN, SKY, PERSON, RIDER, CAR, TRUCK, BUS = 8, 9, 10, 11, 12, 13, 14, 15
 MOTORCYCLE, BICYCLE = 17, 18
-FV_CLASS_NAMES = (
-    "road", "sidewalk", "building", "wall", "fence", "pole", "traffic light", "traffic sign",
-    "vegetation", "terrain", "sky", "person", "rider", "car", "truck", "bus", "train",
-    "motorcycle", "bicycle",
-)
 
 # BEV classes (KITTI-360-BEV).
 BEV_ROAD, BEV_SIDEWALK, BEV_BUILDING, BEV_TERRAIN = 0, 1, 2, 3

@@ -58,15 +58,12 @@ def _object_surfaces(prims: Primitives, ids: np.ndarray, point: np.ndarray
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Normals [3, N], surface coordinates a, b [N] and a "vertical face" flag [N] at object hits."""
     px, py, pz = point
-    yaw = prims.yaw[ids]
-    c, s = np.cos(yaw).astype(np.float32), np.sin(yaw).astype(np.float32)
-    centre = prims.center[ids].astype(np.float32)
-    half = prims.half[ids].astype(np.float32)
-    ox, oy = px - centre[:, 0], py - centre[:, 1]
-    qx, qy, qz = c * ox + s * oy, -s * ox + c * oy, pz - centre[:, 2]
+    cx, cy, cz, hx, hy, hz, c, s = prims.surface_table()[:, ids]
+    ox, oy = px - cx, py - cy
+    qx, qy, qz = c * ox + s * oy, -s * ox + c * oy, pz - cz
     box = prims.kind[ids] == BOX
     # the face a box hit lies on: the axis where the hit is relatively farthest out
-    rx, ry, rz = np.abs(qx) / half[:, 0], np.abs(qy) / half[:, 1], np.abs(qz) / half[:, 2]
+    rx, ry, rz = np.abs(qx) / hx, np.abs(qy) / hy, np.abs(qz) / hz
     face_x = (rx >= ry) & (rx >= rz)
     face_z = ~face_x & (rz >= ry)
     face_y = ~face_x & ~face_z
@@ -83,8 +80,7 @@ def _object_surfaces(prims: Primitives, ids: np.ndarray, point: np.ndarray
     # cylinders: radial normal on the side, up on the top cap
     cylinder = ~box
     if cylinder.any():
-        radius = half[:, 0]
-        cap = cylinder & (qz >= half[:, 2] - 1e-3) & (qx * qx + qy * qy < (radius * 0.999) ** 2)
+        cap = cylinder & (qz >= hz - np.float32(1e-3)) & (qx * qx + qy * qy < (hx * np.float32(0.999)) ** 2)
         radial = np.maximum(np.sqrt(ox * ox + oy * oy), np.float32(1e-6))
         side = cylinder & ~cap
         normal[0] = np.where(side, ox / radial, np.where(cap, zero, normal[0]))

@@ -83,6 +83,11 @@ class Primitives:
     def take(self, index: np.ndarray) -> Primitives:
         return Primitives(**{name: getattr(self, name)[index] for name in self.__dataclass_fields__})
 
+    def surface_table(self) -> np.ndarray:
+        """[8, N] float32 rows cx, cy, cz, hx, hy, hz, cos(yaw), sin(yaw): what shading gathers per hit."""
+        return np.concatenate([self.center.T, self.half.T, np.cos(self.yaw)[None], np.sin(self.yaw)[None]]
+                              ).astype(np.float32)
+
     def footprint_radius(self) -> np.ndarray:
         """[N] radius of a vertical cylinder around each primitive's centre that holds it."""
         return np.where(self.kind == BOX, np.hypot(self.half[:, 0], self.half[:, 1]), self.half[:, 0])
@@ -154,12 +159,13 @@ class Town:
 
     def ground_class(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """GROUND_* at world points ``x, y`` (any shape); outside the raster it is terrain."""
-        col = np.floor((x - self.origin[0]) * (1.0 / GROUND_RESOLUTION)).astype(np.int64)
-        row = np.floor((y - self.origin[1]) * (1.0 / GROUND_RESOLUTION)).astype(np.int64)
+        u = (x - np.float32(self.origin[0])) * np.float32(1.0 / GROUND_RESOLUTION)  # raster column, fractional
+        v = (y - np.float32(self.origin[1])) * np.float32(1.0 / GROUND_RESOLUTION)
         rows, cols = self.ground.shape
-        inside = (col >= 0) & (col < cols) & (row >= 0) & (row < rows)
-        values = self.ground[np.clip(row, 0, rows - 1), np.clip(col, 0, cols - 1)]
-        return np.where(inside, values, GROUND_TERRAIN).astype(np.uint8)
+        inside = (u >= 0) & (u < cols) & (v >= 0) & (v < rows)
+        # truncation is floor for the non-negative coordinates that are inside
+        flat = np.where(inside, v.astype(np.int32) * np.int32(cols) + u.astype(np.int32), 0)
+        return np.where(inside, self.ground.ravel().take(flat), np.uint8(GROUND_TERRAIN))
 
     def _build_index(self) -> None:
         statics = self.primitives.take(np.arange(self.static_count))

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from letsmap.synthetic.classes import ROAD, SKY
 from letsmap.synthetic.noise import ValueNoise
 from letsmap.synthetic.options import RigOptions
 from letsmap.synthetic.raycast import _intersect, cast_rays, render_view
@@ -150,6 +151,6 @@ def test_rendered_view_has_sky_ground_and_objects():
     view = render_view(town, town.primitives, town.primitives_near(pose[0, 3], pose[1, 3], 100.0),
                        pose @ rig.cam_to_ego[0], rig.intrinsics[0], HEIGHT, WIDTH)
     assert view.rgb.shape == (HEIGHT, WIDTH, 3) and view.rgb.dtype == np.uint8
-    assert (view.depth[view.fv_class == 10] == 0).all()  # sky has no depth
-    assert (view.depth[view.fv_class != 10] > 0).all()
-    assert {0, 10} <= set(np.unique(view.fv_class).tolist())  # road and sky at least
+    assert (view.depth[view.fv_class == SKY] == 0).all()  # sky has no depth
+    assert (view.depth[view.fv_class != SKY] > 0).all()
+    assert {ROAD, SKY} <= set(np.unique(view.fv_class).tolist())
