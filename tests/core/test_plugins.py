@@ -100,6 +100,40 @@ def test_installed_example_package_shows_in_plugins(installed_example: Path) -> 
     assert "letsmap-example-head" in row and "head" in row
 
 
+def test_recipe_with_the_example_kind_validates_and_builds(installed_example: Path, tmp_path: Path) -> None:
+    """The third-party head in the engine's tiny real recipe: it validates, builds and predicts BEV logits."""
+    tiny = Path(__file__).resolve().parents[1] / "engine" / "tiny_real.toml"
+    recipe = tmp_path / "third_party.toml"
+    cache = tmp_path / "cache"
+    recipe.write_text(
+        f'extends = "{tiny}"\n[data]\ncache = "{cache}"\n[model.heads.bev]\nkind = "mlp_bev"\nhidden = 16\n'
+    )
+    assert _run_cli(installed_example, "recipe", "validate", str(recipe)).returncode == 0
+    script = (
+        "import sys, torch\n"
+        "from letsmap.plugins import load_plugins\n"
+        "from letsmap.recipe import load_recipe\n"
+        "from letsmap.model import build_model\n"
+        "from letsmap.data import collate\n"
+        "plugins = load_plugins()\n"
+        "recipe = load_recipe(sys.argv[1], plugins.registry).recipe\n"
+        "model = build_model(recipe.model, plugins.registry)\n"
+        "source = plugins.registry.build('dataset', recipe.data)\n"
+        "batch = collate([source.window(source.ids('train')[0])])\n"
+        "logits = model.predict_bev(batch).logits\n"
+        "provider = plugins.registry.get('head', 'mlp_bev').provider\n"
+        "print(type(model.heads['bev']).__name__, provider, tuple(logits.shape))\n"
+    )
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(installed_example), os.environ.get("PYTHONPATH", "")])}
+    built = subprocess.run([sys.executable, "-c", script, str(recipe)], capture_output=True, text=True, env=env)
+    assert built.returncode == 0, built.stderr
+    name, provider, shape = built.stdout.strip().split(" ", 2)
+    assert (name, provider) == ("MlpBevHead", "letsmap-example-head")
+    assert shape == "(1, 8, 16, 16)"  # 8 classes over the 16 x 16 voxel columns of the tiny grid
+    hidden = _run_cli(installed_example, "--no-plugins", "recipe", "validate", str(recipe))
+    assert hidden.returncode == 1 and "unknown head kind 'mlp_bev'" in hidden.stderr
+
+
 def test_no_plugins_flag_hides_the_example_package(installed_example: Path) -> None:
     result = _run_cli(installed_example, "--no-plugins", "plugins")
     assert result.returncode == 0, result.stderr

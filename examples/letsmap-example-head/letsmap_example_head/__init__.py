@@ -1,17 +1,22 @@
-"""An example third-party LetsMap plugin: a BEV semantic head made of 1x1 convolutions.
+"""An example third-party LetsMap plugin: a BEV semantic head made of per-cell MLP layers.
 
 It registers the head kind ``mlp_bev`` through the ``letsmap`` entry-point group of its own
-distribution, exactly like the built-in plugins do.
+distribution, exactly like the built-in plugins do, and follows the head contract of
+``letsmap.parts``: the factory returns a builder that receives ``HeadInputs`` (voxel feature
+width, grid) and builds a module mapping ``VoxelFeatures`` to a ``BevPrediction``.
 """
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
-from torch import Tensor, nn
+from torch import nn
 
+from letsmap.geometry.voxels import collapse_bev
 from letsmap.hookspecs import hookimpl
+from letsmap.parts import BevPrediction, HeadBuilder, HeadInputs, VoxelFeatures
 from letsmap.slots import PluginSpec
 
 
@@ -19,24 +24,28 @@ class MlpBevHeadConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     kind: Literal["mlp_bev"] = "mlp_bev"
-    in_channels: int = Field(64, ge=1)
     hidden: int = Field(64, ge=1)
-    num_classes: int = Field(8, ge=1)
+    classes: int = Field(8, ge=1)
 
 
 class MlpBevHead(nn.Module):
-    """BEV features ``[B, F, rows, cols]`` -> class logits ``[B, K, rows, cols]``."""
+    """Voxels ``[B, F, Y, Z, X]`` -> mean over valid heights -> 1x1 convs -> logits ``[B, K, Z, X]``."""
 
-    def __init__(self, config: MlpBevHeadConfig) -> None:
+    def __init__(self, config: MlpBevHeadConfig, inputs: HeadInputs) -> None:
         super().__init__()
         self.layers = nn.Sequential(
-            nn.Conv2d(config.in_channels, config.hidden, 1),
-            nn.ReLU(inplace=True),
-            nn.Conv2d(config.hidden, config.num_classes, 1),
+            nn.Conv2d(inputs.channels, config.hidden, 1),
+            nn.ReLU(),
+            nn.Conv2d(config.hidden, config.classes, 1),
         )
 
-    def forward(self, bev_features: Tensor) -> Tensor:
-        return self.layers(bev_features)
+    def forward(self, voxels: VoxelFeatures) -> BevPrediction:
+        bev = collapse_bev(voxels.features, voxels.valid.to(voxels.features.dtype))  # [B, F, rows, cols]
+        return BevPrediction(logits=self.layers(bev))
+
+
+def build_mlp_bev_head(config: MlpBevHeadConfig) -> HeadBuilder:
+    return partial(MlpBevHead, config)
 
 
 @hookimpl
@@ -45,8 +54,8 @@ def letsmap_heads() -> list[PluginSpec]:
         PluginSpec(
             kind="mlp_bev",
             config=MlpBevHeadConfig,
-            factory=MlpBevHead,
-            capabilities={"task": "bev", "output": "logits"},
-            summary="1x1-conv MLP BEV head (example third-party plugin)",
+            factory=build_mlp_bev_head,
+            capabilities={"input": "VoxelFeatures", "output": "BevPrediction"},
+            summary="per-cell MLP BEV head (example third-party plugin)",
         )
     ]
