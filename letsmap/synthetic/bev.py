@@ -7,6 +7,7 @@ by footprint), else the ground's class. No visibility mask, as in the paper's la
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from letsmap.synthetic.classes import (
@@ -20,6 +21,7 @@ from letsmap.synthetic.options import BevOptions
 from letsmap.synthetic.town import (
     BOX,
     GROUND_MARKING,
+    GROUND_RESOLUTION,
     GROUND_ROAD,
     GROUND_SIDEWALK,
     GROUND_TERRAIN,
@@ -33,22 +35,32 @@ _GROUND_TO_BEV[[GROUND_TERRAIN, GROUND_ROAD, GROUND_SIDEWALK, GROUND_MARKING]] =
 _FV_TO_BEV = fv_to_bev_lookup()
 
 
-def cell_centres(cam_to_world: np.ndarray, options: BevOptions) -> tuple[np.ndarray, np.ndarray]:
-    """World x, y ``[rows, cols]`` (float64) of the BEV cell centres of a level camera."""
-    x = options.x_min + (np.arange(options.cols) + 0.5) * options.resolution  # [cols] lateral
-    z = options.z_max - (np.arange(options.rows) + 0.5) * options.resolution  # [rows] forward
+def _ground_classes(town: Town, cam_to_world: np.ndarray, options: BevOptions) -> np.ndarray:
+    """GROUND_* ``[rows, cols]`` at the cell centres: one nearest-neighbour affine warp of the raster.
+
+    Cell (r, c) lies at world ``o + R[:, 0] x_c + R[:, 2] z_r``, affine in (c, r); OpenCV's
+    pixel centres are at integers, so raster cell i (covering [i, i + 1) * res) is at i.
+    """
     rotation, origin = cam_to_world[:3, :3], cam_to_world[:3, 3]
-    world_x = origin[0] + rotation[0, 0] * x[None, :] + rotation[0, 2] * z[:, None]
-    world_y = origin[1] + rotation[1, 0] * x[None, :] + rotation[1, 2] * z[:, None]
-    return world_x, world_y
+    res, inv = options.resolution, 1.0 / GROUND_RESOLUTION
+    # world = base + step_c * c + step_r * r  (x and y rows)
+    step_c = rotation[:2, 0] * res
+    step_r = -rotation[:2, 2] * res
+    base = origin[:2] + rotation[:2, 0] * (options.x_min + 0.5 * res) + rotation[:2, 2] * (options.z_max - 0.5 * res)
+    raster_origin = np.array(town.origin)
+    affine = np.stack([step_c * inv, step_r * inv, (base - raster_origin) * inv - 0.5], -1)  # [2, 3]
+    return cv2.warpAffine(town.ground, affine, (options.cols, options.rows),
+                          flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT,
+                          borderValue=GROUND_TERRAIN)
 
 
 def bev_truth(town: Town, prims: Primitives, candidates: np.ndarray, cam_to_world: np.ndarray,
               options: BevOptions) -> np.ndarray:
     """BEV classes uint8 ``[rows, cols]`` (KITTI-360-BEV ids, 255 void) around ``cam_to_world``."""
-    world_x, world_y = cell_centres(cam_to_world, options)
-    bev = _GROUND_TO_BEV[town.ground_class(world_x, world_y)]
+    bev = _GROUND_TO_BEV[_ground_classes(town, cam_to_world, options)]
     rotation, origin = cam_to_world[:3, :3], cam_to_world[:3, 3]
+    x = options.x_min + (np.arange(options.cols) + 0.5) * options.resolution  # [cols] lateral
+    z = options.z_max - (np.arange(options.rows) + 0.5) * options.resolution  # [rows] forward
     # object footprints: test only the cells of each footprint's bounding rectangle in the grid
     sub = prims.take(candidates)
     radius = sub.footprint_radius()
@@ -65,8 +77,9 @@ def bev_truth(town: Town, prims: Primitives, candidates: np.ndarray, cam_to_worl
         cols = slice(max(c0[k], 0), min(c1[k], options.cols))
         if rows.start >= rows.stop or cols.start >= cols.stop:
             continue
-        dx = world_x[rows, cols] - sub.center[k, 0]
-        dy = world_y[rows, cols] - sub.center[k, 1]
+        # cell centres relative to the primitive's centre (world x, y)
+        dx = (origin[0] - sub.center[k, 0]) + rotation[0, 0] * x[None, cols] + rotation[0, 2] * z[rows, None]
+        dy = (origin[1] - sub.center[k, 1]) + rotation[1, 0] * x[None, cols] + rotation[1, 2] * z[rows, None]
         if sub.kind[k] == BOX:
             c, s = np.cos(sub.yaw[k]), np.sin(sub.yaw[k])
             inside = (np.abs(c * dx + s * dy) <= sub.half[k, 0]) & (np.abs(-s * dx + c * dy) <= sub.half[k, 1])

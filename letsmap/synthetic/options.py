@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from letsmap.geometry.bev import BevSpec
+
 
 class RigOptions(BaseModel):
     """A KITTI-360-like rig: a forward stereo pair and two side cameras (ego x fwd, y left, z up)."""
@@ -37,6 +39,10 @@ class BevOptions(BaseModel):
     @property
     def x_min(self) -> float:
         return -0.5 * self.cols * self.resolution
+
+    def spec(self) -> BevSpec:
+        """The same grid as the geometry kernel's BevSpec (one BEV convention for the whole code)."""
+        return BevSpec(resolution=self.resolution, rows=self.rows, cols=self.cols, x_min=self.x_min, z_max=self.z_max)
 
 
 class SynthOptions(BaseModel):

@@ -6,9 +6,11 @@ import math
 
 import numpy as np
 
-from letsmap.synthetic.classes import ROAD, SKY
+from letsmap.geometry.bev import BevSpec
+from letsmap.synthetic.bev import bev_truth
+from letsmap.synthetic.classes import BEV_CAR, BEV_ROAD, CAR, ROAD, SKY
 from letsmap.synthetic.noise import ValueNoise
-from letsmap.synthetic.options import RigOptions
+from letsmap.synthetic.options import BevOptions, RigOptions
 from letsmap.synthetic.raycast import _intersect, cast_rays, render_view
 from letsmap.synthetic.rig import build_rig
 from letsmap.synthetic.town import (
@@ -154,3 +156,17 @@ def test_rendered_view_has_sky_ground_and_objects():
     assert (view.depth[view.fv_class == SKY] == 0).all()  # sky has no depth
     assert (view.depth[view.fv_class != SKY] > 0).all()
     assert {ROAD, SKY} <= set(np.unique(view.fv_class).tolist())
+
+
+def test_default_bev_grid_is_skyeyes_and_truth_follows_the_geometry_convention():
+    assert BevOptions().spec() == BevSpec.kitti360_skyeye()
+    # one box (a car) 10 m ahead and 2 m to the right of the camera on an all-road ground
+    town = _scene((BOX, (10.0, -2.0, 0.75), 0.0, (2.0, 1.0, 0.75)))
+    town.primitives.fv_class[:] = CAR
+    options = BevOptions(resolution=0.5, rows=40, cols=40)
+    bev = bev_truth(town, town.primitives, np.arange(1), CAMERA, options)
+    centres = options.spec().cell_centres().numpy()  # [rows, cols, (x, z)]
+    x, z = centres[..., 0], centres[..., 1]
+    # the car spans world x 8..12 (camera z) and world y -3..-1 (camera x = -y: 1..3)
+    expected = np.where((z >= 8) & (z <= 12) & (x >= 1) & (x <= 3), BEV_CAR, BEV_ROAD)
+    np.testing.assert_array_equal(bev, expected)
