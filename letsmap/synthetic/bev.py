@@ -81,7 +81,7 @@ def bev_truth(town: Town, prims: Primitives, candidates: np.ndarray, cam_to_worl
         dx = (origin[0] - sub.center[k, 0]) + rotation[0, 0] * x[None, cols] + rotation[0, 2] * z[rows, None]
         dy = (origin[1] - sub.center[k, 1]) + rotation[1, 0] * x[None, cols] + rotation[1, 2] * z[rows, None]
         if sub.kind[k] == BOX:
-            c, s = np.cos(sub.yaw[k]), np.sin(sub.yaw[k])
+            c, s = sub.cos_yaw[k], sub.sin_yaw[k]
             inside = (np.abs(c * dx + s * dy) <= sub.half[k, 0]) & (np.abs(-s * dx + c * dy) <= sub.half[k, 1])
         else:
             inside = dx * dx + dy * dy <= sub.half[k, 0] ** 2

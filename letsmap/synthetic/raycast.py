@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from letsmap.synthetic.classes import SKY
+from letsmap.synthetic.portable_math import matmul
 from letsmap.synthetic.shading import Rays, shade_ground, shade_objects, shade_sky, to_uint8
 from letsmap.synthetic.town import BOX, GROUND_TO_FV, Primitives, Town
 
@@ -45,12 +46,12 @@ def _screen_rectangles(prims: Primitives, rotation_wc: np.ndarray, origin: np.nd
                        height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
     """Pixel rectangles [N, 4] (u0, u1, v0, v1, half-open) of the primitives and their nearest depth [N]."""
     signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
-    c, s = np.cos(prims.yaw), np.sin(prims.yaw)
+    c, s = prims.cos_yaw, prims.sin_yaw
     local = signs[None] * prims.half[:, None, :]  # [N, 8, 3]
     corners = np.stack([prims.center[:, None, 0] + c[:, None] * local[..., 0] - s[:, None] * local[..., 1],
                         prims.center[:, None, 1] + s[:, None] * local[..., 0] + c[:, None] * local[..., 1],
                         prims.center[:, None, 2] + local[..., 2]], -1)
-    cam = np.einsum("ji,nkj->nki", rotation_wc, corners - origin)  # world -> camera: R^T (p - o)
+    cam = matmul(corners - origin, rotation_wc)  # world -> camera: (p - o)^T R = (R^T (p - o))^T
     z = cam[..., 2]
     fx, fy, cx, cy = intrinsics[0, 0], intrinsics[1, 1], intrinsics[0, 2], intrinsics[1, 2]
     zs = np.maximum(z, 1e-6)
@@ -99,11 +100,10 @@ def cast_rays(town: Town, prims: Primitives, candidates: np.ndarray, cam_to_worl
 def _intersect(prims: Primitives, k: int, rotation: np.ndarray, origin: np.ndarray, a: np.ndarray,
                b: np.ndarray) -> np.ndarray:
     """Depth [h, w] of the hit of rays (a[None, :], b[:, None], 1) with primitive k (inf if none)."""
-    yaw = float(prims.yaw[k])
-    c, s = np.cos(yaw), np.sin(yaw)
+    c, s = float(prims.cos_yaw[k]), float(prims.sin_yaw[k])
     to_local = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world -> primitive axes
-    m = (to_local @ rotation).astype(np.float32)  # camera direction -> local direction
-    o = to_local @ (origin - prims.center[k])  # camera centre in the primitive's frame
+    m = matmul(to_local, rotation).astype(np.float32)  # camera direction -> local direction
+    o = matmul(to_local, (origin - prims.center[k])[:, None])[:, 0]  # camera centre in the primitive's frame
     d = [m[i, 0] * a[None, :] + m[i, 1] * b[:, None] + m[i, 2] for i in range(3)]  # [h, w] each
     half = prims.half[k]
     inf = np.float32(np.inf)

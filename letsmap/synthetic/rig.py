@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from letsmap.synthetic.options import RigOptions
+from letsmap.synthetic.portable_math import matmul
 
 CAMERA_NAMES = ("image_00", "image_01", "image_02", "image_03")
 
@@ -54,8 +55,8 @@ def build_rig(options: RigOptions, height: int, width: int) -> Rig:
     rotations = [
         _FORWARD,
         _FORWARD,
-        _rot_z(yaw) @ _FORWARD @ _rot_x(-pitch),  # x-rotation by -pitch turns the view down
-        _rot_z(-yaw) @ _FORWARD @ _rot_x(-pitch),
+        matmul(matmul(_rot_z(yaw), _FORWARD), _rot_x(-pitch)),  # x-rotation by -pitch turns the view down
+        matmul(matmul(_rot_z(-yaw), _FORWARD), _rot_x(-pitch)),
     ]
     half = options.baseline / 2.0
     positions = [

@@ -15,6 +15,7 @@ import numpy as np
 
 from letsmap.synthetic import classes as C
 from letsmap.synthetic.noise import ValueNoise
+from letsmap.synthetic.portable_math import cos_sin, norm2
 
 ROAD_HALF_WIDTH = 6.0  # two 3.5 m lanes and a 2.5 m parking lane on each side
 SIDEWALK_WIDTH = 3.0
@@ -54,7 +55,7 @@ class Road:
         behind = np.clip(s - 0.5, 0.0, self.length)
         dx = np.interp(ahead, self.arclength, self.points[:, 0]) - np.interp(behind, self.arclength, self.points[:, 0])
         dy = np.interp(ahead, self.arclength, self.points[:, 1]) - np.interp(behind, self.arclength, self.points[:, 1])
-        norm = np.maximum(np.hypot(dx, dy), 1e-9)
+        norm = np.maximum(norm2(dx, dy), 1e-9)
         return np.stack([x, y], -1), np.stack([dx / norm, dy / norm], -1)
 
 
@@ -62,14 +63,16 @@ class Road:
 class Primitives:
     """Boxes and vertical cylinders (structure of arrays, one row per primitive).
 
-    A box has centre ``center``, yaw about z and half sizes ``half`` along its own axes; a
+    A box has centre ``center``, a yaw about z (kept as its cosine and sine, computed once with
+    ``math`` so that they are the same on every machine) and half sizes ``half`` along its own axes; a
     cylinder has its axis through ``center[:2]``, spans ``center[2] -+ half[2]`` in height and
     has radius ``half[0]``.
     """
 
     kind: np.ndarray  # [N] uint8 BOX | CYLINDER
     center: np.ndarray  # [N, 3] float64
-    yaw: np.ndarray  # [N] float64
+    cos_yaw: np.ndarray  # [N] float64
+    sin_yaw: np.ndarray  # [N] float64
     half: np.ndarray  # [N, 3] float64
     fv_class: np.ndarray  # [N] uint8 KITTI-360 FV train id
     albedo: np.ndarray  # [N, 3] float32 in [0, 1]
@@ -85,12 +88,11 @@ class Primitives:
 
     def surface_table(self) -> np.ndarray:
         """[8, N] float32 rows cx, cy, cz, hx, hy, hz, cos(yaw), sin(yaw): what shading gathers per hit."""
-        return np.concatenate([self.center.T, self.half.T, np.cos(self.yaw)[None], np.sin(self.yaw)[None]]
-                              ).astype(np.float32)
+        return np.concatenate([self.center.T, self.half.T, self.cos_yaw[None], self.sin_yaw[None]]).astype(np.float32)
 
     def footprint_radius(self) -> np.ndarray:
         """[N] radius of a vertical cylinder around each primitive's centre that holds it."""
-        return np.where(self.kind == BOX, np.hypot(self.half[:, 0], self.half[:, 1]), self.half[:, 0])
+        return np.where(self.kind == BOX, norm2(self.half[:, 0], self.half[:, 1]), self.half[:, 0])
 
 
 @dataclass
@@ -101,20 +103,22 @@ class PrimitiveList:
 
     def add(self, kind: int, center, yaw: float, half, fv_class: int, albedo, pattern: int = PATTERN_PLAIN,
             pattern_scale: float = 1.0) -> None:
-        self.rows.append((kind, tuple(center), yaw, tuple(half), fv_class, tuple(albedo), pattern, pattern_scale))
+        self.rows.append((kind, tuple(center), math.cos(yaw), math.sin(yaw), tuple(half), fv_class, tuple(albedo),
+                          pattern, pattern_scale))
 
     def freeze(self, rng: np.random.Generator) -> Primitives:
         n = len(self.rows)
-        column = list(zip(*self.rows, strict=True)) if n else [()] * 8
+        column = list(zip(*self.rows, strict=True)) if n else [()] * 9
         return Primitives(
             kind=np.array(column[0], dtype=np.uint8),
             center=np.array(column[1], dtype=np.float64).reshape(n, 3),
-            yaw=np.array(column[2], dtype=np.float64),
-            half=np.array(column[3], dtype=np.float64).reshape(n, 3),
-            fv_class=np.array(column[4], dtype=np.uint8),
-            albedo=np.array(column[5], dtype=np.float32).reshape(n, 3),
-            pattern=np.array(column[6], dtype=np.uint8),
-            pattern_scale=np.array(column[7], dtype=np.float32),
+            cos_yaw=np.array(column[2], dtype=np.float64),
+            sin_yaw=np.array(column[3], dtype=np.float64),
+            half=np.array(column[4], dtype=np.float64).reshape(n, 3),
+            fv_class=np.array(column[5], dtype=np.uint8),
+            albedo=np.array(column[6], dtype=np.float32).reshape(n, 3),
+            pattern=np.array(column[7], dtype=np.uint8),
+            pattern_scale=np.array(column[8], dtype=np.float32),
             texture_offset=(rng.random(n) * 200.0).astype(np.float32),
         )
 
@@ -219,7 +223,7 @@ class Town:
             for p in range(int(self.movers.first[k]), int(self.movers.first[k] + self.movers.count[k])):
                 along, across, z, yaw = self.movers.local[local_row]
                 placed.center[p] = (*(anchor + along * tangent + across * normal), z)
-                placed.yaw[p] = heading + yaw
+                placed.cos_yaw[p], placed.sin_yaw[p] = math.cos(heading + yaw), math.sin(heading + yaw)
                 local_row += 1
         return placed
 
@@ -234,9 +238,9 @@ def _ping_pong(s: float, length: float) -> tuple[float, float]:
 def _road_polyline(offset: float, amplitude: float, wavelength: float, phase: float, lo: float, hi: float,
                    vertical: bool) -> Road:
     t = np.arange(lo, hi + 1e-9, 1.0)
-    bend = offset + amplitude * np.sin(2.0 * np.pi * t / wavelength + phase)
+    bend = offset + amplitude * cos_sin(2.0 * np.pi * t / wavelength + phase)[1]
     points = np.stack([bend, t], -1) if vertical else np.stack([t, bend], -1)
-    steps = np.hypot(*np.diff(points, axis=0).T)
+    steps = norm2(*np.diff(points, axis=0).T)
     return Road(points=points, arclength=np.concatenate([[0.0], np.cumsum(steps)]))
 
 

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from letsmap.synthetic.portable_math import arctan2, cos_sin, exp, fsum, norm2
 from letsmap.synthetic.town import LANE_OFFSET, Town
 
 _SAMPLE = 0.25  # m between route samples
@@ -57,15 +58,18 @@ def _route(town: Town, length: float, rng: np.random.Generator) -> np.ndarray:
 
 def _smooth(points: np.ndarray) -> np.ndarray:
     """Resample [M, 2] every _SAMPLE m along its length and low-pass it (corners -> turns)."""
-    arclength = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(points, axis=0).T))])
+    arclength = np.concatenate([[0.0], np.cumsum(norm2(*np.diff(points, axis=0).T))])
     s = np.arange(0.0, arclength[-1], _SAMPLE)
     resampled = np.stack([np.interp(s, arclength, points[:, 0]), np.interp(s, arclength, points[:, 1])], -1)
     radius = int(3 * _CORNER_SIGMA / _SAMPLE)
     offsets = np.arange(-radius, radius + 1) * _SAMPLE
-    kernel = np.exp(-0.5 * (offsets / _CORNER_SIGMA) ** 2)
-    kernel /= kernel.sum()
+    kernel = exp(-0.5 * (offsets / _CORNER_SIGMA) ** 2)
+    kernel /= fsum(kernel)
     padded = np.pad(resampled, ((radius, radius), (0, 0)), mode="edge")
-    return np.stack([np.convolve(padded[:, i], kernel, mode="valid") for i in range(2)], -1)
+    smoothed = np.zeros_like(resampled)
+    for tap, weight in enumerate(kernel):  # taps in a fixed order (np.convolve may use BLAS)
+        smoothed += weight * padded[tap: tap + len(resampled)]
+    return smoothed
 
 
 def ego_poses(town: Town, frames: int, min_step: float, max_step: float, rng: np.random.Generator) -> np.ndarray:
@@ -77,9 +81,9 @@ def ego_poses(town: Town, frames: int, min_step: float, max_step: float, rng: np
     knots = rng.uniform(min_step, max_step, frames // 20 + 2)
     steps = np.interp(np.arange(frames), np.arange(len(knots)) * 20.0, knots)
     margin = 6 * _CORNER_SIGMA
-    path = _smooth(_route(town, float(steps.sum()) + 2 * margin, rng))
-    arclength = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
-    heading = np.unwrap(np.arctan2(*np.gradient(path, axis=0).T[::-1]))
+    path = _smooth(_route(town, fsum(steps) + 2 * margin, rng))
+    arclength = np.concatenate([[0.0], np.cumsum(norm2(*np.diff(path, axis=0).T))])
+    heading = np.unwrap(arctan2(*np.gradient(path, axis=0).T[::-1]))
     curvature = np.abs(np.gradient(heading)) / np.maximum(np.gradient(arclength), 1e-9)  # 1/m
     s = np.empty(frames)
     s[0] = margin
@@ -89,9 +93,9 @@ def ego_poses(town: Town, frames: int, min_step: float, max_step: float, rng: np
     x, y = np.interp(s, arclength, path[:, 0]), np.interp(s, arclength, path[:, 1])
     dx = np.interp(s + 0.5, arclength, path[:, 0]) - np.interp(s - 0.5, arclength, path[:, 0])
     dy = np.interp(s + 0.5, arclength, path[:, 1]) - np.interp(s - 0.5, arclength, path[:, 1])
-    yaw = np.arctan2(dy, dx)
+    cos, sin = cos_sin(arctan2(dy, dx))
     poses = np.tile(np.eye(4), (frames, 1, 1))
-    poses[:, 0, 0], poses[:, 0, 1] = np.cos(yaw), -np.sin(yaw)
-    poses[:, 1, 0], poses[:, 1, 1] = np.sin(yaw), np.cos(yaw)
+    poses[:, 0, 0], poses[:, 0, 1] = cos, -sin
+    poses[:, 1, 0], poses[:, 1, 1] = sin, cos
     poses[:, 0, 3], poses[:, 1, 3] = x, y
     return poses

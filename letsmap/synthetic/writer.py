@@ -41,6 +41,7 @@ from letsmap.data.formats import (
 from letsmap.data.formats import kitti360_layout as layout
 from letsmap.synthetic.bev import bev_truth
 from letsmap.synthetic.options import SynthOptions
+from letsmap.synthetic.portable_math import matmul
 from letsmap.synthetic.raycast import render_view
 from letsmap.synthetic.rig import CAMERA_NAMES, Rig, build_rig
 from letsmap.synthetic.town import Town, generate_town
@@ -113,13 +114,13 @@ def _render_frame(frame: int) -> tuple[dict[str, Any], dict[str, Any]]:
     sample_id = layout.sample_id_of(world.name, frame)
     front_record: dict[str, Any] = {}
     for i, name in enumerate(CAMERA_NAMES):
-        view = render_view(town, prims, candidates, pose @ rig.cam_to_ego[i], rig.intrinsics[i],
+        view = render_view(town, prims, candidates, matmul(pose, rig.cam_to_ego[i]), rig.intrinsics[i],
                            options.height, options.width)
         write_rgb(layout.image_path(root, world.name, name, frame, rectified=True), view.rgb)
         write_depth_png(layout.depth_path(root, world.name, name, frame), view.depth)
         if i == 0:
             front_record = write_front_label(bev_root, sample_id, view.fv_class, rig.intrinsics[0], pose)
-    bev = bev_truth(town, prims, candidates, pose @ rig.cam_to_ego[0], options.bev)
+    bev = bev_truth(town, prims, candidates, matmul(pose, rig.cam_to_ego[0]), options.bev)
     return write_bev_label(bev_root, sample_id, bev), front_record
 
 
