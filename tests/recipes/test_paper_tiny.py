@@ -1,0 +1,68 @@
+"""Every paper recipe builds its model and its data source at tiny scale and runs one forward.
+
+The recipe is shrunk by ``tiny_scale.tiny_overrides`` only; then one training window of its dataset is
+read from a fixture tree in the real layout, the model predicts a BEV map, and every pretext task of every
+stage computes its loss on that window (photometric + T-MAE for pretraining, BEV cross-entropy for
+finetuning).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+from recipe_files import PAPER, label, recipe_files
+from tiny_scale import FixtureRoots, tiny_overrides, write_fixture_trees
+
+from letsmap.data.batch import collate
+from letsmap.model import build_model, build_pretexts
+from letsmap.plugins import load_plugins
+from letsmap.recipe import load_raw, load_recipe
+from letsmap.registry import Registry
+
+PAPER_RECIPES = recipe_files(PAPER)
+
+
+@pytest.fixture(scope="module")
+def registry() -> Registry:
+    return load_plugins(autoload=False).registry
+
+
+@pytest.fixture(scope="module")
+def roots(tmp_path_factory: pytest.TempPathFactory) -> FixtureRoots:
+    return write_fixture_trees(tmp_path_factory.mktemp("paper-data"))
+
+
+@pytest.mark.parametrize("path", PAPER_RECIPES, ids=label)
+def test_paper_recipe_runs_one_forward_at_tiny_scale(path: Path, registry: Registry, roots: FixtureRoots) -> None:
+    recipe = load_recipe(path, registry, tiny_overrides(load_raw(path), roots)).recipe
+    model = build_model(recipe.model, registry)
+    source = registry.build("dataset", recipe.data)
+    window = source.labelled_ids("train")[0]
+    batch = collate([source.window(window)])
+    cameras, timesteps = len(recipe.data.cameras), len(recipe.data.timesteps)
+    assert batch.images.shape[:3] == (1, timesteps, cameras)
+
+    with torch.no_grad():
+        logits = model.predict_bev(batch).logits
+    head = recipe.model.heads["bev"]
+    grid = model.grid
+    assert logits.shape == (1, head.classes, grid.nz * head.upsample, grid.nx * head.upsample)
+    assert torch.isfinite(logits).all()
+
+    for stage in recipe.stages:
+        model.set_mode(stage.mode)
+        for pretext in build_pretexts(stage.pretext, registry):
+            loss = pretext(model, batch).loss
+            assert loss.ndim == 0 and torch.isfinite(loss), f"{stage.name}/{pretext.kind}: loss {loss}"
+            assert loss.requires_grad, f"{stage.name}/{pretext.kind}: the loss reaches no trainable weight"
+
+
+def test_a_missing_dinov2_checkpoint_passes_validation_and_stops_the_build(registry: Registry) -> None:
+    """The weights path is only a path in the recipe; building the backbone names the missing file."""
+    path = PAPER / "kitti360" / "pretrain.toml"
+    recipe = load_recipe(path, registry, ['model.backbone.variant="tiny"']).recipe
+    assert str(recipe.model.backbone.weights) == "checkpoints/dinov2_vitb14_pretrain.pth"
+    with pytest.raises(FileNotFoundError, match="checkpoints/dinov2_vitb14_pretrain.pth"):
+        build_model(recipe.model, registry)

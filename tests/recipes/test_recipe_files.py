@@ -1,0 +1,78 @@
+"""Every recipe under recipes/ validates, as itself and against ``letsmap schema``; every sweep's grid does too.
+
+Sweep files (``*.sweep.toml``) are checked as sweeps, then their base recipe is validated with the
+overrides of every planned run (each grid point x seed), so a grid key that names no field fails here.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jsonschema
+import pytest
+from recipe_files import PAPER, label, recipe_files, run_command, sweep_files
+
+from letsmap.experiment import load_sweep, plan_runs
+from letsmap.plugins import load_plugins
+from letsmap.recipe import load_raw, load_recipe, recipe_schema
+from letsmap.registry import Registry
+
+RECIPES = recipe_files()
+SWEEPS = sweep_files()
+
+
+@pytest.fixture(scope="module")
+def registry() -> Registry:
+    return load_plugins(autoload=False).registry
+
+
+def test_the_paper_folder_holds_recipes_and_sweeps() -> None:
+    assert len(recipe_files(PAPER)) >= 10 and len(sweep_files(PAPER)) >= 5
+
+
+@pytest.mark.parametrize("path", RECIPES + SWEEPS, ids=label)
+def test_first_line_is_the_exact_run_command(path: Path) -> None:
+    first = path.read_text(encoding="utf-8").splitlines()[0]
+    command = f"# {run_command(path)}"
+    assert first == command or first.startswith(command + " "), f"{label(path)}: first line must be '{command}'"
+
+
+@pytest.mark.parametrize("path", RECIPES, ids=label)
+def test_recipe_validates(path: Path, registry: Registry) -> None:
+    load_recipe(path, registry)  # raises RecipeError listing every problem
+
+
+@pytest.mark.parametrize("path", SWEEPS, ids=label)
+def test_sweep_and_every_run_of_its_grid_validate(path: Path, registry: Registry) -> None:
+    sweep = load_sweep(path)
+    base = (path.parent / sweep.base).resolve()
+    assert base.is_file(), f"{label(path)}: base recipe {sweep.base} not found"
+    runs = plan_runs(sweep, Path("unused"))
+    assert len({run.arm for run in runs}) == max(1, _grid_size(sweep.grid))
+    for run in runs:
+        recipe = load_recipe(base, registry, run.overrides).recipe
+        assert recipe.seed == run.seed
+
+
+def _grid_size(grid: dict[str, list[object]]) -> int:
+    size = 1
+    for values in grid.values():
+        size *= len(values)
+    return size
+
+
+@pytest.mark.parametrize("path", RECIPES, ids=label)
+def test_recipe_matches_the_json_schema(path: Path, registry: Registry) -> None:
+    validator = jsonschema.Draft202012Validator(recipe_schema(registry))
+    problems = [f"{'.'.join(map(str, e.absolute_path))}: {e.message}" for e in validator.iter_errors(load_raw(path))]
+    assert not problems, "\n".join(problems)
+
+
+def test_the_schema_rejects_what_validation_rejects(registry: Registry) -> None:
+    validator = jsonschema.Draft202012Validator(recipe_schema(registry))
+    raw = load_raw(PAPER / "kitti360" / "pretrain.toml")
+    assert not list(validator.iter_errors(raw))
+    raw["model"]["backbone"]["kind"] = "dinov3"
+    raw["stages"][0]["pretext"][1]["mask_ratio"] = 1.5
+    raw["data"]["camera"] = ["image_00"]
+    assert len(list(validator.iter_errors(raw))) == 3
