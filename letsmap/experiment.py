@@ -6,14 +6,16 @@ A sweep file (TOML or JSON)::
     base = "../kitti360/finetune.toml"               # relative to the sweep file
     seeds = [0, 1, 2]                                 # each sets the recipe's ``seed``
     seed_keys = ["stages.1.labels.set_index"]         # optional: also set to the seed's index
-    set = ["stages.0.steps=10"]                       # optional: overrides for every run
+    set = ["stages.0.steps=10"]                       # optional: overrides for every run ({seed} = the seed)
     metric = "miou"                                   # the column the table sorts by and summarises
     [grid]                                            # every combination is one arm
     "stages.1.labels.fraction" = [0.01, 0.1]
 
 Each run writes into ``OUT/<arm>/seed<k>/``; a run whose ``result.json`` exists is skipped, so an
-interrupted sweep resumes where it stopped. The results are collected into ``OUT/results.md`` and
-``OUT/results.csv``: one row per arm, mean and standard deviation over seeds per metric.
+interrupted sweep resumes where it stopped. ``{seed}`` in a ``set`` entry is replaced by the run's
+seed, so each seed can start from its own earlier run (``stages.0.init_from=runs/pre/seed{seed}/...``).
+The results are collected into ``OUT/results.md`` and ``OUT/results.csv``: one row per arm, mean
+and standard deviation over seeds per metric.
 """
 
 from __future__ import annotations
@@ -86,12 +88,13 @@ def plan_runs(sweep: SweepConfig, out: Path) -> list[SweepRun]:
         arm_overrides = tuple(f"{k}={json.dumps(v)}" for k, v in assignment)
         for index, seed in enumerate(sweep.seeds):
             seed_overrides = (f"seed={seed}", *(f"{k}={index}" for k in sweep.seed_keys))
+            shared = tuple(entry.replace("{seed}", str(seed)) for entry in sweep.set)
             runs.append(
                 SweepRun(
                     arm=arm,
                     arm_overrides=arm_overrides,
                     seed=seed,
-                    overrides=(*sweep.set, *arm_overrides, *seed_overrides),
+                    overrides=(*shared, *arm_overrides, *seed_overrides),
                     out=out / arm / f"seed{seed}",
                 )
             )

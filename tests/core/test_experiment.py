@@ -58,3 +58,10 @@ def test_sweep_runs_skips_finished_and_tabulates(tmp_path: Path) -> None:
     assert float(rows[1]["miou_mean"]) == 0.51
     record = json.loads((tmp_path / "out" / "fraction=0.5" / "seed1" / "result.json").read_text())
     assert record["metrics"]["miou"] == 0.51
+
+
+def test_seed_placeholder_in_set_names_each_seeds_own_run(tmp_path: Path) -> None:
+    sweep = SWEEP.replace('"stages.0.steps=2"', '"stages.0.init_from=pre/seed{seed}/final"')
+    (tmp_path / "sweep.toml").write_text(sweep)
+    runs = plan_runs(load_sweep(tmp_path / "sweep.toml"), tmp_path / "out")
+    assert [r.overrides[0] for r in runs[:3]] == [f"stages.0.init_from=pre/seed{k}/final" for k in (0, 1, 2)]
