@@ -59,14 +59,17 @@ def _resize_to(x: Tensor, like: Tensor) -> Tensor:
 
 
 class _BiFPNLayer(nn.Module):
-    """One top-down then bottom-up pass over L levels (index 0 = finest)."""
+    """One top-down then bottom-up pass over L levels (index 0 = finest).
 
-    def __init__(self, levels: int, width: int, eps: float) -> None:
+    The last layer has no bottom-up pass: only its finest level is used, which that pass never changes.
+    """
+
+    def __init__(self, levels: int, width: int, eps: float, bottom_up: bool) -> None:
         super().__init__()
         # top-down nodes for levels L-2..0 (two inputs); bottom-up nodes for levels 1..L-1
         self.top_down = nn.ModuleList(_FusionNode(2, width, eps) for _ in range(levels - 1))
         self.bottom_up = nn.ModuleList(
-            _FusionNode(2 if level == levels - 1 else 3, width, eps) for level in range(1, levels)
+            _FusionNode(2 if level == levels - 1 else 3, width, eps) for level in range(1, levels if bottom_up else 1)
         )
 
     def forward(self, levels: list[Tensor]) -> list[Tensor]:
@@ -94,7 +97,8 @@ class BiFPNAdapter(Adapter):
             for i in self._order
         )
         self.layers = nn.ModuleList(
-            _BiFPNLayer(len(inputs.strides), config.width, config.fusion_eps) for _ in range(config.repeats)
+            _BiFPNLayer(len(inputs.strides), config.width, config.fusion_eps, bottom_up=i < config.repeats - 1)
+            for i in range(config.repeats)
         )
 
     def forward(self, features: list[Tensor], mask: Tensor | None = None) -> FeatureMap:

@@ -9,6 +9,11 @@
    T_{i->0} = inv(pose_0) @ pose_i and averaged over the valid voxels of V_0. That is the paper's
    warp V_{0->i} = T_{0->i} V_0 followed by the perspective collapse, done as one trilinear
    resampling instead of two. The RGB head turns the feature image into pixels.
+   ``collapse = "mean"`` feeds the head the plain ray mean of V_0 = f * sigma, whose scale follows
+   the density; the default ``density_normalised`` divides it by the ray mean of sigma, giving the
+   density-weighted mean of the lifted features (mask-token voxels weigh 1). Its scale no longer
+   depends on how peaked sigma is, which kept T-MAE learning while the photometric loss sharpened
+   the density (the plain mean stalled on the test street).
 4. L2 against per-patch normalised pixels (MAE's norm_pix: mean and variance over each
    ``mask_patch`` square, all channels), summed over timesteps (each a mean over its pixels).
 
@@ -34,7 +39,7 @@ from letsmap.geometry.se3 import relative_pose
 from letsmap.geometry.voxels import collapse_perspective
 from letsmap.hookspecs import hookimpl
 from letsmap.model import LetsMapModel
-from letsmap.parts import PretextOutput, PretextTask, Reconstruction
+from letsmap.parts import PretextOutput, PretextTask, Reconstruction, VoxelFeatures
 from letsmap.slots import PluginSpec
 
 
@@ -47,6 +52,7 @@ class TmaeConfig(BaseModel):
     mask_patch: int = Field(28, ge=1)
     timesteps: int | None = Field(None, ge=1)  # reconstruct t0..t_{n-1}; None = the whole window
     head: str = "rgb"
+    collapse: Literal["density_normalised", "mean"] = "density_normalised"
     collapse_samples: int | None = Field(None, ge=2)  # depths per ray; None = 2 per voxel of forward extent
     ray_chunk: int = Field(16384, ge=1)
     norm_eps: float = Field(1e-6, gt=0)
@@ -99,21 +105,32 @@ class TemporalMae(PretextTask):
         samples = config.collapse_samples or 2 * grid.nz
         depths = torch.linspace(grid.voxel_size / 2, grid.z_max, samples, device=voxels.features.device)
         poses = batch.cam_to_world()[:, :, 0]  # [B, T, 4, 4] camera 0
+        valid = voxels.valid.to(voxels.features.dtype)
+        volume = torch.cat([voxels.features, self._collapse_weight(voxels) * valid], dim=1)  # [B, F + 1, Y, Z, X]
         images, covered = [], []
         for t in range(steps):
             collapsed = collapse_perspective(
-                voxels.features,
+                volume,
                 grid,
                 intrinsics,
                 relative_pose(poses[:, t], poses[:, 0]),
                 feature_size,
                 depths,
-                weights=voxels.valid.to(voxels.features.dtype),
+                weights=valid,
                 chunk_size=config.ray_chunk,
-            )  # values [B, F, h, w], valid [B, 1, h, w]
-            images.append(head(collapsed.values, (height, width)))
+            )  # values [B, F + 1, h, w] means over the valid voxels along each ray, valid [B, 1, h, w]
+            features = collapsed.values[:, :-1] / collapsed.values[:, -1:].clamp(min=1e-6)
+            images.append(head(features, (height, width)))
             covered.append(F.interpolate(collapsed.valid.float(), size=(height, width), mode="nearest") > 0.5)
         return Reconstruction(images=torch.stack(images, 1), covered=torch.stack(covered, 1))
+
+    def _collapse_weight(self, voxels: VoxelFeatures) -> Tensor:
+        """Per-voxel weight ``[B, 1, Y, Z, X]`` the ray mean of V_0 is divided by (see ``collapse``)."""
+        if self.config.collapse == "mean" or voxels.density is None:
+            return torch.ones_like(voxels.valid, dtype=voxels.features.dtype)
+        if voxels.visible is None:
+            return voxels.density
+        return voxels.density * voxels.visible + (1 - voxels.visible)  # a mask-token voxel weighs 1
 
     def forward(self, model: LetsMapModel, batch: Batch) -> PretextOutput:
         config = self.config

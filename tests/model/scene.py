@@ -25,12 +25,11 @@ ROAD, BUILDING, CAR = 0, 2, 6
 
 
 def _texture(points: Tensor, surface: Tensor) -> Tensor:
-    """RGB in [0, 1] ``[N, 3]`` from world points ``[N, 3]`` and a surface id ``[N]``."""
+    """RGB in [0, 1] ``[N, 3]`` from world points ``[N, 3]`` and a surface id ``[N]``: smooth waves."""
     x, y, z = points.unbind(-1)
     phase = surface.to(points.dtype)[:, None] * torch.tensor([0.7, 1.3, 2.1])
-    waves = torch.stack([torch.sin(1.3 * x + 0.9 * z), torch.sin(2.1 * z - 1.1 * y), torch.cos(0.8 * x + 1.7 * y)], -1)
-    fine = torch.sin(4.0 * (x + y + z)[:, None] + phase)
-    return (0.5 + 0.3 * torch.sin(waves * 2.0 + phase) + 0.15 * fine).clamp(0, 1)
+    waves = torch.stack([torch.sin(1.1 * x + 0.7 * z), torch.sin(1.3 * z - 0.9 * y), torch.cos(0.8 * x + 1.2 * y)], -1)
+    return (0.5 + 0.4 * torch.sin(1.5 * waves + phase)).clamp(0, 1)
 
 
 def ray_cast(origins: Tensor, directions: Tensor) -> tuple[Tensor, Tensor, Tensor]:

@@ -1,0 +1,113 @@
+"""Adapters, field, liftings and heads against properties that can be checked exactly."""
+
+from __future__ import annotations
+
+import torch
+
+from letsmap.geometry.camera import intrinsics_matrix
+from letsmap.geometry.voxels import VoxelGridSpec
+from letsmap.parts import FeatureMap, FeatureSpec, HeadInputs, VoxelFeatures
+from plugins.adapters.bifpn import BiFPNConfig, build_bifpn
+from plugins.adapters.masked_conv import MaskedConvConfig, build_masked_conv
+from plugins.fields.density import DensityFieldConfig, build_density_field
+from plugins.heads.bev import BevHeadConfig, build_bev_head
+from plugins.heads.rgb import RgbHeadConfig, build_rgb_head
+from plugins.lifting.depth_distribution import DepthDistributionConfig, bin_weights, build_depth_distribution
+from plugins.lifting.uniform import UniformLiftingConfig, build_uniform
+
+SPEC = FeatureSpec(strides=(8, 16, 32), channels=(6, 10, 12))
+GRID = VoxelGridSpec(voxel_size=1.0, nx=8, ny=4, nz=6, x_min=-4.0, y_min=-2.0, z_min=0.0)
+
+
+def _features(batch: int = 2, height: int = 64, width: int = 96) -> list[torch.Tensor]:
+    return [torch.randn(batch, c, height // s, width // s) for s, c in zip(SPEC.strides, SPEC.channels, strict=True)]
+
+
+def test_bifpn_returns_the_finest_scale_and_normalised_fusion() -> None:
+    adapter = build_bifpn(BiFPNConfig(width=8, repeats=2))(SPEC)
+    out = adapter(_features())
+    assert out.features.shape == (2, 8, 8, 12) and out.stride == 8 and out.visible is None
+    node = adapter.layers[0].top_down[0]
+    with torch.no_grad():
+        node.weights.copy_(torch.tensor([3.0, -1.0]))  # relu -> [3, 0]: the second input must not count
+    x = torch.randn(1, 8, 4, 4)
+    expected = node.norm(node.pointwise(node.depthwise(torch.nn.functional.silu(x * 3 / (3 + node.eps)))))
+    assert torch.allclose(node([x, torch.randn(1, 8, 4, 4)]), expected, atol=1e-6)
+
+
+def test_masked_conv_never_reads_masked_positions_and_fills_them_with_the_token() -> None:
+    adapter = build_masked_conv(MaskedConvConfig(width=8))(SPEC)
+    adapter.train()
+    features = _features(batch=1, height=64, width=128)
+    mask = torch.zeros(1, 2, 4, dtype=torch.bool)  # granularity 32: 2 x 4 cells
+    mask[0, 0, 1] = mask[0, 1, 3] = True
+    out = adapter(features, mask)
+    # perturb the inputs under the masked cells only: visible outputs must not move
+    pixel_mask = mask.repeat_interleave(32, 1).repeat_interleave(32, 2)[:, None].float()
+    perturbed = [
+        f + 100 * torch.nn.functional.interpolate(pixel_mask, size=f.shape[-2:]) * torch.randn_like(f) for f in features
+    ]
+    again = adapter(perturbed, mask)
+    visible = out.visible.expand_as(out.features)
+    assert torch.allclose(out.features[visible], again.features[visible], atol=1e-5)
+    token = adapter.mask_token.expand(1, 8, *out.features.shape[-2:])
+    assert torch.equal(out.features[~visible], token[~visible])
+    assert out.visible.float().mean().item() == 6 / 8
+
+
+def test_field_is_zero_outside_the_view_and_chunking_does_not_change_it() -> None:
+    k = intrinsics_matrix(32.0, 32.0, 31.5, 15.5).expand(1, 3, 3)
+    features = FeatureMap(torch.randn(1, 8, 4, 8), stride=8)
+    points = torch.tensor([[[0.0, 0.0, 5.0], [1.0, 0.5, 10.0], [0.0, 0.0, -5.0], [50.0, 0.0, 5.0]]])
+    whole = build_density_field(DensityFieldConfig(hidden=16))(8)
+    chunked = build_density_field(DensityFieldConfig(hidden=16, chunk_size=1))(8)
+    chunked.load_state_dict(whole.state_dict())
+    sigma = whole(features, points, k, (32, 64))
+    assert sigma.shape == (1, 4) and (sigma[0, :2] > 0).all() and (sigma[0, 2:] == 0).all()
+    assert torch.allclose(chunked(features, points, k, (32, 64)), sigma)
+
+
+def test_uniform_lifting_is_the_projected_feature_times_density() -> None:
+    k = intrinsics_matrix(8.0, 8.0, 7.5, 3.5).expand(1, 3, 3)  # 8 x 16 image, feature stride 1
+    features = FeatureMap(torch.arange(16.0).expand(1, 1, 8, 16).clone(), stride=1)  # feature = column index
+    density = torch.rand(1, 1, *GRID.shape)
+    voxels = build_uniform(UniformLiftingConfig())(1)(features, k, (8, 16), GRID, density)
+    centres = GRID.centres()  # [Y, Z, X, 3]
+    column = 8.0 * centres[..., 0] / centres[..., 2] + 7.5  # u of each voxel centre
+    valid = voxels.valid[0, 0]
+    expected = column.clamp(0, 15) * density[0, 0]
+    assert valid.any() and torch.allclose(voxels.features[0, 0][valid], expected[valid], atol=1e-4)
+
+
+def test_depth_distribution_with_flat_logits_equals_uniform_lifting() -> None:
+    weights = bin_weights(GRID, 12, torch.device("cpu"))
+    assert torch.allclose(weights.sum(0), torch.ones(GRID.nz))  # every slice interpolates between bins
+    k = intrinsics_matrix(8.0, 8.0, 7.5, 3.5).expand(1, 3, 3)
+    features = FeatureMap(torch.randn(1, 3, 8, 16), stride=1)
+    lifting = build_depth_distribution(DepthDistributionConfig(bins=12))(3)
+    with torch.no_grad():
+        lifting.depth_logits.weight.zero_()
+        lifting.depth_logits.bias.zero_()
+    uniform = build_uniform(UniformLiftingConfig())(3)(features, k, (8, 16), GRID, None)
+    categorical = lifting(features, k, (8, 16), GRID, None)
+    assert torch.allclose(categorical.features, uniform.features, atol=1e-5)
+
+
+def test_bev_head_rows_run_from_far_to_near() -> None:
+    inputs = HeadInputs(channels=1, stride=8, grid=GRID)
+    head = build_bev_head(BevHeadConfig(classes=1, hidden=1, layers=1, upsample=2))(inputs)
+    volume = torch.zeros(1, 1, *GRID.shape)
+    volume[:, :, :, -1] = 1.0  # the farthest forward slice
+    collapsed = head._collapse(VoxelFeatures(volume, valid=torch.ones_like(volume, dtype=torch.bool)))
+    assert collapsed.shape == (1, 1, GRID.nz, GRID.nx)
+    assert collapsed[0, 0, 0].eq(1).all() and collapsed[0, 0, 1:].eq(0).all()
+    logits = head(VoxelFeatures(volume, valid=torch.ones_like(volume, dtype=torch.bool))).logits
+    assert logits.shape == (1, 1, 2 * GRID.nz, 2 * GRID.nx)
+    for collapse in ("learned", "conv"):
+        other = build_bev_head(BevHeadConfig(classes=3, collapse=collapse))(inputs)
+        assert other(VoxelFeatures(volume, valid=volume > -1)).logits.shape == (1, 3, GRID.nz, GRID.nx)
+
+
+def test_rgb_head_returns_full_resolution_pixels() -> None:
+    head = build_rgb_head(RgbHeadConfig(hidden=8))(HeadInputs(channels=4, stride=8, grid=GRID))
+    assert head(torch.randn(2, 4, 5, 7), (40, 56)).shape == (2, 3, 40, 56)
