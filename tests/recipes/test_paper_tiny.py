@@ -8,13 +8,16 @@ finetuning).
 
 from __future__ import annotations
 
+import shlex
 from pathlib import Path
 
 import pytest
 import torch
-from recipe_files import PAPER, label, recipe_files
-from tiny_scale import FixtureRoots, tiny_overrides, write_fixture_trees
+from recipe_files import PAPER, REPO, label, recipe_files
+from tiny_scale import FixtureRoots, one_step_overrides, tiny_overrides, write_fixture_trees
+from typer.testing import CliRunner
 
+from letsmap.cli import app
 from letsmap.data.batch import collate
 from letsmap.model import build_model, build_pretexts
 from letsmap.plugins import load_plugins
@@ -66,3 +69,21 @@ def test_a_missing_dinov2_checkpoint_passes_validation_and_stops_the_build(regis
     assert str(recipe.model.backbone.weights) == "checkpoints/dinov2_vitb14_pretrain.pth"
     with pytest.raises(FileNotFoundError, match="checkpoints/dinov2_vitb14_pretrain.pth"):
         build_model(recipe.model, registry)
+
+
+def test_header_commands_chain_pretraining_into_finetuning(
+    roots: FixtureRoots, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Run the header commands of kitti360/pretrain.toml then finetune.toml (one step each, tiny): the
+    finetuning's literal ``init_from`` finds the checkpoint the pretraining wrote under its default out."""
+    monkeypatch.chdir(tmp_path)  # the recipes' relative paths (runs/, checkpoints/) resolve here
+    for name in ("pretrain.toml", "finetune.toml"):
+        path = PAPER / "kitti360" / name
+        words = shlex.split(path.read_text(encoding="utf-8").splitlines()[0].removeprefix("# "))
+        assert words[:3] == ["letsmap", "recipe", "run"] and (REPO / words[3]) == path
+        raw = load_raw(path)
+        sets = tiny_overrides(raw, roots) + one_step_overrides(raw)
+        result = CliRunner().invoke(app, [*words[1:3], str(path), *words[4:], *(f"--set={s}" for s in sets)])
+        assert result.exit_code == 0, result.output
+    log = (tmp_path / "runs" / "kitti360-finetune" / "metrics.jsonl").read_text()
+    assert "runs/kitti360-pretrain/checkpoints/pretrain/final.safetensors" in log

@@ -68,3 +68,8 @@ def tiny_overrides(raw: dict[str, Any], roots: FixtureRoots) -> list[str]:
             if pretext["kind"] == "photometric":
                 overrides.append(f"stages.{s}.pretext.{p}.num_patches={TINY_PHOTOMETRIC_PATCHES}")
     return overrides
+
+
+def one_step_overrides(raw: dict[str, Any]) -> list[str]:
+    """On top of ``tiny_overrides``: every stage trains one step on a batch of one (for real runs)."""
+    return [f"stages.{s}.{key}=1" for s in range(len(raw["stages"])) for key in ("steps", "batch_size")]
