@@ -3,7 +3,8 @@
 The recipe is shrunk by ``tiny_scale.tiny_overrides`` only; then one training window of its dataset is
 read from a fixture tree in the real layout, the model predicts a BEV map, and every pretext task of every
 stage computes its loss on that window (photometric + T-MAE for pretraining, BEV cross-entropy for
-finetuning).
+finetuning). One chain also runs for real through the CLI: the header commands of the KITTI-360 pretraining
+and finetuning, one step each.
 """
 
 from __future__ import annotations
