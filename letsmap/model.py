@@ -12,14 +12,17 @@ Data flow (paper Sec. 3), for camera 0 at t0 of each window:
   mask token [M] (no density: sigma comes from the unmasked image and would leak it);
 - heads: ``heads.<name>`` modules; the pretext tasks and ``predict_bev`` call them by name.
 
-``mode`` ("pretrain" or "finetune") only selects what trains by default (``default_trainable``);
-masking is an argument of ``lift``, passed by the T-MAE pretext and never by ``predict_bev``.
+``mode`` ("pretrain" or "finetune", ``set_mode``) selects what trains by default
+(``default_trainable``) and whether masking is allowed: the T-MAE pretext passes a mask to
+``lift`` in pretraining; in finetuning masking is off (the paper) and a mask is an error.
+``predict_bev`` never masks.
 """
 
 from __future__ import annotations
 
 from typing import Any, Literal
 
+import torch
 from pydantic import BaseModel
 from torch import Tensor, nn
 
@@ -108,7 +111,7 @@ class LetsMapModel(nn.Module):
     # --- modes and what trains ---------------------------------------------------------------------
 
     def set_mode(self, mode: Mode) -> None:
-        """Select pretraining or finetuning (what ``default_trainable`` returns)."""
+        """Select pretraining (masking allowed) or finetuning (masking off)."""
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         self.mode = mode
@@ -174,6 +177,8 @@ class LetsMapModel(nn.Module):
 
     def lift(self, images: Tensor, intrinsics: Tensor, mask: Tensor | None = None) -> VoxelFeatures:
         """V_0 of reference images ``[B, 3, H, W]`` with intrinsics ``[B, 3, 3]``; ``mask`` hides patches."""
+        if mask is not None and self.mode == "finetune":
+            raise ValueError("model.lift: masking is off in finetuning (set_mode('pretrain') for T-MAE)")
         image_size = (images.shape[-2], images.shape[-1])
         features = self.encode(images)
         density = None
@@ -224,8 +229,9 @@ class LetsMapModel(nn.Module):
         voxels = self.lift(batch.images[:, 0, 0], batch.intrinsics[:, 0])
         return self.head("bev")(voxels)
 
+    @torch.no_grad()
     def predict_depth(self, batch: Batch) -> Tensor:
-        """Rendered depth ``[B, H, W]`` of camera 0 at t0 (bin centres, deterministic)."""
+        """Rendered depth ``[B, H, W]`` of camera 0 at t0 (bin centres, deterministic; no autograd graph)."""
         images = batch.images[:, 0, 0]
         batch_size, _, height, width = images.shape
         geometry = self.geometric_features(self.encode(images))

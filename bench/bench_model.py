@@ -1,0 +1,133 @@
+"""Cost of the LetsMap model at the paper's configuration on this machine.
+
+Run: ``python bench/bench_model.py [--height 448 --width 1344 --variant vitb14 --window 4]``.
+Builds the model from a recipe-like ``model`` section (DINOv2 ViT-B/14 frozen, BiFPN + density
+field, masked-conv semantic adapter, uniform lifting, SkyEye's 96 x 34 x 88 voxel grid of 0.595 m,
+RGB + BEV heads) with random weights, on a random window of 2 cameras x ``window`` timesteps, and
+prints:
+
+- one pretraining step (photometric + T-MAE forward and backward, batch 1): seconds and the
+  process's peak resident memory above what it held before (targets: < 16 GB);
+- one BEV inference (``predict_bev`` under no_grad) against the backbone's forward alone: the
+  ratio (target: <= 1.3).
+
+Peak memory is ``resource.getrusage`` max RSS, which only grows: inference runs first, so its
+peak is measured before the larger pretraining step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import time
+
+import torch
+
+from letsmap.data.batch import Batch
+from letsmap.geometry.camera import intrinsics_matrix
+from letsmap.geometry.se3 import make_pose
+from letsmap.model import LetsMapModel, build_model, build_pretexts
+from letsmap.plugins import load_plugins
+from letsmap.recipe import recipe_model
+from letsmap.registry import Registry
+
+
+def peak_rss_gib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # Linux reports KiB
+
+
+def paper_model(registry: Registry, variant: str) -> LetsMapModel:
+    section = (
+        recipe_model(registry)
+        .model_fields["model"]
+        .annotation.model_validate(
+            {
+                "backbone": {"kind": "dinov2", "variant": variant, "frozen": True},
+                "geometric": {"adapter": {"kind": "bifpn"}, "field": {"kind": "density"}},
+                "semantic": {"adapter": {"kind": "masked_conv"}},
+                "lifting": {"kind": "uniform"},
+                "heads": {"rgb": {"kind": "rgb"}, "bev": {"kind": "bev"}},
+            }  # voxel_grid: the recipe default, SkyEye's KITTI-360 grid
+        )
+    )
+    return build_model(section, registry)
+
+
+def random_window(height: int, width: int, steps: int, cameras: int = 2) -> Batch:
+    """Random images, a KITTI-360-like pinhole (f ~ 0.41 W) and a rig driving 1 m per timestep."""
+    k = intrinsics_matrix(0.41 * width, 0.41 * width, (width - 1) / 2, (height - 1) / 2)
+    eye = torch.eye(3, dtype=torch.float64)
+    offsets = [make_pose(eye, torch.tensor([0.6 * c, 0.0, 0.0], dtype=torch.float64)) for c in range(cameras)]
+    poses = [make_pose(eye, torch.tensor([0.0, 0.0, float(t)], dtype=torch.float64)) for t in range(steps)]
+    return Batch(
+        images=torch.rand(1, steps, cameras, 3, height, width),
+        intrinsics=k.expand(1, cameras, 3, 3).clone(),
+        cam_to_ego=torch.stack(offsets)[None].float(),
+        ego_poses=torch.stack(poses)[None],
+        sample_ids=["bench;0000000000"],
+    )
+
+
+def timed(fn: object) -> tuple[float, object]:
+    start = time.perf_counter()
+    result = fn()  # type: ignore[operator]
+    return time.perf_counter() - start, result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--height", type=int, default=448)
+    parser.add_argument("--width", type=int, default=1344)
+    parser.add_argument("--variant", default="vitb14")
+    parser.add_argument("--window", type=int, default=4)
+    parser.add_argument("--repeats", type=int, default=2, help="timed repetitions of the inference comparison")
+    args = parser.parse_args()
+
+    torch.manual_seed(0)
+    registry = load_plugins(autoload=False).registry
+    model = paper_model(registry, args.variant)
+    batch = random_window(args.height, args.width, args.window)
+    grid = model.grid
+    print(
+        f"image {args.height}x{args.width}, dinov2 {args.variant}, window {args.window} x 2 cameras, "
+        f"voxels X{grid.nx} Y{grid.ny} Z{grid.nz} of {grid.voxel_size} m, threads {torch.get_num_threads()}"
+    )
+
+    model.eval()
+    reference = batch.images[:, 0, 0]
+    base = peak_rss_gib()
+    with torch.no_grad():
+        model.backbone(reference)  # warm-up
+        model.predict_bev(batch)
+        backbone_s = min(timed(lambda: model.backbone(reference))[0] for _ in range(args.repeats))
+        bev_s = min(timed(lambda: model.predict_bev(batch))[0] for _ in range(args.repeats))
+    inference_peak = peak_rss_gib() - base
+    print(f"backbone forward        {backbone_s:8.2f} s")
+    print(f"BEV inference           {bev_s:8.2f} s   ratio {bev_s / backbone_s:.2f} (target <= 1.3)")
+    print(f"inference peak RSS      {inference_peak:8.2f} GiB above start")
+
+    model.train()
+    pretexts = build_pretexts(
+        [
+            registry.spec("pretext", "photometric").config(),
+            registry.spec("pretext", "tmae").config(),
+        ],
+        registry,
+    )
+    before = peak_rss_gib()
+
+    def step() -> dict[str, float]:
+        outputs = [task(model, batch) for task in pretexts]
+        sum(o.loss for o in outputs).backward()
+        return {k: v for o in outputs for k, v in o.logs.items() if k in ("photometric", "rgb")}
+
+    step_s, logs = timed(step)
+    print(f"pretraining step        {step_s:8.2f} s   losses {logs}")
+    print(
+        f"pretraining peak RSS    {peak_rss_gib() - base:8.2f} GiB above start "
+        f"({peak_rss_gib():.2f} GiB total; {before:.2f} GiB before the step) (target < 16)"
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Built-in adapters plugins, each registered by its own entry point."""

@@ -1,0 +1,1 @@
+"""Built-in fields plugins, each registered by its own entry point."""

@@ -1,0 +1,1 @@
+"""Built-in heads plugins, each registered by its own entry point."""

@@ -1,0 +1,1 @@
+"""Built-in lifting plugins, each registered by its own entry point."""

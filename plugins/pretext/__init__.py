@@ -1,0 +1,1 @@
+"""Built-in pretext plugins, each registered by its own entry point."""

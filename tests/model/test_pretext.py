@@ -1,0 +1,40 @@
+"""T-MAE's mask and pixel normalisation, and the mode switch that turns masking off."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tiny import model_section, pretext_config
+
+from letsmap.data.batch import Batch
+from letsmap.model import build_model, build_pretexts
+from letsmap.registry import Registry
+from plugins.pretext.tmae import patch_statistics, random_patch_mask
+
+
+def test_mask_hides_whole_patches_at_the_requested_ratio() -> None:
+    mask = random_patch_mask(3, 56, 112, patch=28, ratio=0.75, granularity=14, device=torch.device("cpu"))
+    assert mask.shape == (3, 4, 8) and mask.dtype == torch.bool
+    cells = mask.reshape(3, 2, 2, 4, 2).permute(0, 1, 3, 2, 4).reshape(3, 2, 4, 4)  # 2x2 cells per patch
+    assert (cells.all(-1) | ~cells.any(-1)).all()  # a patch is hidden entirely or not at all
+    assert (cells.all(-1).sum(dim=(1, 2)) == 6).all()  # round(0.75 * 8) patches per image
+
+
+def test_patch_statistics_match_a_direct_computation() -> None:
+    images = torch.rand(2, 3, 8, 12)
+    mean, std = patch_statistics(images, 4, eps=1e-6)
+    patch = images[1, :, 4:8, 8:12]
+    assert torch.allclose(mean[1, 0, 5, 9], patch.mean())
+    assert torch.allclose(std[1, 0, 4, 8], (patch.var(unbiased=False) + 1e-6).sqrt(), atol=1e-6)
+
+
+def test_tmae_refuses_to_mask_in_finetuning_and_checks_the_patch(registry: Registry, street: Batch) -> None:
+    model = build_model(model_section(registry), registry)
+    tmae = build_pretexts([pretext_config(registry, {"kind": "tmae", "mask_patch": 32})], registry)[0]
+    model.set_mode("finetune")
+    with pytest.raises(ValueError, match="masking is off in finetuning"):
+        tmae(model, street)
+    model.set_mode("pretrain")
+    odd = build_pretexts([pretext_config(registry, {"kind": "tmae", "mask_patch": 28})], registry)[0]
+    with pytest.raises(ValueError, match="multiple of the backbone's mask granularity 32"):
+        odd(model, street)
