@@ -28,13 +28,14 @@ class ValueNoise:
         fa, fb = sa - fa0, sb - fb0
         wa = fa * fa * (np.float32(3.0) - np.float32(2.0) * fa)  # smoothstep: C1 across cells
         wb = fb * fb * (np.float32(3.0) - np.float32(2.0) * fb)
-        mask = _TABLE_SIZE - 1
-        ia = fa0.astype(np.int64) & mask
-        ib = fb0.astype(np.int64) & mask
+        mask = np.int32(_TABLE_SIZE - 1)
+        ia = fa0.astype(np.int32) & mask
+        ib = fb0.astype(np.int32) & mask
         ia1, ib1 = (ia + 1) & mask, (ib + 1) & mask
+        row0, row1 = ia * np.int32(_TABLE_SIZE), ia1 * np.int32(_TABLE_SIZE)
         t = self.table
-        v00, v01 = t[ia * _TABLE_SIZE + ib], t[ia * _TABLE_SIZE + ib1]
-        v10, v11 = t[ia1 * _TABLE_SIZE + ib], t[ia1 * _TABLE_SIZE + ib1]
+        v00, v01 = t.take(row0 + ib), t.take(row0 + ib1)
+        v10, v11 = t.take(row1 + ib), t.take(row1 + ib1)
         top = v00 + (v01 - v00) * wb
         bottom = v10 + (v11 - v10) * wb
         return top + (bottom - top) * wa

@@ -76,9 +76,10 @@ def cast_rays(town: Town, prims: Primitives, candidates: np.ndarray, cam_to_worl
     b = ((np.arange(height) - cy) / fy).astype(np.float32)  # [H]
     r = rotation.astype(np.float32)
     directions = tuple(r[i, 0] * a[None, :] + r[i, 1] * b[:, None] + r[i, 2] for i in range(3))  # [H, W]
-    down = directions[2] < -1e-6
     with np.errstate(divide="ignore"):
-        depth = np.where(down, np.float32(-origin[2]) / directions[2], np.float32(np.inf)).astype(np.float32)
+        inv_dz = np.float32(1.0) / directions[2]  # shared by the ground and every box's z slab
+    down = directions[2] < -1e-6
+    depth = np.where(down, np.float32(-origin[2]) * inv_dz, np.float32(np.inf)).astype(np.float32)
     primitive = np.where(down, -1, -2).astype(np.int64)
 
     sub = prims.take(candidates)
@@ -90,47 +91,49 @@ def cast_rays(town: Town, prims: Primitives, candidates: np.ndarray, cam_to_worl
         zwin = depth[v0:v1, u0:u1]
         if nearest[k] >= zwin.max():
             continue  # hidden behind what is already drawn there
-        t = _intersect(sub, k, rotation, origin, a[u0:u1], b[v0:v1])
+        window = tuple(d[v0:v1, u0:u1] for d in (*directions, inv_dz))
+        t = _intersect(sub, k, origin, *window)
         closer = t < zwin
         zwin[closer] = t[closer]
         primitive[v0:v1, u0:u1][closer] = candidates[k]
     return Hits(depth=depth, primitive=primitive, directions=directions, origin=origin)
 
 
-def _intersect(prims: Primitives, k: int, rotation: np.ndarray, origin: np.ndarray, a: np.ndarray,
-               b: np.ndarray) -> np.ndarray:
-    """Depth [h, w] of the hit of rays (a[None, :], b[:, None], 1) with primitive k (inf if none)."""
+def _intersect(prims: Primitives, k: int, origin: np.ndarray, dx: np.ndarray, dy: np.ndarray, dz: np.ndarray,
+               inv_dz: np.ndarray) -> np.ndarray:
+    """Depth [h, w] where rays ``origin + t (dx, dy, dz)`` (world, each [h, w]) first hit primitive k (inf: miss)."""
     c, s = float(prims.cos_yaw[k]), float(prims.sin_yaw[k])
-    to_local = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world -> primitive axes
-    m = matmul(to_local, rotation).astype(np.float32)  # camera direction -> local direction
-    o = matmul(to_local, (origin - prims.center[k])[:, None])[:, 0]  # camera centre in the primitive's frame
-    d = [m[i, 0] * a[None, :] + m[i, 1] * b[:, None] + m[i, 2] for i in range(3)]  # [h, w] each
+    rel = origin - prims.center[k]
+    o = (c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1], rel[2])  # camera centre in the primitive's axes
     half = prims.half[k]
     inf = np.float32(np.inf)
     with np.errstate(divide="ignore", invalid="ignore"):
         if prims.kind[k] == BOX:
+            c32, s32 = np.float32(c), np.float32(s)
+            local = (c32 * dx + s32 * dy, -s32 * dx + c32 * dy)  # z is unchanged by a yaw
             near, far = None, None
             for i in range(3):
-                inv = np.float32(1.0) / d[i]
-                t0 = (np.float32(-half[i] - o[i])) * inv
-                t1 = (np.float32(half[i] - o[i])) * inv
+                inv = inv_dz if i == 2 else np.float32(1.0) / local[i]
+                t0 = np.float32(-half[i] - o[i]) * inv
+                t1 = np.float32(half[i] - o[i]) * inv
                 lo, hi = np.minimum(t0, t1), np.maximum(t0, t1)
                 near = lo if near is None else np.maximum(near, lo)
                 far = hi if far is None else np.minimum(far, hi)
             hit = (near <= far) & (near > _NEAR)
             return np.where(hit, near, inf)
+        # vertical cylinder: the yaw does not matter, work in world axes around its centre
         radius, z0, z1 = half[0], -half[2], half[2]
-        qa = d[0] * d[0] + d[1] * d[1]
-        qb = np.float32(2.0 * o[0]) * d[0] + np.float32(2.0 * o[1]) * d[1]
-        qc = np.float32(o[0] * o[0] + o[1] * o[1] - radius * radius)
+        qa = dx * dx + dy * dy
+        qb = np.float32(2.0 * rel[0]) * dx + np.float32(2.0 * rel[1]) * dy
+        qc = np.float32(rel[0] * rel[0] + rel[1] * rel[1] - radius * radius)
         disc = qb * qb - np.float32(4.0) * qa * qc
         side = (-qb - np.sqrt(np.maximum(disc, 0))) / (np.float32(2.0) * qa)
-        z = np.float32(o[2]) + side * d[2]
+        z = np.float32(rel[2]) + side * dz
         side_hit = (disc >= 0) & (side > _NEAR) & (z >= z0) & (z <= z1)
         t = np.where(side_hit, side, inf)
-        if o[2] > z1:  # seen from above: the top cap can be hit
-            cap = np.float32(z1 - o[2]) / d[2]
-            px, py = np.float32(o[0]) + cap * d[0], np.float32(o[1]) + cap * d[1]
+        if rel[2] > z1:  # seen from above: the top cap can be hit
+            cap = np.float32(z1 - rel[2]) * inv_dz
+            px, py = np.float32(rel[0]) + cap * dx, np.float32(rel[1]) + cap * dy
             cap_hit = (cap > _NEAR) & (px * px + py * py <= np.float32(radius * radius))
             t = np.where(cap_hit & (cap < t), cap, t)
         return t

@@ -32,7 +32,8 @@ _GROUND_ALBEDO[GROUND_SIDEWALK] = (0.62, 0.6, 0.56)
 _GROUND_ALBEDO[GROUND_MARKING] = (0.9, 0.9, 0.85)
 _GROUND_GRAIN = np.array([0.6, 0.35, 0.3, 0.1], dtype=np.float32)[[GROUND_TERRAIN, GROUND_ROAD, GROUND_SIDEWALK,
                                                                     GROUND_MARKING]]
-_OCTAVES = (3.0, 0.8, 0.25)  # m, lattice cells of the noise octaves
+_GROUND_OCTAVES = (3.0, 0.8, 0.25)  # m, lattice cells of the noise octaves (asphalt grain, grass)
+_OBJECT_OCTAVES = (1.5, 0.4)  # objects: subtler, two octaves
 _GLASS = np.array((0.1, 0.13, 0.18), dtype=np.float32)
 _HORIZON = np.array((0.78, 0.85, 0.93), dtype=np.float32)
 _ZENITH = np.array((0.35, 0.55, 0.85), dtype=np.float32)
@@ -121,10 +122,10 @@ def _patterns(prims: Primitives, ids: np.ndarray, albedo: np.ndarray, a: np.ndar
     return albedo + (_GLASS - albedo) * glass[:, None].astype(np.float32)
 
 
-def _lit(town: Town, albedo: np.ndarray, grain: np.ndarray | np.float32, a: np.ndarray, b: np.ndarray,
-         normal: np.ndarray, footprint: np.ndarray) -> np.ndarray:
+def _lit(town: Town, albedo: np.ndarray, grain: np.ndarray | np.float32, octaves: tuple[float, ...], a: np.ndarray,
+         b: np.ndarray, normal: np.ndarray, footprint: np.ndarray) -> np.ndarray:
     """Albedo [N, 3] x world-anchored texture x (ambient + sun * cos) -> linear colour [N, 3]."""
-    texture = np.float32(1.0) + grain * town.noise.fbm(a, b, footprint, _OCTAVES)
+    texture = np.float32(1.0) + grain * town.noise.fbm(a, b, footprint, octaves)
     sun = town.sun
     cos = normal[0] * sun[0] + normal[1] * sun[1] + normal[2] * sun[2]
     return albedo * (texture * (AMBIENT + SUN * np.maximum(cos, 0)))[:, None]
@@ -145,7 +146,8 @@ def shade_ground(town: Town, rays: Rays, ground_kind: np.ndarray, focal: float) 
     visible = np.clip(np.float32(2 * MARKING_HALF_WIDTH) / footprint, 0, 1)[:, None]
     marking = (ground_kind == GROUND_MARKING)[:, None]  # thinner than a pixel far away: fade it
     albedo = np.where(marking, road + (albedo - road) * visible, albedo)
-    return _lit(town, albedo, _GROUND_GRAIN[ground_kind], rays.point[0], rays.point[1], normal, footprint)
+    return _lit(town, albedo, _GROUND_GRAIN[ground_kind], _GROUND_OCTAVES, rays.point[0], rays.point[1], normal,
+                footprint)
 
 
 def shade_objects(town: Town, prims: Primitives, ids: np.ndarray, rays: Rays, focal: float) -> np.ndarray:
@@ -154,7 +156,7 @@ def shade_objects(town: Town, prims: Primitives, ids: np.ndarray, rays: Rays, fo
     footprint = rays.footprint(normal, focal)
     albedo = _patterns(prims, ids, prims.albedo[ids], a, rays.point[2], vertical, footprint)
     offset = prims.texture_offset[ids]
-    return _lit(town, albedo, np.float32(0.25), a + offset, b - offset, normal, footprint)
+    return _lit(town, albedo, np.float32(0.25), _OBJECT_OCTAVES, a + offset, b - offset, normal, footprint)
 
 
 def to_uint8(colour: np.ndarray) -> np.ndarray:

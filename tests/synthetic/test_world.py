@@ -91,14 +91,13 @@ def test_screen_rectangles_and_occlusion_culling_match_brute_force():
     for camera in range(4):
         cam_to_world = poses[1] @ rig.cam_to_ego[camera]
         culled = cast_rays(town, town.primitives, candidates, cam_to_world, rig.intrinsics[camera], HEIGHT, WIDTH)
-        k = rig.intrinsics[camera]
-        a = ((np.arange(WIDTH) - k[0, 2]) / k[0, 0]).astype(np.float32)
-        b = ((np.arange(HEIGHT) - k[1, 2]) / k[1, 1]).astype(np.float32)
         ground = np.where(culled.primitive == -1, culled.depth, np.inf)  # the analytic plane, untouched
         reference = ground.copy()
         sub = town.primitives.take(candidates)
-        for i in range(len(candidates)):
-            reference = np.minimum(reference, _intersect(sub, i, cam_to_world[:3, :3], cam_to_world[:3, 3], a, b))
+        with np.errstate(divide="ignore"):
+            inv_dz = np.float32(1.0) / culled.directions[2]
+        for i in range(len(candidates)):  # every candidate against every ray, no rectangles, no culling
+            reference = np.minimum(reference, _intersect(sub, i, culled.origin, *culled.directions, inv_dz))
         np.testing.assert_array_equal(culled.depth, reference)
 
 
