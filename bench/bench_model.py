@@ -1,6 +1,6 @@
 """Cost of the LetsMap model at the paper's configuration on this machine.
 
-Run: ``python bench/bench_model.py [--height 448 --width 1344 --variant vitb14 --window 4]``.
+Run: ``python bench/bench_model.py [--height 448 --width 1344 --variant vitb14 --window 4 --threads N]``.
 Builds the model from a recipe-like ``model`` section (DINOv2 ViT-B/14 frozen, BiFPN + density
 field, masked-conv semantic adapter, uniform lifting, SkyEye's 96 x 34 x 88 voxel grid of 0.595 m,
 RGB + BEV heads) with random weights, on a random window of 2 cameras x ``window`` timesteps, and
@@ -81,7 +81,10 @@ def main() -> None:
     parser.add_argument("--variant", default="vitb14")
     parser.add_argument("--window", type=int, default=4)
     parser.add_argument("--repeats", type=int, default=2, help="timed repetitions of the inference comparison")
+    parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
     args = parser.parse_args()
+    if args.threads is not None:  # on a shared machine, spinning thread pools distort the small ops the most
+        torch.set_num_threads(args.threads)
 
     torch.manual_seed(0)
     registry = load_plugins(autoload=False).registry

@@ -75,14 +75,16 @@ class ImageConditionedDensity(DensityField):
         projection = project(points, intrinsics)  # uv [B, N, 2], depth [B, N]
         uv_feature = (projection.uv + 0.5) / features.stride - 0.5  # same point in feature-map pixels
         sampled = sample_pixels(features.features, uv_feature)  # values [B, C, N], valid [B, 1, N]
-        inside = sampled.valid[:, 0] & (projection.depth > 1e-3)  # [B, N]
-        uv_normalised = pixels_to_grid(projection.uv, height, width)  # [B, N, 2] in [-1, 1] inside the image
-        distance = points.norm(dim=-1).clamp(min=1e-3)
-        inverse = (1 / distance - 1 / self.far) / (1 / self.near - 1 / self.far) * 2 - 1  # [B, N], -1 at far, 1 at near
-        position = torch.cat([uv_normalised, inverse[..., None]], dim=-1)  # [B, N, 3]
-        code = sinusoidal_encoding(position, self.frequencies, self.base_frequency)
-        sigma = F.softplus(self.mlp(torch.cat([sampled.values.transpose(1, 2), code], dim=-1)))[..., 0]  # [B, N]
-        return sigma * inside.to(sigma.dtype)
+        inside = sampled.valid[:, 0] & (projection.depth > 1e-3)  # [B, N]; the MLP runs on these only
+        uv_normalised = pixels_to_grid(projection.uv[inside], height, width)  # [M, 2] in [-1, 1]
+        distance = points[inside].norm(dim=-1).clamp(min=1e-3)  # [M]
+        inverse = (1 / distance - 1 / self.far) / (1 / self.near - 1 / self.far) * 2 - 1  # -1 at far, 1 at near
+        code = sinusoidal_encoding(
+            torch.cat([uv_normalised, inverse[:, None]], -1), self.frequencies, self.base_frequency
+        )
+        sampled_inside = sampled.values.transpose(1, 2)[inside]  # [M, C]
+        sigma = F.softplus(self.mlp(torch.cat([sampled_inside, code], dim=-1)))[:, 0]  # [M]
+        return sigma.new_zeros(inside.shape).masked_scatter(inside, sigma)  # [B, N], 0 outside the view
 
 
 def build_density_field(config: DensityFieldConfig) -> FieldBuilder:
