@@ -48,6 +48,9 @@ from letsmap.synthetic.town import Town, generate_town
 from letsmap.synthetic.trajectory import ego_poses
 
 Progress = Callable[[int, int], None]  # (frames done, frames in total)
+# Bump whenever the files that one set of options produces change, so caches keyed by the
+# options (plugins/datasets/synthetic.py) do not serve data of an older generator.
+GENERATOR_VERSION = 2
 
 
 def dataset_roots(out: Path) -> tuple[Path, Path]:

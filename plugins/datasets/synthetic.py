@@ -1,10 +1,10 @@
 """The procedural synthetic world as a dataset: generated once into a cache, read as KITTI-360.
 
 The config holds the generator options and a cache folder. The factory hashes the options
-that change the files (not ``workers``), generates into ``<cache>/<hash>/`` if that folder is
-not complete yet (into a temporary sibling, renamed when done, so an interrupted run never
-leaves a half dataset that looks complete), and returns the kitti360 plugin's source reading
-it with pinhole side cameras and the written depth maps.
+that change the files (not ``workers``) together with the generator's version, generates into
+``<cache>/<hash>/`` if that folder is not complete yet (into a temporary sibling, renamed when
+done, so an interrupted run never leaves a half dataset that looks complete), and returns the
+kitti360 plugin's source reading it with pinhole side cameras and the written depth maps.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from letsmap.data.image_fit import FitMode
 from letsmap.hookspecs import hookimpl
 from letsmap.slots import PluginSpec
 from letsmap.synthetic import SynthOptions, dataset_roots, generate_dataset
-from letsmap.synthetic.writer import validation_sequences
+from letsmap.synthetic.writer import GENERATOR_VERSION, validation_sequences
 from plugins.datasets.kitti360 import Kitti360Camera, Kitti360Config, Kitti360Source, build_kitti360
 
 _OPTIONS_FILE = "synth_options.json"
@@ -47,10 +47,13 @@ class SyntheticConfig(BaseModel):
     depth: bool = Field(True, description="return the exact ground-truth depth (for evaluation)")
 
 
+def _fingerprint(options: SynthOptions) -> dict:
+    return {"generator_version": GENERATOR_VERSION, "options": options.fingerprint_fields()}
+
+
 def options_hash(options: SynthOptions) -> str:
-    """Hex digest of the options that determine the generated files."""
-    text = json.dumps(options.fingerprint_fields(), sort_keys=True)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
+    """Hex digest of the generator version and the options that determine the generated files."""
+    return hashlib.sha256(json.dumps(_fingerprint(options), sort_keys=True).encode()).hexdigest()[:16]
 
 
 def ensure_generated(cache: Path, options: SynthOptions) -> Path:
@@ -61,7 +64,7 @@ def ensure_generated(cache: Path, options: SynthOptions) -> Path:
     partial = cache / f"{folder.name}.partial-{os.getpid()}"
     shutil.rmtree(partial, ignore_errors=True)
     generate_dataset(partial, options)
-    (partial / _OPTIONS_FILE).write_text(json.dumps(options.fingerprint_fields(), indent=1, sort_keys=True))
+    (partial / _OPTIONS_FILE).write_text(json.dumps(_fingerprint(options), indent=1, sort_keys=True))
     try:
         partial.rename(folder)
     except OSError:  # another process finished the same dataset first: keep theirs
