@@ -117,7 +117,11 @@ class LetsMapModel(nn.Module):
         self.mode = mode
 
     def default_trainable(self, mode: Mode) -> list[str]:
-        """Module prefixes that train by default: never a frozen backbone's encoder."""
+        """Module prefixes that train by default: never a frozen backbone's encoder.
+
+        Both pathways and the lifting train in both modes; the ``bev`` head trains in finetuning,
+        every other head (e.g. ``rgb``) in pretraining. A stage's ``trainable`` overrides this.
+        """
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if self.backbone.frozen:  # layers added on top of the pretrained encoder (e.g. a ViT's neck) still train
