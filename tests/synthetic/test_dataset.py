@@ -19,9 +19,12 @@ from letsmap.data.formats import (
     read_image_map,
     read_metadata,
     read_poses,
+    read_rgb,
     read_split,
     split_path,
+    write_poses,
 )
+from letsmap.synthetic import write_preview
 from letsmap.synthetic.classes import BEV_ROAD, ROAD
 from letsmap.synthetic.writer import dataset_roots, generate_dataset, sequence_name
 
@@ -60,8 +63,6 @@ def test_warp_check_detects_a_wrong_pose(tiny_dataset, tmp_path):
     poses = read_poses(layout.poses_path(root, SEQ))
     poses[1] = poses[1].copy()
     poses[1][:3, 3] += poses[1][:3, 1] * 0.5  # shift frame 1 sideways by 0.5 m
-    from letsmap.data.formats import write_poses
-
     write_poses(layout.poses_path(copy, SEQ), poses)
     good, _ = warp_error(root, SEQ, ("image_00", 0), ("image_00", 1))
     bad, _ = warp_error(copy, SEQ, ("image_00", 0), ("image_00", 1))
@@ -135,3 +136,14 @@ def test_different_seed_gives_a_different_town(tiny_dataset, tmp_path):
     assert not np.allclose(poses_a[0], poses_b[0])
     image = layout.image_path(root, SEQ, "image_00", 0, rectified=True)
     assert image.read_bytes() != layout.image_path(other_root, SEQ, "image_00", 0, rectified=True).read_bytes()
+
+
+def test_preview_mosaic_shows_cameras_depths_and_bev(tiny_dataset, tmp_path):
+    out, options = tiny_dataset
+    png = tmp_path / "preview.png"
+    write_preview(out, png, timesteps=2, stride=2)
+    mosaic = read_rgb(png)
+    band = 2 * options.height  # cameras over their depths
+    bev_width = round(options.bev.cols * band / options.bev.rows)
+    assert mosaic.shape == (2 * band, 4 * options.width + 4 + bev_width, 3)
+    assert len(np.unique(mosaic.reshape(-1, 3), axis=0)) > 100  # a picture, not a blank
