@@ -5,8 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from conftest import tiny_options
 from photometric import cam_to_world, warp_error
+from tiny_world import tiny_options
 
 from letsmap.data.formats import (
     kitti360_layout as layout,

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import torch
-from conftest import tiny_options
+from tiny_world import tiny_options
 
 from letsmap.data.formats import kitti360_layout as layout
 from letsmap.synthetic.writer import sequence_name
