@@ -74,6 +74,43 @@ def timed(fn: object) -> tuple[float, object]:
     return time.perf_counter() - start, result
 
 
+def measure_paper(height: int, width: int, variant: str, window: int, repeats: int) -> dict[str, float]:
+    """Time and peak memory of BEV inference vs the backbone alone, and of one pretraining step."""
+    torch.manual_seed(0)
+    registry = load_plugins(autoload=False).registry
+    model = paper_model(registry, variant)
+    batch = random_window(height, width, window)
+    model.eval()
+    reference = batch.images[:, 0, 0]
+    base = peak_rss_gib()
+    with torch.no_grad():
+        model.backbone(reference)  # warm-up
+        model.predict_bev(batch)
+        backbone_s = min(timed(lambda: model.backbone(reference))[0] for _ in range(repeats))
+        bev_s = min(timed(lambda: model.predict_bev(batch))[0] for _ in range(repeats))
+    inference_peak = peak_rss_gib() - base
+
+    model.train()
+    kinds = ("photometric", "tmae")
+    pretexts = build_pretexts([registry.spec("pretext", kind).config() for kind in kinds], registry)
+
+    def step() -> None:
+        sum(task(model, batch).loss for task in pretexts).backward()
+
+    step_s, _ = timed(step)
+    grid = model.grid
+    return {
+        "voxels": grid.nx * grid.ny * grid.nz,
+        "backbone_s": backbone_s,
+        "bev_inference_s": bev_s,
+        "bev_over_backbone": bev_s / backbone_s,
+        "inference_peak_gib": inference_peak,
+        "pretrain_step_s": step_s,
+        "pretrain_peak_gib": peak_rss_gib() - base,
+        "process_peak_gib": peak_rss_gib(),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--height", type=int, default=448)
@@ -85,50 +122,19 @@ def main() -> None:
     args = parser.parse_args()
     if args.threads is not None:  # on a shared machine, spinning thread pools distort the small ops the most
         torch.set_num_threads(args.threads)
-
-    torch.manual_seed(0)
-    registry = load_plugins(autoload=False).registry
-    model = paper_model(registry, args.variant)
-    batch = random_window(args.height, args.width, args.window)
-    grid = model.grid
     print(
         f"image {args.height}x{args.width}, dinov2 {args.variant}, window {args.window} x 2 cameras, "
-        f"voxels X{grid.nx} Y{grid.ny} Z{grid.nz} of {grid.voxel_size} m, threads {torch.get_num_threads()}"
+        f"threads {torch.get_num_threads()}"
     )
-
-    model.eval()
-    reference = batch.images[:, 0, 0]
-    base = peak_rss_gib()
-    with torch.no_grad():
-        model.backbone(reference)  # warm-up
-        model.predict_bev(batch)
-        backbone_s = min(timed(lambda: model.backbone(reference))[0] for _ in range(args.repeats))
-        bev_s = min(timed(lambda: model.predict_bev(batch))[0] for _ in range(args.repeats))
-    inference_peak = peak_rss_gib() - base
-    print(f"backbone forward        {backbone_s:8.2f} s")
-    print(f"BEV inference           {bev_s:8.2f} s   ratio {bev_s / backbone_s:.2f} (target <= 1.3)")
-    print(f"inference peak RSS      {inference_peak:8.2f} GiB above start")
-
-    model.train()
-    pretexts = build_pretexts(
-        [
-            registry.spec("pretext", "photometric").config(),
-            registry.spec("pretext", "tmae").config(),
-        ],
-        registry,
-    )
-    before = peak_rss_gib()
-
-    def step() -> dict[str, float]:
-        outputs = [task(model, batch) for task in pretexts]
-        sum(o.loss for o in outputs).backward()
-        return {k: v for o in outputs for k, v in o.logs.items() if k in ("photometric", "rgb")}
-
-    step_s, logs = timed(step)
-    print(f"pretraining step        {step_s:8.2f} s   losses {logs}")
+    r = measure_paper(args.height, args.width, args.variant, args.window, args.repeats)
+    print(f"voxels                  {r['voxels']:8d}")
+    print(f"backbone forward        {r['backbone_s']:8.2f} s")
+    print(f"BEV inference           {r['bev_inference_s']:8.2f} s   ratio {r['bev_over_backbone']:.2f} (target <= 1.3)")
+    print(f"inference peak RSS      {r['inference_peak_gib']:8.2f} GiB above start")
+    print(f"pretraining step        {r['pretrain_step_s']:8.2f} s")
     print(
-        f"pretraining peak RSS    {peak_rss_gib() - base:8.2f} GiB above start "
-        f"({peak_rss_gib():.2f} GiB total; {before:.2f} GiB before the step) (target < 16)"
+        f"pretraining peak RSS    {r['pretrain_peak_gib']:8.2f} GiB above start "
+        f"({r['process_peak_gib']:.2f} GiB total) (target < 16)"
     )
 
 

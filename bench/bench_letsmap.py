@@ -1,0 +1,124 @@
+"""Every LetsMap cost figure in one run (issue: recipes, quickstart, experiments and benchmarks).
+
+Run: ``python bench/bench_letsmap.py [--threads 1] [--quick]``. Each case runs in a fresh
+subprocess, so its peak memory (max RSS) is its own, and the script prints one table:
+
+- paper: DINOv2 ViT-B/14 forward vs full BEV inference at 448x1344 (ratio), and one pretraining
+  step (photometric + T-MAE, batch 1, window 4, SkyEye's voxel grid): time and peak memory;
+- quickstart: training throughput (samples/s) of ``recipes/quickstart.toml``'s pretraining and
+  finetuning steps on its own synthetic data;
+- scaling: the quickstart pretraining step with windows of 1, 2 and 4 timesteps, and with its
+  voxel grid at 1.0 m and at 0.5 m (8x the voxels), i.e. how the cost grows with the work.
+
+``--quick`` shrinks the paper case to 224x448 with the tiny ViT (a smoke test of this script).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+QUICKSTART = ROOT / "recipes" / "quickstart.toml"
+SCALING = {
+    "window 1": ["data.timesteps=[0]"],
+    "window 2": ["data.timesteps=[0, 1]"],
+    "window 4": ["data.timesteps=[0, 1, 2, 3]"],
+    "voxels 1.0 m": ["data.timesteps=[0, 1, 2]", "model.voxel_grid.voxel_size=1.0"],
+    "voxels 0.5 m": ["data.timesteps=[0, 1, 2]", "model.voxel_grid.voxel_size=0.5"],
+}
+
+
+def quickstart_steps(overrides: list[str], stage_index: int, steps: int) -> dict[str, float]:
+    """Seconds per optimiser step and samples/s of one quickstart stage on its own data."""
+    from letsmap.data import collate
+    from letsmap.model import build_model, build_pretexts
+    from letsmap.plugins import load_plugins
+    from letsmap.recipe import load_recipe
+
+    plugins = load_plugins(autoload=False)
+    recipe = load_recipe(QUICKSTART, plugins.registry, overrides).recipe
+    stage = recipe.stages[stage_index]
+    source = plugins.registry.build("dataset", recipe.data)
+    model = build_model(recipe.model, plugins.registry)
+    model.set_mode(stage.mode)
+    model.train()
+    tasks = build_pretexts(stage.pretext, plugins.registry)
+    optimiser = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-3)
+    ids = source.labelled_ids("train") if stage.mode == "finetune" else source.ids("train")
+    batches = [collate([source.window(ids[(i * stage.batch_size + j) % len(ids)]) for j in range(stage.batch_size)])
+               for i in range(steps + 1)]  # fmt: skip
+
+    def step(batch: object) -> None:
+        optimiser.zero_grad()
+        sum(task(model, batch).loss for task in tasks).backward()
+        optimiser.step()
+
+    step(batches[0])  # warm-up
+    start = time.perf_counter()
+    for batch in batches[1:]:
+        step(batch)
+    seconds = (time.perf_counter() - start) / steps
+    voxels = model.grid.nx * model.grid.ny * model.grid.nz
+    return {"step_s": seconds, "samples_per_s": stage.batch_size / seconds, "voxels": voxels}
+
+
+def run_case(name: str, quick: bool) -> dict[str, float]:
+    """One case, in this process."""
+    from resource import RUSAGE_SELF, getrusage
+
+    if name == "paper":
+        sys.path.insert(0, str(Path(__file__).parent))
+        from bench_model import measure_paper
+
+        size, variant = ((224, 448), "tiny") if quick else ((448, 1344), "vitb14")
+        result = measure_paper(*size, variant, window=4, repeats=2)
+    elif name in ("quickstart pretrain", "quickstart finetune"):
+        result = quickstart_steps([], 0 if name.endswith("pretrain") else 1, steps=3 if quick else 10)
+    else:
+        result = quickstart_steps(SCALING[name], 0, steps=2 if quick else 5)
+    return result | {"peak_gib": getrusage(RUSAGE_SELF).ru_maxrss / 2**20}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--threads", type=int, default=1, help="torch threads in every case (1: least noise)")
+    parser.add_argument("--quick", action="store_true", help="shrink the paper case (smoke test)")
+    parser.add_argument("--case", help=argparse.SUPPRESS)  # internal: run one case, print JSON
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    if args.case:
+        print(json.dumps(run_case(args.case, args.quick)))
+        return
+    cases = ["paper", "quickstart pretrain", "quickstart finetune", *SCALING]
+    results = {}
+    for name in cases:
+        command = [sys.executable, __file__, "--case", name, "--threads", str(args.threads)] + ["--quick"] * args.quick
+        done = subprocess.run(command, capture_output=True, text=True, check=False)
+        if done.returncode != 0:
+            raise SystemExit(f"case '{name}' failed:\n{done.stderr}")
+        results[name] = json.loads(done.stdout.strip().splitlines()[-1])
+        print(f"{name}: {results[name]}", file=sys.stderr)
+    paper = results["paper"]
+    print(f"threads {args.threads}, torch {torch.__version__}, {'quick' if args.quick else 'full'} run")
+    print(f"paper: backbone forward {paper['backbone_s']:.2f} s, BEV inference {paper['bev_inference_s']:.2f} s, "
+          f"ratio {paper['bev_over_backbone']:.2f} (target <= 1.3)")  # fmt: skip
+    print(f"paper: pretraining step {paper['pretrain_step_s']:.2f} s, peak memory {paper['peak_gib']:.2f} GiB "
+          f"(target < 16), {paper['voxels']} voxels")  # fmt: skip
+    print("| case | voxels | step (s) | samples/s | peak RSS (GiB) | step / window 1 |")
+    print("|---|---|---|---|---|---|")
+    unit = results["window 1"]["step_s"]
+    for name in cases[1:]:
+        r = results[name]
+        print(f"| {name} | {r['voxels']} | {r['step_s']:.3f} | {r['samples_per_s']:.2f} | {r['peak_gib']:.2f} | "
+              f"{r['step_s'] / unit:.2f} |")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
