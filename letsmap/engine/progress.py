@@ -5,12 +5,23 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Iterable, Iterator, Sized
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, TypeVar
 
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+    track,
+)
+
+T = TypeVar("T")
 
 
 class MetricsLog:
@@ -63,3 +74,9 @@ class StageProgress:
         self._last = now
         self._progress.update(self._task, advance=1, loss=f"{loss:.4f}", lr=f"{lr:.2e}", speed=f"{speed:.1f}")
         return speed
+
+
+def evaluation_progress(batches: Iterable[T], stage: str, enabled: bool) -> Iterator[T]:
+    """The evaluation batches behind a progress bar ("eval <stage>"), so no pass runs silently."""
+    total = len(batches) if isinstance(batches, Sized) else None
+    yield from track(batches, f"eval {stage}", total=total, console=Console(stderr=True), disable=not enabled)

@@ -34,7 +34,7 @@ from letsmap.engine.metrics import write_tables
 from letsmap.engine.optim import build_optimizer, lr_factor, set_lr
 from letsmap.engine.pictures import write_evaluation_pictures
 from letsmap.engine.precision import MixedPrecision
-from letsmap.engine.progress import MetricsLog, StageProgress
+from letsmap.engine.progress import MetricsLog, StageProgress, evaluation_progress
 from letsmap.engine.provenance import git_revision, plugin_versions
 from letsmap.engine.rng import capture_rng, restore_rng, seed_everything
 from letsmap.engine.run_folder import RunFolder, RunFolderError
@@ -433,7 +433,7 @@ class Runner:
             result = evaluate(
                 self.model,
                 list(state.pretexts),
-                loader,
+                evaluation_progress(loader, stage.name, self.show_progress),
                 self.ctx.device,
                 self.precision,
                 semantic=stage.mode == "finetune",
