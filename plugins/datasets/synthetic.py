@@ -17,6 +17,8 @@ from pathlib import Path
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
+from rich.console import Console
+from rich.progress import Progress
 
 from letsmap.data.image_fit import FitMode
 from letsmap.hookspecs import hookimpl
@@ -63,7 +65,9 @@ def ensure_generated(cache: Path, options: SynthOptions) -> Path:
         return folder
     partial = cache / f"{folder.name}.partial-{os.getpid()}"
     shutil.rmtree(partial, ignore_errors=True)
-    generate_dataset(partial, options)
+    with Progress(console=Console(stderr=True)) as bar:  # generation takes a while: show it
+        task = bar.add_task(f"synthetic world {folder.name}", total=options.sequences * options.frames)
+        generate_dataset(partial, options, progress=lambda done, total: bar.update(task, completed=done, total=total))
     (partial / _OPTIONS_FILE).write_text(json.dumps(_fingerprint(options), indent=1, sort_keys=True))
     try:
         partial.rename(folder)
