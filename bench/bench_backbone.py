@@ -16,10 +16,10 @@ Needs ``transformers`` (the ``reference`` extra). No thresholds: read the ratios
 from __future__ import annotations
 
 import argparse
-import time
 from collections.abc import Callable
 
 import torch
+from timing import seconds
 
 from plugins.backbones.dinov2 import DinoV2Config, build_dinov2
 
@@ -31,16 +31,6 @@ PAPER_MODEL = {
     "lifting": {"kind": "uniform"},
     "heads": {"bev": {"kind": "bev"}},
 }
-
-
-def seconds(fn: Callable[[], object], device: torch.device) -> float:
-    if device.type == "cuda":
-        torch.cuda.synchronize()
-    start = time.perf_counter()
-    fn()
-    if device.type == "cuda":
-        torch.cuda.synchronize()
-    return time.perf_counter() - start
 
 
 def hf_vitb14(device: torch.device) -> torch.nn.Module:

@@ -8,10 +8,10 @@ chunking collapse_perspective relative to one unchunked call. No thresholds: rea
 from __future__ import annotations
 
 import argparse
-import time
 from collections.abc import Callable
 
 import torch
+from timing import seconds
 
 from letsmap.geometry import (
     VoxelGridSpec,
@@ -33,16 +33,8 @@ from letsmap.geometry import (
 def milliseconds(fn: Callable[[], object], device: torch.device, repeats: int = 5) -> float:
     """Median wall time of ``fn`` in ms after one warm-up call."""
     fn()
-    times = []
-    for _ in range(repeats):
-        if device.type == "cuda":
-            torch.cuda.synchronize()
-        start = time.perf_counter()
-        fn()
-        if device.type == "cuda":
-            torch.cuda.synchronize()
-        times.append((time.perf_counter() - start) * 1e3)
-    return sorted(times)[len(times) // 2]
+    times = sorted(seconds(fn, device) * 1e3 for _ in range(repeats))
+    return times[len(times) // 2]
 
 
 def main() -> None:
