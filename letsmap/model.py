@@ -246,6 +246,8 @@ class LetsMapModel(nn.Module):
 
 def build_model(cfg: BaseModel, registry: Registry) -> LetsMapModel:
     """Assemble a model from the ``model`` section of a validated recipe."""
+    if cfg.geometric is None and cfg.semantic is None:  # checked first: the lifting's input comes from one of them
+        raise ValueError("model: at least one of model.geometric and model.semantic is needed")
     backbone = registry.build("backbone", cfg.backbone)
     inputs = FeatureSpec(strides=tuple(backbone.strides), channels=tuple(backbone.channels))
     geometric = semantic = None

@@ -116,3 +116,13 @@ def test_schema_lists_the_kinds_of_each_slot(registry) -> None:
     text = json.dumps(recipe_schema(registry))
     for kind in ("toy_backbone", "toy_backbone_b", "toy_pretext", "toy_dataset"):
         assert f'"const": "{kind}"' in text
+
+
+def test_recipe_without_either_pathway_validates_but_build_model_names_the_problem(registry) -> None:
+    from letsmap.model import build_model
+
+    data = toy_recipe()
+    data["model"].pop("geometric")
+    recipe = validate_recipe(data, registry)
+    with pytest.raises(ValueError, match=r"model\.geometric and model\.semantic"):
+        build_model(recipe.model, registry)
