@@ -23,7 +23,7 @@ class Sample:
     cam_to_ego: Tensor  # [C, 4, 4] float32, camera-to-ego (rig) transform
     ego_poses: Tensor  # [T, 4, 4] float64, ego-to-world per timestep
     sample_id: str  # dataset-specific id of timestep 0, e.g. "<seq>;<%010d frame>"
-    bev: Tensor | None = None  # [X, Z] int64 classes at t0, rows forward, 255 = ignore
+    bev: Tensor | None = None  # [rows, cols] int64 classes at t0 (row 0 farthest, cols lateral), 255 = ignore
     depth: Tensor | None = None  # [T, C, H, W] float32 metres, 0 = invalid (evaluation only)
     fv_semantics: Tensor | None = None  # [C, H, W] int64 FV classes at t0, 255 = ignore
 
@@ -41,7 +41,7 @@ class Batch:
     cam_to_ego: Tensor  # [B, C, 4, 4]
     ego_poses: Tensor  # [B, T, 4, 4] float64
     sample_ids: list[str]
-    bev: Tensor | None = None  # [B, X, Z]
+    bev: Tensor | None = None  # [B, rows, cols]
     depth: Tensor | None = None  # [B, T, C, H, W]
     fv_semantics: Tensor | None = None  # [B, C, H, W]
 

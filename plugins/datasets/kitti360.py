@@ -192,7 +192,7 @@ class Kitti360Source(DatasetSource):
             raise DataFormatError(metadata_path(bev_root, "ortho"), "its 'images' list is empty")
         first = next(iter(self.ortho.images.values()))
         stored_rows, stored_cols = first["size"]
-        self.bev_shape = (stored_cols, stored_rows)  # in-memory [X, Z] is the stored array rotated
+        self.bev_shape = (stored_cols, stored_rows)  # in-memory [rows, cols] is the stored array rotated
         if self.config.fv_masks:
             self.front = read_metadata(bev_root, "front")
         unusable = len(set(self.ortho.images) - self.window_ids)
@@ -265,7 +265,7 @@ class Kitti360Source(DatasetSource):
         return camera.fit.nearest(depth)
 
     def _bev(self, sample_id: str) -> np.ndarray:
-        """``[X, Z]`` int64 classes; all void for a window without a label (counted in labelled_ids)."""
+        """``[rows, cols]`` int64 classes; all void for a window without a label (counted in labelled_ids)."""
         record = self.ortho.images.get(sample_id)
         if record is None:
             return np.full(self.bev_shape, VOID, dtype=np.int64)

@@ -88,7 +88,7 @@ class NuScenesSource(DatasetSource):
             if not self.ortho.images:
                 raise DataFormatError(metadata_path(config.bev_root, "ortho"), "its 'images' list is empty")
             rows, cols = next(iter(self.ortho.images.values()))["size"]
-            self.bev_shape = (cols, rows)  # in-memory [X, Z] is the stored array rotated
+            self.bev_shape = (cols, rows)  # in-memory [rows, cols] is the stored array rotated
 
     def _next(self, table: dict[str, dict[str, Any]], token: str, steps: int) -> str | None:
         for _ in range(steps):

@@ -32,7 +32,7 @@ KITTI-360-BEV / PanopticBEV label root (``bev_release``; layout in its docstring
     split/<name>.txt, split/percentages/...   write_split / read_split (+ split_path, ...)
     img/front.json                            write_image_map / read_image_map
 
-``write_bev_label`` takes the in-memory BEV ``[X rows, Z cols]`` (row 0 farthest, columns
+``write_bev_label`` takes the in-memory BEV ``[rows, cols]`` (row 0 farthest, columns
 left to right = camera +x, 255 void) and returns the image record to put in
 ``LabelMetadata.images``; ``read_bev_label`` gives that array back. The one conversion between
 our layout and the release's rotated storage is ``bev_from_stored`` / ``stored_from_bev``.

@@ -69,7 +69,7 @@ def image_map_path(bev_root: Path, camera: str = "front") -> Path:
 
 
 def bev_from_stored(stored: np.ndarray) -> np.ndarray:
-    """Release layout ``[lateral, depth]`` -> our ``[X rows (far first), Z cols (lateral)]``."""
+    """Release layout ``[lateral, depth]`` -> our ``[rows (forward, far first), cols (lateral)]``."""
     return np.ascontiguousarray(np.rot90(stored, k=1))
 
 
@@ -147,14 +147,14 @@ def decode_segments(indices: np.ndarray, cat: list[int], path: Path) -> np.ndarr
 
 
 def write_bev_label(bev_root: Path, sample_id: str, bev: np.ndarray) -> dict[str, Any]:
-    """Write ``bev_msk/bev_ortho/<id>.png`` from in-memory classes ``[X, Z]``; returns its record."""
+    """Write ``bev_msk/bev_ortho/<id>.png`` from in-memory classes ``[rows, cols]``; returns its record."""
     indices, cat = encode_segments(stored_from_bev(bev))
     write_index_png(bev_mask_path(bev_root, sample_id), indices)
     return {"id": sample_id, "cat": cat, "iscrowd": [0] * len(cat), "size": list(indices.shape)}
 
 
 def read_bev_label(bev_root: Path, record: dict[str, Any]) -> np.ndarray:
-    """In-memory BEV classes int64 ``[X, Z]`` for one metadata_ortho image record."""
+    """In-memory BEV classes int64 ``[rows, cols]`` for one metadata_ortho image record."""
     path = bev_mask_path(bev_root, record["id"])
     indices = read_index_png(path, f"BEV segment-index PNG of {record['id']} (KITTI-360-BEV bev_msk)")
     return bev_from_stored(decode_segments(indices, list(record["cat"]), path))
