@@ -118,5 +118,5 @@ def forward_warp(
     summed = summed.index_add(0, flat_index, weight[:, None] * colours.reshape(-1, channels))  # [B*Ht*Wt, C]
     image = summed / total.clamp(min=1e-8)[:, None]
     image = image.reshape(batch, target_height, target_width, channels).permute(0, 3, 1, 2).to(source_image.dtype)
-    valid = (total > min_weight).reshape(batch, 1, target_height, target_width)
+    valid = (total >= min_weight).reshape(batch, 1, target_height, target_width)
     return Masked(values=image, valid=valid)

@@ -138,3 +138,17 @@ def test_forward_warp_of_a_view_that_misses_the_target_is_empty_and_finite() -> 
     assert not warped.valid.any() and (warped.values == 0).all()
     warped.values.sum().backward()
     assert torch.isfinite(depth.grad).all()
+
+
+def test_forward_warp_valid_where_the_weight_reaches_min_weight() -> None:
+    # one source pixel lands at (0.5, 0.5) of a 2 x 2 target: each target pixel gets exactly 0.25
+    colour = torch.tensor([0.2, 0.4, 0.6]).reshape(1, 3, 1, 1)
+    depth = torch.full((1, 1, 1, 1), 5.0)
+    source_k = intrinsics_matrix(1.0, 1.0, 0.0, 0.0)[None]
+    target_k = intrinsics_matrix(1.0, 1.0, 0.5, 0.5)[None]
+    identity = torch.eye(4)[None]
+    reached = forward_warp(colour, depth, source_k, target_k, identity, (2, 2), min_weight=0.25)
+    assert reached.valid.all()  # "at least min_weight" (docs/geometry.md section 4)
+    torch.testing.assert_close(reached.values, colour.expand(1, 3, 2, 2))
+    short = forward_warp(colour, depth, source_k, target_k, identity, (2, 2), min_weight=0.26)
+    assert not short.valid.any()
