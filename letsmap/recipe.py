@@ -9,7 +9,6 @@ lists replace. ``--set a.b.c=value`` overrides are applied after merging, values
 
 from __future__ import annotations
 
-import difflib
 import json
 import sys
 from collections.abc import Mapping, Sequence
@@ -19,7 +18,7 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, model_validator
 
-from letsmap.registry import Registry
+from letsmap.registry import Registry, nearest_kind
 from letsmap.slots import SLOTS, Slot
 
 if sys.version_info >= (3, 11):
@@ -266,7 +265,7 @@ def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str,
 
 
 def _field_path(loc: Sequence[Any]) -> str:
-    """pydantic's loc without the union tags it inserts (e.g. 'resnet' or 'function-after')."""
+    """A pydantic loc as a dotted path (``_without_union_tags`` drops the tags pydantic inserts)."""
     return ".".join(str(p) for p in loc)
 
 
@@ -302,8 +301,8 @@ def describe_errors(error: ValidationError, registry: Registry, data: Mapping[st
             valid = registry.kinds(slot)
             given = item.get("input")
             given = given.get("kind") if isinstance(given, Mapping) else given
-            near = difflib.get_close_matches(str(given), valid, n=1) if given is not None else []
-            hint = f"; did you mean '{near[0]}'?" if near else ""
+            near = nearest_kind(str(given), valid) if given is not None else None
+            hint = f"; did you mean '{near}'?" if near else ""
             problems.append(f"{_field_path(loc)}: unknown {slot} kind {given!r}; valid kinds: {', '.join(valid)}{hint}")
             continue
         problems.append(

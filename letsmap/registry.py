@@ -19,8 +19,8 @@ class UnknownKindError(RegistryError, KeyError):
 
     def __init__(self, slot: str, kind: str, valid: list[str]) -> None:
         self.slot, self.kind, self.valid = slot, kind, valid
-        near = difflib.get_close_matches(kind, valid, n=1)
-        hint = f"; did you mean '{near[0]}'?" if near else ""
+        near = nearest_kind(kind, valid)
+        hint = f"; did you mean '{near}'?" if near else ""
         super().__init__(f"unknown {slot} kind '{kind}': valid kinds are {', '.join(valid) or '(none)'}{hint}")
 
     def __str__(self) -> str:  # KeyError would quote the message
