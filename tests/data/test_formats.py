@@ -82,6 +82,17 @@ def test_cam_to_pose_round_trip(tmp_path: Path) -> None:
         np.testing.assert_array_equal(back[name], transforms[name])
 
 
+def test_a_calibration_value_that_is_not_a_number_is_named_not_dropped(tmp_path: Path) -> None:
+    path = tmp_path / "perspective.txt"
+    path.write_text(OFFICIAL_PERSPECTIVE.replace("P_rect_01: 5.523000e+02", "P_rect_01: 5,523000e+02"))
+    with pytest.raises(formats.DataFormatError, match="'P_rect_01' should hold 12 numbers"):
+        formats.read_perspective(path)
+    transforms = tmp_path / "calib_cam_to_pose.txt"
+    transforms.write_text("image_00: 1 0 0 0 0 1 0 0 0 0 1 0\nimage_02: 1 0 0 0 0 1 0 O 0 0 1 0\n")
+    with pytest.raises(formats.DataFormatError, match="'image_02' should hold 12 numbers"):
+        formats.read_cam_to_pose(transforms)
+
+
 def test_official_mei_yaml_parses_and_round_trips(tmp_path: Path) -> None:
     (tmp_path / "image_02.yaml").write_text(OFFICIAL_YAML)
     mei = formats.read_mei_yaml(tmp_path / "image_02.yaml")

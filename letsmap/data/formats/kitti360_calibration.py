@@ -18,9 +18,13 @@ def _format_values(values: np.ndarray) -> str:
     return " ".join(repr(float(v)) for v in np.asarray(values, dtype=np.float64).ravel())
 
 
-def _read_key_values(path: Path, expected: str) -> dict[str, np.ndarray]:
-    """Lines ``key: v1 v2 ...`` -> {key: float64 values}; non-numeric lines (calib_time) skipped."""
-    entries: dict[str, np.ndarray] = {}
+def _read_key_values(path: Path, expected: str) -> dict[str, np.ndarray | str]:
+    """Lines ``key: v1 v2 ...`` -> {key: float64 values}, or the raw text of a non-numeric line.
+
+    Non-numeric lines (``calib_time: 09-Jan-2012 13:57:47``) are kept as text so that ``_take``
+    can say a key it needs is not numeric rather than missing.
+    """
+    entries: dict[str, np.ndarray | str] = {}
     for number, line in enumerate(require_file(path, expected).read_text().splitlines(), start=1):
         key, sep, rest = line.partition(":")
         if not sep:
@@ -30,14 +34,16 @@ def _read_key_values(path: Path, expected: str) -> dict[str, np.ndarray]:
         try:
             entries[key.strip()] = np.array([float(v) for v in rest.split()], dtype=np.float64)
         except ValueError:
-            continue  # e.g. "calib_time: 09-Jan-2012 13:57:47"
+            entries[key.strip()] = rest.strip()
     return entries
 
 
-def _take(entries: dict[str, np.ndarray], key: str, size: int, path: Path) -> np.ndarray:
+def _take(entries: dict[str, np.ndarray | str], key: str, size: int, path: Path) -> np.ndarray:
     if key not in entries:
         raise DataFormatError(path, f"key '{key}' with {size} numbers is missing")
     values = entries[key]
+    if isinstance(values, str):
+        raise DataFormatError(path, f"key '{key}' should hold {size} numbers, got {values!r}")
     if values.size != size:
         raise DataFormatError(path, f"key '{key}' has {values.size} numbers, expected {size}")
     return values
