@@ -9,6 +9,7 @@ lists replace. ``--set a.b.c=value`` overrides are applied after merging, values
 
 from __future__ import annotations
 
+import itertools
 import json
 import sys
 from collections.abc import Mapping, Sequence
@@ -76,7 +77,7 @@ class ScheduleConfig(Strict):
     def _milestones_match_factors(self) -> ScheduleConfig:
         if len(self.milestones) != len(self.factors):
             raise ValueError(f"{len(self.milestones)} milestones but {len(self.factors)} factors: give one factor each")
-        if any(b <= a for a, b in zip(self.milestones, self.milestones[1:])):
+        if any(b <= a for a, b in itertools.pairwise(self.milestones)):
             raise ValueError(f"milestones must increase, got {self.milestones}")
         return self
 

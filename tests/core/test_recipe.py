@@ -126,3 +126,12 @@ def test_recipe_without_either_pathway_validates_but_build_model_names_the_probl
     recipe = validate_recipe(data, registry)
     with pytest.raises(ValueError, match=r"model\.geometric and model\.semantic"):
         build_model(recipe.model, registry)
+
+
+def test_schedule_milestones_must_increase(registry) -> None:
+    data = toy_recipe()
+    data["stages"][0]["schedule"] = {"name": "multistep", "milestones": [2.0, 1.0], "factors": [0.1, 0.1]}
+    with pytest.raises(RecipeError, match="milestones must increase"):
+        validate_recipe(data, registry)
+    data["stages"][0]["schedule"]["milestones"] = [1.0, 2.0]
+    assert validate_recipe(data, registry).stages[0].schedule.milestones == [1.0, 2.0]
