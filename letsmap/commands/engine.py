@@ -94,7 +94,10 @@ def infer_command(
     """Predict BEV maps of single images: colour PNGs in the KITTI-360 palette and uint8 class arrays."""
     parsed = None
     if intrinsics is not None:
-        values = [float(v) for v in intrinsics.split(",")]
+        try:
+            values = [float(v) for v in intrinsics.split(",")]
+        except ValueError:
+            values = []
         if len(values) != 4:
             typer.echo(f"--intrinsics: expected fx,fy,cx,cy, got {intrinsics!r}", err=True)
             raise typer.Exit(EXIT_PROBLEM)

@@ -11,6 +11,7 @@ from pydantic import ValidationError
 from letsmap.backbone import Backbone, CheckpointMismatchError
 from letsmap.commands.context import plugins_loaded
 from letsmap.recipe import parse_override
+from letsmap.registry import UnknownKindError
 
 app = typer.Typer(help="Backbone checkpoints.", no_args_is_help=True)
 
@@ -33,10 +34,14 @@ def convert(
         typer.echo(f"target must end in .safetensors, got {target}", err=True)
         raise typer.Exit(1)
     registry = plugins_loaded().registry
-    settings = {".".join(path): value for path, value in map(parse_override, option or [])} | {"kind": kind}
     try:
-        config = registry.spec("backbone", kind).config.model_validate(settings)
-    except ValidationError as error:
+        spec = registry.spec("backbone", kind)
+        settings = {".".join(path): value for path, value in map(parse_override, option or [])} | {"kind": kind}
+        config = spec.config.model_validate(settings)
+    except UnknownKindError as error:
+        typer.echo(str(error), err=True)
+        raise typer.Exit(1) from None
+    except (ValueError, ValidationError) as error:  # a malformed -o, or a value the config refuses
         typer.echo(f"backbone options: {error}", err=True)
         raise typer.Exit(1) from None
     backbone: Backbone = registry.build("backbone", config)

@@ -93,3 +93,20 @@ def test_schema_is_json_schema_of_the_recipe() -> None:
     schema = json.loads(result.output)
     assert schema["title"] == "Recipe"
     assert {"name", "data", "model", "stages"} <= set(schema["required"])
+
+
+def test_weights_convert_with_unknown_kind_or_bad_option_exits_1_without_traceback(tmp_path: Path) -> None:
+    source = tmp_path / "any.pth"
+    source.write_bytes(b"")
+    target = str(tmp_path / "out.safetensors")
+    unknown = runner.invoke(cli.app, ["weights", "convert", str(source), target, "--kind", "toy_backbon"])
+    assert unknown.exit_code == 1, unknown.output
+    assert "unknown backbone kind 'toy_backbon'" in unknown.output and "toy_backbone" in unknown.output
+    malformed = runner.invoke(cli.app, ["weights", "convert", str(source), target, "--kind", "toy_backbone", "-o", "x"])
+    assert malformed.exit_code == 1 and "expected dotted.path=value" in malformed.output
+
+
+def test_infer_with_non_numeric_intrinsics_exits_1_naming_the_option(tmp_path: Path) -> None:
+    command = ["infer", str(tmp_path / "a.png"), "--checkpoint", str(tmp_path / "c.safetensors")]
+    result = runner.invoke(cli.app, [*command, "--out", str(tmp_path), "--intrinsics", "1,2,3,x"])
+    assert result.exit_code == 1 and "--intrinsics: expected fx,fy,cx,cy" in result.output
