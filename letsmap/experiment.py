@@ -7,7 +7,7 @@ A sweep file (TOML or JSON)::
     seeds = [0, 1, 2]                                 # each sets the recipe's ``seed``
     seed_keys = ["stages.1.labels.set_index"]         # optional: also set to the seed's index
     set = ["stages.0.steps=10"]                       # optional: overrides for every run ({seed} = the seed)
-    metric = "miou"                                   # the column the table sorts by and summarises
+    metric = "miou"                                   # the first metric column (rows keep the grid order)
     [grid]                                            # every combination is one arm
     "stages.1.labels.fraction" = [0.01, 0.1]
 
