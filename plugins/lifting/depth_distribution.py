@@ -33,6 +33,7 @@ def bin_weights(grid: VoxelGridSpec, bins: int, device: torch.device) -> Tensor:
     """Hat-function weights ``[bins, Z]``: how much each depth bin counts for each voxel slice."""
     z = grid.z_min + (torch.arange(grid.nz, device=device) + 0.5) * grid.voxel_size  # [Z] slice centres
     position = (z - grid.z_min) / (grid.z_max - grid.z_min) * bins - 0.5  # in bin-centre units
+    position = position.clamp(0, bins - 1)  # slices beyond the first/last bin centre take that bin alone
     centres = torch.arange(bins, device=device, dtype=position.dtype)[:, None]  # [bins, 1]
     return (1 - (position[None] - centres).abs()).clamp(min=0)  # [bins, Z]
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from letsmap.geometry.camera import intrinsics_matrix
@@ -79,12 +80,13 @@ def test_uniform_lifting_is_the_projected_feature_times_density() -> None:
     assert valid.any() and torch.allclose(voxels.features[0, 0][valid], expected[valid], atol=1e-4)
 
 
-def test_depth_distribution_with_flat_logits_equals_uniform_lifting() -> None:
-    weights = bin_weights(GRID, 12, torch.device("cpu"))
+@pytest.mark.parametrize("bins", [12, 4])  # 4: the first and last slices lie beyond the outer bin centres
+def test_depth_distribution_with_flat_logits_equals_uniform_lifting(bins: int) -> None:
+    weights = bin_weights(GRID, bins, torch.device("cpu"))
     assert torch.allclose(weights.sum(0), torch.ones(GRID.nz))  # every slice interpolates between bins
     k = intrinsics_matrix(8.0, 8.0, 7.5, 3.5).expand(1, 3, 3)
     features = FeatureMap(torch.randn(1, 3, 8, 16), stride=1)
-    lifting = build_depth_distribution(DepthDistributionConfig(bins=12))(3)
+    lifting = build_depth_distribution(DepthDistributionConfig(bins=bins))(3)
     with torch.no_grad():
         lifting.depth_logits.weight.zero_()
         lifting.depth_logits.bias.zero_()
