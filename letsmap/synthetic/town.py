@@ -8,6 +8,7 @@ boxes and vertical cylinders) that the ray caster and the BEV rasteriser both re
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import cv2
@@ -101,7 +102,8 @@ class PrimitiveList:
 
     rows: list[tuple] = field(default_factory=list)
 
-    def add(self, kind: int, center, yaw: float, half, fv_class: int, albedo, pattern: int = PATTERN_PLAIN,
+    def add(self, kind: int, center: Sequence[float], yaw: float, half: Sequence[float], fv_class: int,
+            albedo: Sequence[float], pattern: int = PATTERN_PLAIN,
             pattern_scale: float = 1.0) -> None:
         self.rows.append((kind, tuple(center), math.cos(yaw), math.sin(yaw), tuple(half), fv_class, tuple(albedo),
                           pattern, pattern_scale))
