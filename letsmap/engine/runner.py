@@ -10,6 +10,7 @@ request (Ctrl-C) finishes the step, writes a checkpoint and raises ``RunInterrup
 
 from __future__ import annotations
 
+import json
 import math
 import signal
 import threading
@@ -272,6 +273,9 @@ class Runner:
             self.source, train_ids, order, start, stage.num_workers, pin=self.ctx.device.type == "cuda"
         )
         state = _StageState(index, stage, folder, optimizer, params, pretexts, val_ids, order.steps_per_epoch, total)
+        if checkpoint is not None:  # a resumed stage keeps its best score and the rows of its evaluation table
+            state.best = checkpoint.meta.get("best_score")
+            state.evaluations = self._earlier_evaluations(stage)
         metrics = self._train(state, trained, batches, start)
         if self.ctx.is_main:
             self.hooks.letsmap_stage_end(stage=stage.name, metrics=metrics, out_dir=self.folder.root)
@@ -378,6 +382,14 @@ class Runner:
             f"weights, {keep}. Lower the learning rate, set clip_grad_norm, or use fp32."
         )
 
+    def _earlier_evaluations(self, stage: StageRecipe) -> dict[str, dict[str, float]]:
+        """The rows of ``eval/<stage>.json`` written before an interruption (empty when there is none)."""
+        table = self.folder.eval_dir / f"{stage.name}.json"
+        if not (self.ctx.is_main and table.is_file()):
+            return {}
+        rows = json.loads(table.read_text(encoding="utf-8"))  # keys "<stage> @ step <n>" (see _report), sorted as text
+        return dict(sorted(rows.items(), key=lambda row: int(row[0].rsplit(" ", 1)[-1])))
+
     def _rng_states(self) -> dict[str, Tensor]:
         """Every rank's generator states, gathered to all ranks, keyed ``<rank>/<generator>``."""
         mine = {k: v.cpu() for k, v in capture_rng().items()}
@@ -401,6 +413,7 @@ class Runner:
         path = state.folder.step_path(step)
         rng = self._rng_states()
         if self.ctx.is_main:
+            best = state.is_best(metrics)
             meta = {
                 **self.provenance,
                 "stage": state.stage.name,
@@ -409,13 +422,14 @@ class Runner:
                 "total_steps": state.total,
                 "world_size": self.ctx.world_size,
                 "metrics": metrics,
+                "best_score": state.best,
                 "grad_scaler": self.precision.state_dict(),
                 "camera": self.camera,
                 "saved_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
             }
             save_checkpoint(path, self.model.state_dict(), meta, state.optimizer.state_dict(), rng)
             state.folder.prune()
-            if state.is_best(metrics):
+            if best:
                 state.folder.copy_to(path, state.folder.best_path)
         barrier()
         return path

@@ -71,6 +71,24 @@ def test_interrupted_and_resumed_equals_uninterrupted(tmp_path: Path) -> None:
     assert max_difference(final_weights(straight, "pretrain"), final_weights(stopped, "pretrain")) <= 1e-6
 
 
+def test_resumed_stage_keeps_its_evaluation_table_and_best_checkpoint(tmp_path: Path) -> None:
+    options = ("stages.0.checkpoint_every=2", "stages.0.eval_every=2", "stages.0.steps=10")
+    straight = tmp_path / "straight"
+    run(straight, *options)
+    stopped = tmp_path / "stopped"
+    controls = RunControls()
+    controls.on_step = lambda stage, done: controls.stop.set() if (stage, done) == ("pretrain", 5) else None
+    with pytest.raises(RunInterrupted, match="after step 5"):
+        run(stopped, *options, controls=controls)
+    run(stopped, *options, resume=True)
+    tables = [json.loads((out / "eval" / "pretrain.json").read_text()) for out in (straight, stopped)]
+    assert tables[0].keys() == tables[1].keys() == {f"pretrain @ step {n}" for n in (2, 4, 6, 8, 10)}
+    rows = [line for line in (stopped / "eval" / "pretrain.md").read_text().splitlines() if "@ step" in line]
+    assert [row.split(" | ")[0] for row in rows] == [f"| pretrain @ step {n}" for n in (2, 4, 6, 8, 10)]
+    best = [load_checkpoint(out / "checkpoints" / "pretrain" / "best.safetensors").meta for out in (straight, stopped)]
+    assert best[0]["step"] == best[1]["step"] and best[0]["best_score"] == best[1]["best_score"]
+
+
 def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path: Path) -> None:
     out = tmp_path / "nan"
     with pytest.raises(TrainingDiverged, match=r"stage 'pretrain', step 5: the loss is not finite.*step_00000004"):
