@@ -8,13 +8,13 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from letsmap.backbone import CheckpointMismatchError
+from letsmap.backbone import Backbone, CheckpointMismatchError
 from letsmap.cli import app
 from plugins.backbones.dinov2 import DinoV2Config, build_dinov2
 from plugins.backbones.resnet import ResNetConfig, build_resnet
 
 
-def tiny_dinov2(seed: int = 0):
+def tiny_dinov2(seed: int = 0) -> Backbone:
     torch.manual_seed(seed)
     return build_dinov2(DinoV2Config(variant="tiny"))
 

@@ -24,14 +24,15 @@ from letsmap.data.formats import (
     split_path,
     write_poses,
 )
-from letsmap.synthetic import write_preview
+from letsmap.synthetic import SynthOptions, write_preview
 from letsmap.synthetic.classes import BEV_ROAD, ROAD
 from letsmap.synthetic.writer import dataset_roots, generate_dataset, sequence_name
 
 SEQ = sequence_name(0)
+TinyDataset = tuple[Path, SynthOptions]  # the session fixture: (output folder, its options)
 
 
-def test_temporal_warp_of_image_00_is_photometrically_consistent(tiny_dataset):
+def test_temporal_warp_of_image_00_is_photometrically_consistent(tiny_dataset: TinyDataset) -> None:
     out, options = tiny_dataset
     root, _ = dataset_roots(out)
     for frame in range(options.frames - 1):
@@ -40,7 +41,7 @@ def test_temporal_warp_of_image_00_is_photometrically_consistent(tiny_dataset):
         assert error < 0.03, f"frame {frame}: mean photometric error {error:.4f}"
 
 
-def test_stereo_warp_is_photometrically_consistent(tiny_dataset):
+def test_stereo_warp_is_photometrically_consistent(tiny_dataset: TinyDataset) -> None:
     out, options = tiny_dataset
     root, _ = dataset_roots(out)
     for frame in range(options.frames):
@@ -49,7 +50,7 @@ def test_stereo_warp_is_photometrically_consistent(tiny_dataset):
         assert error < 0.03, f"frame {frame}: stereo photometric error {error:.4f}"
 
 
-def test_warp_check_detects_a_wrong_pose(tiny_dataset, tmp_path):
+def test_warp_check_detects_a_wrong_pose(tiny_dataset: TinyDataset, tmp_path: Path) -> None:
     """The consistency check has teeth: a 0.5 m error in poses.txt makes it fail."""
     out, _ = tiny_dataset
     root, _ = dataset_roots(out)
@@ -69,7 +70,7 @@ def test_warp_check_detects_a_wrong_pose(tiny_dataset, tmp_path):
     assert bad > 2 * good
 
 
-def test_fv_road_pixels_land_on_bev_road(tiny_dataset):
+def test_fv_road_pixels_land_on_bev_road(tiny_dataset: TinyDataset) -> None:
     out, options = tiny_dataset
     root, bev_root = dataset_roots(out)
     ortho, front = read_metadata(bev_root, "ortho"), read_metadata(bev_root, "front")
@@ -93,7 +94,7 @@ def test_fv_road_pixels_land_on_bev_road(tiny_dataset):
     assert hits / total >= 0.95, f"only {hits / total:.3f} of FV road pixels fall on BEV road"
 
 
-def test_layout_splits_and_metadata(tiny_dataset):
+def test_layout_splits_and_metadata(tiny_dataset: TinyDataset) -> None:
     out, options = tiny_dataset
     root, bev_root = dataset_roots(out)
     train, val = read_split(split_path(bev_root, "train")), read_split(split_path(bev_root, "val"))
@@ -116,7 +117,7 @@ def _file_bytes(folder: Path) -> dict[str, bytes]:
     return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
-def test_same_seed_gives_identical_bytes_whatever_the_workers(tiny_dataset, tmp_path):
+def test_same_seed_gives_identical_bytes_whatever_the_workers(tiny_dataset: TinyDataset, tmp_path: Path) -> None:
     out, options = tiny_dataset
     again = tmp_path / "again"
     generate_dataset(again, options.model_copy(update={"workers": 2}))
@@ -126,7 +127,7 @@ def test_same_seed_gives_identical_bytes_whatever_the_workers(tiny_dataset, tmp_
     assert not different, f"{len(different)} files differ, e.g. {different[:3]}"
 
 
-def test_different_seed_gives_a_different_town(tiny_dataset, tmp_path):
+def test_different_seed_gives_a_different_town(tiny_dataset: TinyDataset, tmp_path: Path) -> None:
     out, options = tiny_dataset
     other = tmp_path / "other"
     generate_dataset(other, tiny_options(seed=options.seed + 1, sequences=1, frames=2))
@@ -138,7 +139,7 @@ def test_different_seed_gives_a_different_town(tiny_dataset, tmp_path):
     assert image.read_bytes() != layout.image_path(other_root, SEQ, "image_00", 0, rectified=True).read_bytes()
 
 
-def test_preview_mosaic_shows_cameras_depths_and_bev(tiny_dataset, tmp_path):
+def test_preview_mosaic_shows_cameras_depths_and_bev(tiny_dataset: TinyDataset, tmp_path: Path) -> None:
     out, options = tiny_dataset
     png = tmp_path / "preview.png"
     write_preview(out, png, timesteps=2, stride=2)

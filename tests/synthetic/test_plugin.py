@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import torch
 from tiny_world import tiny_options
 
@@ -10,7 +12,7 @@ from letsmap.synthetic.writer import sequence_name
 from plugins.datasets.synthetic import SyntheticConfig, build_synthetic, letsmap_datasets, options_hash
 
 
-def test_factory_generates_once_and_returns_windows(tmp_path):
+def test_factory_generates_once_and_returns_windows(tmp_path: Path) -> None:
     world = tiny_options(frames=5)
     config = SyntheticConfig(cache=tmp_path, world=world, timesteps=[0, 1], depth=True)
     source = build_synthetic(config)
@@ -28,12 +30,12 @@ def test_factory_generates_once_and_returns_windows(tmp_path):
     assert (folder / "synth_options.json").stat().st_mtime_ns == stamp  # cached: not regenerated
 
 
-def test_hash_follows_the_options_that_change_files():
+def test_hash_follows_the_options_that_change_files() -> None:
     world = tiny_options()
     assert options_hash(world) == options_hash(world.model_copy(update={"workers": 2}))
     assert options_hash(world) != options_hash(world.model_copy(update={"seed": world.seed + 1}))
 
 
-def test_spec_is_registered_under_synthetic():
+def test_spec_is_registered_under_synthetic() -> None:
     (spec,) = letsmap_datasets()
     assert spec.kind == "synthetic" and spec.config is SyntheticConfig and spec.factory is build_synthetic

@@ -48,7 +48,7 @@ def _depth(town: Town) -> np.ndarray:
     return hits.depth
 
 
-def test_ground_depth_is_height_times_focal_over_row_offset():
+def test_ground_depth_is_height_times_focal_over_row_offset() -> None:
     depth = _depth(_scene())
     rows = np.arange(HEIGHT) - INTRINSICS[1, 2]
     below = rows > 0
@@ -57,7 +57,7 @@ def test_ground_depth_is_height_times_focal_over_row_offset():
     assert np.isinf(depth[~below]).all()  # at and above the horizon: sky
 
 
-def test_box_face_and_rotated_box_edge_depths():
+def test_box_face_and_rotated_box_edge_depths() -> None:
     centre_pixel = (HEIGHT // 2, WIDTH // 2)  # its ray points straight ahead (a ~ 0, b ~ 0.008)
     depth = _depth(_scene((BOX, (10.0, 0.0, 1.0), 0.0, (1.0, 1.0, 1.0))))
     assert math.isclose(depth[centre_pixel], 9.0, rel_tol=1e-6)  # front face at x = 10 - 1
@@ -73,7 +73,7 @@ def test_box_face_and_rotated_box_edge_depths():
     assert math.isclose(rotated[centre_pixel], (10.0 - math.sqrt(2.0)) / (1.0 - a_centre), rel_tol=1e-5)
 
 
-def test_cylinder_side_depth():
+def test_cylinder_side_depth() -> None:
     depth = _depth(_scene((CYLINDER, (8.0, 0.0, 1.0), 0.0, (0.5, 0.5, 1.0))))
     # world ray (t, -a t): (t - 8)^2 + (a t)^2 = 0.25, the smaller root
     a = (WIDTH // 2 - INTRINSICS[0, 2]) / FOCAL
@@ -82,7 +82,7 @@ def test_cylinder_side_depth():
     assert math.isclose(depth[HEIGHT // 2, WIDTH // 2], t, rel_tol=1e-5)
 
 
-def test_screen_rectangles_and_occlusion_culling_match_brute_force():
+def test_screen_rectangles_and_occlusion_culling_match_brute_force() -> None:
     rng = np.random.default_rng(1)
     town = generate_town(2, 40.0, False, rng)
     poses = ego_poses(town, 3, 0.5, 1.5, rng)
@@ -101,7 +101,7 @@ def test_screen_rectangles_and_occlusion_culling_match_brute_force():
         np.testing.assert_array_equal(culled.depth, reference)
 
 
-def test_spatial_index_returns_every_primitive_within_the_radius():
+def test_spatial_index_returns_every_primitive_within_the_radius() -> None:
     town = generate_town(3, 40.0, False, np.random.default_rng(2))
     x, y, radius = 50.0, 30.0, 35.0
     found = set(town.primitives_near(x, y, radius).tolist())
@@ -111,7 +111,7 @@ def test_spatial_index_returns_every_primitive_within_the_radius():
     assert len(found) < len(prims)  # and it is local
 
 
-def test_rig_stereo_baseline_and_view_directions():
+def test_rig_stereo_baseline_and_view_directions() -> None:
     rig = build_rig(RigOptions(baseline=0.6, side_yaw_deg=90, side_pitch_deg=15), HEIGHT, WIDTH)
     left, right = rig.cam_to_ego[0], rig.cam_to_ego[1]
     np.testing.assert_allclose(np.linalg.inv(left) @ right[:, 3], [0.6, 0, 0, 1], atol=1e-12)  # 01 is 0.6 m right
@@ -122,7 +122,7 @@ def test_rig_stereo_baseline_and_view_directions():
     np.testing.assert_allclose(rig.intrinsics[0][:2, 2], [(WIDTH - 1) / 2, (HEIGHT - 1) / 2])
 
 
-def test_drive_stays_on_the_road_with_bounded_steps_and_turns():
+def test_drive_stays_on_the_road_with_bounded_steps_and_turns() -> None:
     rng = np.random.default_rng(4)
     town = generate_town(3, 50.0, False, rng)
     poses = ego_poses(town, 400, 0.5, 1.5, rng)
@@ -135,7 +135,7 @@ def test_drive_stays_on_the_road_with_bounded_steps_and_turns():
     assert on_road.mean() > 0.97
 
 
-def test_moving_objects_move_and_static_ones_stay():
+def test_moving_objects_move_and_static_ones_stay() -> None:
     town = generate_town(2, 40.0, True, np.random.default_rng(5))
     first, later = town.primitives_at(0), town.primitives_at(10)
     statics = slice(0, town.static_count)
@@ -144,7 +144,7 @@ def test_moving_objects_move_and_static_ones_stay():
     assert len(moved) > 0 and (moved > 0.5).mean() > 0.9
 
 
-def test_rendered_view_has_sky_ground_and_objects():
+def test_rendered_view_has_sky_ground_and_objects() -> None:
     town = generate_town(2, 40.0, False, np.random.default_rng(6))
     rng = np.random.default_rng(7)
     pose = ego_poses(town, 2, 0.5, 1.5, rng)[0]
@@ -157,7 +157,7 @@ def test_rendered_view_has_sky_ground_and_objects():
     assert {ROAD, SKY} <= set(np.unique(view.fv_class).tolist())
 
 
-def test_default_bev_grid_is_skyeyes_and_truth_follows_the_geometry_convention():
+def test_default_bev_grid_is_skyeyes_and_truth_follows_the_geometry_convention() -> None:
     assert BevOptions().spec() == BevSpec.kitti360_skyeye()
     # one box (a car) 10 m ahead and 2 m to the right of the camera on an all-road ground
     town = _scene((BOX, (10.0, -2.0, 0.75), 0.0, (2.0, 1.0, 0.75)))
