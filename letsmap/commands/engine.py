@@ -61,7 +61,7 @@ def run(
         typer.echo(str(error), err=True)
         raise typer.Exit(EXIT_INTERRUPTED) from None
     if int(os.environ.get("RANK", "0")) == 0:
-        typer.echo(markdown_table({name: metrics for name, metrics in results.items()}))
+        typer.echo(markdown_table(results))
         typer.echo(f"run folder: {out}")
 
 

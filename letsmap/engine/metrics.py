@@ -31,10 +31,9 @@ class ConfusionMatrix:
         if prediction.shape != truth.shape:
             raise ValueError(f"prediction {tuple(prediction.shape)} and truth {tuple(truth.shape)} differ in shape")
         valid = truth != IGNORE_INDEX
-        bad = truth[valid]
-        if bad.numel() and (bad.min() < 0 or bad.max() >= self.num_classes):
-            raise ValueError(f"truth holds classes outside 0..{self.num_classes - 1} (and {IGNORE_INDEX} = ignore)")
         t = truth[valid].long()
+        if t.numel() and (t.min() < 0 or t.max() >= self.num_classes):
+            raise ValueError(f"truth holds classes outside 0..{self.num_classes - 1} (and {IGNORE_INDEX} = ignore)")
         p = prediction[valid].long().clamp(0, self.num_classes - 1)
         counts = torch.bincount(t * self.num_classes + p, minlength=self.num_classes**2)
         self.matrix += counts.view(self.num_classes, self.num_classes).to(self.matrix.device)
@@ -90,10 +89,6 @@ class DepthMetrics:
     def reduce(self, reduce: Reduce) -> None:
         self.sums = reduce(self.sums)
 
-    @property
-    def count(self) -> int:
-        return int(self.sums[3])
-
     def summary(self) -> dict[str, float]:
         """``{"depth/abs_rel", "depth/rmse", "depth/delta1"}``; empty when no pixel had truth."""
         n = float(self.sums[3])
@@ -106,11 +101,11 @@ class DepthMetrics:
         }
 
 
-def markdown_table(rows: Mapping[str, Mapping[str, float]], depth: bool = True) -> str:
-    """Rows ``{label: summary}`` -> a Markdown table in the paper's layout (values in %)."""
+def markdown_table(rows: Mapping[str, Mapping[str, float]]) -> str:
+    """Rows ``{label: summary}`` -> a Markdown table in the paper's layout (%); depth columns if a row has them."""
     header = ["Model", *BEV_TABLE_HEADERS, "mIoU"]
     depth_cols = [("depth/abs_rel", "AbsRel", 1.0), ("depth/rmse", "RMSE [m]", 1.0), ("depth/delta1", "δ<1.25", 100.0)]
-    shown_depth = [c for c in depth_cols if depth and any(c[0] in r for r in rows.values())]
+    shown_depth = [c for c in depth_cols if any(c[0] in r for r in rows.values())]
     header += [title for _, title, _ in shown_depth]
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + [":-:"] * (len(header) - 1)) + "|"]
     for label, summary in rows.items():
