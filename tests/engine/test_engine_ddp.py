@@ -52,6 +52,7 @@ def test_two_gloo_ranks_match_each_other_and_one_process(tmp_path: Path) -> None
     assert max_difference(final_weights(single, "pretrain"), final_weights(single)) > 1e-4
     # evaluation is all-reduced: every validation window counted once over both ranks
     ddp_eval, single_eval = (json.loads((run / "eval" / "finetune.json").read_text()) for run in (ddp, single))
+    assert single_eval and ddp_eval.keys() == single_eval.keys()  # the loop below is not vacuous
     for row, metrics in single_eval.items():
         assert ddp_eval[row].keys() == metrics.keys()
         assert all(abs(ddp_eval[row][k] - v) <= 1e-6 for k, v in metrics.items())
