@@ -8,6 +8,7 @@ reference camera whose frame the BEV map and voxel grid live in. Conventions: se
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 
 import torch
@@ -57,19 +58,16 @@ class Batch:
 
     def to(self, device: torch.device | str, non_blocking: bool = False) -> Batch:
         """The same batch with every tensor moved to ``device``."""
-        moved = {}
-        for f in fields(self):
-            value = getattr(self, f.name)
-            moved[f.name] = value.to(device, non_blocking=non_blocking) if isinstance(value, Tensor) else value
-        return Batch(**moved)
+        return self._map_tensors(lambda tensor: tensor.to(device, non_blocking=non_blocking))
 
     def pin_memory(self) -> Batch:
         """Pinned copy, so the DataLoader's ``pin_memory=True`` works with this custom type."""
-        pinned = {}
-        for f in fields(self):
-            value = getattr(self, f.name)
-            pinned[f.name] = value.pin_memory() if isinstance(value, Tensor) else value
-        return Batch(**pinned)
+        return self._map_tensors(Tensor.pin_memory)
+
+    def _map_tensors(self, fn: Callable[[Tensor], Tensor]) -> Batch:
+        """A new batch with ``fn`` applied to every tensor field (optional ones left None, ids kept)."""
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        return Batch(**{name: fn(v) if isinstance(v, Tensor) else v for name, v in values.items()})
 
 
 def _stack_optional(samples: list[Sample], name: str) -> Tensor | None:
