@@ -40,7 +40,8 @@ def test_two_stage_run_writes_the_documented_layout(tmp_path: Path) -> None:
     assert {"0_masked_input.png", "0_reconstruction.png"} <= {p.name for p in (out / "pictures").rglob("*.png")}
     records = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert any(r.get("event") == "eval" and "miou" in r for r in records)
-    assert all({"loss", "lr", "samples_per_s"} <= r.keys() for r in records if "loss" in r and "event" not in r)
+    steps = [r for r in records if "loss" in r and "event" not in r]
+    assert steps and all({"loss", "lr", "samples_per_s"} <= r.keys() for r in steps)
     meta = load_checkpoint(out / "checkpoints" / "finetune" / "final.safetensors").meta
     assert meta["recipe"]["name"] == "toy-engine" and meta["git_revision"] and "dataset:toy_windows" in meta["plugins"]
     # the finetune stage started from the pretrained weights: the frozen backbone is the pretrained one
