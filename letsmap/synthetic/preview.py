@@ -14,12 +14,13 @@ from letsmap.synthetic.rig import CAMERA_NAMES
 from letsmap.synthetic.writer import dataset_roots, sequence_name
 
 
-def colourise_depth(depth: np.ndarray, max_depth: float = 60.0) -> np.ndarray:
-    """Depth [H, W] (m, 0 invalid) -> RGB uint8, near = bright (inverse depth, turbo), invalid black."""
+def colourise_depth(depth: np.ndarray, max_depth: float = 240.0) -> np.ndarray:
+    """Depth [H, W] (m, 0 invalid) -> RGB uint8, near = bright (inverse depth, turbo); invalid and beyond
+    ``max_depth`` black."""
     inverse = np.where(depth > 0, 1.0 / np.maximum(depth, 1e-3), 0.0)
     scaled = np.clip(inverse / (1.0 / 2.0) * 255.0, 0, 255).astype(np.uint8)  # 2 m -> full scale
     rgb = cv2.cvtColor(cv2.applyColorMap(scaled, cv2.COLORMAP_TURBO), cv2.COLOR_BGR2RGB)
-    rgb[(depth <= 0) | (depth > max_depth * 4)] = 0
+    rgb[(depth <= 0) | (depth > max_depth)] = 0
     return rgb
 
 
