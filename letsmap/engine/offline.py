@@ -32,10 +32,18 @@ from letsmap.recipe import RecipeError, validate_recipe
 def restore_model(
     recipe: Any, checkpoint_path: Path, plugins: LoadedPlugins, builders: ModelBuilders, device: torch.device
 ) -> nn.Module:
-    """Build the recipe's model and load every model key of the checkpoint into it (eval mode)."""
+    """Build the recipe's model and load every model key of the checkpoint into it (eval mode).
+
+    The checkpoint must cover the whole model: a key it lacks would stay randomly initialised.
+    """
     checkpoint = load_checkpoint(checkpoint_path, device)
     model = builders.build_model(recipe.model, plugins.registry).to(device)
-    load_model_keys(model, checkpoint, [])
+    missing = sorted(set(model.state_dict()) - set(load_model_keys(model, checkpoint, [])))
+    if missing:
+        raise CheckpointError(
+            f"{checkpoint_path}: lacks {len(missing)} weights of the recipe's model (e.g. {missing[:5]}); "
+            "was it written by a run of another recipe?"
+        )
     if hasattr(model, "set_mode"):
         model.set_mode("finetune")
     return model.eval()

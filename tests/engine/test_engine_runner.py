@@ -133,3 +133,18 @@ def test_init_from_a_checkpoint_takes_only_the_named_keys(tmp_path: Path) -> Non
     assert [r["keys"] for r in records if r.get("event") == "init_from"] == [2]  # adapter weight and bias
     assert torch.equal(mine["geometric.adapter.weight"], donor["geometric.adapter.weight"])  # taken, then frozen
     assert not torch.equal(mine["geometric.field.weight"], donor["geometric.field.weight"])  # not taken
+
+
+def test_offline_evaluation_refuses_a_checkpoint_that_lacks_part_of_the_model(tmp_path: Path) -> None:
+    from letsmap.engine.checkpoint import CheckpointError
+    from letsmap.engine.offline import evaluate_checkpoint
+
+    out = tmp_path / "run"
+    run(out)
+    final = out / "checkpoints" / "finetune" / "final.safetensors"
+    plugins = toy_plugins()
+    same = evaluate_checkpoint(toy_recipe(plugins), final, plugins, tmp_path / "eval", builders=toy_engine.TOY_BUILDERS)
+    assert 0.0 <= same["miou"] <= 1.0
+    other = toy_recipe(plugins, 'model.heads.extra={kind = "toy_head"}')  # a head the run never trained
+    with pytest.raises(CheckpointError, match=r"lacks \d+ weights .*heads\.extra"):
+        evaluate_checkpoint(other, final, plugins, tmp_path / "eval", builders=toy_engine.TOY_BUILDERS)
