@@ -15,8 +15,8 @@ from letsmap.commands import data as data_commands
 from letsmap.commands import engine as engine_commands
 from letsmap.commands import experiment as experiment_commands
 from letsmap.commands import weights as weights_commands
-from letsmap.commands.context import plugins_loaded, set_autoload
-from letsmap.recipe import LoadedRecipe, RecipeError, load_recipe, recipe_schema
+from letsmap.commands.context import load_or_exit, plugins_loaded, set_autoload
+from letsmap.recipe import RecipeError, load_recipe, recipe_schema
 
 app = typer.Typer(help="LetsMap: label-efficient semantic BEV mapping.", no_args_is_help=True)
 recipe_app = typer.Typer(help="Validate, show and run recipes.", no_args_is_help=True)
@@ -36,15 +36,6 @@ def main(
     ] = False,
 ) -> None:
     set_autoload(False if no_plugins else None)
-
-
-def load_or_exit(path: Path, overrides: list[str]) -> LoadedRecipe:
-    """Load a recipe; on error print every problem and exit 1 before anything is written."""
-    try:
-        return load_recipe(path, plugins_loaded().registry, overrides)
-    except RecipeError as error:
-        typer.echo(str(error), err=True)
-        raise typer.Exit(1) from None
 
 
 SetOption = Annotated[list[str], typer.Option("--set", help="Override: dotted.path=value (TOML value).")]

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
+import typer
+
 from letsmap.plugins import LoadedPlugins, load_plugins
+from letsmap.recipe import LoadedRecipe, RecipeError, load_recipe
 
 _state: dict[str, Any] = {"autoload": None}
 
@@ -21,3 +25,12 @@ def plugins_loaded() -> LoadedPlugins:
     if "loaded" not in _state:
         _state["loaded"] = load_plugins(autoload=_state["autoload"])
     return _state["loaded"]
+
+
+def load_or_exit(path: Path, overrides: list[str]) -> LoadedRecipe:
+    """Load a recipe with the loaded plugins; on error print every problem and exit 1 before anything is written."""
+    try:
+        return load_recipe(path, plugins_loaded().registry, overrides)
+    except RecipeError as error:
+        typer.echo(str(error), err=True)
+        raise typer.Exit(1) from None

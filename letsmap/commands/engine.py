@@ -12,24 +12,15 @@ from typing import Annotated
 
 import typer
 
-from letsmap.commands.context import plugins_loaded
+from letsmap.commands.context import load_or_exit, plugins_loaded
 from letsmap.engine.checkpoint import CheckpointError
 from letsmap.engine.distributed import launch_torchrun
 from letsmap.engine.metrics import markdown_table
 from letsmap.engine.offline import evaluate_checkpoint, infer_images
 from letsmap.engine.run_folder import RunFolderError
 from letsmap.engine.runner import RecipeRunError, RunInterrupted, TrainingDiverged, run_recipe
-from letsmap.recipe import LoadedRecipe, RecipeError, load_recipe
 
 EXIT_PROBLEM, EXIT_DIVERGED, EXIT_INTERRUPTED = 1, 3, 130
-
-
-def _load(path: Path, overrides: list[str]) -> LoadedRecipe:
-    try:
-        return load_recipe(path, plugins_loaded().registry, overrides)
-    except RecipeError as error:
-        typer.echo(str(error), err=True)
-        raise typer.Exit(EXIT_PROBLEM) from None
 
 
 def run(
@@ -42,7 +33,7 @@ def run(
     no_plugins: bool,
 ) -> None:
     """Validate, then train every stage of ``recipe`` into ``out`` (default ``runs/<name>``)."""
-    loaded = _load(recipe, overrides)
+    loaded = load_or_exit(recipe, overrides)
     out = out or Path("runs") / loaded.recipe.name
     if nproc > 1 and "WORLD_SIZE" not in os.environ:
         args = ["letsmap.cli", *(["--no-plugins"] if no_plugins else []), "recipe", "run", str(recipe)]
@@ -73,7 +64,7 @@ def eval_command(
     out: Annotated[Path | None, typer.Option("--out", help="Output folder (default: the checkpoint's).")] = None,
 ) -> None:
     """Evaluate a checkpoint: IoU per class, mIoU and depth metrics as JSON and a Markdown table."""
-    loaded = _load(recipe, set_ or [])
+    loaded = load_or_exit(recipe, set_ or [])
     try:
         metrics = evaluate_checkpoint(loaded.recipe, checkpoint, plugins_loaded(), out or checkpoint.parent, stage)
     except (CheckpointError, RecipeRunError, ValueError) as error:
