@@ -3,7 +3,8 @@
 Built-ins (in ``plugins/``) are entry points of the ``letsmap`` distribution itself, exactly like a
 third-party package's. A plugin that fails to import warns once, naming its distribution and the
 error, and is skipped. Third-party autoloading is off when ``LETSMAP_DISABLE_PLUGIN_AUTOLOAD`` is
-set to a non-empty value other than ``0`` (or with the CLI flag ``--no-plugins``).
+set to a non-empty value other than ``0`` (or with the CLI flag ``--no-plugins``). A hook that raises or
+returns a malformed spec is skipped the same way; two providers of one kind are an error naming both.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from types import ModuleType
 import pluggy
 
 from letsmap import hookspecs
-from letsmap.registry import Registry, RegistryBuilder
+from letsmap.registry import Registry, RegistryBuilder, check_spec
 from letsmap.slots import SLOT_HOOKS
 
 ENTRY_POINT_GROUP = "letsmap"
@@ -92,11 +93,13 @@ def _collect(manager: pluggy.PluginManager, sources: list[tuple[object, str]], s
                 continue
             try:
                 specs = list(impl() or [])
-            except Exception as error:
-                _skip(skipped, name, f"hook {hook_name} raised {type(error).__name__}: {error}")
+                for spec in specs:
+                    check_spec(slot, spec, provider)
+            except Exception as error:  # a raising hook or a malformed spec: skip this hook's specs, keep going
+                _skip(skipped, name, f"hook {hook_name}: {type(error).__name__}: {error}")
                 continue
             for spec in specs:
-                builder.add(slot, spec, provider)
+                builder.add(slot, spec, provider)  # two providers of one kind stay an error naming both
     return builder.freeze()
 
 

@@ -81,7 +81,7 @@ class RegistryBuilder:
 
     def add(self, slot: Slot, spec: PluginSpec, provider: str) -> None:
         """Register one spec; a second provider of the same kind in a slot is an error naming both."""
-        _check_spec(slot, spec, provider)
+        check_spec(slot, spec, provider)
         existing = self._entries[slot].get(spec.kind)
         if existing is not None:
             raise RegistryError(
@@ -93,7 +93,7 @@ class RegistryBuilder:
         return Registry(self._entries)
 
 
-def _check_spec(slot: Slot, spec: PluginSpec, provider: str) -> None:
+def check_spec(slot: Slot, spec: PluginSpec, provider: str) -> None:
     """A spec's config must be a pydantic model whose ``kind`` field is the spec's kind literal."""
     where = f"plugin '{provider}', hook for slot '{slot}'"
     if not isinstance(spec, PluginSpec):

@@ -67,8 +67,27 @@ def test_hook_that_raises_is_skipped_with_a_warning(tmp_path: Path, monkeypatch)
     )
     write_distribution(tmp_path, "raising-plugin", {"r": "raising_plugin"}, {"raising_plugin": source})
     monkeypatch.syspath_prepend(str(tmp_path))
-    with pytest.warns(PluginLoadWarning, match="raising-plugin.*letsmap_heads raised RuntimeError: no weights"):
+    with pytest.warns(PluginLoadWarning, match="raising-plugin.*letsmap_heads: RuntimeError: no weights"):
         load_plugins(autoload=True)
+
+
+def test_malformed_spec_is_skipped_with_a_warning(tmp_path: Path, monkeypatch) -> None:
+    source = (
+        "from letsmap.hookspecs import hookimpl\n"
+        "from letsmap.slots import PluginSpec\n"
+        "from pydantic import BaseModel\n"
+        "class NoKind(BaseModel):\n"
+        "    width: int = 1\n"
+        "@hookimpl\n"
+        "def letsmap_heads():\n"
+        "    return [PluginSpec(kind='odd', config=NoKind, factory=dict)]\n"
+    )
+    write_distribution(tmp_path, "malformed-plugin", {"m": "malformed_plugin"}, {"malformed_plugin": source})
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.warns(PluginLoadWarning, match="malformed-plugin.*letsmap_heads: RegistryError: .*has no 'kind' field"):
+        loaded = load_plugins(autoload=True)
+    assert "odd" not in loaded.registry.kinds("head")
+    assert "bev" in loaded.registry.kinds("head")  # the built-ins still load
 
 
 def _run_cli(site: Path, *args: str, env_extra: dict[str, str] | None = None) -> subprocess.CompletedProcess:
