@@ -7,7 +7,11 @@ image_02/03 resampled into virtual pinhole views with the intrinsics of image_00
 paper's "one forward-facing perspective image from either fisheye camera"); all cameras of a
 timestep come from the same frame index. The ego frame is KITTI-360's pose (IMU) frame.
 ``side_cameras="pinhole"`` reads image_02/03 as rectified pinhole views (data_rect/ and
-P_rect_02/03), the synthetic world's layout; ``depth`` adds its data_depth/ maps.
+P_rect_02/03), the synthetic world's layout; ``depth`` adds its data_depth/ maps (read for
+camera 0 and for the other cameras whose data_depth/<seq>/<camera>/ folder exists, 0 elsewhere).
+Split: whole ``val_sequences``; in the other sequences optionally the windows whose first frame
+lies in ``val_frames`` (training windows containing such a frame are dropped, see
+``letsmap.data.frame_split``).
 """
 
 from __future__ import annotations
@@ -43,6 +47,7 @@ from letsmap.data.formats import (
 )
 from letsmap.data.formats.bev_release import metadata_path
 from letsmap.data.formats.errors import require_dir
+from letsmap.data.frame_split import ValFrames, WindowSplit
 from letsmap.data.image_fit import FitMode, ImageFit
 from letsmap.data.source import DatasetSource
 from letsmap.hookspecs import hookimpl
@@ -71,6 +76,9 @@ class Kitti360Config(BaseModel):
     fit: FitMode = "cover_crop"
     sequences: list[str] | None = Field(None, description="None: every folder of data_2d_raw/")
     val_sequences: list[str] = Field(default_factory=lambda: ["2013_05_28_drive_0010_sync"])
+    val_frames: ValFrames | None = Field(
+        None, description="[first, last] frames (inclusive) of each other sequence that are 'val'"
+    )
     fisheye_rotation_deg: tuple[float, float] = Field(
         (0.0, -15.0), description="(yaw, pitch) of image_02's virtual view; image_03 mirrors the yaw"
     )
@@ -78,7 +86,8 @@ class Kitti360Config(BaseModel):
         "fisheye", description="image_02/03 as MEI fisheyes (data_rgb + yaml) or pinhole views (data_rect + P_rect)"
     )
     fv_masks: bool = Field(False, description="also return front_msk_seam FV masks (void where absent)")
-    depth: bool = Field(False, description="also return data_depth/ KITTI depth PNGs (synthetic world only)")
+    depth: bool = Field(False, description="also return data_depth/ KITTI depth PNGs (synthetic world only); "
+                        "cameras other than camera 0 without a depth folder get 0 (invalid)")
 
 
 @dataclass(frozen=True)
@@ -149,8 +158,9 @@ class Kitti360Source(DatasetSource):
         self.poses: dict[str, dict[int, np.ndarray]] = {}
         self.frames: dict[str, list[int]] = {}  # posed frames in order
         self.position: dict[str, dict[int, int]] = {}
-        self.windows: dict[str, list[str]] = {}  # sequence -> ids of complete windows
-        self.window_ids: set[str] = set()
+        self.window_ids: set[str] = set()  # ids of complete windows
+        self.split = WindowSplit()
+        self.depth_cameras: dict[str, set[str]] = {}  # sequence -> cameras whose depth is read
         for sequence in sequences:
             self._index_sequence(sequence)
         self.ortho = LabelMetadata(images={})
@@ -168,23 +178,31 @@ class Kitti360Source(DatasetSource):
         starts = range(max(0, -lowest), max(0, len(frames) - span))
         windows, incomplete = [], 0
         for index in starts:
-            if all(frames[index + offset] in imaged for offset in self.config.timesteps):
-                windows.append(kitti360_layout.sample_id_of(sequence, frames[index]))
+            window = [frames[index + offset] for offset in self.config.timesteps]
+            if all(frame in imaged for frame in window):
+                windows.append((kitti360_layout.sample_id_of(sequence, frames[index]), frames[index], window))
             else:
                 incomplete += 1
+        dropped = self.split.add(windows, sequence in self.config.val_sequences, self.config.val_frames)
         unposed = len(set.union(*on_disk) - set(poses))
         log.info(
             "kitti360 %s: %d posed frames -> %d windows; skipped: %d frames with images but no pose, "
-            "%d windows missing an image, %d frames too close to the sequence ends",
-            sequence, len(frames), len(windows), unposed, incomplete, len(frames) - len(starts),
+            "%d windows missing an image, %d frames too close to the sequence ends, %d train windows containing a "
+            "val_frames frame",
+            sequence, len(frames), len(windows), unposed, incomplete, len(frames) - len(starts), dropped,
         )
         if incomplete:
             log.warning("kitti360 %s: %d windows dropped because an image file is missing", sequence, incomplete)
         self.poses[sequence] = poses
         self.frames[sequence] = frames
         self.position[sequence] = {frame: index for index, frame in enumerate(frames)}
-        self.windows[sequence] = windows
-        self.window_ids.update(windows)
+        self.window_ids.update(sample_id for sample_id, _, _ in windows)
+        if self.config.depth:  # camera 0's maps are required (a missing file fails when read), others optional
+            root = self.config.root
+            self.depth_cameras[sequence] = {
+                c.name for i, c in enumerate(self.cameras)
+                if i == 0 or kitti360_layout.depth_path(root, sequence, c.name, 0).parent.is_dir()
+            }
 
     def _index_labels(self, bev_root: Path) -> None:
         self.ortho = read_metadata(bev_root, "ortho")
@@ -200,15 +218,8 @@ class Kitti360Source(DatasetSource):
             log.info("kitti360: %d of %d BEV labels have no complete window here (not used)",
                      unusable, len(self.ortho.images))
 
-    def _sequences_of(self, split: str) -> list[str]:
-        if split == "val":
-            return [s for s in self.config.val_sequences if s in self.windows]
-        if split == "train":
-            return [s for s in self.windows if s not in self.config.val_sequences]
-        raise ValueError(f"kitti360: unknown split {split!r}; expected 'train' or 'val'")
-
     def ids(self, split: str) -> list[str]:
-        return [i for s in self._sequences_of(split) for i in self.windows[s]]
+        return self.split.ids(split, "kitti360")
 
     def labelled_ids(self, split: str) -> list[str]:
         return [i for i in self.ids(split) if i in self.ortho.images]
@@ -258,6 +269,8 @@ class Kitti360Source(DatasetSource):
         return sample
 
     def _depth(self, camera: _Camera, sequence: str, frame: int) -> np.ndarray:
+        if camera.name not in self.depth_cameras[sequence]:
+            return np.zeros(self.config.image_size, dtype=np.float32)
         path = kitti360_layout.depth_path(self.config.root, sequence, camera.name, frame)
         depth = read_depth_png(path)
         if depth.shape != camera.source_size:

@@ -12,7 +12,7 @@ import torch
 from kitti360_tree import SEQUENCES, Kitti360Tree, write_tree
 from torch.utils.data import DataLoader
 
-from letsmap.data import collate
+from letsmap.data import collate, formats
 from letsmap.data.formats import DataFormatError, MeiCalibration, MissingDataError, kitti360_layout
 from letsmap.data.source import WindowDataset
 from plugins.datasets.fisheye import mei_project, virtual_view_rotation
@@ -144,3 +144,29 @@ def test_missing_and_corrupt_images(tmp_path: Path, caplog: pytest.LogCaptureFix
     assert "2 windows dropped because an image file is missing" in caplog.text
     with pytest.raises(DataFormatError, match=r"0000000004\.png.*corrupt"):
         source.window(kitti360_layout.sample_id_of(TRAIN, 2))
+
+
+def test_val_frames_split_keeps_val_frames_out_of_train_windows(tree: Kitti360Tree) -> None:
+    source = build_kitti360(_config(tree, val_frames=(4, 4)))
+    # TRAIN windows (posed frames): 0:[0 1 2] train, 1:[1 2 4] and 2:[2 4 5] dropped, 4:[4 5 6] val, 5:[5 6 7] train.
+    assert source.ids("train") == [kitti360_layout.sample_id_of(TRAIN, f) for f in (0, 5)]
+    assert source.ids("val") == [kitti360_layout.sample_id_of(TRAIN, 4)] + [
+        kitti360_layout.sample_id_of(VAL, f) for f in (0, 1, 2, 4, 5)
+    ]
+    assert source.labelled_ids("train") == [kitti360_layout.sample_id_of(TRAIN, 0)]
+
+
+def test_depth_of_cameras_without_a_depth_folder_is_invalid(tmp_path: Path) -> None:
+    tree = write_tree(tmp_path)
+    depth = np.full((16, 48), 7.5, dtype=np.float32)
+    for sequence in SEQUENCES:
+        for frame in range(8):
+            formats.write_depth_png(kitti360_layout.depth_path(tree.root, sequence, "image_00", frame), depth)
+    source = build_kitti360(_config(tree, cameras=["image_00", "image_01"], bev_root=None, depth=True))
+    sample = source.window(kitti360_layout.sample_id_of(TRAIN, 0))
+    assert sample.depth.shape == (3, 2, 16, 48)
+    assert (sample.depth[:, 0] == 7.5).all() and (sample.depth[:, 1] == 0).all()
+    with pytest.raises(MissingDataError, match="depth PNG"):
+        build_kitti360(_config(tree, cameras=["image_01", "image_00"], bev_root=None, depth=True)).window(
+            kitti360_layout.sample_id_of(TRAIN, 0)
+        )  # camera 0 (image_01) has no depth: its files are required

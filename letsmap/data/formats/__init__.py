@@ -37,6 +37,10 @@ left to right = camera +x, 255 void) and returns the image record to put in
 ``LabelMetadata.images``; ``read_bev_label`` gives that array back. The one conversion between
 our layout and the release's rotated storage is ``bev_from_stored`` / ``stored_from_bev``.
 
+KITTI odometry (``kitti_odometry``: paths, ``read_calib`` / ``write_calib`` of
+``sequences/<NN>/calib.txt``, ``read_poses`` / ``write_poses`` of ``poses/<NN>.txt``; layout in
+its docstring).
+
 nuScenes (``nuscenes_tables``): ``read_table`` / ``write_table`` of ``<root>/<version>/*.json``
 indexed by token; ``pose_matrix`` for translation + (w, x, y, z) quaternion records.
 """
