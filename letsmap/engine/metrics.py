@@ -2,7 +2,8 @@
 
 Both accumulate plain sums, so ranks all-reduce them before the final numbers are read
 (``reduce`` is e.g. ``letsmap.engine.distributed.all_reduce_sum``). Tables follow the paper's
-layout: one row per evaluated model, the 8 KITTI-360-BEV classes as columns, then mIoU, in %.
+layout: one row per evaluated model (and per prior), the 8 KITTI-360-BEV classes as columns, then
+mIoU, in %; BEV columns appear only when a row has IoU values, depth columns only when one has depth.
 """
 
 from __future__ import annotations
@@ -20,11 +21,16 @@ Reduce = Callable[[Tensor], Tensor]
 
 
 class ConfusionMatrix:
-    """``matrix[t, p]`` counts pixels of true class t predicted as p; truth 255 is ignored."""
+    """``matrix[t, p]`` counts pixels of true class t predicted as p; truth 255 is ignored.
+
+    A prediction outside ``0..K-1`` (e.g. 255 = no prediction, from a prior that never saw a
+    label in that cell) is a miss: ``missed[t]`` counts it, it adds to no predicted class.
+    """
 
     def __init__(self, num_classes: int = len(BEV_CLASSES), device: torch.device | str = "cpu") -> None:
         self.num_classes = num_classes
         self.matrix = torch.zeros(num_classes, num_classes, dtype=torch.int64, device=device)
+        self.missed = torch.zeros(num_classes, dtype=torch.int64, device=device)
 
     def update(self, prediction: Tensor, truth: Tensor) -> None:
         """Add one batch: ``prediction`` and ``truth`` are class maps of the same shape."""
@@ -34,19 +40,22 @@ class ConfusionMatrix:
         t = truth[valid].long()
         if t.numel() and (t.min() < 0 or t.max() >= self.num_classes):
             raise ValueError(f"truth holds classes outside 0..{self.num_classes - 1} (and {IGNORE_INDEX} = ignore)")
-        p = prediction[valid].long().clamp(0, self.num_classes - 1)
-        counts = torch.bincount(t * self.num_classes + p, minlength=self.num_classes**2)
+        p = prediction[valid].long()
+        known = (p >= 0) & (p < self.num_classes)
+        counts = torch.bincount(t[known] * self.num_classes + p[known], minlength=self.num_classes**2)
         self.matrix += counts.view(self.num_classes, self.num_classes).to(self.matrix.device)
+        self.missed += torch.bincount(t[~known], minlength=self.num_classes).to(self.missed.device)
 
     def reduce(self, reduce: Reduce) -> None:
-        """Sum the matrix over ranks in place."""
+        """Sum the counts over ranks in place."""
         self.matrix = reduce(self.matrix)
+        self.missed = reduce(self.missed)
 
     def iou(self) -> Tensor:
-        """IoU per class ``[K]`` float64: diag / (row + col - diag); NaN where a class never occurs."""
+        """IoU per class ``[K]`` float64: diag / (truth + predicted - diag); NaN where a class never occurs."""
         m = self.matrix.double()
         diag = m.diagonal()
-        union = m.sum(0) + m.sum(1) - diag
+        union = m.sum(0) + m.sum(1) + self.missed.double() - diag
         return torch.where(union > 0, diag / union.clamp(min=1), torch.full_like(diag, float("nan")))
 
     def miou(self) -> float:
@@ -61,10 +70,27 @@ class ConfusionMatrix:
         return out
 
 
-class DepthMetrics:
-    """AbsRel, RMSE and the share of pixels with max(d/d*, d*/d) < 1.25, over pixels with truth > 0."""
+DepthRange = tuple[float, float]  # (near, far) in metres
 
-    def __init__(self, device: torch.device | str = "cpu") -> None:
+
+def scored_depth(truth: Tensor, depth_range: DepthRange | None) -> Tensor:
+    """Which truth pixels count: truth > 0 (0 = invalid) and, with a range, near <= truth <= far."""
+    valid = truth > 0
+    if depth_range is not None:
+        near, far = depth_range
+        valid &= (truth >= near) & (truth <= far)
+    return valid
+
+
+class DepthMetrics:
+    """AbsRel, RMSE and the share of pixels with max(d/d*, d*/d) < 1.25, over the scored truth pixels.
+
+    ``depth_range`` (near, far): only truth within it counts (a field renders nothing outside its
+    [near, far], so truth beyond ``far`` would score the range, not the model); None: all truth > 0.
+    """
+
+    def __init__(self, device: torch.device | str = "cpu", depth_range: DepthRange | None = None) -> None:
+        self.depth_range = depth_range
         # [abs_rel sum, squared error sum, delta<1.25 count, pixel count]
         self.sums = torch.zeros(4, dtype=torch.float64, device=device)
 
@@ -72,7 +98,7 @@ class DepthMetrics:
         """Add one batch of depth maps in metres (same shape; truth 0 = invalid)."""
         if prediction.shape != truth.shape:
             raise ValueError(f"depth prediction {tuple(prediction.shape)} and truth {tuple(truth.shape)} differ")
-        valid = truth > 0
+        valid = scored_depth(truth, self.depth_range)
         d_true = truth[valid].double()
         d_pred = prediction[valid].double().clamp(min=1e-6)
         ratio = torch.maximum(d_pred / d_true, d_true / d_pred)
@@ -90,29 +116,45 @@ class DepthMetrics:
         self.sums = reduce(self.sums)
 
     def summary(self) -> dict[str, float]:
-        """``{"depth/abs_rel", "depth/rmse", "depth/delta1"}``; empty when no pixel had truth."""
+        """``{"depth/abs_rel", "depth/rmse", "depth/delta1"}`` (+ ``depth/near``, ``depth/far`` of the range);
+        empty when no pixel was scored."""
         n = float(self.sums[3])
         if n == 0:
             return {}
-        return {
+        out = {
             "depth/abs_rel": float(self.sums[0]) / n,
             "depth/rmse": (float(self.sums[1]) / n) ** 0.5,
             "depth/delta1": float(self.sums[2]) / n,
         }
+        if self.depth_range is not None:
+            out["depth/near"], out["depth/far"] = map(float, self.depth_range)
+        return out
+
+
+DEPTH_COLUMNS = (
+    ("depth/abs_rel", "AbsRel", ".3f", 1.0),
+    ("depth/rmse", "RMSE [m]", ".3f", 1.0),
+    ("depth/delta1", "δ<1.25", ".2f", 100.0),
+    ("val/pretext_loss", "Val. pretext loss", ".4f", 1.0),
+)
 
 
 def markdown_table(rows: Mapping[str, Mapping[str, float]]) -> str:
-    """Rows ``{label: summary}`` -> a Markdown table in the paper's layout (%); depth columns if a row has them."""
-    header = ["Model", *BEV_TABLE_HEADERS, "mIoU"]
-    depth_cols = [("depth/abs_rel", "AbsRel", 1.0), ("depth/rmse", "RMSE [m]", 1.0), ("depth/delta1", "δ<1.25", 100.0)]
-    shown_depth = [c for c in depth_cols if any(c[0] in r for r in rows.values())]
-    header += [title for _, title, _ in shown_depth]
+    """Rows ``{label: summary}`` -> a Markdown table in the paper's layout (%).
+
+    BEV columns (IoU per class, mIoU) only if a row has them; each depth / loss column only if a row has it.
+    """
+    bev = any("miou" in r for r in rows.values())
+    shown = [c for c in DEPTH_COLUMNS if any(c[0] in r for r in rows.values())]
+    header = ["Model", *((*BEV_TABLE_HEADERS, "mIoU") if bev else ()), *(title for _, title, _, _ in shown)]
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + [":-:"] * (len(header) - 1)) + "|"]
     for label, summary in rows.items():
-        cells = [label, *(_percent(summary.get(f"iou/{name}")) for name in BEV_CLASSES), _percent(summary.get("miou"))]
-        for key, _, scale in shown_depth:
+        cells = [label]
+        if bev:
+            cells += [_percent(summary.get(f"iou/{name}")) for name in BEV_CLASSES] + [_percent(summary.get("miou"))]
+        for key, _, spec, scale in shown:
             value = summary.get(key)
-            cells.append("-" if value is None else f"{value * scale:.3f}" if scale == 1.0 else f"{value * scale:.2f}")
+            cells.append("-" if value is None else format(value * scale, spec))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -121,9 +163,34 @@ def _percent(value: float | None) -> str:
     return "-" if value is None else f"{100 * value:.2f}"
 
 
-def write_tables(directory: Path, name: str, rows: Mapping[str, Mapping[str, float]]) -> None:
-    """Write ``<name>.json`` (the raw summaries) and ``<name>.md`` (the paper-layout table)."""
+def table_notes(rows: Mapping[str, Mapping[str, float]]) -> str:
+    """The line under a table that says what its numbers are over (the depth range is read from the rows)."""
+    notes = []
+    if any("miou" in r for r in rows.values()):
+        notes.append("IoU per class and mIoU in %.")
+    depth = [r for r in rows.values() if "depth/abs_rel" in r]
+    if depth:
+        ranged = next((r for r in depth if "depth/near" in r), None)
+        where = (
+            "all pixels with truth"
+            if ranged is None
+            else f"truth within [{ranged['depth/near']:g}, {ranged['depth/far']:g}] m"
+        )
+        notes.append(f"Depth over {where} (camera 0 at t0); δ<1.25 in %.")
+    if any("val/pretext_loss" in r for r in rows.values()):
+        notes.append("Val. pretext loss: the stage's weighted pretext losses on the validation windows (picks best).")
+    return " ".join(notes)
+
+
+def write_tables(
+    directory: Path,
+    name: str,
+    rows: Mapping[str, Mapping[str, float]],
+    notes: str = "",
+) -> None:
+    """Write ``<name>.json`` (the raw summaries) and ``<name>.md`` (the paper-layout table, notes under it)."""
     directory.mkdir(parents=True, exist_ok=True)
     (directory / f"{name}.json").write_text(json.dumps(rows, indent=2, sort_keys=True) + "\n", encoding="utf-8")
-    text = f"# {name}\n\nIoU per class and mIoU in %.\n\n" + markdown_table(rows)
+    under = " ".join(n for n in (table_notes(rows), notes) if n)
+    text = f"# {name}\n\n" + markdown_table(rows) + (f"\n{under}\n" if under else "")
     (directory / f"{name}.md").write_text(text, encoding="utf-8")

@@ -61,3 +61,15 @@ def test_tables_in_the_paper_layout(tmp_path) -> None:
     write_tables(tmp_path, "finetune", {"ours": cm.summary()})
     assert (tmp_path / "finetune.md").read_text().count("100.00") == 9
     assert '"miou": 1.0' in (tmp_path / "finetune.json").read_text()
+
+
+def test_depth_only_tables_have_no_bev_columns_and_say_the_depth_range(tmp_path) -> None:
+    depth = DepthMetrics(depth_range=(1.0, 40.0))
+    depth.update(torch.tensor([2.0, 3.0]), torch.tensor([2.0, 4.0]))
+    rows = {"pretrain @ step 4": {**depth.summary(), "val/pretext_loss": 0.25}, "prior: x": depth.summary()}
+    header = markdown_table(rows).splitlines()[0]
+    assert header == "| Model | AbsRel | RMSE [m] | δ<1.25 | Val. pretext loss |"
+    assert "| prior: x | 0.125 | 0.707 | 50.00 | - |" in markdown_table(rows)
+    write_tables(tmp_path, "pretrain", rows, "Priors fitted on 3 windows.")
+    text = (tmp_path / "pretrain.md").read_text()
+    assert "Depth over truth within [1, 40] m" in text and "mIoU" not in text and text.rstrip().endswith("3 windows.")
