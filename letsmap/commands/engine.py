@@ -15,7 +15,7 @@ import typer
 from letsmap.commands.context import load_or_exit, plugins_loaded
 from letsmap.engine.checkpoint import CheckpointError
 from letsmap.engine.distributed import launch_torchrun
-from letsmap.engine.metrics import markdown_table
+from letsmap.engine.metrics import markdown_table, table_notes
 from letsmap.engine.offline import evaluate_checkpoint, infer_images
 from letsmap.engine.run_folder import RunFolderError
 from letsmap.engine.runner import RecipeRunError, RunInterrupted, TrainingDiverged, run_recipe
@@ -63,14 +63,14 @@ def eval_command(
     stage: Annotated[str | None, typer.Option(help="Stage whose validation split to use (default: last).")] = None,
     out: Annotated[Path | None, typer.Option("--out", help="Output folder (default: the checkpoint's).")] = None,
 ) -> None:
-    """Evaluate a checkpoint: IoU per class, mIoU and depth metrics as JSON and a Markdown table."""
+    """Evaluate a checkpoint beside the priors: IoU per class, mIoU and depth metrics as JSON and a Markdown table."""
     loaded = load_or_exit(recipe, set_ or [])
     try:
-        metrics = evaluate_checkpoint(loaded.recipe, checkpoint, plugins_loaded(), out or checkpoint.parent, stage)
+        rows = evaluate_checkpoint(loaded.recipe, checkpoint, plugins_loaded(), out or checkpoint.parent, stage)
     except (CheckpointError, RecipeRunError, ValueError) as error:
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(EXIT_PROBLEM) from None
-    typer.echo(markdown_table({checkpoint.name: metrics}))
+    typer.echo(markdown_table(rows) + "\n" + table_notes(rows))
 
 
 def infer_command(

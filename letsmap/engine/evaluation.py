@@ -1,12 +1,16 @@
-"""One evaluation pass: BEV confusion matrix and depth errors over a split, all-reduced over ranks.
+"""One evaluation pass: BEV confusion matrix, depth errors and pretext losses over a split, all-reduced over ranks.
 
 mIoU needs BEV truth (finetuning stages); depth metrics need true depth (synthetic data) and a
-model with a geometric pathway. The first batch on rank 0 is also kept for pictures.
+model with a geometric pathway, and count truth within the field's [near, far]. Priors fitted on
+the training truth (``letsmap.engine.priors``) are scored on the same windows with the same
+metrics. A pretraining stage also gets its validation pretext loss, which picks its best
+checkpoint. Randomness inside (pretext masks and patches) is seeded the same for every evaluation
+and does not touch the caller's generators. The first batch on rank 0 is kept for pictures.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -16,8 +20,11 @@ from torch import Tensor, nn
 
 from letsmap.data.batch import Batch
 from letsmap.engine.distributed import all_reduce_sum
-from letsmap.engine.metrics import ConfusionMatrix, DepthMetrics
+from letsmap.engine.metrics import ConfusionMatrix, DepthMetrics, DepthRange
 from letsmap.engine.precision import MixedPrecision
+from letsmap.engine.priors import Priors
+
+EVAL_SEED = 0
 
 
 @dataclass
@@ -28,6 +35,8 @@ class PictureMaterial:
     visuals: dict[str, Tensor] = field(default_factory=dict)
     bev_prediction: np.ndarray | None = None  # [B, R, C] classes
     bev_truth: np.ndarray | None = None  # [B, R, C]
+    depth_truth: Tensor | None = None  # [B, H, W] metres, 0 = none
+    depth_range: DepthRange | None = None  # the field's (near, far): the pictures' fixed colour scale
 
 
 @dataclass
@@ -35,11 +44,53 @@ class EvalResult:
     metrics: dict[str, float]
     confusion: ConfusionMatrix | None
     pictures: PictureMaterial | None
+    priors: dict[str, dict[str, float]] = field(default_factory=dict)  # prior label -> its metrics
 
 
 def has_geometry(model: nn.Module) -> bool:
     """Whether the model renders depth (it has a geometric pathway)."""
     return getattr(model, "geometric", None) is not None
+
+
+def field_depth_range(model: nn.Module) -> DepthRange | None:
+    """The (near, far) the model's density field renders within; None without a field that says."""
+    field_module = getattr(getattr(model, "geometric", None), "field", None)
+    near, far = getattr(field_module, "near", None), getattr(field_module, "far", None)
+    return (float(near), float(far)) if near is not None and far is not None else None
+
+
+class _Scores:
+    """The accumulators of one evaluation: the model's, each prior's and the pretext losses."""
+
+    def __init__(self, device: torch.device, semantic: bool, depth_range: DepthRange | None, priors: Priors) -> None:
+        self.confusion = ConfusionMatrix(device=device) if semantic else None
+        self.depth = DepthMetrics(device=device, depth_range=depth_range)
+        depth_labels = priors.depth.labels if priors.depth is not None else ()
+        bev_labels = priors.bev.labels if semantic and priors.bev is not None else ()
+        self.prior_depth = {label: DepthMetrics(device=device, depth_range=depth_range) for label in depth_labels}
+        self.prior_bev = {label: ConfusionMatrix(device=device) for label in bev_labels}
+        self.losses: dict[str, Tensor] = {}  # key -> [sum over windows, windows]
+
+    def add_loss(self, key: str, value: float, windows: int, device: torch.device) -> None:
+        total = self.losses.setdefault(key, torch.zeros(2, dtype=torch.float64, device=device))
+        total += torch.tensor([value * windows, windows], dtype=torch.float64, device=device)
+
+    def reduce(self) -> None:
+        for matrix in (self.confusion, *self.prior_bev.values()):
+            if matrix is not None:
+                matrix.reduce(all_reduce_sum)
+        for metrics in (self.depth, *self.prior_depth.values()):
+            metrics.reduce(all_reduce_sum)
+        self.losses = {key: all_reduce_sum(value) for key, value in sorted(self.losses.items())}
+
+    def model_metrics(self) -> dict[str, float]:
+        losses = {key: float(v[0] / v[1]) for key, v in self.losses.items() if v[1] > 0}
+        return {**(self.confusion.summary() if self.confusion is not None else {}), **self.depth.summary(), **losses}
+
+    def prior_metrics(self) -> dict[str, dict[str, float]]:
+        rows = {label: m.summary() for label, m in self.prior_depth.items()}
+        rows.update({label: m.summary() for label, m in self.prior_bev.items()})
+        return {label: row for label, row in rows.items() if row}
 
 
 @torch.no_grad()
@@ -51,48 +102,82 @@ def evaluate(
     precision: MixedPrecision,
     semantic: bool,
     keep_pictures: bool,
+    depth_range: DepthRange | None = None,
+    priors: Priors | None = None,
+    loss_weights: Mapping[str, float] | None = None,
 ) -> EvalResult:
-    """Metrics over ``batches`` (this rank's share); every rank must call it (collectives inside)."""
+    """Metrics over ``batches`` (this rank's share); every rank must call it (collectives inside).
+
+    ``depth_range``: only truth within it is scored (``field_depth_range(model)``; None: all truth).
+    ``loss_weights``: when given, also the mean over windows of ``sum_k w_k * loss_k`` of the pretexts
+    (``val/pretext_loss``, weights default 1) and each pretext's loss (``val/loss/<kind>``).
+    """
     was_training = model.training
     model.eval()
-    confusion = ConfusionMatrix(device=device) if semantic else None
-    depth = DepthMetrics(device=device)
+    scores = _Scores(device, semantic, depth_range, priors or Priors())
     pictures: PictureMaterial | None = None
-    for batch in batches:
-        batch = batch.to(device)
-        with precision.autocast():
-            logits = model.predict_bev(batch).logits if semantic and batch.bev is not None else None
-            rendered = model.predict_depth(batch) if batch.depth is not None and has_geometry(model) else None
-        if logits is not None and logits.shape[-2:] != batch.bev.shape[-2:]:  # labels finer than the grid
-            logits = F.interpolate(logits.float(), size=batch.bev.shape[-2:], mode="bilinear", align_corners=False)
-        prediction = logits.argmax(1) if logits is not None else None  # [B, R, C] at the labels' resolution
-        if confusion is not None and prediction is not None:
-            confusion.update(prediction, batch.bev)
-        if rendered is not None:
-            depth.update(rendered.float(), batch.depth[:, 0, 0])
-        if keep_pictures and pictures is None:
-            pictures = _picture_material(model, pretexts, batch, precision, prediction)
-    if confusion is not None:
-        confusion.reduce(all_reduce_sum)
-    depth.reduce(all_reduce_sum)
+    devices = [device.index or 0] if device.type == "cuda" else []
+    with torch.random.fork_rng(devices=devices):
+        torch.manual_seed(EVAL_SEED)
+        for batch in batches:
+            batch = batch.to(device)
+            with precision.autocast():
+                logits = model.predict_bev(batch).logits if semantic and batch.bev is not None else None
+                rendered = model.predict_depth(batch) if batch.depth is not None and has_geometry(model) else None
+                wanted = loss_weights is not None or (keep_pictures and pictures is None)
+                outputs = [(p.kind, p(model, batch)) for p in pretexts] if wanted else []
+            if logits is not None and logits.shape[-2:] != batch.bev.shape[-2:]:  # labels finer than the grid
+                logits = F.interpolate(logits.float(), size=batch.bev.shape[-2:], mode="bilinear", align_corners=False)
+            prediction = logits.argmax(1) if logits is not None else None  # [B, R, C] at the labels' resolution
+            _score_batch(scores, batch, prediction, rendered, priors)
+            if loss_weights is not None:
+                windows = batch.images.shape[0]
+                total = sum(loss_weights.get(kind, 1.0) * float(out.loss) for kind, out in outputs)
+                scores.add_loss("val/pretext_loss", total, windows, device)
+                for kind, out in outputs:
+                    scores.add_loss(f"val/loss/{kind}", float(out.loss), windows, device)
+            if keep_pictures and pictures is None:
+                visuals = {k: _to_cpu(v) for _, out in outputs for k, v in out.visuals.items()}
+                if rendered is not None:
+                    visuals.setdefault("depth", rendered.float().cpu())
+                elif has_geometry(model) and "depth" not in visuals:
+                    with precision.autocast():
+                        visuals["depth"] = model.predict_depth(batch).float().cpu()
+                pictures = PictureMaterial(
+                    images=batch.images[:, 0, 0].float().cpu(),
+                    visuals=visuals,
+                    bev_prediction=prediction.cpu().numpy().astype(np.uint8) if prediction is not None else None,
+                    bev_truth=batch.bev.cpu().numpy().astype(np.uint8) if prediction is not None else None,
+                    depth_truth=batch.depth[:, 0, 0].float().cpu() if batch.depth is not None else None,
+                    depth_range=depth_range,
+                )
+    scores.reduce()
     model.train(was_training)
-    metrics = {**(confusion.summary() if confusion is not None else {}), **depth.summary()}
-    return EvalResult(metrics=metrics, confusion=confusion, pictures=pictures)
-
-
-def _picture_material(
-    model: nn.Module, pretexts: Sequence[nn.Module], batch: Batch, precision: MixedPrecision, prediction: Tensor | None
-) -> PictureMaterial:
-    """The pretexts' visuals (masked input, reconstruction, depth) and BEV maps of one batch."""
-    visuals: dict[str, Tensor] = {}
-    with precision.autocast():
-        for pretext in pretexts:
-            visuals.update({k: v.float().cpu() for k, v in pretext(model, batch).visuals.items()})
-        if has_geometry(model) and "depth" not in visuals:
-            visuals["depth"] = model.predict_depth(batch).float().cpu()
-    return PictureMaterial(
-        images=batch.images[:, 0, 0].float().cpu(),
-        visuals=visuals,
-        bev_prediction=prediction.cpu().numpy().astype(np.uint8) if prediction is not None else None,
-        bev_truth=batch.bev.cpu().numpy().astype(np.uint8) if prediction is not None else None,
+    return EvalResult(
+        metrics=scores.model_metrics(),
+        confusion=scores.confusion,
+        pictures=pictures,
+        priors=scores.prior_metrics(),
     )
+
+
+def _to_cpu(visual: Tensor) -> Tensor:
+    """A visual on the CPU, floats as float32 (half precision has no numpy colour maps); class maps stay integer."""
+    return visual.detach().float().cpu() if visual.is_floating_point() else visual.detach().cpu()
+
+
+def _score_batch(
+    scores: _Scores, batch: Batch, prediction: Tensor | None, rendered: Tensor | None, priors: Priors | None
+) -> None:
+    """Add one batch to the model's and the priors' metrics (priors on the windows the model is scored on)."""
+    if scores.confusion is not None and prediction is not None:
+        scores.confusion.update(prediction, batch.bev)
+        if priors is not None and priors.bev is not None:
+            for label, guess in priors.bev.predictions(batch.bev).items():
+                scores.prior_bev[label].update(guess, batch.bev)
+    if rendered is not None:
+        truth = batch.depth[:, 0, 0]
+        scores.depth.update(rendered.float(), truth)
+        if priors is not None and priors.depth is not None:
+            for label, guess in priors.depth.predictions(truth.float()).items():
+                scores.prior_depth[label].update(guess, truth)

@@ -20,10 +20,11 @@ from letsmap.data.image_fit import FitMode, ImageFit
 from letsmap.engine.batches import eval_batches, stage_val_ids
 from letsmap.engine.checkpoint import CheckpointError, load_checkpoint
 from letsmap.engine.distributed import pick_device
-from letsmap.engine.evaluation import evaluate
+from letsmap.engine.evaluation import evaluate, field_depth_range, has_geometry
 from letsmap.engine.metrics import write_tables
 from letsmap.engine.pictures import write_bev, write_evaluation_pictures
 from letsmap.engine.precision import MixedPrecision
+from letsmap.engine.priors import fit_priors
 from letsmap.engine.runner import ModelBuilders, letsmap_builders, load_model_keys
 from letsmap.plugins import LoadedPlugins
 from letsmap.recipe import RecipeError, validate_recipe
@@ -56,8 +57,9 @@ def evaluate_checkpoint(
     out: Path,
     stage_name: str | None = None,
     builders: ModelBuilders | None = None,
-) -> dict[str, float]:
-    """Evaluate on the validation split of a stage (default: the last one); write JSON, Markdown, pictures."""
+) -> dict[str, dict[str, float]]:
+    """Evaluate on the validation split of a stage (default: the last one), beside the priors fitted on its
+    training truth; write JSON, Markdown, pictures. Returns the rows of the table ``{label: metrics}``."""
     names = [s.name for s in recipe.stages]
     if stage_name is not None and stage_name not in names:
         raise ValueError(f"no stage '{stage_name}' in recipe '{recipe.name}': stages are {names}")
@@ -72,13 +74,27 @@ def evaluate_checkpoint(
         raise ValueError(f"stage '{stage.name}' has no validation windows (val_split = {stage.val_split!r})")
     pretexts = [p.to(device) for p in builders.build_pretexts(list(stage.pretext), plugins.registry)]
     loader = eval_batches(source, val_ids, stage.batch_size, 1, 0, stage.num_workers)
-    result = evaluate(model, pretexts, loader, device, precision, semantic=stage.mode == "finetune", keep_pictures=True)
+    semantic = stage.mode == "finetune"
+    depth_range = field_depth_range(model)
+    priors = fit_priors(source, stage, has_geometry(model), semantic, depth_range)
+    result = evaluate(
+        model,
+        pretexts,
+        loader,
+        device,
+        precision,
+        semantic=semantic,
+        keep_pictures=True,
+        depth_range=depth_range,
+        priors=priors,
+        loss_weights=dict(stage.loss_weights) if stage.mode == "pretrain" else None,
+    )
     label = checkpoint_path.stem if checkpoint_path.stem not in ("final", "best") else checkpoint_path.parent.name
-    write_tables(out, f"eval_{label}", {f"{recipe.name} ({checkpoint_path.name})": result.metrics})
+    rows = {f"{recipe.name} ({checkpoint_path.name})": result.metrics, **result.priors}
+    write_tables(out, f"eval_{label}", rows, priors.note())
     if result.pictures is not None:
-        p = result.pictures
-        write_evaluation_pictures(out / f"pictures_{label}", p.images, p.visuals, p.bev_prediction, p.bev_truth, None)
-    return result.metrics
+        write_evaluation_pictures(out / f"pictures_{label}", result.pictures, None)
+    return rows
 
 
 def infer_images(

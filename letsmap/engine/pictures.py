@@ -1,24 +1,35 @@
 """PNG pictures of an evaluation: input, masked input + reconstruction, depth, BEV maps, improvement map.
 
 BEV arrays are drawn as stored (row 0 = farthest), so forward points up in every picture.
+Depth is drawn on one fixed scale, the field's [near, far] (inverse depth: near = bright), with a
+colour bar in metres, the truth (where there is any) under the prediction on the same scale;
+pixels without a value (a sparse visual's unrendered pixels, truth 0) show the input in grey.
 The improvement/error map follows the paper's Fig. 4: green where the model is right and the
 baseline wrong, blue where the baseline is right and the model wrong, red where both are wrong.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import math
 from pathlib import Path
 
 import cv2
 import numpy as np
 from torch import Tensor
 
+from letsmap.engine.evaluation import PictureMaterial
+from letsmap.engine.metrics import DepthRange
 from letsmap.palette import IGNORE_INDEX, colourise_bev
 
 GREEN, BLUE, RED = (0, 166, 79), (40, 90, 230), (237, 27, 35)
 BOTH_RIGHT, VOID = (96, 96, 96), (0, 0, 0)
 MIN_BEV_SIDE = 256  # small BEV grids are enlarged (nearest neighbour) to at least this many pixels
+MIN_DEPTH_HEIGHT = 128  # small depth panels are enlarged to at least this many rows, so the labels fit
+FONT, TEXT = cv2.FONT_HERSHEY_SIMPLEX, (255, 255, 255)
+BAR_WIDTH, LABEL_WIDTH, TITLE_HEIGHT = 14, 56, 18
+DARKEST = 24  # the colour map starts here, so depth at far stays distinguishable from black
+DEPTH_TITLES = {"depth": "predicted depth", "depth_patches": "rendered patches"}
+OWN_PICTURES = ("input", "bev_prediction", "bev_truth", "improvement")  # names no pretext visual overwrites
 
 
 def image_rgb(image: Tensor) -> np.ndarray:
@@ -27,13 +38,88 @@ def image_rgb(image: Tensor) -> np.ndarray:
     return (array * 255.0 + 0.5).astype(np.uint8)
 
 
-def depth_rgb(depth: Tensor) -> np.ndarray:
-    """Depth ``[H, W]`` in metres -> a colour map of inverse depth (near = bright), uint8 RGB."""
-    inverse = 1.0 / depth.detach().float().clamp(min=1e-3).cpu().numpy()
-    span = float(inverse.max() - inverse.min())
-    scaled = ((inverse - inverse.min()) / span if span > 0 else np.zeros_like(inverse)) * 255.0
-    bgr = cv2.applyColorMap(scaled.astype(np.uint8), cv2.COLORMAP_MAGMA)
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+def depth_colours(depth: np.ndarray, depth_range: DepthRange) -> np.ndarray:
+    """Depth ``[...]`` in metres -> RGB ``[..., 3]`` uint8: inverse depth, near = bright, far = dark (not black)."""
+    near, far = depth_range
+    inverse = 1.0 / np.clip(depth.astype(np.float64), near, far)
+    scaled = DARKEST + (inverse - 1.0 / far) / (1.0 / near - 1.0 / far) * (255.0 - DARKEST)
+    bgr = cv2.applyColorMap(np.round(scaled).astype(np.uint8).reshape(-1, 1), cv2.COLORMAP_MAGMA)
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).reshape(*depth.shape, 3)
+
+
+def depth_rgb(depth: Tensor, depth_range: DepthRange, background: Tensor) -> np.ndarray:
+    """Depth ``[H, W]`` on the fixed ``depth_range`` scale; pixels <= 0 (no value) show ``background`` greyed."""
+    values = depth.detach().float().cpu().numpy()
+    grey = (image_rgb(background).mean(axis=2) * 0.6).astype(np.uint8)  # dimmed, so the colours stand out
+    if grey.shape != values.shape:
+        grey = cv2.resize(grey, (values.shape[1], values.shape[0]), interpolation=cv2.INTER_AREA)
+    out = np.repeat(grey[..., None], 3, axis=2)
+    known = values > 0
+    out[known] = depth_colours(values[known], depth_range)
+    return out
+
+
+def scale_ticks(depth_range: DepthRange, height: int, spacing: int = 12) -> list[tuple[int, float]]:
+    """(row, depth) of a colour bar's labels: near (row 0), far (last row) and the 1-2-5 steps between
+    them that keep ``spacing`` pixels from their neighbours (inverse depth crowds the far end)."""
+    near, far = depth_range
+
+    def row(depth: float) -> int:
+        return round((1.0 / near - 1.0 / depth) / (1.0 / near - 1.0 / far) * (height - 1))
+
+    low, high = math.floor(math.log10(near)), math.ceil(math.log10(far))
+    steps = [m * 10.0**e for e in range(low, high + 1) for m in (1, 2, 5) if near < m * 10.0**e < far]
+    ticks = [(0, near)]
+    for depth in steps:
+        if row(depth) - ticks[-1][0] >= spacing and row(far) - row(depth) >= spacing:
+            ticks.append((row(depth), depth))
+    return [*ticks, (height - 1, far)]
+
+
+def colour_bar(height: int, depth_range: DepthRange) -> np.ndarray:
+    """A vertical bar ``[height, BAR_WIDTH + LABEL_WIDTH, 3]``, near at the top, ticks labelled in metres."""
+    near, far = depth_range
+    rows = np.arange(height, dtype=np.float64) / max(height - 1, 1)  # 0 at the top (near) .. 1 (far)
+    inverse = 1.0 / near + rows * (1.0 / far - 1.0 / near)
+    bar = np.zeros((height, BAR_WIDTH + LABEL_WIDTH, 3), dtype=np.uint8)
+    bar[:, :BAR_WIDTH] = depth_colours(1.0 / inverse, depth_range)[:, None]
+    for row, depth in scale_ticks(depth_range, height):
+        cv2.line(bar, (BAR_WIDTH - 4, row), (BAR_WIDTH + 2, row), TEXT, 1)
+        baseline = min(max(row + 4, 10), height - 2)
+        cv2.putText(bar, f"{depth:g} m", (BAR_WIDTH + 4, baseline), FONT, 0.35, TEXT, 1, cv2.LINE_AA)
+    return bar
+
+
+def titled(rgb: np.ndarray, title: str) -> np.ndarray:
+    """``rgb`` under a black strip with ``title`` in it."""
+    strip = np.zeros((TITLE_HEIGHT, rgb.shape[1], 3), dtype=np.uint8)
+    cv2.putText(strip, title, (4, TITLE_HEIGHT - 5), FONT, 0.4, TEXT, 1, cv2.LINE_AA)
+    return np.concatenate([strip, rgb], axis=0)
+
+
+def depth_picture(panels: list[tuple[str, Tensor]], depth_range: DepthRange, background: Tensor) -> np.ndarray:
+    """Titled depth maps ``[H, W]`` stacked top to bottom on one scale, a colour bar in metres on the right."""
+    factor = max(1, -(-MIN_DEPTH_HEIGHT // background.shape[-2]))
+    drawn = []
+    for title, depth in panels:
+        rgb = depth_rgb(depth, depth_range, background)
+        drawn.append(titled(np.repeat(np.repeat(rgb, factor, axis=0), factor, axis=1), title))
+    stack = np.concatenate(drawn, axis=0)
+    bar = np.zeros((stack.shape[0], BAR_WIDTH + LABEL_WIDTH, 3), dtype=np.uint8)
+    bar[TITLE_HEIGHT:] = colour_bar(stack.shape[0] - TITLE_HEIGHT, depth_range)
+    return np.concatenate([stack, bar], axis=1)
+
+
+def picture_range(material: PictureMaterial) -> DepthRange:
+    """The depth colour scale: the field's [near, far]; without one, the truth's (else the prediction's) span."""
+    if material.depth_range is not None:
+        return material.depth_range
+    values = [v for v in (material.depth_truth, material.visuals.get("depth")) if v is not None]
+    positive = values[0][values[0] > 0] if values else None
+    if positive is None or positive.numel() == 0:
+        return (1.0, 100.0)
+    low, high = float(positive.min()), float(positive.max())
+    return (low, high if high > low else low + 1.0)
 
 
 def improvement_map(prediction: np.ndarray, truth: np.ndarray, baseline: np.ndarray | None) -> np.ndarray:
@@ -71,20 +157,16 @@ def write_bev(path: Path, classes: np.ndarray) -> None:
 
 
 def write_evaluation_pictures(
-    directory: Path,
-    images: Tensor,
-    visuals: Mapping[str, Tensor],
-    bev_prediction: np.ndarray | None,
-    bev_truth: np.ndarray | None,
-    baseline: np.ndarray | None,
-    limit: int = 2,
+    directory: Path, material: PictureMaterial, baseline: np.ndarray | None, limit: int = 2
 ) -> list[Path]:
     """One set of pictures per sample (at most ``limit``) under ``directory/<i>_<what>.png``.
 
-    ``images [B, 3, H, W]`` is the reference camera at t0; ``visuals`` the pretexts' pictures
-    (``[B, 3, H, W]`` images, ``[B, H, W]`` float depth, ``[B, R, C]`` integer class maps); BEV maps ``[B, R, C]``.
+    ``material.visuals`` are the pretexts' pictures (``[B, 3, H, W]`` images, ``[B, H, W]`` float
+    depth, ``[B, R, C]`` integer class maps); ``baseline`` the previous evaluation's BEV maps.
     """
     written: list[Path] = []
+    images, truth = material.images, material.depth_truth
+    depth_range = picture_range(material)
 
     def put(name: str, rgb: np.ndarray) -> None:
         path = directory / f"{name}.png"
@@ -93,16 +175,22 @@ def write_evaluation_pictures(
 
     for i in range(min(limit, images.shape[0])):
         put(f"{i}_input", image_rgb(images[i]))
-        for key, value in sorted(visuals.items()):
+        for key, value in sorted(material.visuals.items()):
+            if key in OWN_PICTURES:  # e.g. bev_ce's prediction: drawn below at the labels' resolution
+                continue
             if not value.is_floating_point():  # a class map, e.g. a pretext's BEV prediction
                 put(f"{i}_{key}", enlarge(colourise_bev(value[i].numpy())))
+            elif value.dim() == 3:  # depth in metres; 0 where nothing was rendered
+                title = DEPTH_TITLES.get(key, key.replace("_", " "))
+                panels = [(title, value[i]), *([("truth (same scale)", truth[i])] if truth is not None else [])]
+                put(f"{i}_{key}", depth_picture(panels, depth_range, images[i]))
             else:
-                put(f"{i}_{key}", depth_rgb(value[i]) if value.dim() == 3 else image_rgb(value[i]))
-        if bev_prediction is not None:
-            put(f"{i}_bev_prediction", enlarge(colourise_bev(bev_prediction[i])))
-        if bev_truth is not None:
-            put(f"{i}_bev_truth", enlarge(colourise_bev(bev_truth[i])))
-        if bev_prediction is not None and bev_truth is not None:
+                put(f"{i}_{key}", image_rgb(value[i]))
+        if material.bev_prediction is not None:
+            put(f"{i}_bev_prediction", enlarge(colourise_bev(material.bev_prediction[i])))
+        if material.bev_truth is not None:
+            put(f"{i}_bev_truth", enlarge(colourise_bev(material.bev_truth[i])))
+        if material.bev_prediction is not None and material.bev_truth is not None:
             base = baseline[i] if baseline is not None else None
-            put(f"{i}_improvement", enlarge(improvement_map(bev_prediction[i], bev_truth[i], base)))
+            put(f"{i}_improvement", enlarge(improvement_map(material.bev_prediction[i], material.bev_truth[i], base)))
     return written

@@ -153,20 +153,28 @@ def fit_priors(
     limit: int = MAX_PRIOR_FRAMES,
 ) -> Priors:
     """The priors of a stage's evaluation: depth ones if ``depth`` and the data has depth truth, BEV if ``bev``."""
-    depth_ids = spread(source.ids(stage.train_split), limit) if depth else []
-    if depth_ids and source.window(depth_ids[0]).depth is None:  # this dataset has no depth truth
-        depth_ids = []
-    bev_ids: list[str] = []
-    if bev:
-        pool = list(choose_stage_labels(source, stage).ids) if stage.mode == "finetune" else None
-        bev_ids = spread(pool if pool is not None else source.labelled_ids(stage.train_split), limit)
+    with torch.random.fork_rng(devices=[]):  # a dataset that draws randomness must not shift the training's
+        depth_ids = spread(source.ids(stage.train_split), limit) if depth else []
+        if depth_ids and source.window(depth_ids[0]).depth is None:  # this dataset has no depth truth
+            depth_ids = []
+        bev_ids: list[str] = []
+        if bev:
+            pool = choose_stage_labels(source, stage).ids if stage.mode == "finetune" else None
+            bev_ids = spread(list(pool) if pool is not None else source.labelled_ids(stage.train_split), limit)
+        depths, labels = _read_truth(source, depth_ids, bev_ids, stage.num_workers)
+    return Priors(depth=fit_depth_priors(depths, depth_range), bev=fit_bev_prior(labels))
+
+
+def _read_truth(
+    source: DatasetSource, depth_ids: list[str], bev_ids: list[str], num_workers: int
+) -> tuple[list[Tensor], list[Tensor]]:
+    """Depth truth of ``depth_ids`` and BEV labels of ``bev_ids``, each window read once."""
     wanted_depth, wanted_bev = set(depth_ids), set(bev_ids)
-    ids = list(dict.fromkeys([*depth_ids, *bev_ids]))  # each window read once
     loader = DataLoader(
-        WindowDataset(source, ids),
+        WindowDataset(source, list(dict.fromkeys([*depth_ids, *bev_ids]))),
         batch_size=None,
         collate_fn=_truth,
-        num_workers=stage.num_workers,
+        num_workers=num_workers,
         generator=torch.Generator().manual_seed(0),  # worker seeds must not draw from the training RNG
     )
     depths, labels = [], []
@@ -175,4 +183,4 @@ def fit_priors(
             depths.append(truth_depth)
         if sample_id in wanted_bev and truth_bev is not None:
             labels.append(truth_bev)
-    return Priors(depth=fit_depth_priors(depths, depth_range), bev=fit_bev_prior(labels))
+    return depths, labels

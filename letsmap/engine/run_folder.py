@@ -4,9 +4,11 @@ Layout under ``--out`` (default ``runs/<recipe name>``)::
 
     recipe.json            the resolved recipe (defaults filled in)
     labels/<stage>.json    the labelled ids a finetuning stage used, and how they were chosen
-    checkpoints/<stage>/   step_<n>.safetensors (last K), best.safetensors, final.safetensors
+    checkpoints/<stage>/   step_<n>.safetensors (last K), best.safetensors (finetuning: highest mIoU;
+                           pretraining: lowest validation pretext loss), final.safetensors
     metrics.jsonl          one JSON object per logged step and per evaluation
-    eval/<stage>.json|md   every evaluation of the stage, Markdown in the paper's table layout
+    eval/<stage>.json|md   every evaluation of the stage and the priors ("prior: ..." rows, see
+                           letsmap.engine.priors), Markdown in the paper's table layout
     pictures/<stage>/step_<n>/   PNGs of each evaluation
 """
 

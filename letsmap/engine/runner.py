@@ -6,6 +6,8 @@ model's default for its mode) on the sum of ``loss_weights[kind] * loss`` of its
 Rank 0 logs and writes; every rank computes. Failure behaviour: a non-finite loss stops with
 ``TrainingDiverged`` before it touches the weights (the last checkpoint stays good); a stop
 request (Ctrl-C) finishes the step, writes a checkpoint and raises ``RunInterrupted``.
+``best.safetensors`` follows ``selection_score``: mIoU in finetuning, the validation pretext loss in
+pretraining (never depth truth, which a real dataset does not have).
 """
 
 from __future__ import annotations
@@ -30,11 +32,12 @@ import letsmap
 from letsmap.engine.batches import EpochOrder, eval_batches, stage_train_ids, stage_val_ids, train_batches
 from letsmap.engine.checkpoint import Checkpoint, CheckpointFolder, load_checkpoint, read_meta, save_checkpoint
 from letsmap.engine.distributed import DistContext, all_reduce_sum, any_rank, barrier, init_distributed, shutdown
-from letsmap.engine.evaluation import EvalResult, evaluate
+from letsmap.engine.evaluation import EvalResult, evaluate, field_depth_range, has_geometry
 from letsmap.engine.metrics import write_tables
 from letsmap.engine.optim import build_optimizer, lr_factor, set_lr
 from letsmap.engine.pictures import write_evaluation_pictures
 from letsmap.engine.precision import MixedPrecision
+from letsmap.engine.priors import PRIOR_PREFIX, Priors, fit_priors
 from letsmap.engine.progress import MetricsLog, StageProgress, evaluation_progress
 from letsmap.engine.provenance import git_revision, plugin_versions
 from letsmap.engine.rng import capture_rng, restore_rng, seed_everything
@@ -388,6 +391,7 @@ class Runner:
         if not (self.ctx.is_main and table.is_file()):
             return {}
         rows = json.loads(table.read_text(encoding="utf-8"))  # keys "<stage> @ step <n>" (see _report), sorted as text
+        rows = {label: row for label, row in rows.items() if not label.startswith(PRIOR_PREFIX)}  # refitted
         return dict(sorted(rows.items(), key=lambda row: int(row[0].rsplit(" ", 1)[-1])))
 
     def _rng_states(self) -> dict[str, Tensor]:
@@ -442,17 +446,22 @@ class Runner:
         loader = eval_batches(
             self.source, state.val_ids, stage.batch_size, self.ctx.world_size, self.ctx.rank, stage.num_workers
         )
-        devices = [self.ctx.device.index or 0] if self.ctx.device.type == "cuda" else []
-        with torch.random.fork_rng(devices=devices):  # evaluation must not shift the training randomness
-            result = evaluate(
-                self.model,
-                list(state.pretexts),
-                evaluation_progress(loader, stage.name, self.show_progress),
-                self.ctx.device,
-                self.precision,
-                semantic=stage.mode == "finetune",
-                keep_pictures=self.ctx.is_main,
-            )
+        semantic = stage.mode == "finetune"
+        depth_range = field_depth_range(self.model)
+        if state.priors is None:  # fitted once per stage, on every rank alike (no training randomness drawn)
+            state.priors = fit_priors(self.source, stage, has_geometry(self.model), semantic, depth_range)
+        result = evaluate(  # seeds and restores its own randomness: training continues as if not evaluated
+            self.model,
+            list(state.pretexts),
+            evaluation_progress(loader, stage.name, self.show_progress),
+            self.ctx.device,
+            self.precision,
+            semantic=semantic,
+            keep_pictures=self.ctx.is_main,
+            depth_range=depth_range,
+            priors=state.priors,
+            loss_weights=dict(stage.loss_weights) if stage.mode == "pretrain" else None,
+        )
         if self.ctx.is_main:
             self._report(state, step, result)
             self.hooks.letsmap_evaluated(stage=stage.name, step=step, metrics=result.metrics)
@@ -462,18 +471,11 @@ class Runner:
         stage = state.stage
         self.log.write({"stage": stage.name, "step": step, "event": "eval", **result.metrics})
         state.evaluations[f"{stage.name} @ step {step}"] = result.metrics
-        write_tables(self.folder.eval_dir, stage.name, state.evaluations)
+        notes = state.priors.note() if state.priors is not None else ""
+        write_tables(self.folder.eval_dir, stage.name, {**state.evaluations, **result.priors}, notes)
         if result.pictures is not None:
-            p = result.pictures
-            write_evaluation_pictures(
-                self.folder.pictures(stage.name, step),
-                p.images,
-                p.visuals,
-                p.bev_prediction,
-                p.bev_truth,
-                self._previous_bev,
-            )
-            self._previous_bev = p.bev_prediction
+            write_evaluation_pictures(self.folder.pictures(stage.name, step), result.pictures, self._previous_bev)
+            self._previous_bev = result.pictures.bev_prediction
 
 
 @dataclass
@@ -491,19 +493,27 @@ class _StageState:
     total: int
     evaluations: dict[str, dict[str, float]] = field(default_factory=dict)
     best: float | None = None
+    priors: Priors | None = None
 
     def is_best(self, metrics: dict[str, float]) -> bool:
-        """mIoU when there is one, else lowest depth AbsRel; records the new best."""
-        if "miou" in metrics:
-            score = metrics["miou"]
-        elif "depth/abs_rel" in metrics:
-            score = -metrics["depth/abs_rel"]
-        else:
+        """Whether ``metrics`` beat the stage's best so far (recorded when they do); see ``selection_score``."""
+        score = selection_score(self.stage.mode, metrics)
+        if score is None:
             return False
         if self.best is not None and score <= self.best:
             return False
         self.best = score
         return True
+
+
+def selection_score(mode: str, metrics: dict[str, float]) -> float | None:
+    """What picks ``best.safetensors`` (higher is better): mIoU in finetuning, minus the validation
+    pretext loss in pretraining. Depth truth never decides anything in pretraining (it would be
+    supervision a real dataset does not have); None when the metric is missing (no validation)."""
+    if mode == "finetune":
+        return metrics.get("miou")
+    loss = metrics.get("val/pretext_loss")
+    return -loss if loss is not None else None
 
 
 def run_recipe(

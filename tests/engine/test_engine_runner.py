@@ -11,8 +11,16 @@ import toy_engine
 from engine_fixtures import final_weights, max_difference, toy_plugins, toy_recipe
 
 from letsmap.engine.checkpoint import load_checkpoint
+from letsmap.engine.priors import CONSTANT_DEPTH, MAJORITY_CLASS, ROW_DEPTH
 from letsmap.engine.run_folder import RunFolderError
-from letsmap.engine.runner import RecipeRunError, RunControls, RunInterrupted, TrainingDiverged, run_recipe
+from letsmap.engine.runner import (
+    RecipeRunError,
+    RunControls,
+    RunInterrupted,
+    TrainingDiverged,
+    run_recipe,
+    selection_score,
+)
 from letsmap.recipe import validate_recipe
 
 
@@ -83,11 +91,43 @@ def test_resumed_stage_keeps_its_evaluation_table_and_best_checkpoint(tmp_path: 
         run(stopped, *options, controls=controls)
     run(stopped, *options, resume=True)
     tables = [json.loads((out / "eval" / "pretrain.json").read_text()) for out in (straight, stopped)]
-    assert tables[0].keys() == tables[1].keys() == {f"pretrain @ step {n}" for n in (2, 4, 6, 8, 10)}
+    steps = {f"pretrain @ step {n}" for n in (2, 4, 6, 8, 10)}
+    assert tables[0].keys() == tables[1].keys() == steps | {CONSTANT_DEPTH, ROW_DEPTH}
     rows = [line for line in (stopped / "eval" / "pretrain.md").read_text().splitlines() if "@ step" in line]
     assert [row.split(" | ")[0] for row in rows] == [f"| pretrain @ step {n}" for n in (2, 4, 6, 8, 10)]
     best = [load_checkpoint(out / "checkpoints" / "pretrain" / "best.safetensors").meta for out in (straight, stopped)]
     assert best[0]["step"] == best[1]["step"] and best[0]["best_score"] == best[1]["best_score"]
+
+
+def test_tables_show_the_priors_beside_the_model_and_depth_within_the_field_range(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    run(out)
+    finetune = json.loads((out / "eval" / "finetune.json").read_text())
+    assert {CONSTANT_DEPTH, ROW_DEPTH, MAJORITY_CLASS} <= finetune.keys()
+    assert 0.0 <= finetune[MAJORITY_CLASS]["miou"] <= 1.0 and "depth/abs_rel" not in finetune[MAJORITY_CLASS]
+    model = finetune["finetune @ step 4"]
+    assert (model["depth/near"], model["depth/far"]) == (2.0, 8.0)  # the toy field's range
+    assert finetune[CONSTANT_DEPTH]["depth/far"] == 8.0
+    text = (out / "eval" / "finetune.md").read_text()
+    assert "| prior: per-cell majority class |" in text and "Depth over truth within [2, 8] m" in text
+    assert "the BEV prior on 8 labelled training windows" in text  # the finetuning stage's chosen labels
+    pretrain = (out / "eval" / "pretrain.md").read_text()
+    assert "| prior: constant median depth |" in pretrain and "Road" not in pretrain  # no BEV truth scored
+
+
+def test_pretraining_picks_best_by_validation_pretext_loss_never_by_depth(tmp_path: Path) -> None:
+    assert selection_score("pretrain", {"depth/abs_rel": 0.1}) is None
+    assert selection_score("pretrain", {"depth/abs_rel": 0.1, "val/pretext_loss": 2.0}) == -2.0
+    assert selection_score("finetune", {"miou": 0.3, "val/pretext_loss": 2.0}) == 0.3
+    out = tmp_path / "run"
+    run(out, "stages.0.eval_every=2", "stages.0.checkpoint_every=2", "stages.0.steps=10")
+    rows = json.loads((out / "eval" / "pretrain.json").read_text())
+    losses = {
+        int(label.rsplit(" ", 1)[-1]): row["val/pretext_loss"] for label, row in rows.items() if "@ step" in label
+    }
+    assert sorted(losses) == [2, 4, 6, 8, 10]
+    best = load_checkpoint(out / "checkpoints" / "pretrain" / "best.safetensors").meta
+    assert best["step"] == min(losses, key=losses.get) and best["best_score"] == -min(losses.values())
 
 
 def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path: Path) -> None:
@@ -143,8 +183,10 @@ def test_offline_evaluation_refuses_a_checkpoint_that_lacks_part_of_the_model(tm
     run(out)
     final = out / "checkpoints" / "finetune" / "final.safetensors"
     plugins = toy_plugins()
-    same = evaluate_checkpoint(toy_recipe(plugins), final, plugins, tmp_path / "eval", builders=toy_engine.TOY_BUILDERS)
-    assert 0.0 <= same["miou"] <= 1.0
+    rows = evaluate_checkpoint(toy_recipe(plugins), final, plugins, tmp_path / "eval", builders=toy_engine.TOY_BUILDERS)
+    assert list(rows)[1:] == [CONSTANT_DEPTH, ROW_DEPTH, MAJORITY_CLASS]  # the checkpoint's row, then the priors
+    assert 0.0 <= rows["toy-engine (final.safetensors)"]["miou"] <= 1.0
+    assert "| prior: per-row median depth |" in (tmp_path / "eval" / "eval_finetune.md").read_text()
     other = toy_recipe(plugins, 'model.heads.extra={kind = "toy_head"}')  # a head the run never trained
     with pytest.raises(CheckpointError, match=r"lacks \d+ weights .*heads\.extra"):
         evaluate_checkpoint(other, final, plugins, tmp_path / "eval", builders=toy_engine.TOY_BUILDERS)

@@ -50,6 +50,8 @@ class ToyAdapterConfig(_Config):
 
 class ToyFieldConfig(_Config):
     kind: Literal["toy_field"] = "toy_field"
+    near: float = 2.0  # the toy truth spans 1..10 m: evaluation scores the part within [near, far]
+    far: float = 8.0
 
 
 class ToyLiftingConfig(_Config):
@@ -176,6 +178,13 @@ def _conv(cin: int, cout: int) -> nn.Module:
     return nn.Conv2d(cin, cout, 3, padding=1)
 
 
+def _toy_field(config: ToyFieldConfig, width: int) -> nn.Module:
+    """A convolution to one depth channel that, like a density field, says its [near, far]."""
+    field = _conv(width, 1)
+    field.near, field.far = config.near, config.far
+    return field
+
+
 BUILT: list[ToyModel] = []  # every model built in this process, so tests can read the trained weights
 
 
@@ -221,7 +230,7 @@ def letsmap_adapters() -> list[PluginSpec]:
 
 @hookimpl
 def letsmap_fields() -> list[PluginSpec]:
-    return [_spec(ToyFieldConfig, lambda c: lambda width: _conv(width, 1))]
+    return [_spec(ToyFieldConfig, lambda c: lambda width: _toy_field(c, width))]
 
 
 @hookimpl
