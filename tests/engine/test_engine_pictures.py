@@ -1,0 +1,50 @@
+"""Depth pictures: one fixed [near, far] scale, a colour bar in metres, unrendered pixels as the greyed input."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from letsmap.engine.evaluation import PictureMaterial
+from letsmap.engine.pictures import depth_rgb, scale_ticks, write_evaluation_pictures
+
+RANGE = (1.0, 40.0)
+
+
+def test_depth_colours_are_fixed_by_near_and_far_not_by_the_image() -> None:
+    background = torch.full((3, 1, 3), 0.5)
+    wide = depth_rgb(torch.tensor([[1.0, 40.0, 0.0]]), RANGE, background)
+    narrow = depth_rgb(torch.tensor([[1.0, 5.0, 0.0]]), RANGE, background)
+    assert (wide[0, 0] == narrow[0, 0]).all()  # 1 m looks the same whatever else is in the picture
+    assert int(wide[0, 0].sum()) > int(narrow[0, 1].sum()) > int(wide[0, 1].sum()) > 0  # near bright, far not black
+    assert len(set(wide[0, 2].tolist())) == 1 and 0 < wide[0, 2, 0] < 128  # no value: the input, grey and dimmed
+    clipped = depth_rgb(torch.tensor([[0.5, 90.0]]), RANGE, background[..., :2])
+    assert (clipped[0, 0] == wide[0, 0]).all() and (clipped[0, 1] == wide[0, 1]).all()  # outside: the scale's ends
+
+
+def test_colour_bar_ticks_start_at_near_end_at_far_and_never_crowd() -> None:
+    ticks = scale_ticks(RANGE, 128)
+    assert ticks[0] == (0, 1.0) and ticks[-1] == (127, 40.0)
+    assert [d for _, d in ticks] == sorted(d for _, d in ticks)
+    assert all(b[0] - a[0] >= 12 for a, b in zip(ticks, ticks[1:], strict=False))
+
+
+def test_sparse_depth_patches_are_drawn_over_the_greyed_input_beside_the_truth(tmp_path: Path) -> None:
+    images = torch.rand(1, 3, 16, 24)
+    patches = torch.zeros(1, 16, 24)
+    patches[:, 4:8, 4:8] = 3.0
+    truth = torch.linspace(1.0, 60.0, 16 * 24).reshape(1, 16, 24)
+    material = PictureMaterial(images=images, visuals={"depth_patches": patches}, depth_truth=truth, depth_range=RANGE)
+    written = write_evaluation_pictures(tmp_path, material, None)
+    assert [p.name for p in written] == ["0_input.png", "0_depth_patches.png"]
+    picture = cv2.cvtColor(cv2.imread(str(tmp_path / "0_depth_patches.png")), cv2.COLOR_BGR2RGB)
+    factor = 128 // 16  # enlarged to at least 128 rows; under an 18-row title strip
+    assert picture.shape[0] == 2 * (18 + 16 * factor) and picture.shape[1] > 24 * factor  # truth below, bar right
+    unrendered = picture[18 + 12 * factor, 20 * factor]
+    rendered = picture[18 + 5 * factor, 5 * factor]
+    assert len(set(unrendered.tolist())) == 1  # grey: the input, not black
+    assert len(set(rendered.tolist())) > 1  # coloured
+    assert np.abs(picture[18 + 5 * factor : 18 + 7 * factor, 5 * factor].astype(int) - rendered).max() == 0
