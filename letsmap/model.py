@@ -7,7 +7,8 @@ Data flow (paper Sec. 3), for camera 0 at t0 of each window:
   depth and evaluated at voxel centres for the lifting;
 - semantic pathway: backbone(I_0 masked, in pretraining) -> adapter; without a semantic pathway
   (the paper's geometric-only ablation) the lifting takes the geometric adapter's features;
-- lifting: 2D features (x sigma) -> voxel features V_0 in the grid of camera 0 at t0. With an
+- lifting (optional: a geometry-only model has none, nor a grid, heads or BEV):
+  2D features (x sigma) -> voxel features V_0 in the grid of camera 0 at t0. With an
   image mask, voxels whose projection is masked are filled with the semantic adapter's common
   mask token [M] (no density: sigma comes from the unmasked image and would leak it);
 - heads: ``heads.<name>`` modules; the pretext tasks and ``predict_bev`` call them by name.
@@ -94,14 +95,18 @@ class LetsMapModel(nn.Module):
         backbone: Backbone,
         geometric: GeometricPathway | None,
         semantic: SemanticPathway | None,
-        lifting: Lifting,
+        lifting: Lifting | None,
         heads: dict[str, nn.Module],
-        grid: VoxelGridSpec,
+        grid: VoxelGridSpec | None,
         ray_chunk: int = 8192,
     ) -> None:
         super().__init__()
         if geometric is None and semantic is None:
             raise ValueError("model: at least one of the geometric and semantic pathways is needed")
+        if lifting is None and (semantic is not None or heads):
+            raise ValueError("model: the semantic pathway and heads read lifted voxels: they need model.lifting")
+        if (lifting is None) != (grid is None):
+            raise ValueError("model: a lifting and a voxel grid come together (model.lifting, model.voxel_grid)")
         self.backbone, self.geometric, self.semantic, self.lifting = backbone, geometric, semantic, lifting
         self.heads = nn.ModuleDict(heads)
         self.grid = grid
@@ -132,8 +137,7 @@ class LetsMapModel(nn.Module):
             ]
         else:
             prefixes = ["backbone"]
-        prefixes += [name for name in ("geometric", "semantic") if getattr(self, name) is not None]
-        prefixes.append("lifting")
+        prefixes += [name for name in ("geometric", "semantic", "lifting") if getattr(self, name) is not None]
         finetune = mode == "finetune"
         prefixes += [f"heads.{name}" for name in self.heads if (name in FINETUNE_HEADS) == finetune]
         return prefixes
@@ -174,15 +178,17 @@ class LetsMapModel(nn.Module):
 
     def voxel_density(self, geometry: FeatureMap, intrinsics: Tensor, image_size: tuple[int, int]) -> Tensor:
         """The field at every voxel centre of the grid: sigma ``[B, 1, Y, Z, X]``."""
+        grid = self._grid()
         batch = intrinsics.shape[0]
-        centres = self.grid.centres(device=intrinsics.device).reshape(1, -1, 3).expand(batch, -1, -1)
+        centres = grid.centres(device=intrinsics.device).reshape(1, -1, 3).expand(batch, -1, -1)
         sigma = self._geometric().field(geometry, centres, intrinsics, image_size)  # [B, N]
-        return sigma.reshape(batch, 1, *self.grid.shape)
+        return sigma.reshape(batch, 1, *grid.shape)
 
     def lift(self, images: Tensor, intrinsics: Tensor, mask: Tensor | None = None) -> VoxelFeatures:
         """V_0 of reference images ``[B, 3, H, W]`` with intrinsics ``[B, 3, 3]``; ``mask`` hides patches."""
         if mask is not None and self.mode == "finetune":
             raise ValueError("model.lift: masking is off in finetuning (set_mode('pretrain') for T-MAE)")
+        grid = self._grid()
         image_size = (images.shape[-2], images.shape[-1])
         features = self.encode(images)
         density = None
@@ -197,7 +203,7 @@ class LetsMapModel(nn.Module):
             raise ValueError("model.lift: a mask needs the semantic pathway (the recipe has semantic = None)")
         else:
             semantics = geometry
-        voxels = self.lifting(semantics, intrinsics, image_size, self.grid, density)
+        voxels = self.lifting(semantics, intrinsics, image_size, grid, density)
         if mask is None:
             return voxels
         return self._fill_masked(voxels)
@@ -219,6 +225,15 @@ class LetsMapModel(nn.Module):
         if self.geometric is None:
             raise ValueError("this model has no geometric pathway (recipe: model.geometric is None)")
         return self.geometric
+
+    def _grid(self) -> VoxelGridSpec:
+        """The voxel grid; a geometry-only model has none and cannot lift (nor predict BEV)."""
+        if self.lifting is None or self.grid is None:
+            raise ValueError(
+                "this model has no lifting and no voxel grid (recipe: model.lifting is not set), so it cannot lift "
+                "images into voxels nor predict BEV: set model.lifting (and model.voxel_grid) in the recipe"
+            )
+        return self.grid
 
     def head(self, name: str) -> nn.Module:
         """``heads.<name>``, or an error listing the heads the recipe defines."""
@@ -256,6 +271,8 @@ def build_model(cfg: BaseModel, registry: Registry) -> LetsMapModel:
         geometric = GeometricPathway(adapter, registry.build("field", cfg.geometric.field)(adapter.out_channels))
     if cfg.semantic is not None:
         semantic = SemanticPathway(registry.build("adapter", cfg.semantic.adapter)(inputs))
+    if cfg.lifting is None:  # geometry only: the recipe model has checked there is nothing to lift for
+        return LetsMapModel(backbone, geometric, semantic, None, {}, None)
     lifted = semantic.adapter if semantic is not None else geometric.adapter
     lifting = registry.build("lifting", cfg.lifting)(lifted.out_channels)
     grid = grid_spec(cfg.voxel_grid)

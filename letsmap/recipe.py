@@ -48,6 +48,31 @@ class VoxelGridConfig(Strict):
     voxel_size: float = Field(0.595, gt=0)
 
 
+class ModelRecipeBase(Strict):
+    """Cross-field rules of the ``model`` section (its slot fields are added in ``recipe_model``).
+
+    ``lifting`` and ``voxel_grid`` are optional: a geometry-only model (``geometric``, no
+    ``semantic``, no heads) renders depth without them. With a lifting, ``voxel_grid`` defaults
+    to ``VoxelGridConfig()``; heads and the semantic pathway read lifted voxels, so they need one.
+    """
+
+    @model_validator(mode="after")
+    def _lifting_where_needed(self) -> ModelRecipeBase:
+        lifting, grid = getattr(self, "lifting", None), getattr(self, "voxel_grid", None)
+        if lifting is None:
+            needs = [f"model.heads.{name}" for name in getattr(self, "heads", {})]
+            needs += ["model.semantic"] * (getattr(self, "semantic", None) is not None)
+            needs += ["model.voxel_grid"] * (grid is not None)
+            if needs:
+                raise ValueError(
+                    f"model.lifting is not set, but {', '.join(needs)} need it (they read lifted voxels): set "
+                    'model.lifting (e.g. { kind = "uniform" }), or remove them for a geometry-only model'
+                )
+        elif grid is None:
+            self.voxel_grid = VoxelGridConfig()
+        return self
+
+
 class LabelsConfig(Strict):
     """Which labelled frames a stage trains on (see letsmap.data.splits)."""
 
@@ -141,12 +166,12 @@ def recipe_model(registry: Registry) -> type[BaseModel]:
     semantic = create_model("SemanticPathway", __config__=strict, adapter=(u["adapter"], ...))
     model = create_model(
         "ModelRecipe",
-        __config__=strict,
+        __base__=ModelRecipeBase,
         backbone=(u["backbone"], ...),
         geometric=(geometric | None, None),
         semantic=(semantic | None, None),
-        lifting=(u["lifting"], ...),
-        voxel_grid=(VoxelGridConfig, VoxelGridConfig()),
+        lifting=(u["lifting"] | None, None),
+        voxel_grid=(VoxelGridConfig | None, None),
         heads=(dict[str, head_union], {}),
     )
     stage = create_model("Stage", __base__=StageRecipe, pretext=(list[pretext_union], Field(min_length=1)))

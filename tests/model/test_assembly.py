@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
 import pytest
@@ -11,6 +12,7 @@ from tiny import model_section, pretext_config
 
 from letsmap.data.batch import Batch
 from letsmap.model import LetsMapModel, build_model, build_pretexts
+from letsmap.recipe import VoxelGridConfig
 from letsmap.registry import Registry
 
 PRETRAIN = [{"kind": "photometric", "num_patches": 8}, {"kind": "tmae", "mask_patch": 32}]
@@ -93,3 +95,33 @@ def test_finetuning_updates_exactly_the_trainable_modules(
 def _unused(name: str) -> bool:
     """Parameters that no BEV forward reads: the RGB head and the (unmasked) semantic mask token."""
     return name.startswith("heads.rgb.") or name == "semantic.adapter.mask_token"
+
+
+GEOMETRY_ONLY = {"semantic": None, "lifting": None, "voxel_grid": None, "heads": {}}
+
+
+def test_a_geometry_only_model_needs_no_lifting_nor_voxel_grid(registry: Registry, street: Batch) -> None:
+    model = build_model(model_section(registry, **GEOMETRY_ONLY), registry)
+    assert model.lifting is None and model.grid is None and not model.heads
+    assert "lifting" not in model.default_trainable("pretrain")
+    assert torch.isfinite(_run(model, street, registry, [PRETRAIN[0]]))  # photometric: the field alone
+    assert model.predict_depth(street).shape == (1, 64, 192)
+    with pytest.raises(ValueError, match=r"no lifting .*model\.lifting"):
+        model.predict_bev(street)
+
+
+@pytest.mark.parametrize(
+    ("changes", "needs"),
+    [
+        ({"heads": {"rgb": {"kind": "rgb"}}}, "model.heads.rgb"),
+        ({"semantic": {"adapter": {"kind": "masked_conv", "width": 16}}}, "model.semantic"),
+        ({"voxel_grid": {"voxel_size": 1.0}}, "model.voxel_grid"),
+    ],
+)
+def test_without_lifting_what_reads_voxels_is_a_recipe_error(registry: Registry, changes: dict, needs: str) -> None:
+    with pytest.raises(ValueError, match=rf"model\.lifting is not set, but {re.escape(needs)} need it"):
+        model_section(registry, **{**GEOMETRY_ONLY, **changes})
+
+
+def test_a_lifting_without_a_voxel_grid_takes_the_default_grid(registry: Registry) -> None:
+    assert model_section(registry, voxel_grid=None).voxel_grid == VoxelGridConfig()
