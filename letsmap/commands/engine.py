@@ -52,7 +52,7 @@ def run(
         typer.echo(str(error), err=True)
         raise typer.Exit(EXIT_INTERRUPTED) from None
     if int(os.environ.get("RANK", "0")) == 0:
-        typer.echo(markdown_table(results))
+        typer.echo(markdown_table(results) + "\n" + table_notes(results))
         typer.echo(f"run folder: {out}")
 
 
