@@ -116,7 +116,7 @@ class DepthMetrics:
         self.sums = reduce(self.sums)
 
     def summary(self) -> dict[str, float]:
-        """``depth/abs_rel``, ``depth/rmse``, ``depth/delta1`` (and the range's ``depth/near``, ``depth/far``); {} if none."""
+        """``depth/abs_rel``, ``depth/rmse``, ``depth/delta1`` (+ ``depth/near``, ``depth/far``); {} if none."""
         n = float(self.sums[3])
         if n == 0:
             return {}
