@@ -165,6 +165,7 @@ class LetsMapModel(nn.Module):
                 field.far,
                 field.samples_per_ray,
                 shape=uv_chunk.shape[:2],
+                spacing=field.spacing,
                 stratified=stratified,
                 device=uv_chunk.device,
             )  # [B, r, S]

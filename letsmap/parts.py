@@ -119,12 +119,14 @@ class Adapter(nn.Module, ABC):
 class DensityField(nn.Module, ABC):
     """Image-conditioned density: camera-frame points -> volumetric density sigma >= 0.
 
-    ``near``/``far`` (metres along the ray) and ``samples_per_ray`` say where depth is rendered.
+    ``near``/``far`` (metres along the ray), ``samples_per_ray`` and their ``spacing`` ("disparity",
+    "depth" or "log", see ``geometry.rays.sample_along_rays``) say where depth is rendered.
     """
 
     near: float
     far: float
     samples_per_ray: int
+    spacing: str = "disparity"
 
     @abstractmethod
     def forward(self, features: FeatureMap, points: Tensor, intrinsics: Tensor, image_size: tuple[int, int]) -> Tensor:

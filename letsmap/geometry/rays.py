@@ -51,16 +51,17 @@ def sample_along_rays(
     far: float,
     num_samples: int,
     shape: tuple[int, ...] = (),
-    spacing: Literal["depth", "disparity"] = "disparity",
+    spacing: Literal["depth", "disparity", "log"] = "disparity",
     stratified: bool = True,
     generator: torch.Generator | None = None,
     device: torch.device | str | None = None,
 ) -> Tensor:
-    """Ascending distances ``[*shape, S]`` in [near, far], S bins linear in depth or in disparity.
+    """Ascending distances ``[*shape, S]`` in [near, far], S bins linear in depth, disparity or log depth.
 
     Stratified: one uniform draw inside each bin (training), made on the generator's device and
     moved to ``device``; otherwise the bin centres (evaluation, deterministic). Disparity spacing
-    puts more samples near the camera.
+    puts more samples near the camera, but its last bins are wide (1-40 m in 32 bins: ..., 17.7 m,
+    40 m); log spacing keeps every bin the same relative width ((far / near)^(1/S)).
     """
     edges = torch.arange(num_samples, device=device, dtype=torch.float32) / num_samples  # [S] bin starts in [0, 1)
     if stratified:
@@ -71,6 +72,8 @@ def sample_along_rays(
     fraction = edges + jitter / num_samples  # [*shape, S]
     if spacing == "depth":
         return near + (far - near) * fraction
+    if spacing == "log":
+        return near * (far / near) ** fraction
     return 1.0 / (1.0 / near + (1.0 / far - 1.0 / near) * fraction)
 
 

@@ -74,6 +74,7 @@ def forward_warp(
     softness: float = 0.01,
     min_weight: float = 0.1,
     min_depth: float = 1e-3,
+    detach_occlusion: bool = False,
 ) -> Masked:
     """Splat the source image into the target view with a soft z-buffer, so the nearest surface wins.
 
@@ -82,6 +83,9 @@ def forward_warp(
     ``bilinear * exp(-max(z - z_front, 0) / (softness * z_front))`` where z_front is the nearest
     surface covering that pixel (``_front_depth``): surfaces a few ``softness`` (relative depth)
     behind the front fade out. Differentiable in the image and the depth (z_front is a constant).
+    ``detach_occlusion`` also holds the occlusion weight constant, so depth gets gradients only
+    through where the splats land: the soft z-buffer's gradient pushes the front surface back
+    although moving it moves z_front too and the image does not change.
 
     source_image ``[B, C, H, W]``, source_depth ``[B, 1, H, W]``, intrinsics ``[B, 3, 3]``,
     source_to_target ``[B, 4, 4]``. Returns the image ``[B, C, Ht, Wt]`` and validity
@@ -112,6 +116,8 @@ def forward_warp(
     num_targets = batch * target_height * target_width
     front = _front_depth(flat_index, depth.detach(), bilinear.detach(), keep, num_targets)  # [4BN]
     occlusion = torch.exp(-(depth - front).clamp(min=0) / (softness * front))
+    if detach_occlusion:
+        occlusion = occlusion.detach()
     weight = torch.where(keep, bilinear * occlusion, 0.0)  # [4BN]
     total = torch.zeros(num_targets, dtype=weight.dtype, device=weight.device).index_add(0, flat_index, weight)
     summed = torch.zeros(num_targets, channels, dtype=colours.dtype, device=colours.device)

@@ -1,13 +1,14 @@
 """Image-conditioned density field (pixelNeRF / BehindTheScenes style) of the geometric pathway.
 
 For a point x in the reference camera: project it to u_x, sample the adapter's feature f(u_x)
-(bilinear, border padding), encode the normalised projection and the normalised inverse distance
-with sinusoids gamma, and map [f, gamma] through a 2-layer MLP; sigma = softplus. Points behind the
-camera or projecting outside the image have sigma = 0: the image says nothing about them.
+(bilinear, border padding), encode the normalised projection and the normalised inverse (or log)
+distance with sinusoids gamma, and map [f, gamma] through a 2-layer MLP; sigma = softplus. Points
+behind the camera or projecting outside the image have sigma = 0: the image says nothing about them.
 """
 
 from __future__ import annotations
 
+import math
 from functools import partial
 from typing import Literal
 
@@ -25,7 +26,7 @@ from letsmap.slots import PluginSpec
 
 
 class DensityFieldConfig(BaseModel):
-    """Defaults from BehindTheScenes: 64 hidden, 6 frequencies (1.5 * 2^k), 3-80 m, 64 samples."""
+    """Defaults from BehindTheScenes: 64 hidden, 6 frequencies (1.5 * 2^k), 3-80 m, 64 samples linear in disparity."""
 
     model_config = ConfigDict(extra="forbid")
     kind: Literal["density"] = "density"
@@ -35,6 +36,8 @@ class DensityFieldConfig(BaseModel):
     near: float = Field(3.0, gt=0)
     far: float = Field(80.0, gt=0)
     samples_per_ray: int = Field(64, ge=2)
+    spacing: Literal["disparity", "depth", "log"] = "disparity"  # of the samples along a ray
+    distance_code: Literal["inverse", "log"] = "inverse"  # what the sinusoids encode of the distance
     chunk_size: int = Field(65536, ge=1)  # points per MLP evaluation
 
     @model_validator(mode="after")
@@ -57,6 +60,7 @@ class ImageConditionedDensity(DensityField):
     def __init__(self, config: DensityFieldConfig, in_channels: int) -> None:
         super().__init__()
         self.near, self.far, self.samples_per_ray = config.near, config.far, config.samples_per_ray
+        self.spacing, self.distance_code = config.spacing, config.distance_code
         self.frequencies, self.base_frequency = config.frequencies, config.base_frequency
         self.chunk_size = config.chunk_size
         code_width = 3 * (1 + 2 * config.frequencies)
@@ -78,13 +82,24 @@ class ImageConditionedDensity(DensityField):
         inside = sampled.valid[:, 0] & (projection.depth > 1e-3)  # [B, N]; the MLP runs on these only
         uv_normalised = pixels_to_grid(projection.uv[inside], height, width)  # [M, 2] in [-1, 1]
         distance = points[inside].norm(dim=-1).clamp(min=1e-3)  # [M]
-        inverse = (1 / distance - 1 / self.far) / (1 / self.near - 1 / self.far) * 2 - 1  # -1 at far, 1 at near
         code = sinusoidal_encoding(
-            torch.cat([uv_normalised, inverse[:, None]], -1), self.frequencies, self.base_frequency
+            torch.cat([uv_normalised, self._normalised_distance(distance)[:, None]], -1),
+            self.frequencies,
+            self.base_frequency,
         )
         sampled_inside = sampled.values.transpose(1, 2)[inside]  # [M, C]
         sigma = F.softplus(self.mlp(torch.cat([sampled_inside, code], dim=-1)))[:, 0]  # [M]
         return sigma.new_zeros(inside.shape).masked_scatter(inside, sigma)  # [B, N], 0 outside the view
+
+    def _normalised_distance(self, distance: Tensor) -> Tensor:
+        """Distance -> [-1, 1], 1 at near and -1 at far, linear in inverse distance or in log distance.
+
+        Inverse (BehindTheScenes) squeezes everything past a few times ``near`` next to -1 (1-40 m:
+        10-40 m share 10 % of the range); log gives every octave of distance the same share.
+        """
+        if self.distance_code == "log":
+            return 1 - 2 * torch.log(distance / self.near) / math.log(self.far / self.near)
+        return (1 / distance - 1 / self.far) / (1 / self.near - 1 / self.far) * 2 - 1
 
 
 def build_density_field(config: DensityFieldConfig) -> FieldBuilder:

@@ -15,6 +15,14 @@ For each of the two, the per-pixel error is the minimum over the sources (occlus
 view); pixels that no source sees are dropped. The error is L1 (the paper); ``ssim_weight`` > 0
 mixes in (1 - SSIM) / 2 on 3x3 windows (monodepth2 uses 0.85), and ``auto_mask`` drops pixels
 whose unwarped source already matches better than any warp (static scenes, ego standing still).
+``smoothness_weight`` > 0 adds the edge-aware smoothness of mean-normalised inverse depth inside
+each patch (monodepth2): textureless surfaces (road, walls) get depth from their edges.
+
+Forward warping is off by default: with the soft z-buffer's front depth held constant, the
+front-most splat of a pixel is pushed away from the camera by a gradient that does not match any
+real change of the loss, and a free depth map optimised with it drifts far from the truth
+(docs/results/depth_study.md). ``forward_occlusion = "detached"`` stops that gradient (the splat's
+position still trains the depth); ``"soft"`` keeps the original z-buffer gradient.
 """
 
 from __future__ import annotations
@@ -46,8 +54,10 @@ class PhotometricConfig(BaseModel):
     num_patches: int = Field(64, ge=1)
     patch_size: int = Field(8, ge=1)
     inverse: bool = True
-    forward: bool = True
+    forward: bool = False  # the paper uses both; see the module docstring for why it is off here
+    forward_occlusion: Literal["soft", "detached"] = "detached"
     ssim_weight: float = Field(0.0, ge=0, le=1)  # 0 = L1 only (the paper)
+    smoothness_weight: float = Field(0.0, ge=0)  # monodepth2: 1e-3
     auto_mask: bool = False
     splat_softness: float = Field(0.01, gt=0)
 
@@ -78,6 +88,27 @@ def photometric_error(synthesised: Tensor, reference: Tensor, ssim_weight: float
     return error
 
 
+def sample_patch_colours(image: Tensor, uv: Tensor) -> Tensor:
+    """The colours ``[B, R, 3]`` of ``image [B, 3, H, W]`` at integer pixels ``uv [B, R, 2]``."""
+    batch, channels, height, width = image.shape
+    index = (uv[..., 1].long() * width + uv[..., 0].long())[:, None].expand(-1, channels, -1)  # [B, 3, R]
+    return image.reshape(batch, channels, -1).gather(2, index).transpose(1, 2)
+
+
+def edge_aware_smoothness(depth: Tensor, colours: Tensor) -> Tensor:
+    """Mean |grad| of mean-normalised inverse depth, damped by exp(-|grad image|), over patches.
+
+    ``depth [B, P, p, p]`` and ``colours [B, P, p, p, 3]`` of square patches (monodepth2's term).
+    """
+    disparity = 1 / depth.clamp(min=1e-3)
+    disparity = disparity / disparity.mean(dim=(-2, -1), keepdim=True).clamp(min=1e-6)
+    grad_x = (disparity[..., :, 1:] - disparity[..., :, :-1]).abs()
+    grad_y = (disparity[..., 1:, :] - disparity[..., :-1, :]).abs()
+    edge_x = (colours[..., :, 1:, :] - colours[..., :, :-1, :]).abs().mean(-1)
+    edge_y = (colours[..., 1:, :, :] - colours[..., :-1, :, :]).abs().mean(-1)
+    return (grad_x * torch.exp(-edge_x)).mean() + (grad_y * torch.exp(-edge_y)).mean()
+
+
 def min_over_views(errors: list[Tensor], valids: list[Tensor]) -> tuple[Tensor, Tensor]:
     """Pixelwise minimum over the views where valid: error ``[B, 1, H, W]``, any-valid ``[B, 1, H, W]``."""
     stacked = torch.stack([e.masked_fill(~v, torch.inf) for e, v in zip(errors, valids, strict=True)])
@@ -102,7 +133,16 @@ class PhotometricLoss(PretextTask):
         uv = sample_patches(batch_size, height, width, self.config.num_patches, self.config.patch_size)
         uv = uv.to(reference.device)  # [B, R, 2]
         rays = model.render_rays(geometry, batch.intrinsics[:, 0], uv, (height, width), stratified=model.training)
-        return self.loss_from_depth(batch, rays.uv, rays.depth)
+        output = self.loss_from_depth(batch, rays.uv, rays.depth)
+        if self.config.smoothness_weight > 0:
+            size = self.config.patch_size
+            patches = (batch_size, self.config.num_patches, size, size)
+            colours = sample_patch_colours(reference, uv).reshape(*patches, 3)
+            smooth = edge_aware_smoothness(rays.depth.reshape(patches), colours)
+            output.loss = output.loss + self.config.smoothness_weight * smooth
+            output.logs["photometric_smoothness"] = smooth.item()
+            output.logs["photometric"] = output.loss.item()
+        return output
 
     def loss_from_depth(self, batch: Batch, uv: Tensor, depth: Tensor) -> PretextOutput:
         """The loss for depths ``[B, R]`` of camera 0 at t0 at pixels ``uv [B, R, 2]`` (e.g. the true depth)."""
@@ -168,7 +208,8 @@ class PhotometricLoss(PretextTask):
         """Splat I_0 into view s, compare with I_s, read the residual back at each reference pixel's projection."""
         batch_size, _, height, width = reference.shape
         splat = forward_warp(
-            reference, depth_map, k_ref, k_src, to_source, (height, width), softness=self.config.splat_softness
+            reference, depth_map, k_ref, k_src, to_source, (height, width), softness=self.config.splat_softness,
+            detach_occlusion=self.config.forward_occlusion == "detached",
         )
         residual = photometric_error(splat.values, source, self.config.ssim_weight) * splat.valid  # [B, 1, H, W]
         uv = pixel_grid(height, width, device=reference.device).reshape(1, -1, 2)

@@ -80,9 +80,33 @@ def test_photometric_loss_prefers_the_true_depth(registry: Registry, street: Bat
     batch_size, _, _, height, width = street.shape
     uv = pixel_grid(height, width).reshape(1, -1, 2)
     truth = street.depth[:, 0, 0].reshape(batch_size, -1)
-    for options in ({}, {"ssim_weight": 0.85, "auto_mask": True}, {"forward": False}, {"inverse": False}):
+    forward_only = {"inverse": False, "forward": True}
+    for options in (
+        {},
+        {"ssim_weight": 0.85, "auto_mask": True},
+        {"forward": True},
+        forward_only,
+        {**forward_only, "forward_occlusion": "soft"},
+    ):
         task = build_pretexts([pretext_config(registry, {"kind": "photometric", **options})], registry)[0]
         exact = task.loss_from_depth(street, uv, truth).loss.item()
         for scale in (0.8, 1.2):
             off = task.loss_from_depth(street, uv, truth * scale).loss.item()
             assert off > 3 * exact, f"{options}: true depth {exact:.4f}, x{scale} {off:.4f}"
+
+
+def test_supervised_depth_overfits_the_street(registry: Registry, street: Batch) -> None:
+    """The capacity rung: backbone + BiFPN + field + renderer can fit depth (AbsRel < 0.05) when told it."""
+    torch.manual_seed(0)
+    field = {"kind": "density", "hidden": 32, "near": 1.0, "far": 40.0, "samples_per_ray": 32, "spacing": "log",
+             "distance_code": "log"}
+    geometric = {"adapter": {"kind": "bifpn", "width": 16, "repeats": 1}, "field": field}
+    backbone = {"kind": "resnet", "variant": "tiny", "frozen": False}
+    model = build_model(model_section(registry, backbone=backbone, geometric=geometric), registry)
+    model.train()
+    tasks = build_pretexts([pretext_config(registry, {"kind": "depth_supervised", "rays": 2048})], registry)
+    before = _depth_abs_rel(model, street)
+    _overfit(model, street, tasks, steps=300, lr=1e-2)
+    model.eval()
+    after = _depth_abs_rel(model, street)
+    assert after < 0.05, f"supervised depth: abs rel {before:.3f} -> {after:.3f}"

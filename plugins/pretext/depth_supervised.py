@@ -1,0 +1,101 @@
+"""Supervised depth for the geometric pathway: the rendered depth of camera 0 at t0 against true depth.
+
+The upper bound of the diagnosis ladder (how well backbone + adapter + field + renderer can fit
+depth at all) and a real feature for users with LiDAR or stereo depth. Rays are drawn as random
+pixels with truth inside the field's [near, far]; the loss is L1 on depth, on inverse depth, or on
+log depth (scale-free errors, like AbsRel).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+from torch import Tensor
+
+from letsmap.data.batch import Batch
+from letsmap.hookspecs import hookimpl
+from letsmap.model import LetsMapModel
+from letsmap.parts import PretextOutput, PretextTask
+from letsmap.slots import PluginSpec
+
+
+class DepthSupervisedConfig(BaseModel):
+    """4096 rays per image, L1 on log depth."""
+
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["depth_supervised"] = "depth_supervised"
+    rays: int = Field(4096, ge=1, description="random pixels with truth rendered per image")
+    target: Literal["depth", "inverse_depth", "log_depth"] = "log_depth"
+
+
+def draw_supervised_pixels(truth: Tensor, near: float, far: float, count: int) -> tuple[Tensor, Tensor]:
+    """``count`` random pixels of each ``truth [B, H, W]`` with truth in [near, far]: uv ``[B, R, 2]``, valid ``[B, R]``.
+
+    Drawn with replacement; an image with no such pixel has ``valid`` all False.
+    """
+    batch, height, width = truth.shape
+    usable = ((truth >= near) & (truth <= far)).reshape(batch, -1).float()  # [B, HW]
+    weights = torch.where(usable.sum(1, keepdim=True) > 0, usable, torch.ones_like(usable))
+    index = torch.multinomial(weights, count, replacement=True)  # [B, R]
+    valid = usable.gather(1, index) > 0
+    uv = torch.stack([index % width, index // width], dim=-1).to(torch.float32)  # integer pixel centres (u, v)
+    return uv, valid
+
+
+def depth_error(depth: Tensor, truth: Tensor, target: str) -> Tensor:
+    """Per-ray L1 error ``[...]`` between rendered and true depth in the chosen space."""
+    if target == "depth":
+        return (depth - truth).abs()
+    if target == "inverse_depth":
+        return (1 / depth.clamp(min=1e-3) - 1 / truth).abs()
+    return (depth.clamp(min=1e-3).log() - truth.log()).abs()
+
+
+class DepthSupervised(PretextTask):
+    kind = "depth_supervised"
+
+    def __init__(self, config: DepthSupervisedConfig) -> None:
+        super().__init__()
+        self.config = config
+
+    def forward(self, model: LetsMapModel, batch: Batch) -> PretextOutput:
+        if batch.depth is None:
+            raise ValueError("depth_supervised: the dataset gives no depth truth (data.depth = true, or a depth root)")
+        field = model.geometric.field if model.geometric is not None else None
+        if field is None:
+            raise ValueError("depth_supervised: the model has no geometric pathway (model.geometric)")
+        reference = batch.images[:, 0, 0]  # [B, 3, H, W]
+        truth_map = batch.depth[:, 0, 0]  # [B, H, W]
+        height, width = truth_map.shape[-2:]
+        uv, valid = draw_supervised_pixels(truth_map, field.near, field.far, self.config.rays)
+        uv = uv.to(reference.device)
+        geometry = model.geometric_features(model.encode(reference))
+        rays = model.render_rays(geometry, batch.intrinsics[:, 0], uv, (height, width), stratified=model.training)
+        index = uv[..., 1].long() * width + uv[..., 0].long()  # [B, R]
+        truth = truth_map.reshape(truth_map.shape[0], -1).gather(1, index)  # [B, R]
+        error = depth_error(rays.depth.float(), truth.clamp(min=1e-3), self.config.target)
+        loss = (error * valid).sum() / valid.sum().clamp(min=1)
+        abs_rel = ((rays.depth.detach() - truth).abs() / truth.clamp(min=1e-3))[valid]
+        logs = {"depth_supervised": loss.item()}
+        if abs_rel.numel():
+            logs["depth_abs_rel"] = abs_rel.mean().item()
+        return PretextOutput(loss=loss, logs=logs)
+
+
+def build_depth_supervised(config: DepthSupervisedConfig) -> DepthSupervised:
+    return DepthSupervised(config)
+
+
+@hookimpl
+def letsmap_pretexts() -> list[PluginSpec]:
+    return [
+        PluginSpec(
+            kind="depth_supervised",
+            config=DepthSupervisedConfig,
+            factory=build_depth_supervised,
+            capabilities={"needs": ["geometric"], "stage": "pretrain", "truth": "depth"},
+            summary="L1 of rendered vs true depth (depth, inverse or log) at random pixels with truth",
+        )
+    ]
