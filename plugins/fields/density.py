@@ -38,6 +38,7 @@ class DensityFieldConfig(BaseModel):
     samples_per_ray: int = Field(64, ge=2)
     spacing: Literal["disparity", "depth", "log"] = "disparity"  # of the samples along a ray
     distance_code: Literal["inverse", "log"] = "inverse"  # what the sinusoids encode of the distance
+    initial_depth: float | None = Field(None, gt=0, description="None: default init; else sigma starts ~1/depth")
     chunk_size: int = Field(65536, ge=1)  # points per MLP evaluation
 
     @model_validator(mode="after")
@@ -67,6 +68,8 @@ class ImageConditionedDensity(DensityField):
         self.mlp = nn.Sequential(
             nn.Linear(in_channels + code_width, config.hidden), nn.ReLU(), nn.Linear(config.hidden, 1)
         )
+        if config.initial_depth is not None:
+            self._start_at(config.initial_depth)
 
     def forward(self, features: FeatureMap, points: Tensor, intrinsics: Tensor, image_size: tuple[int, int]) -> Tensor:
         def density(chunk: Tensor) -> Tensor:
@@ -90,6 +93,17 @@ class ImageConditionedDensity(DensityField):
         sampled_inside = sampled.values.transpose(1, 2)[inside]  # [M, C]
         sigma = F.softplus(self.mlp(torch.cat([sampled_inside, code], dim=-1)))[:, 0]  # [M]
         return sigma.new_zeros(inside.shape).masked_scatter(inside, sigma)  # [B, N], 0 outside the view
+
+    def _start_at(self, depth: float) -> None:
+        """Initialise the output bias so sigma starts near 1 / ``depth``: rays first end around ``depth``.
+
+        With the default init sigma starts near softplus(0) = 0.69 / m, every ray ends within 1-2 m of
+        the camera, and a photometric loss starts where views disagree most (largest disparities).
+        """
+        sigma = 1.0 / depth
+        with torch.no_grad():
+            self.mlp[-1].weight.mul_(0.1)
+            self.mlp[-1].bias.fill_(math.log(math.expm1(sigma)))
 
     def _normalised_distance(self, distance: Tensor) -> Tensor:
         """Distance -> [-1, 1], 1 at near and -1 at far, linear in inverse distance or in log distance.

@@ -31,7 +31,7 @@ class DepthSupervisedConfig(BaseModel):
 
 
 def draw_supervised_pixels(truth: Tensor, near: float, far: float, count: int) -> tuple[Tensor, Tensor]:
-    """``count`` random pixels of each ``truth [B, H, W]`` with truth in [near, far]: uv ``[B, R, 2]``, valid ``[B, R]``.
+    """``count`` random pixels of ``truth [B, H, W]`` with truth in [near, far]: uv ``[B, R, 2]``, valid ``[B, R]``.
 
     Drawn with replacement; an image with no such pixel has ``valid`` all False.
     """

@@ -80,6 +80,12 @@ def ssim_distance(a: Tensor, b: Tensor) -> Tensor:
     return ((1 - ssim) / 2).clamp(0, 1)
 
 
+def whole_windows(rendered: Tensor) -> Tensor:
+    """Rendered pixels ``[B, 1, H, W]`` whose whole 3x3 window is rendered: SSIM elsewhere mixes in
+    pixels without depth (the border ring of each patch)."""
+    return -F.max_pool2d(-rendered.float(), 3, stride=1, padding=1) > 0.5
+
+
 def photometric_error(synthesised: Tensor, reference: Tensor, ssim_weight: float) -> Tensor:
     """Per-pixel error ``[B, 1, H, W]``: L1 mean over channels, optionally mixed with SSIM."""
     error = (synthesised - reference).abs().mean(dim=1, keepdim=True)
@@ -177,7 +183,7 @@ class PhotometricLoss(PretextTask):
                 if config.auto_mask:
                     identity_errors.append(photometric_error(source, reference, config.ssim_weight))
 
-        keep = rendered
+        keep = rendered if config.ssim_weight == 0 else whole_windows(rendered)
         if config.auto_mask:
             identity = torch.stack(identity_errors).min(dim=0).values  # [B, 1, H, W]
             best_warp = min_over_views(inverse_errors or forward_errors, inverse_valid or forward_valid)[0]
