@@ -1,7 +1,7 @@
 """PNG pictures of an evaluation: input, masked input + reconstruction, depth, BEV maps, improvement map.
 
 BEV arrays are drawn as stored (row 0 = farthest), so forward points up in every picture.
-Depth is drawn on one fixed scale, the field's [near, far] (inverse depth: near = bright), with a
+Depth is drawn on one fixed scale, the field's [near, far] (log depth: near = bright), with a
 colour bar in metres, the truth (where there is any) under the prediction on the same scale;
 pixels without a value (a sparse visual's unrendered pixels, truth 0) show the input in grey.
 The improvement/error map follows the paper's Fig. 4: green where the model is right and the
@@ -38,11 +38,16 @@ def image_rgb(image: Tensor) -> np.ndarray:
     return (array * 255.0 + 0.5).astype(np.uint8)
 
 
-def depth_colours(depth: np.ndarray, depth_range: DepthRange) -> np.ndarray:
-    """Depth ``[...]`` in metres -> RGB ``[..., 3]`` uint8: inverse depth, near = bright, far = dark (not black)."""
+def scale_position(depth: np.ndarray, depth_range: DepthRange) -> np.ndarray:
+    """Where depth sits on the scale: 0 at near, 1 at far, linear in log depth (every octave the same room;
+    inverse depth gave 1-5 m most of a 1-40 m scale)."""
     near, far = depth_range
-    inverse = 1.0 / np.clip(depth.astype(np.float64), near, far)
-    scaled = DARKEST + (inverse - 1.0 / far) / (1.0 / near - 1.0 / far) * (255.0 - DARKEST)
+    return np.log(np.clip(depth.astype(np.float64), near, far) / near) / math.log(far / near)
+
+
+def depth_colours(depth: np.ndarray, depth_range: DepthRange) -> np.ndarray:
+    """Depth ``[...]`` in metres -> RGB ``[..., 3]`` uint8: log depth, near = bright, far = dark (not black)."""
+    scaled = DARKEST + (1.0 - scale_position(depth, depth_range)) * (255.0 - DARKEST)
     bgr = cv2.applyColorMap(np.round(scaled).astype(np.uint8).reshape(-1, 1), cv2.COLORMAP_MAGMA)
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).reshape(*depth.shape, 3)
 
@@ -61,11 +66,11 @@ def depth_rgb(depth: Tensor, depth_range: DepthRange, background: Tensor) -> np.
 
 def scale_ticks(depth_range: DepthRange, height: int, spacing: int = 12) -> list[tuple[int, float]]:
     """(row, depth) of a colour bar's labels: near (row 0), far (last row) and the 1-2-5 steps between
-    them that keep ``spacing`` pixels from their neighbours (inverse depth crowds the far end)."""
+    them that keep ``spacing`` pixels from their neighbours."""
     near, far = depth_range
 
     def row(depth: float) -> int:
-        return round((1.0 / near - 1.0 / depth) / (1.0 / near - 1.0 / far) * (height - 1))
+        return round(float(scale_position(np.array(depth), depth_range)) * (height - 1))
 
     low, high = math.floor(math.log10(near)), math.ceil(math.log10(far))
     steps = [m * 10.0**e for e in range(low, high + 1) for m in (1, 2, 5) if near < m * 10.0**e < far]
@@ -80,9 +85,8 @@ def colour_bar(height: int, depth_range: DepthRange) -> np.ndarray:
     """A vertical bar ``[height, BAR_WIDTH + LABEL_WIDTH, 3]``, near at the top, ticks labelled in metres."""
     near, far = depth_range
     rows = np.arange(height, dtype=np.float64) / max(height - 1, 1)  # 0 at the top (near) .. 1 (far)
-    inverse = 1.0 / near + rows * (1.0 / far - 1.0 / near)
     bar = np.zeros((height, BAR_WIDTH + LABEL_WIDTH, 3), dtype=np.uint8)
-    bar[:, :BAR_WIDTH] = depth_colours(1.0 / inverse, depth_range)[:, None]
+    bar[:, :BAR_WIDTH] = depth_colours(near * (far / near) ** rows, depth_range)[:, None]
     for row, depth in scale_ticks(depth_range, height):
         cv2.line(bar, (BAR_WIDTH - 4, row), (BAR_WIDTH + 2, row), TEXT, 1)
         baseline = min(max(row + 4, 10), height - 2)

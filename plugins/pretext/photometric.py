@@ -17,6 +17,8 @@ mixes in (1 - SSIM) / 2 on 3x3 windows (monodepth2 uses 0.85), and ``auto_mask``
 whose unwarped source already matches better than any warp (static scenes, ego standing still).
 ``smoothness_weight`` > 0 adds the edge-aware smoothness of mean-normalised inverse depth inside
 each patch (monodepth2): textureless surfaces (road, walls) get depth from their edges.
+``blur_sigmas`` averages the loss over Gaussian-blurred copies of the window (a scale pyramid at
+full resolution): bilinear sampling only sees one pixel around a warp, blur widens that reach.
 
 Forward warping is off by default: with the soft z-buffer's front depth held constant, the
 front-most splat of a pixel is pushed away from the camera by a gradient that does not match any
@@ -27,6 +29,7 @@ position still trains the depth); ``"soft"`` keeps the original z-buffer gradien
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Literal
 
 import torch
@@ -58,6 +61,7 @@ class PhotometricConfig(BaseModel):
     forward_occlusion: Literal["soft", "detached"] = "detached"
     ssim_weight: float = Field(0.0, ge=0, le=1)  # 0 = L1 only (the paper)
     smoothness_weight: float = Field(0.0, ge=0)  # monodepth2: 1e-3
+    blur_sigmas: list[float] = Field(default_factory=lambda: [0.0], min_length=1)  # px; [0] = one scale (the paper)
     auto_mask: bool = False
     splat_softness: float = Field(0.01, gt=0)
 
@@ -78,6 +82,20 @@ def ssim_distance(a: Tensor, b: Tensor) -> Tensor:
     cov = F.avg_pool2d(a * b, 3, 1) - mu_a * mu_b
     ssim = ((2 * mu_a * mu_b + c1) * (2 * cov + c2)) / ((mu_a**2 + mu_b**2 + c1) * (var_a + var_b + c2))
     return ((1 - ssim) / 2).clamp(0, 1)
+
+
+def gaussian_blur(images: Tensor, sigma: float) -> Tensor:
+    """Separable Gaussian blur of ``images [..., C, H, W]`` (replicated borders); sigma 0 returns them as they are."""
+    if sigma == 0:
+        return images
+    radius = max(1, round(3 * sigma))
+    offsets = torch.arange(-radius, radius + 1, dtype=images.dtype, device=images.device)
+    kernel = torch.exp(-(offsets**2) / (2 * sigma**2))
+    kernel = kernel / kernel.sum()
+    flat = images.reshape(-1, 1, *images.shape[-2:])  # [N * C, 1, H, W]
+    flat = F.conv2d(F.pad(flat, (radius, radius, 0, 0), mode="replicate"), kernel.view(1, 1, 1, -1))
+    flat = F.conv2d(F.pad(flat, (0, 0, radius, radius), mode="replicate"), kernel.view(1, 1, -1, 1))
+    return flat.reshape(images.shape)
 
 
 def whole_windows(rendered: Tensor) -> Tensor:
@@ -151,7 +169,21 @@ class PhotometricLoss(PretextTask):
         return output
 
     def loss_from_depth(self, batch: Batch, uv: Tensor, depth: Tensor) -> PretextOutput:
-        """The loss for depths ``[B, R]`` of camera 0 at t0 at pixels ``uv [B, R, 2]`` (e.g. the true depth)."""
+        """The loss for depths ``[B, R]`` of camera 0 at t0 at pixels ``uv [B, R, 2]`` (e.g. the true depth).
+
+        The mean over the blur levels ``blur_sigmas`` (0 = the images as they are); logs of the first level.
+        """
+        outputs = [
+            self._loss_at_scale(replace(batch, images=gaussian_blur(batch.images, sigma)), uv, depth)
+            for sigma in self.config.blur_sigmas
+        ]
+        if len(outputs) == 1:
+            return outputs[0]
+        loss = torch.stack([o.loss for o in outputs]).mean()
+        logs = {**outputs[0].logs, "photometric": loss.item()}
+        return PretextOutput(loss=loss, logs=logs, visuals=outputs[0].visuals)
+
+    def _loss_at_scale(self, batch: Batch, uv: Tensor, depth: Tensor) -> PretextOutput:
         config = self.config
         batch_size, steps, cameras, height, width = batch.shape
         reference = batch.images[:, 0, 0]

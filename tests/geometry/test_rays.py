@@ -49,6 +49,12 @@ def test_sample_along_rays_bin_centres_linear_in_depth_and_disparity() -> None:
     torch.testing.assert_close(disparity, 1 / torch.tensor([0.875, 0.625, 0.375]))
 
 
+def test_log_spacing_gives_every_bin_the_same_ratio() -> None:
+    # 1 to 16 m in 4 bins: edges 1, 2, 4, 8, 16; centres at the geometric middle of each bin
+    log = sample_along_rays(1.0, 16.0, 4, spacing="log", stratified=False)
+    torch.testing.assert_close(log, torch.tensor([2**0.5, 2**1.5, 2**2.5, 2**3.5]))
+
+
 def test_stratified_samples_stay_in_their_bins_and_ascend() -> None:
     generator = torch.Generator().manual_seed(0)
     samples = sample_along_rays(3.0, 80.0, 64, shape=(7, 11), spacing="disparity", generator=generator)

@@ -68,6 +68,17 @@ def test_field_is_zero_outside_the_view_and_chunking_does_not_change_it() -> Non
     assert torch.allclose(chunked(features, points, k, (32, 64)), sigma)
 
 
+def test_field_initial_depth_sets_the_starting_density_and_log_code_spans_the_range() -> None:
+    k = intrinsics_matrix(32.0, 32.0, 31.5, 15.5).expand(1, 3, 3)
+    features = FeatureMap(torch.zeros(1, 8, 4, 8), stride=8)
+    points = torch.tensor([[[0.0, 0.0, 2.0], [0.0, 0.0, 10.0], [0.0, 0.0, 30.0]]])
+    field = build_density_field(DensityFieldConfig(hidden=16, initial_depth=20.0, frequencies=0))(8)
+    sigma = field(features, points, k, (32, 64))
+    assert torch.allclose(sigma, torch.full_like(sigma, 1 / 20.0), rtol=0.5), sigma  # ~1/20 m anywhere at first
+    code = build_density_field(DensityFieldConfig(near=1.0, far=16.0, distance_code="log"))(8)
+    torch.testing.assert_close(code._normalised_distance(torch.tensor([1.0, 4.0, 16.0])), torch.tensor([1.0, 0.0, -1.0]))
+
+
 def test_uniform_lifting_is_the_projected_feature_times_density() -> None:
     k = intrinsics_matrix(8.0, 8.0, 7.5, 3.5).expand(1, 3, 3)  # 8 x 16 image, feature stride 1
     features = FeatureMap(torch.arange(16.0).expand(1, 1, 8, 16).clone(), stride=1)  # feature = column index

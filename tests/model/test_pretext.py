@@ -9,6 +9,7 @@ from tiny import model_section, pretext_config
 from letsmap.data.batch import Batch
 from letsmap.model import build_model, build_pretexts
 from letsmap.registry import Registry
+from plugins.pretext.photometric import edge_aware_smoothness, gaussian_blur, whole_windows
 from plugins.pretext.tmae import patch_statistics, random_patch_mask
 
 
@@ -38,3 +39,31 @@ def test_tmae_refuses_to_mask_in_finetuning_and_checks_the_patch(registry: Regis
     odd = build_pretexts([pretext_config(registry, {"kind": "tmae", "mask_patch": 28})], registry)[0]
     with pytest.raises(ValueError, match="multiple of the backbone's mask granularity 32"):
         odd(model, street)
+
+
+def test_gaussian_blur_keeps_constants_and_mass_and_sigma_zero_is_identity() -> None:
+    images = torch.rand(2, 3, 3, 12, 16)
+    assert gaussian_blur(images, 0.0) is images
+    torch.testing.assert_close(gaussian_blur(torch.full((1, 3, 8, 8), 0.3), 2.0), torch.full((1, 3, 8, 8), 0.3))
+    impulse = torch.zeros(1, 1, 21, 21)
+    impulse[0, 0, 10, 10] = 1.0
+    blurred = gaussian_blur(impulse, 1.5)
+    assert abs(blurred.sum().item() - 1.0) < 1e-5 and blurred[0, 0, 10, 10] < 0.1
+
+
+def test_edge_aware_smoothness_is_zero_for_a_flat_depth_and_damped_at_image_edges() -> None:
+    colours = torch.zeros(1, 1, 4, 4, 3)
+    assert edge_aware_smoothness(torch.full((1, 1, 4, 4), 7.0), colours) == 0
+    step = torch.ones(1, 1, 4, 4)
+    step[..., 2:] = 2.0  # a depth edge between columns 1 and 2
+    edge = colours.clone()
+    edge[..., 2:, :] = 1.0  # an image edge at the same place
+    assert edge_aware_smoothness(step, edge) < 0.5 * edge_aware_smoothness(step, colours)
+
+
+def test_whole_windows_drops_the_border_ring_of_a_patch() -> None:
+    rendered = torch.zeros(1, 1, 6, 6, dtype=torch.bool)
+    rendered[..., 1:5, 1:5] = True
+    expected = torch.zeros_like(rendered)
+    expected[..., 2:4, 2:4] = True
+    assert torch.equal(whole_windows(rendered), expected)
