@@ -76,7 +76,8 @@ def test_field_initial_depth_sets_the_starting_density_and_log_code_spans_the_ra
     sigma = field(features, points, k, (32, 64))
     assert torch.allclose(sigma, torch.full_like(sigma, 1 / 20.0), rtol=0.5), sigma  # ~1/20 m anywhere at first
     code = build_density_field(DensityFieldConfig(near=1.0, far=16.0, distance_code="log"))(8)
-    torch.testing.assert_close(code._normalised_distance(torch.tensor([1.0, 4.0, 16.0])), torch.tensor([1.0, 0.0, -1.0]))
+    normalised = code._normalised_distance(torch.tensor([1.0, 4.0, 16.0]))
+    torch.testing.assert_close(normalised, torch.tensor([1.0, 0.0, -1.0]))
 
 
 def test_uniform_lifting_is_the_projected_feature_times_density() -> None:
