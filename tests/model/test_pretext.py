@@ -9,6 +9,7 @@ from tiny import model_section, pretext_config
 from letsmap.data.batch import Batch
 from letsmap.model import build_model, build_pretexts
 from letsmap.registry import Registry
+from plugins.pretext.depth_supervised import draw_supervised_pixels
 from plugins.pretext.photometric import edge_aware_smoothness, gaussian_blur, whole_windows
 from plugins.pretext.tmae import patch_statistics, random_patch_mask
 
@@ -67,3 +68,12 @@ def test_whole_windows_drops_the_border_ring_of_a_patch() -> None:
     expected = torch.zeros_like(rendered)
     expected[..., 2:4, 2:4] = True
     assert torch.equal(whole_windows(rendered), expected)
+
+
+def test_supervised_pixels_are_drawn_only_where_truth_is_in_range() -> None:
+    truth = torch.zeros(2, 4, 5)
+    truth[0, 1, 2], truth[0, 3, 4], truth[0, 0, 0] = 5.0, 10.0, 90.0  # 90 m: beyond far
+    uv, valid = draw_supervised_pixels(truth, near=1.0, far=40.0, count=64)
+    assert uv.shape == (2, 64, 2) and valid[0].all() and not valid[1].any()  # image 1 has no truth
+    picked = {(int(u), int(v)) for u, v in uv[0]}
+    assert picked == {(2, 1), (4, 3)}
