@@ -10,7 +10,10 @@ Data flow (paper Sec. 3), for camera 0 at t0 of each window:
 - lifting (optional: a geometry-only model has none, nor a grid, heads or BEV):
   2D features (x sigma) -> voxel features V_0 in the grid of camera 0 at t0. With an
   image mask, voxels whose projection is masked are filled with the semantic adapter's common
-  mask token [M] (no density: sigma comes from the unmasked image and would leak it);
+  mask token [M] (no density: sigma comes from the unmasked image and would leak it). In
+  pretraining sigma is a constant weight of the lifting by default (``pretrain_lifting_gradient =
+  "semantic_only"``, the paper's disjoint pathways): T-MAE's loss, orders of magnitude larger than
+  the photometric one, would otherwise reshape the density field (docs/results/depth_study.md);
 - heads: ``heads.<name>`` modules; the pretext tasks and ``predict_bev`` call them by name.
 
 ``mode`` ("pretrain" or "finetune", ``set_mode``) selects what trains by default
@@ -49,6 +52,7 @@ from letsmap.parts import (
 from letsmap.registry import Registry
 
 Mode = Literal["pretrain", "finetune"]
+LiftingGradient = Literal["semantic_only", "both_pathways"]
 MODES: tuple[Mode, ...] = ("pretrain", "finetune")
 FINETUNE_HEADS = ("bev",)  # heads that train in finetuning; every other head trains in pretraining
 
@@ -99,6 +103,7 @@ class LetsMapModel(nn.Module):
         heads: dict[str, nn.Module],
         grid: VoxelGridSpec | None,
         ray_chunk: int = 8192,
+        pretrain_lifting_gradient: LiftingGradient = "semantic_only",
     ) -> None:
         super().__init__()
         if geometric is None and semantic is None:
@@ -111,6 +116,7 @@ class LetsMapModel(nn.Module):
         self.heads = nn.ModuleDict(heads)
         self.grid = grid
         self.ray_chunk = ray_chunk
+        self.pretrain_lifting_gradient = pretrain_lifting_gradient
         self.mode: Mode = "pretrain"
 
     # --- modes and what trains ---------------------------------------------------------------------
@@ -197,6 +203,8 @@ class LetsMapModel(nn.Module):
         if self.geometric is not None:
             geometry = self.geometric_features(features)
             density = self.voxel_density(geometry, intrinsics, image_size)
+            if self.mode == "pretrain" and self.pretrain_lifting_gradient == "semantic_only":
+                density = density.detach()  # disjoint pathways: only the photometric loss shapes geometry
         if self.semantic is not None:
             masked = features if mask is None else self.encode(images, mask)
             semantics = self.semantic.adapter(masked, mask)
@@ -279,7 +287,9 @@ def build_model(cfg: BaseModel, registry: Registry) -> LetsMapModel:
     grid = grid_spec(cfg.voxel_grid)
     head_inputs = HeadInputs(channels=lifting.out_channels, stride=lifted.out_stride, grid=grid)
     heads = {name: registry.build("head", head_cfg)(head_inputs) for name, head_cfg in cfg.heads.items()}
-    return LetsMapModel(backbone, geometric, semantic, lifting, heads, grid)
+    return LetsMapModel(
+        backbone, geometric, semantic, lifting, heads, grid, pretrain_lifting_gradient=cfg.pretrain_lifting_gradient
+    )
 
 
 def build_pretexts(cfgs: list[Any], registry: Registry) -> list[PretextTask]:

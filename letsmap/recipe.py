@@ -56,6 +56,12 @@ class ModelRecipeBase(Strict):
     to ``VoxelGridConfig()``; heads and the semantic pathway read lifted voxels, so they need one.
     """
 
+    pretrain_lifting_gradient: Literal["semantic_only", "both_pathways"] = Field(
+        "semantic_only",
+        description="in pretraining, what the lifting's loss (T-MAE) trains: the semantic pathway only, sigma "
+        "used as a constant weight (the paper's disjoint pathways), or the geometric pathway too",
+    )
+
     @model_validator(mode="after")
     def _lifting_where_needed(self) -> ModelRecipeBase:
         lifting, grid = getattr(self, "lifting", None), getattr(self, "voxel_grid", None)

@@ -125,3 +125,16 @@ def test_without_lifting_what_reads_voxels_is_a_recipe_error(registry: Registry,
 
 def test_a_lifting_without_a_voxel_grid_takes_the_default_grid(registry: Registry) -> None:
     assert model_section(registry, voxel_grid=None).voxel_grid == VoxelGridConfig()
+
+
+@pytest.mark.parametrize(("routing", "reaches_field"), [("semantic_only", False), ("both_pathways", True)])
+def test_tmae_trains_the_density_field_only_when_the_pathways_share_gradients(
+    registry: Registry, street: Batch, routing: str, reaches_field: bool
+) -> None:
+    model = build_model(model_section(registry, pretrain_lifting_gradient=routing), registry)
+    model.set_mode("pretrain")
+    (tmae,) = build_pretexts([pretext_config(registry, {"kind": "tmae", "mask_patch": 32})], registry)
+    tmae(model, street).loss.backward()
+    field_grads = [p.grad for p in model.geometric.field.parameters()]
+    assert any(g is not None and g.abs().sum() > 0 for g in field_grads) == reaches_field
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.semantic.parameters())
