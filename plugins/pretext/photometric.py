@@ -112,13 +112,6 @@ def photometric_error(synthesised: Tensor, reference: Tensor, ssim_weight: float
     return error
 
 
-def sample_patch_colours(image: Tensor, uv: Tensor) -> Tensor:
-    """The colours ``[B, R, 3]`` of ``image [B, 3, H, W]`` at integer pixels ``uv [B, R, 2]``."""
-    batch, channels, height, width = image.shape
-    index = (uv[..., 1].long() * width + uv[..., 0].long())[:, None].expand(-1, channels, -1)  # [B, 3, R]
-    return image.reshape(batch, channels, -1).gather(2, index).transpose(1, 2)
-
-
 def edge_aware_smoothness(depth: Tensor, colours: Tensor) -> Tensor:
     """Mean |grad| of mean-normalised inverse depth, damped by exp(-|grad image|), over patches.
 
@@ -161,7 +154,7 @@ class PhotometricLoss(PretextTask):
         if self.config.smoothness_weight > 0:
             size = self.config.patch_size
             patches = (batch_size, self.config.num_patches, size, size)
-            colours = sample_patch_colours(reference, uv).reshape(*patches, 3)
+            colours = sample_pixels(reference, uv, mode="nearest").values.transpose(1, 2).reshape(*patches, 3)
             smooth = edge_aware_smoothness(rays.depth.reshape(patches), colours)
             output.loss = output.loss + self.config.smoothness_weight * smooth
             output.logs["photometric_smoothness"] = smooth.item()
