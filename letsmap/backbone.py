@@ -154,8 +154,12 @@ class Backbone(nn.Module):
         """No autograd graph through a frozen encoder: saves its activations' memory."""
         return torch.no_grad() if self.frozen else nullcontext()
 
-    def forward(self, images: Tensor, mask: Tensor | None = None) -> list[Tensor]:
-        """``images [N, 3, H, W]`` in [0, 1], ``mask [N, H/g, W/g]`` bool -> ``[N, C_i, H/s_i, W/s_i]``."""
+    def forward(self, images: Tensor, mask: Tensor | None = None, neck: nn.Module | None = None) -> list[Tensor]:
+        """``images [N, 3, H, W]`` in [0, 1], ``mask [N, H/g, W/g]`` bool -> ``[N, C_i, H/s_i, W/s_i]``.
+
+        ``neck``: a copy of :meth:`trainable_neck` to use instead of the backbone's own (a pathway's
+        own neck on the shared encoder); None uses the backbone's.
+        """
         n, c, h, w = images.shape
         m = self.input_multiple
         if c != 3 or h % m or w % m:
@@ -165,11 +169,21 @@ class Backbone(nn.Module):
             raise ValueError(
                 f"mask must be bool [N, H/{g}, W/{g}] = {[n, h // g, w // g]}; got {mask.dtype} {list(mask.shape)}"
             )
-        return self.encode((images - self.pixel_mean) / self.pixel_std, mask)
+        if neck is not None and self.trainable_neck() is None:
+            raise ValueError(f"{type(self).__name__} has no neck of its own; a pathway's neck cannot replace it")
+        return self.encode((images - self.pixel_mean) / self.pixel_std, mask, neck)
 
-    def encode(self, x: Tensor, mask: Tensor | None) -> list[Tensor]:
-        """Normalised images ``[N, 3, H, W]`` (+ mask) -> the three feature maps."""
+    def encode(self, x: Tensor, mask: Tensor | None, neck: nn.Module | None) -> list[Tensor]:
+        """Normalised images ``[N, 3, H, W]`` (+ mask) -> the three feature maps (through ``neck`` if given)."""
         raise NotImplementedError
+
+    def trainable_neck(self) -> nn.Module | None:
+        """The layers on top of the encoder that map its output to the three maps, if it has any.
+
+        A pathway may own a copy (``model.pathway_necks = "per_pathway"``) so that on a frozen encoder
+        no trained layer is shared between the pathways. CNN backbones have none (None).
+        """
+        return None
 
     def adapt_checkpoint(self, state: dict[str, Tensor]) -> tuple[nn.Module, dict[str, Tensor], str]:
         """Which module a checkpoint loads into, its keys renamed for it, and the layout's name.
@@ -207,7 +221,7 @@ class InputMaskedBackbone(Backbone):
         self.encoder = encoder
         self.set_frozen(frozen)
 
-    def encode(self, x: Tensor, mask: Tensor | None) -> list[Tensor]:
+    def encode(self, x: Tensor, mask: Tensor | None, neck: nn.Module | None) -> list[Tensor]:
         if mask is not None:
             x = x.masked_fill(mask_to_pixels(mask, self.mask_granularity), 0.0)
         with self.encoder_grad():

@@ -5,7 +5,9 @@ Data flow (paper Sec. 3), for camera 0 at t0 of each window:
 
 - geometric pathway: backbone(I_0) -> adapter -> density field sigma(x), rendered along rays for
   depth and evaluated at voxel centres for the lifting;
-- semantic pathway: backbone(I_0 masked, in pretraining) -> adapter; without a semantic pathway
+- semantic pathway: backbone(I_0 masked, in pretraining) -> adapter; with ``pathway_necks =
+  "per_pathway"`` (default) it reads the frozen encoder through its own copy of the backbone's
+  trainable neck (e.g. DINOv2's reassembly), so no trained layer serves both pathways; without a semantic pathway
   (the paper's geometric-only ablation) the lifting takes the geometric adapter's features;
 - lifting (optional: a geometry-only model has none, nor a grid, heads or BEV):
   2D features (x sigma) -> voxel features V_0 in the grid of camera 0 at t0. With an
@@ -24,6 +26,7 @@ Data flow (paper Sec. 3), for camera 0 at t0 of each window:
 
 from __future__ import annotations
 
+import copy
 from typing import Any, Literal
 
 import torch
@@ -53,6 +56,7 @@ from letsmap.registry import Registry
 
 Mode = Literal["pretrain", "finetune"]
 LiftingGradient = Literal["semantic_only", "both_pathways"]
+PathwayNecks = Literal["per_pathway", "shared"]
 MODES: tuple[Mode, ...] = ("pretrain", "finetune")
 FINETUNE_HEADS = ("bev",)  # heads that train in finetuning; every other head trains in pretraining
 
@@ -84,11 +88,11 @@ class GeometricPathway(nn.Module):
 
 
 class SemanticPathway(nn.Module):
-    """The masked adapter: ``semantic.adapter``."""
+    """The masked adapter ``semantic.adapter`` and, optionally, its own backbone neck ``semantic.neck``."""
 
-    def __init__(self, adapter: Adapter) -> None:
+    def __init__(self, adapter: Adapter, neck: nn.Module | None = None) -> None:
         super().__init__()
-        self.adapter = adapter
+        self.adapter, self.neck = adapter, neck
 
 
 class LetsMapModel(nn.Module):
@@ -150,9 +154,13 @@ class LetsMapModel(nn.Module):
 
     # --- pathways ----------------------------------------------------------------------------------
 
-    def encode(self, images: Tensor, mask: Tensor | None = None) -> list[Tensor]:
-        """Backbone maps of ``images [N, 3, H, W]`` (``mask [N, H/g, W/g]``, True = masked)."""
-        return self.backbone(images, mask)
+    def encode(self, images: Tensor, mask: Tensor | None = None, semantic: bool = False) -> list[Tensor]:
+        """Backbone maps of ``images [N, 3, H, W]`` (``mask [N, H/g, W/g]``, True = masked).
+
+        ``semantic``: through the semantic pathway's own neck where it has one (else the shared one).
+        """
+        neck = self.semantic.neck if semantic and self.semantic is not None else None
+        return self.backbone(images, mask, neck)
 
     def geometric_features(self, features: list[Tensor]) -> FeatureMap:
         """The geometric adapter over unmasked backbone maps."""
@@ -206,7 +214,8 @@ class LetsMapModel(nn.Module):
             if self.mode == "pretrain" and self.pretrain_lifting_gradient == "semantic_only":
                 density = density.detach()  # disjoint pathways: only the photometric loss shapes geometry
         if self.semantic is not None:
-            masked = features if mask is None else self.encode(images, mask)
+            shared = mask is None and self.semantic.neck is None
+            masked = features if shared else self.encode(images, mask, semantic=True)
             semantics = self.semantic.adapter(masked, mask)
         elif mask is not None:
             raise ValueError("model.lift: a mask needs the semantic pathway (the recipe has semantic = None)")
@@ -279,7 +288,10 @@ def build_model(cfg: BaseModel, registry: Registry) -> LetsMapModel:
         adapter = registry.build("adapter", cfg.geometric.adapter)(inputs)
         geometric = GeometricPathway(adapter, registry.build("field", cfg.geometric.field)(adapter.out_channels))
     if cfg.semantic is not None:
-        semantic = SemanticPathway(registry.build("adapter", cfg.semantic.adapter)(inputs))
+        shared_neck = backbone.trainable_neck()
+        own_neck = cfg.pathway_necks == "per_pathway" and geometric is not None and shared_neck is not None
+        neck = copy.deepcopy(shared_neck) if own_neck else None
+        semantic = SemanticPathway(registry.build("adapter", cfg.semantic.adapter)(inputs), neck)
     if cfg.lifting is None:  # geometry only: the recipe model has checked there is nothing to lift for
         return LetsMapModel(backbone, geometric, semantic, None, {}, None)
     lifted = semantic.adapter if semantic is not None else geometric.adapter

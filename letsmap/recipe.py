@@ -61,6 +61,11 @@ class ModelRecipeBase(Strict):
         description="in pretraining, what the lifting's loss (T-MAE) trains: the semantic pathway only, sigma "
         "used as a constant weight (the paper's disjoint pathways), or the geometric pathway too",
     )
+    pathway_necks: Literal["per_pathway", "shared"] = Field(
+        "per_pathway",
+        description="the backbone's trainable neck (e.g. DINOv2's reassembly): one copy per pathway on the shared "
+        "encoder (the paper's disjoint pathways), or one neck both pathways train; CNN backbones have none",
+    )
 
     @model_validator(mode="after")
     def _lifting_where_needed(self) -> ModelRecipeBase:

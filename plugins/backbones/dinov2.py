@@ -82,11 +82,15 @@ class DinoV2Backbone(Backbone):
         self.neck = nn.ModuleList(TokenReassembly(arch.dim, c) for c in self.channels)
         self.set_frozen(frozen)
 
-    def encode(self, x: Tensor, mask: Tensor | None) -> list[Tensor]:
+    def encode(self, x: Tensor, mask: Tensor | None, neck: nn.Module | None) -> list[Tensor]:
         with self.encoder_grad():
             grids = self.encoder(x, mask, self.out_blocks)  # 3 x [N, D, H/14, W/14]
         h, w = x.shape[-2:]
-        return [layer(grid, (h // s, w // s)) for layer, grid, s in zip(self.neck, grids, self.strides, strict=True)]
+        layers = self.neck if neck is None else neck
+        return [layer(grid, (h // s, w // s)) for layer, grid, s in zip(layers, grids, self.strides, strict=True)]
+
+    def trainable_neck(self) -> nn.Module:
+        return self.neck
 
     def adapt_checkpoint(self, state: dict[str, Tensor]) -> tuple[nn.Module, dict[str, Tensor], str]:
         """Official and HF checkpoints hold the ViT only; LetsMap ones the whole backbone."""

@@ -138,3 +138,24 @@ def test_tmae_trains_the_density_field_only_when_the_pathways_share_gradients(
     field_grads = [p.grad for p in model.geometric.field.parameters()]
     assert any(g is not None and g.abs().sum() > 0 for g in field_grads) == reaches_field
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.semantic.parameters())
+
+
+@pytest.mark.parametrize("necks", ["per_pathway", "shared"])
+def test_each_pathway_trains_only_its_own_neck_on_a_frozen_encoder(registry: Registry, necks: str) -> None:
+    batch = street_batch(height=224, width=224, steps=2, cameras=1)
+    backbone = {"kind": "dinov2", "variant": "tiny"}
+    model = build_model(model_section(registry, backbone=backbone, pathway_necks=necks), registry)
+    model.set_mode("pretrain")
+    assert (model.semantic.neck is not None) == (necks == "per_pathway")
+    pretexts = ({"kind": "photometric", "num_patches": 4}, {"kind": "tmae", "mask_patch": 28})
+    photometric, tmae = build_pretexts([pretext_config(registry, p) for p in pretexts], registry)
+    tmae(model, batch).loss.backward()
+    grads = _grads(model)
+    assert _module_has_grad(grads, "semantic.adapter")
+    assert _module_has_grad(grads, "backbone.neck") == (necks == "shared")  # T-MAE reaches the shared neck only
+    if necks == "per_pathway":
+        assert _module_has_grad(grads, "semantic.neck")
+        model.zero_grad(set_to_none=True)
+        photometric(model, batch).loss.backward()
+        grads = _grads(model)
+        assert _module_has_grad(grads, "backbone.neck") and not _module_has_grad(grads, "semantic.neck")
