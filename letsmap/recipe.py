@@ -105,7 +105,12 @@ class OptimizerConfig(Strict):
 class ScheduleConfig(Strict):
     name: Literal["constant", "multistep", "cosine"] = "multistep"
     milestones: list[float] = Field(default_factory=list)  # in epochs (fractions allowed)
-    factors: list[float] = Field(default_factory=list)  # multiplied in at each milestone
+    factors: list[float] = Field(default_factory=list)  # one per milestone, applied as ``factor_mode`` says
+    factor_mode: Literal["of_base", "compound"] = Field(
+        "of_base",
+        description="multistep: from milestone i the LR is base x factors[i] ('of_base', SkyEye's "
+        "multistep_multigamma) or base x factors[0] x ... x factors[i] ('compound', torch's MultiStepLR)",
+    )
     warmup_steps: int = Field(0, ge=0)
     min_lr_ratio: float = 0.0  # cosine floor
 

@@ -35,7 +35,7 @@ def lr_factor(step: int, cfg: ScheduleConfig, steps_per_epoch: int, total_steps:
         factor = 1.0
         for milestone, gamma in zip(cfg.milestones, cfg.factors, strict=True):
             if step >= round(milestone * steps_per_epoch):
-                factor *= gamma
+                factor = factor * gamma if cfg.factor_mode == "compound" else gamma
         return factor
     span = max(total_steps - cfg.warmup_steps, 1)
     progress = min((step - cfg.warmup_steps) / span, 1.0)
