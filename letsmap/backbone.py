@@ -11,6 +11,8 @@ Checkpoints: :meth:`Backbone.load_checkpoint` reads safetensors or a ``torch.sav
 (``weights_only=True``), lets the backbone translate foreign key layouts, and matches keys
 strictly: missing, unexpected and mis-shaped keys are reported together in one
 :class:`CheckpointMismatchError`, and nothing is loaded unless ``strict=False`` is asked for.
+Even then a checkpoint of which no tensor of the pretrained ``encoder`` matches is refused (it is
+another model's file: "converting" it would only copy the random initialisation).
 :meth:`Backbone.save_checkpoint` writes the LetsMap layout (``state_dict()`` as safetensors),
 which ``load_checkpoint`` reads back; ``letsmap weights convert`` is these two calls.
 
@@ -62,12 +64,16 @@ class LoadReport:
 
 
 class CheckpointMismatchError(ValueError):
-    """A strict load found missing, unexpected or mis-shaped keys; nothing was loaded."""
+    """A strict load found missing, unexpected or mis-shaped keys, or no encoder tensor matched; nothing was loaded."""
 
-    def __init__(self, report: LoadReport) -> None:
-        super().__init__(
-            f"{report}\nNothing was loaded. Check the variant, or pass strict=False to load the matching tensors only."
+    def __init__(self, report: LoadReport, encoder_matched: bool = True) -> None:
+        advice = (
+            "Check the variant, or pass strict=False to load the matching tensors only."
+            if encoder_matched
+            else "Not one tensor of the pretrained encoder matched: this is not a checkpoint of this backbone "
+            "(check the kind and the variant)."
         )
+        super().__init__(f"{report}\nNothing was loaded. {advice}")
         self.report = report
 
 
@@ -88,12 +94,20 @@ def read_state_dict(path: Path) -> dict[str, Tensor]:
 
 
 def load_matching(
-    module: nn.Module, state: Mapping[str, Tensor], *, strict: bool, source: str, layout: str
+    module: nn.Module,
+    state: Mapping[str, Tensor],
+    *,
+    strict: bool,
+    source: str,
+    layout: str,
+    encoder_prefix: str = "",
 ) -> LoadReport:
     """Compare ``state`` with ``module``'s keys and shapes; load all of it, or the matching part.
 
     With ``strict`` any mismatch raises :class:`CheckpointMismatchError` before a single tensor
     is copied; otherwise the matching tensors are loaded and the report says what was skipped.
+    Either way, when no matching key starts with ``encoder_prefix`` (the pretrained part's keys in
+    ``module``; "" = every key), it raises before copying anything.
     """
     expected = module.state_dict()
     report = LoadReport(source=source, layout=layout)
@@ -107,6 +121,8 @@ def load_matching(
             report.mismatched.append((key, want, got))
     if strict and not report.ok:
         raise CheckpointMismatchError(report)
+    if not any(key.startswith(encoder_prefix) for key in report.loaded):
+        raise CheckpointMismatchError(report, encoder_matched=False)
     module.load_state_dict({k: state[k] for k in report.loaded}, strict=False)
     return report
 
@@ -202,7 +218,10 @@ class Backbone(nn.Module):
     def load_checkpoint(self, path: Path, strict: bool = True) -> LoadReport:
         """Load weights from ``path`` (any layout :meth:`adapt_checkpoint` knows); see the module doc."""
         target, state, layout = self.adapt_checkpoint(read_state_dict(path))
-        return load_matching(target, state, strict=strict, source=str(path), layout=layout)
+        encoder_prefix = "" if target is self.encoder else "encoder."
+        return load_matching(
+            target, state, strict=strict, source=str(path), layout=layout, encoder_prefix=encoder_prefix
+        )
 
     def save_checkpoint(self, path: Path) -> None:
         """Write ``state_dict()`` as safetensors (the LetsMap layout)."""

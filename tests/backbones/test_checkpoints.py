@@ -113,3 +113,20 @@ def test_weights_convert_command_writes_a_loadable_letsmap_file(tmp_path: Path) 
     assert result.exit_code == 0, result.output
     converted = build_dinov2(DinoV2Config(variant="tiny", weights=out))
     assert all(torch.equal(v, converted.encoder.state_dict()[k]) for k, v in official.items())
+
+
+def test_weights_convert_no_strict_refuses_a_file_no_encoder_tensor_matches(tmp_path: Path) -> None:
+    """A LetsMap file of a ResNet read as DINOv2: only unexpected / missing keys, so nothing is written."""
+    build_resnet(ResNetConfig(variant="tiny")).save_checkpoint(tmp_path / "resnet.safetensors")
+    out = tmp_path / "converted.safetensors"
+    command = ["weights", "convert", str(tmp_path / "resnet.safetensors"), str(out), "-o", "variant=tiny", "--no-strict"]
+    result = CliRunner().invoke(app, command)
+    assert result.exit_code == 1 and "Not one tensor of the pretrained encoder matched" in result.output
+    assert "Traceback" not in result.output and not out.exists()
+    neck_only = {k: v for k, v in tiny_dinov2().state_dict().items() if not k.startswith("encoder.")}
+    torch.save(neck_only, tmp_path / "neck.pth")
+    backbone = tiny_dinov2(seed=5)
+    before = {k: v.clone() for k, v in backbone.state_dict().items()}
+    with pytest.raises(CheckpointMismatchError, match="Not one tensor of the pretrained encoder"):
+        backbone.load_checkpoint(tmp_path / "neck.pth", strict=False)
+    assert all(torch.equal(before[k], v) for k, v in backbone.state_dict().items())  # nothing loaded
