@@ -2,17 +2,17 @@
 
 The paper uses a frozen ViT-B/14 (``vitb14``); ``vits14``/``vitl14``/``vitg14`` are the
 supplement's variants, ``*_reg`` their register-token versions, ``tiny`` a 2-block model for
-tests and CPU experiments. Weights load from official ``.pth`` files (chunked too), HF
+tests and CPU experiments. These names are presets of the architecture as data (``VitArch``);
+``variant = "custom"`` takes any other one from the recipe's ``arch`` table. Weights load from official ``.pth`` files (chunked too), HF
 transformers checkpoints (``.safetensors`` or ``.bin``) and LetsMap safetensors.
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 from typing import Literal, get_args
 
-from pydantic import BaseModel, ConfigDict, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import Tensor, nn
 
 from letsmap.backbone import Backbone
@@ -31,18 +31,22 @@ VARIANTS: tuple[str, ...] = get_args(DinoV2Variant)
 REGISTER_TOKENS = 4
 
 _ARCHS: dict[str, VitArch] = {
-    "tiny": VitArch(dim=32, depth=2, heads=2, pos_grid=4),
-    "vits14": VitArch(dim=384, depth=12, heads=6),
-    "vitb14": VitArch(dim=768, depth=12, heads=12),
-    "vitl14": VitArch(dim=1024, depth=24, heads=16),
-    "vitg14": VitArch(dim=1536, depth=40, heads=24, ffn="swiglu"),
+    "tiny": VitArch(embed_dim=32, depth=2, heads=2, pos_grid=4),
+    "vits14": VitArch(embed_dim=384, depth=12, heads=6),
+    "vitb14": VitArch(embed_dim=768, depth=12, heads=12),
+    "vitl14": VitArch(embed_dim=1024, depth=24, heads=16),
+    "vitg14": VitArch(embed_dim=1536, depth=40, heads=24, ffn="swiglu"),
 }
 
 
 def arch_of(variant: str) -> VitArch:
-    """The architecture of a variant name; ``_reg`` adds the register tokens."""
-    base = variant.removesuffix("_reg")
-    return replace(_ARCHS[base], registers=REGISTER_TOKENS if variant.endswith("_reg") else 0)
+    """The architecture of a preset name; ``_reg`` adds the register tokens and, as the hub's register
+    models, resamples the pos-embed without the 0.1 offset and with antialiasing."""
+    arch = _ARCHS[variant.removesuffix("_reg")]
+    if not variant.endswith("_reg"):
+        return arch
+    return arch.model_copy(update={"registers": REGISTER_TOKENS, "interpolate_offset": 0.0,
+                                   "interpolate_antialias": True})
 
 
 def default_out_blocks(depth: int) -> tuple[int, int, int]:
@@ -55,31 +59,37 @@ class DinoV2Config(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     kind: Literal["dinov2"] = "dinov2"
-    variant: DinoV2Variant = "vitb14"
+    variant: DinoV2Variant | Literal["custom"] = "vitb14"
+    arch: VitArch | None = Field(None, description="the architecture when variant = 'custom' (presets: none)")
     weights: Path | None = None  # official .pth, HF .safetensors/.bin, or LetsMap .safetensors
     strict: bool = True  # refuse a checkpoint whose keys or shapes do not all match
     frozen: bool = True  # ViT frozen (paper); the reassembly layers always train
     out_blocks: tuple[int, int, int] | None = None  # 0-based blocks for strides 8/16/32
 
     @model_validator(mode="after")
-    def _blocks_exist(self) -> DinoV2Config:
-        depth = arch_of(self.variant).depth
+    def _arch_and_blocks_exist(self) -> DinoV2Config:
+        if (self.variant == "custom") != (self.arch is not None):
+            raise ValueError("arch: give it exactly when variant = 'custom' (the presets fix their architecture)")
+        depth = self.architecture().depth
         if self.out_blocks is not None and not all(0 <= b < depth for b in self.out_blocks):
             raise ValueError(f"out_blocks {self.out_blocks}: {self.variant} has blocks 0..{depth - 1}")
         return self
 
+    def architecture(self) -> VitArch:
+        return self.arch if self.arch is not None else arch_of(self.variant)
+
     def blocks(self) -> tuple[int, int, int]:
-        return self.out_blocks or default_out_blocks(arch_of(self.variant).depth)
+        return self.out_blocks or default_out_blocks(self.architecture().depth)
 
 
 class DinoV2Backbone(Backbone):
     """DINOv2 encoder (``self.encoder``) + one :class:`TokenReassembly` per output stride."""
 
     def __init__(self, arch: VitArch, out_blocks: tuple[int, int, int], frozen: bool) -> None:
-        super().__init__(channels=reassembly_channels(arch.dim), mask_granularity=PATCH_SIZE)
+        super().__init__(channels=reassembly_channels(arch.embed_dim), mask_granularity=PATCH_SIZE)
         self.out_blocks = out_blocks
         self.encoder = VisionTransformer(arch)
-        self.neck = nn.ModuleList(TokenReassembly(arch.dim, c) for c in self.channels)
+        self.neck = nn.ModuleList(TokenReassembly(arch.embed_dim, c) for c in self.channels)
         self.set_frozen(frozen)
 
     def encode(self, x: Tensor, mask: Tensor | None, neck: nn.Module | None) -> list[Tensor]:
@@ -103,7 +113,7 @@ class DinoV2Backbone(Backbone):
 
 
 def build_dinov2(config: DinoV2Config) -> Backbone:
-    backbone = DinoV2Backbone(arch_of(config.variant), config.blocks(), config.frozen)
+    backbone = DinoV2Backbone(config.architecture(), config.blocks(), config.frozen)
     return backbone.with_weights(config.weights, config.strict)
 
 
@@ -116,10 +126,10 @@ def letsmap_backbones() -> list[PluginSpec]:
             factory=build_dinov2,
             capabilities={
                 "strides": Backbone.strides,
-                "channels": reassembly_channels(arch_of(DinoV2Config().variant).dim),
-                "channels_by_variant": {v: reassembly_channels(arch_of(v).dim) for v in VARIANTS},
+                "channels": reassembly_channels(arch_of(DinoV2Config().variant).embed_dim),
+                "channels_by_variant": {v: reassembly_channels(arch_of(v).embed_dim) for v in VARIANTS},
                 "mask_granularity": PATCH_SIZE,
-                "variants": VARIANTS,
+                "variants": (*VARIANTS, "custom"),
                 "frozen_by_default": True,
             },
             summary="DINOv2 ViT/14 (official/HF weights), DPT-style reassembly to strides 8/16/32",

@@ -10,37 +10,37 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Literal
 
 import torch
 import torch.nn.functional as F
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import Tensor, nn
 
 PATCH_SIZE = 14
 LAYER_NORM_EPS = 1e-6
 
 
-@dataclass(frozen=True)
-class VitArch:
-    """Every architectural setting of one DINOv2 model."""
+class VitArch(BaseModel):
+    """Every architectural setting of one DINOv2 model (a recipe's ``variant = "custom"`` gives them)."""
 
-    dim: int
-    depth: int
-    heads: int
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    embed_dim: int = Field(ge=1)
+    depth: int = Field(ge=1)
+    heads: int = Field(ge=1)
     ffn: Literal["mlp", "swiglu"] = "mlp"
-    registers: int = 0
-    pos_grid: int = 37  # side of the square positional-embedding grid (official img_size 518 / 14)
+    registers: int = Field(0, ge=0)
+    pos_grid: int = Field(37, ge=1, description="side of the square pos-embed grid (official img_size 518 / 14)")
+    interpolate_offset: float = Field(0.1, ge=0, description="pos-embed resampling scale (n + offset) / M; 0: size n")
+    interpolate_antialias: bool = False
     layer_scale_init: float = 1e-5
 
-    @property
-    def interpolate_offset(self) -> float:
-        """Official pos-embed resampling: scale (n + 0.1) / M, except register models (size n)."""
-        return 0.0 if self.registers else 0.1
-
-    @property
-    def interpolate_antialias(self) -> bool:
-        return self.registers > 0
+    @model_validator(mode="after")
+    def _heads_divide_the_width(self) -> VitArch:
+        if self.embed_dim % self.heads:
+            raise ValueError(f"embed_dim {self.embed_dim} is not a multiple of heads {self.heads}")
+        return self
 
 
 def interpolate_pos_embed(pos_embed: Tensor, grid: tuple[int, int], offset: float, antialias: bool) -> Tensor:
@@ -74,6 +74,9 @@ class PatchEmbed(nn.Module):
         self.proj = nn.Conv2d(3, dim, kernel_size=PATCH_SIZE, stride=PATCH_SIZE)
 
     def forward(self, x: Tensor) -> Tensor:
+        height, width = x.shape[-2:]
+        if height % PATCH_SIZE or width % PATCH_SIZE:  # as the official PatchEmbed: never drop a remainder
+            raise ValueError(f"image size {height}x{width} is not a multiple of the {PATCH_SIZE} px ViT patch")
         return self.proj(x)  # [N, 3, H, W] -> [N, D, H/14, W/14]
 
 
@@ -129,12 +132,12 @@ class Block(nn.Module):
     def __init__(self, arch: VitArch) -> None:
         super().__init__()
         ffn = SwiGLU if arch.ffn == "swiglu" else Mlp
-        self.norm1 = nn.LayerNorm(arch.dim, eps=LAYER_NORM_EPS)
-        self.attn = Attention(arch.dim, arch.heads)
-        self.ls1 = LayerScale(arch.dim, arch.layer_scale_init)
-        self.norm2 = nn.LayerNorm(arch.dim, eps=LAYER_NORM_EPS)
-        self.mlp = ffn(arch.dim, 4 * arch.dim)
-        self.ls2 = LayerScale(arch.dim, arch.layer_scale_init)
+        self.norm1 = nn.LayerNorm(arch.embed_dim, eps=LAYER_NORM_EPS)
+        self.attn = Attention(arch.embed_dim, arch.heads)
+        self.ls1 = LayerScale(arch.embed_dim, arch.layer_scale_init)
+        self.norm2 = nn.LayerNorm(arch.embed_dim, eps=LAYER_NORM_EPS)
+        self.mlp = ffn(arch.embed_dim, 4 * arch.embed_dim)
+        self.ls2 = LayerScale(arch.embed_dim, arch.layer_scale_init)
 
     def forward(self, x: Tensor) -> Tensor:
         x = x + self.ls1(self.attn(self.norm1(x)))
@@ -147,7 +150,7 @@ class VisionTransformer(nn.Module):
     def __init__(self, arch: VitArch) -> None:
         super().__init__()
         self.arch = arch
-        dim = arch.dim
+        dim = arch.embed_dim
         self.cls_token = nn.Parameter(torch.zeros(1, 1, dim))
         self.pos_embed = nn.Parameter(torch.zeros(1, 1 + arch.pos_grid**2, dim))
         self.register_tokens = nn.Parameter(torch.zeros(1, arch.registers, dim)) if arch.registers else None

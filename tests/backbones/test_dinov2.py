@@ -21,7 +21,7 @@ def test_official_variants_have_the_published_parameter_counts(variant: str, par
         encoder = VisionTransformer(arch_of(variant))
         with_registers = VisionTransformer(arch_of(f"{variant}_reg"))
     assert sum(p.numel() for p in encoder.parameters()) == parameters
-    assert sum(p.numel() for p in with_registers.parameters()) == parameters + 4 * arch_of(variant).dim
+    assert sum(p.numel() for p in with_registers.parameters()) == parameters + 4 * arch_of(variant).embed_dim
 
 
 def tiny_encoder(variant: str) -> VisionTransformer:
@@ -103,3 +103,38 @@ def test_features_come_from_the_configured_blocks() -> None:
 def test_paper_defaults() -> None:
     config = DinoV2Config()
     assert (config.variant, config.frozen, config.weights) == ("vitb14", True, None)
+
+
+def test_a_custom_architecture_is_data_and_a_preset_is_one_such_value() -> None:
+    """``variant = "custom"`` builds from the ``arch`` table; the tiny preset's values give the same model."""
+    preset = arch_of("tiny_reg")
+    config = DinoV2Config.model_validate({"kind": "dinov2", "variant": "custom", "arch": preset.model_dump()})
+    torch.manual_seed(0)
+    custom = build_dinov2(config).eval()
+    torch.manual_seed(0)
+    hub = build_dinov2(DinoV2Config(variant="tiny_reg")).eval()
+    images = torch.rand(1, 3, 224, 224)
+    with torch.no_grad():
+        assert all(torch.equal(a, b) for a, b in zip(custom(images), hub(images), strict=True))
+    wide = DinoV2Config.model_validate(
+        {"variant": "custom", "arch": {"embed_dim": 48, "depth": 3, "heads": 4, "registers": 2, "pos_grid": 5,
+                                       "interpolate_offset": 0.0, "interpolate_antialias": True}}
+    )
+    encoder = build_dinov2(wide).encoder
+    assert encoder.register_tokens.shape == (1, 2, 48) and encoder.pos_embed.shape == (1, 26, 48)
+    assert len(encoder.blocks) == 3 and wide.blocks() == (0, 1, 2)
+
+
+def test_custom_needs_an_arch_and_presets_refuse_one() -> None:
+    with pytest.raises(ValidationError, match="exactly when variant = 'custom'"):
+        DinoV2Config(variant="custom")
+    with pytest.raises(ValidationError, match="exactly when variant = 'custom'"):
+        DinoV2Config.model_validate({"variant": "vitb14", "arch": arch_of("tiny").model_dump()})
+    with pytest.raises(ValidationError, match="not a multiple of heads"):
+        DinoV2Config.model_validate({"variant": "custom", "arch": {"embed_dim": 30, "depth": 1, "heads": 4}})
+
+
+def test_sizes_that_are_not_multiples_of_the_patch_are_refused_as_the_official_code_does() -> None:
+    encoder = tiny_encoder("tiny")
+    with pytest.raises(ValueError, match="45x70 is not a multiple of the 14 px ViT patch"):
+        encoder(torch.rand(1, 3, 45, 70), None, blocks=[0])

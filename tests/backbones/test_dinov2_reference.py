@@ -146,7 +146,8 @@ def test_register_swiglu_model_matches_hf_with_registers(tmp_path: Path) -> None
     """Registers, SwiGLU (ViT-g's FFN) and the antialiased offset-0 resampling, on a tiny model."""
     reference = hf_model(registers=4, swiglu=True)
     reference.save_pretrained(tmp_path)
-    arch = VitArch(dim=DIM, depth=DEPTH, heads=HEADS, ffn="swiglu", registers=4, pos_grid=POS_GRID)
+    arch = VitArch(embed_dim=DIM, depth=DEPTH, heads=HEADS, ffn="swiglu", registers=4, pos_grid=POS_GRID,
+                   interpolate_offset=0.0, interpolate_antialias=True)
     backbone = DinoV2Backbone(arch, out_blocks=(0, 0, 1), frozen=True)
     report = backbone.load_checkpoint(tmp_path / "model.safetensors")
     assert report.ok and set(backbone.encoder.state_dict()) == official_key_names(DEPTH, swiglu=True, registers=True)
@@ -169,7 +170,8 @@ def test_masked_forward_matches_hf_bool_masked_pos(tmp_path: Path, monkeypatch: 
 def test_in_memory_hf_state_dict_names_translate_too(swiglu: bool) -> None:
     """``model.state_dict()`` names (``q_proj``, ``gate_proj`` ... in transformers >= 5) load as well."""
     reference = hf_model(registers=4, swiglu=swiglu)
-    arch = VitArch(dim=DIM, depth=DEPTH, heads=HEADS, ffn="swiglu" if swiglu else "mlp", registers=4, pos_grid=POS_GRID)
+    arch = VitArch(embed_dim=DIM, depth=DEPTH, heads=HEADS, ffn="swiglu" if swiglu else "mlp", registers=4,
+                   pos_grid=POS_GRID, interpolate_offset=0.0, interpolate_antialias=True)
     encoder = VisionTransformer(arch)
     encoder.load_state_dict(hf_to_official(reference.state_dict()), strict=True)
     expected = hf_patch_features(reference, images(), registers=4)
