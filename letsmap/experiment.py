@@ -10,6 +10,11 @@ A sweep file (TOML or JSON)::
     metric = "miou"                                   # the first metric column (rows keep the grid order)
     [grid]                                            # every combination is one arm
     "stages.1.labels.fraction" = [0.01, 0.1]
+    [linked."stages.1.labels.fraction"]               # optional: keys that follow a grid axis
+    "stages.1.epochs" = [100, 50]                     # value i goes with the axis' value i
+
+A ``linked`` key is set in every arm to the entry at the index of its axis' value, so one axis can
+carry several settings (Tab. 3's epochs per label fraction); arm names show the axis only.
 
 Each run writes into ``OUT/<arm>/seed<k>/``; a run whose ``result.json`` exists is skipped, so an
 interrupted sweep resumes where it stopped. ``{seed}`` in a ``set`` entry is replaced by the run's
@@ -31,7 +36,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from letsmap.recipe import RecipeError, read_recipe_file
 
@@ -48,7 +53,20 @@ class SweepConfig(BaseModel):
     set: list[str] = Field(default_factory=list)
     metric: str = "miou"
     grid: dict[str, list[Any]] = Field(default_factory=dict)
+    linked: dict[str, dict[str, list[Any]]] = Field(default_factory=dict)  # grid key -> {key: one value per value}
     columns: list[str] | None = None  # metrics shown, in order (default: every metric of the first run)
+
+    @model_validator(mode="after")
+    def _linked_follow_grid_axes(self) -> SweepConfig:
+        for axis, keys in self.linked.items():
+            if axis not in self.grid:
+                raise ValueError(f"linked.{axis}: not a key of [grid] ({sorted(self.grid)})")
+            for key, values in keys.items():
+                if len(values) != len(self.grid[axis]):
+                    raise ValueError(
+                        f"linked.{axis}.{key}: {len(values)} values for the {len(self.grid[axis])} of grid.{axis}"
+                    )
+        return self
 
 
 @dataclass(frozen=True)
@@ -82,10 +100,12 @@ def plan_runs(sweep: SweepConfig, out: Path) -> list[SweepRun]:
     """Every (arm, seed) combination in a stable order."""
     keys = list(sweep.grid)
     runs = []
-    for values in itertools.product(*(sweep.grid[k] for k in keys)) if keys else [()]:
-        assignment = list(zip(keys, values, strict=True))
+    for indices in itertools.product(*(range(len(sweep.grid[k])) for k in keys)) if keys else [()]:
+        assignment = [(k, sweep.grid[k][i]) for k, i in zip(keys, indices, strict=True)]
         arm = _arm_name(assignment)
-        arm_overrides = tuple(f"{k}={json.dumps(v)}" for k, v in assignment)
+        followers = [(key, values[i]) for k, i in zip(keys, indices, strict=True)
+                     for key, values in sweep.linked.get(k, {}).items()]  # fmt: skip
+        arm_overrides = tuple(f"{k}={json.dumps(v)}" for k, v in (*assignment, *followers))
         for index, seed in enumerate(sweep.seeds):
             seed_overrides = (f"seed={seed}", *(f"{k}={index}" for k in sweep.seed_keys))
             shared = tuple(entry.replace("{seed}", str(seed)) for entry in sweep.set)

@@ -6,7 +6,10 @@ import csv
 import json
 from pathlib import Path
 
+import pytest
+
 from letsmap.experiment import load_sweep, plan_runs, run_sweep
+from letsmap.recipe import RecipeError
 
 SWEEP = """
 name = "toy sweep"
@@ -65,3 +68,24 @@ def test_seed_placeholder_in_set_names_each_seeds_own_run(tmp_path: Path) -> Non
     (tmp_path / "sweep.toml").write_text(sweep)
     runs = plan_runs(load_sweep(tmp_path / "sweep.toml"), tmp_path / "out")
     assert [r.overrides[0] for r in runs[:3]] == [f"stages.0.init_from=pre/seed{k}/final" for k in (0, 1, 2)]
+
+
+def test_linked_keys_follow_their_grid_axis_and_arm_names_show_the_axis_only(tmp_path: Path) -> None:
+    linked = SWEEP + '[linked."stages.0.labels.fraction"]\n"stages.0.epochs" = [100, 20]\n' \
+        '"stages.0.schedule.milestones" = [[75, 90], [15, 18]]\n'
+    (tmp_path / "sweep.toml").write_text(linked)
+    runs = plan_runs(load_sweep(tmp_path / "sweep.toml"), tmp_path / "out")
+    assert [r.out.parent.name for r in runs[::3]] == ["fraction=0.01", "fraction=0.5"]
+    assert runs[0].arm_overrides == (
+        "stages.0.labels.fraction=0.01", "stages.0.epochs=100", "stages.0.schedule.milestones=[75, 90]"
+    )  # fmt: skip
+    assert runs[3].arm_overrides[1:] == ("stages.0.epochs=20", "stages.0.schedule.milestones=[15, 18]")
+
+
+def test_a_linked_list_must_match_its_axis(tmp_path: Path) -> None:
+    (tmp_path / "short.toml").write_text(SWEEP + '[linked."stages.0.labels.fraction"]\n"stages.0.epochs" = [100]\n')
+    with pytest.raises(RecipeError, match="1 values for the 2 of grid.stages.0.labels.fraction"):
+        load_sweep(tmp_path / "short.toml")
+    (tmp_path / "axis.toml").write_text(SWEEP + '[linked."stages.0.seed"]\n"stages.0.epochs" = [100, 20]\n')
+    with pytest.raises(RecipeError, match="not a key of"):
+        load_sweep(tmp_path / "axis.toml")

@@ -76,3 +76,16 @@ def test_the_schema_rejects_what_validation_rejects(registry: Registry) -> None:
     raw["stages"][0]["pretext"][1]["mask_ratio"] = 1.5
     raw["data"]["camera"] = ["image_00"]
     assert len(list(validator.iter_errors(raw))) == 3
+
+
+def test_the_label_fraction_sweeps_tie_tab3_epochs_to_each_fraction(registry: Registry) -> None:
+    """Tab. 3: 100 / 80 / 50 / 30 / 20 epochs for 1 / 5 / 10 / 50 / 100 % of the labels."""
+    path = PAPER / "kitti360" / "labels.sweep.toml"
+    sweep = load_sweep(path)
+    base = (path.parent / sweep.base).resolve()
+    epochs = {}
+    for run in plan_runs(sweep, Path("unused"))[::3]:
+        stage = load_recipe(base, registry, run.overrides).recipe.stages[0]
+        epochs[stage.labels.fraction] = (stage.epochs, stage.schedule.milestones)
+    assert epochs == {0.01: (100, [75, 90]), 0.05: (80, [60, 72]), 0.1: (50, [40, 45]), 0.5: (30, [23, 27]),
+                      1.0: (20, [15, 18])}
