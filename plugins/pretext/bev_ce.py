@@ -1,6 +1,7 @@
 """BEV cross-entropy (finetuning): pixelwise CE against ``batch.bev``, 255 ignored.
 
-Options: per-class weights and online hard example mining (keep the hardest ``ohem`` share of
+Options: per-class weights (a list, or ``"skyeye_kitti360"``: SkyEye's ``bev_class_weights`` for
+the 8 KITTI-360-BEV classes) and online hard example mining (keep the hardest ``ohem`` share of
 the labelled pixels, SkyEye uses 0.25). Logits are resized (bilinear) to the label raster when the
 head predicts at another resolution.
 """
@@ -20,13 +21,21 @@ from letsmap.parts import PretextOutput, PretextTask
 from letsmap.slots import PluginSpec
 
 IGNORE = 255
+CLASS_WEIGHT_PRESETS = {  # SkyEye's kitti_defaults.ini: road, sidewalk, building, terrain, person, 2-wheeler, car, truck
+    "skyeye_kitti360": (2.5539, 3.8968, 1.9405, 5.6612, 29.7894, 24.0978, 3.7109, 8.2586),
+}
 
 
 class BevCrossEntropyConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     kind: Literal["bev_ce"] = "bev_ce"
-    class_weights: list[float] | None = None
+    class_weights: list[float] | Literal["skyeye_kitti360"] | None = None  # one per class, or a preset name
     ohem: float | None = Field(None, gt=0, le=1)  # share of the hardest labelled pixels kept
+
+    def weights(self) -> list[float] | None:
+        if isinstance(self.class_weights, str):
+            return list(CLASS_WEIGHT_PRESETS[self.class_weights])
+        return self.class_weights
 
 
 class BevCrossEntropy(PretextTask):
@@ -35,7 +44,7 @@ class BevCrossEntropy(PretextTask):
     def __init__(self, config: BevCrossEntropyConfig) -> None:
         super().__init__()
         self.ohem = config.ohem
-        weights = None if config.class_weights is None else torch.tensor(config.class_weights)
+        weights = None if config.weights() is None else torch.tensor(config.weights())
         self.register_buffer("class_weights", weights, persistent=False)
 
     def forward(self, model: LetsMapModel, batch: Batch) -> PretextOutput:

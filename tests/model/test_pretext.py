@@ -1,6 +1,9 @@
-"""T-MAE's mask and pixel normalisation, and the mode switch that turns masking off."""
+"""T-MAE's mask and pixel normalisation, the mode switch that turns masking off, BEV CE's weights and OHEM."""
 
 from __future__ import annotations
+
+import math
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -8,7 +11,9 @@ from tiny import model_section, pretext_config
 
 from letsmap.data.batch import Batch
 from letsmap.model import build_model, build_pretexts
+from letsmap.parts import BevPrediction
 from letsmap.registry import Registry
+from plugins.pretext.bev_ce import BevCrossEntropy, BevCrossEntropyConfig
 from plugins.pretext.depth_supervised import draw_supervised_pixels
 from plugins.pretext.photometric import edge_aware_smoothness, gaussian_blur, whole_windows
 from plugins.pretext.tmae import patch_statistics, random_patch_mask
@@ -77,3 +82,18 @@ def test_supervised_pixels_are_drawn_only_where_truth_is_in_range() -> None:
     assert uv.shape == (2, 64, 2) and valid[0].all() and not valid[1].any()  # image 1 has no truth
     picked = {(int(u), int(v)) for u, v in uv[0]}
     assert picked == {(2, 1), (4, 3)}
+
+
+def test_bev_ce_weights_each_pixel_by_its_class_and_ohem_keeps_the_hardest_share() -> None:
+    """Uniform logits: every labelled pixel costs ln 2, times its class weight (1 or 3); 255 is ignored."""
+    model = SimpleNamespace(predict_bev=lambda batch: BevPrediction(logits=torch.zeros(1, 2, 1, 4)))
+    batch = SimpleNamespace(bev=torch.tensor([[[0, 1, 255, 0]]]), sample_ids=["a"])
+    weighted = BevCrossEntropy(BevCrossEntropyConfig(class_weights=[1.0, 3.0]))
+    assert math.isclose(weighted(model, batch).loss.item(), 5 * math.log(2) / 3, rel_tol=1e-6)
+    hardest = BevCrossEntropy(BevCrossEntropyConfig(class_weights=[1.0, 3.0], ohem=0.5))
+    assert math.isclose(hardest(model, batch).loss.item(), 3 * math.log(2), rel_tol=1e-6)  # top 1 of 3
+
+
+def test_bev_ce_skyeye_preset_is_skyeyes_eight_kitti360_weights() -> None:
+    weights = BevCrossEntropyConfig(class_weights="skyeye_kitti360").weights()
+    assert weights is not None and len(weights) == 8 and weights[4] == 29.7894  # person

@@ -89,3 +89,13 @@ def test_the_label_fraction_sweeps_tie_tab3_epochs_to_each_fraction(registry: Re
         epochs[stage.labels.fraction] = (stage.epochs, stage.schedule.milestones)
     assert epochs == {0.01: (100, [75, 90]), 0.05: (80, [60, 72]), 0.1: (50, [40, 45]), 0.5: (30, [23, 27]),
                       1.0: (20, [15, 18])}
+
+
+def test_paper_bev_losses_are_skyeyes_weighted_ce_with_ohem(registry: Registry) -> None:
+    """Every finetuning stage of the paper recipes: class weights (KITTI-360) and OHEM 0.25, as SkyEye / PanopticBEV."""
+    for path in recipe_files(PAPER):
+        recipe = load_recipe(path, registry).recipe
+        for stage in recipe.stages:
+            for pretext in (p for p in stage.pretext if p.kind == "bev_ce"):
+                weights = "skyeye_kitti360" if recipe.data.kind == "kitti360" else None
+                assert (pretext.class_weights, pretext.ohem) == (weights, 0.25), f"{label(path)}: {stage.name}"
