@@ -10,13 +10,21 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 
+import torch
 from torch.utils.data import Dataset
 
+from letsmap.data.augment import AugmentConfig, augment_window
 from letsmap.data.batch import Sample
 
 
 class DatasetSource(ABC):
-    """One dataset on disk, seen as temporal windows keyed by the id of their first frame."""
+    """One dataset on disk, seen as temporal windows keyed by the id of their first frame.
+
+    ``augmentation`` is what training windows get (the dataset config's ``augment``); sources
+    without one are never augmented.
+    """
+
+    augmentation: AugmentConfig | None = None
 
     @abstractmethod
     def ids(self, split: str) -> list[str]:
@@ -40,14 +48,25 @@ class DatasetSource(ABC):
 
 
 class WindowDataset(Dataset[Sample]):
-    """Map-style dataset of the windows of ``ids``; wrap it in a DataLoader with ``collate``."""
+    """Map-style dataset of the windows of ``ids``; wrap it in a DataLoader with ``collate``.
 
-    def __init__(self, source: DatasetSource, ids: list[str]) -> None:
+    With ``augment_seed`` (training) each window gets the source's augmentation, drawn from a
+    generator seeded by ``(augment_seed, index)``: the same in any worker and after a resume.
+    """
+
+    def __init__(self, source: DatasetSource, ids: list[str], augment_seed: int | None = None) -> None:
         self.source = source
         self.ids = list(ids)
+        augmentation = source.augmentation
+        self.augmentation = augmentation if augment_seed is not None and augmentation and augmentation.active else None
+        self.augment_seed = augment_seed
 
     def __len__(self) -> int:
         return len(self.ids)
 
     def __getitem__(self, index: int) -> Sample:
-        return self.source.window(self.ids[index])
+        sample = self.source.window(self.ids[index])
+        if self.augmentation is None:
+            return sample
+        generator = torch.Generator().manual_seed(self.augment_seed * 1_000_003 + index)
+        return augment_window(sample, self.augmentation, generator)

@@ -83,12 +83,11 @@ class EpochOrder:
 def train_batches(
     source: DatasetSource, ids: list[str], order: EpochOrder, start_step: int, num_workers: int, pin: bool
 ) -> Iterator[Batch]:
-    """Batches from global step ``start_step`` on, epoch after epoch, without end."""
-    dataset = WindowDataset(source, ids)
+    """Batches from global step ``start_step`` on, epoch after epoch, without end (augmented per epoch)."""
     epoch, skip = divmod(start_step, order.steps_per_epoch)
     while True:
         loader = DataLoader(
-            dataset,
+            WindowDataset(source, ids, augment_seed=order.seed * 100_003 + epoch),
             batch_sampler=order.rank_batches(epoch, skip),
             collate_fn=collate,
             num_workers=num_workers,

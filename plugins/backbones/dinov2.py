@@ -3,8 +3,9 @@
 The paper uses a frozen ViT-B/14 (``vitb14``); ``vits14``/``vitl14``/``vitg14`` are the
 supplement's variants, ``*_reg`` their register-token versions, ``tiny`` a 2-block model for
 tests and CPU experiments. These names are presets of the architecture as data (``VitArch``);
-``variant = "custom"`` takes any other one from the recipe's ``arch`` table. Weights load from official ``.pth`` files (chunked too), HF
-transformers checkpoints (``.safetensors`` or ``.bin``) and LetsMap safetensors.
+``variant = "custom"`` takes any other one from the recipe's ``arch`` table. Weights load from
+official ``.pth`` files (chunked too), HF transformers checkpoints (``.safetensors`` or ``.bin``)
+and LetsMap safetensors.
 """
 
 from __future__ import annotations

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
+from letsmap.data.augment import AugmentConfig
 from letsmap.data.batch import Sample
 from letsmap.data.formats import (
     VOID,
@@ -88,6 +89,7 @@ class Kitti360Config(BaseModel):
     fv_masks: bool = Field(False, description="also return front_msk_seam FV masks (void where absent)")
     depth: bool = Field(False, description="also return data_depth/ KITTI depth PNGs (synthetic world only); "
                         "cameras other than camera 0 without a depth folder get 0 (invalid)")
+    augment: AugmentConfig = Field(default_factory=AugmentConfig, description="training-window augmentations")
 
 
 @dataclass(frozen=True)
@@ -149,6 +151,7 @@ class Kitti360Source(DatasetSource):
 
     def __init__(self, config: Kitti360Config) -> None:
         self.config = config
+        self.augmentation = config.augment
         self.cameras = _load_cameras(config)
         if config.depth and not all(c.rectified for c in self.cameras):
             raise ValueError("kitti360: depth maps are only read for pinhole cameras (side_cameras='pinhole')")

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
+from letsmap.data.augment import AugmentConfig
 from letsmap.data.batch import Sample
 from letsmap.data.formats import VOID, LabelMetadata, pose_matrix, read_bev_label, read_metadata, read_rgb, read_split
 from letsmap.data.formats import split_path as release_split_path
@@ -47,6 +48,7 @@ class NuScenesConfig(BaseModel):
     image_size: tuple[int, int] = (448, 896)
     fit: FitMode = "cover_crop"
     val_scenes: list[str] = Field(default_factory=list, description="scene names of the val split (PON split)")
+    augment: AugmentConfig = Field(default_factory=AugmentConfig, description="training-window augmentations")
 
 
 class NuScenesSource(DatasetSource):
@@ -56,6 +58,7 @@ class NuScenesSource(DatasetSource):
         if any(t < 0 for t in config.timesteps):
             raise ValueError("nuscenes: timesteps must be >= 0 (windows follow 'next' links)")
         self.config = config
+        self.augmentation = config.augment
         tables = {name: read_table(config.root, config.version, name)
                   for name in ("scene", "sample", "sample_data", "calibrated_sensor", "ego_pose", "sensor")}
         channel_of_sensor = {t: r["channel"] for t, r in tables["sensor"].items()}

@@ -20,6 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from rich.console import Console
 from rich.progress import Progress
 
+from letsmap.data.augment import AugmentConfig
 from letsmap.data.image_fit import FitMode
 from letsmap.hookspecs import hookimpl
 from letsmap.slots import PluginSpec
@@ -47,6 +48,7 @@ class SyntheticConfig(BaseModel):
     fit: FitMode = "cover_crop"
     fv_masks: bool = False
     depth: bool = Field(True, description="return the exact ground-truth depth (for evaluation)")
+    augment: AugmentConfig = Field(default_factory=AugmentConfig, description="training-window augmentations")
 
 
 def _fingerprint(options: SynthOptions) -> dict:
@@ -86,7 +88,7 @@ def build_synthetic(config: SyntheticConfig) -> Kitti360Source:
         root=root, bev_root=bev_root, cameras=config.cameras, timesteps=config.timesteps,
         image_size=config.image_size or (world.height, world.width), fit=config.fit,
         val_sequences=validation_sequences(world),
-        side_cameras="pinhole", fv_masks=config.fv_masks, depth=config.depth,
+        side_cameras="pinhole", fv_masks=config.fv_masks, depth=config.depth, augment=config.augment,
     ))  # fmt: skip
 
 

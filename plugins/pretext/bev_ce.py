@@ -21,7 +21,7 @@ from letsmap.parts import PretextOutput, PretextTask
 from letsmap.slots import PluginSpec
 
 IGNORE = 255
-CLASS_WEIGHT_PRESETS = {  # SkyEye's kitti_defaults.ini: road, sidewalk, building, terrain, person, 2-wheeler, car, truck
+CLASS_WEIGHT_PRESETS = {  # SkyEye's kitti_defaults.ini, in the order road ... truck of BEV_CLASSES
     "skyeye_kitti360": (2.5539, 3.8968, 1.9405, 5.6612, 29.7894, 24.0978, 3.7109, 8.2586),
 }
 

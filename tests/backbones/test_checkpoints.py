@@ -119,7 +119,8 @@ def test_weights_convert_no_strict_refuses_a_file_no_encoder_tensor_matches(tmp_
     """A LetsMap file of a ResNet read as DINOv2: only unexpected / missing keys, so nothing is written."""
     build_resnet(ResNetConfig(variant="tiny")).save_checkpoint(tmp_path / "resnet.safetensors")
     out = tmp_path / "converted.safetensors"
-    command = ["weights", "convert", str(tmp_path / "resnet.safetensors"), str(out), "-o", "variant=tiny", "--no-strict"]
+    source = str(tmp_path / "resnet.safetensors")
+    command = ["weights", "convert", source, str(out), "-o", "variant=tiny", "--no-strict"]
     result = CliRunner().invoke(app, command)
     assert result.exit_code == 1 and "Not one tensor of the pretrained encoder matched" in result.output
     assert "Traceback" not in result.output and not out.exists()

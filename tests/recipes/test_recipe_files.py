@@ -99,3 +99,11 @@ def test_paper_bev_losses_are_skyeyes_weighted_ce_with_ohem(registry: Registry) 
             for pretext in (p for p in stage.pretext if p.kind == "bev_ce"):
                 weights = "skyeye_kitti360" if recipe.data.kind == "kitti360" else None
                 assert (pretext.class_weights, pretext.ohem) == (weights, 0.25), f"{label(path)}: {stage.name}"
+
+
+def test_paper_training_windows_get_skyeyes_colour_jitter_and_no_flip(registry: Registry) -> None:
+    for path in recipe_files(PAPER):
+        augment = load_recipe(path, registry).recipe.data.augment
+        jitter = augment.colour_jitter
+        assert (jitter.brightness, jitter.contrast, jitter.saturation) == ((0.8, 1.2), (0.8, 1.2), (1.0, 1.0))
+        assert augment.horizontal_flip == 0.0, label(path)
