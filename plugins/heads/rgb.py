@@ -1,14 +1,18 @@
 """RGB reconstruction head of T-MAE: a feature image collapsed from the voxel grid -> pixels.
 
-Two 3x3 conv layers, then a 1x1 conv to ``3 * s * s`` channels and a pixel shuffle back to the
-image resolution (s = the feature stride). The output is unbounded: T-MAE trains it against
-per-patch normalised pixels (MAE's norm_pix).
+A stack of 3x3 conv layers (one per entry of ``dilations``, each with that dilation), then a 1x1
+conv to ``3 * s * s`` channels and a pixel shuffle back to the image resolution (s = the feature
+stride). The receptive field is ``1 + 2 * sum(dilations)`` feature cells: the ``two_conv`` preset
+(two plain convs) sees 5 cells, 40 px at stride 8, less than two 28 px mask patches, so a masked
+patch at t0 holds little but the mask token; ``few_patches`` (dilations 1, 2, 4, 2, 1) sees 21
+cells, 168 px, six patches, so it can fill a masked patch from its visible neighbours. The
+output is unbounded: T-MAE trains it against per-patch normalised pixels (MAE's norm_pix).
 """
 
 from __future__ import annotations
 
 from functools import partial
-from typing import Literal
+from typing import Annotated, Literal
 
 import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
@@ -18,11 +22,23 @@ from letsmap.hookspecs import hookimpl
 from letsmap.parts import HeadBuilder, HeadInputs
 from letsmap.slots import PluginSpec
 
+DILATION_PRESETS = {"two_conv": (1, 1), "few_patches": (1, 2, 4, 2, 1)}
+
 
 class RgbHeadConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     kind: Literal["rgb"] = "rgb"
     hidden: int = Field(128, ge=1)
+    dilations: list[Annotated[int, Field(ge=1)]] | Literal["two_conv", "few_patches"] = Field(
+        "two_conv", min_length=1, description="one 3x3 conv per entry, with that dilation; or a preset name"
+    )
+
+    def dilation_stack(self) -> tuple[int, ...]:
+        return DILATION_PRESETS[self.dilations] if isinstance(self.dilations, str) else tuple(self.dilations)
+
+    def receptive_field(self) -> int:
+        """Side of the square of feature cells one output cell sees."""
+        return 1 + 2 * sum(self.dilation_stack())
 
 
 class RgbHead(nn.Module):
@@ -31,14 +47,13 @@ class RgbHead(nn.Module):
     def __init__(self, config: RgbHeadConfig, inputs: HeadInputs) -> None:
         super().__init__()
         self.stride = inputs.stride
-        self.layers = nn.Sequential(
-            nn.Conv2d(inputs.channels, config.hidden, 3, padding=1),
-            nn.ReLU(),
-            nn.Conv2d(config.hidden, config.hidden, 3, padding=1),
-            nn.ReLU(),
-            nn.Conv2d(config.hidden, 3 * inputs.stride**2, 1),
-            nn.PixelShuffle(inputs.stride),
-        )
+        layers: list[nn.Module] = []
+        width = inputs.channels
+        for dilation in config.dilation_stack():
+            layers += [nn.Conv2d(width, config.hidden, 3, padding=dilation, dilation=dilation), nn.ReLU()]
+            width = config.hidden
+        layers += [nn.Conv2d(width, 3 * inputs.stride**2, 1), nn.PixelShuffle(inputs.stride)]
+        self.layers = nn.Sequential(*layers)
 
     def forward(self, features: Tensor, image_size: tuple[int, int]) -> Tensor:
         pixels = self.layers(features)  # [N, 3, h * s, w * s]
@@ -60,6 +75,6 @@ def letsmap_heads() -> list[PluginSpec]:
             config=RgbHeadConfig,
             factory=build_rgb_head,
             capabilities={"input": "feature image [N, C, h, w]", "output": "pixels [N, 3, H, W]"},
-            summary="RGB reconstruction head (conv + pixel shuffle) for T-MAE",
+            summary="RGB reconstruction head (dilated conv stack + pixel shuffle) for T-MAE",
         )
     ]

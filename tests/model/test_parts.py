@@ -122,6 +122,20 @@ def test_bev_head_rows_run_from_far_to_near() -> None:
         assert other(VoxelFeatures(volume, valid=volume > -1)).logits.shape == (1, 3, GRID.nz, GRID.nx)
 
 
+@pytest.mark.parametrize(("dilations", "cells"), [("two_conv", 5), ("few_patches", 21), ([2, 3], 11)])
+def test_rgb_head_sees_the_receptive_field_its_dilations_give(dilations: object, cells: int) -> None:
+    """Which feature cells reach the centre output cell: measured by the gradient, 1 + 2 * sum(dilations)."""
+    torch.manual_seed(0)
+    config = RgbHeadConfig(hidden=4, dilations=dilations)
+    head = build_rgb_head(config)(HeadInputs(channels=2, stride=2, grid=GRID))
+    features = torch.randn(1, 2, 31, 31, requires_grad=True)
+    head(features, (62, 62))[0, :, 30:32, 30:32].sum().backward()  # the output pixels of cell (15, 15)
+    seen = features.grad.abs().sum(dim=(0, 1)) > 0  # [31, 31]
+    rows, cols = seen.any(dim=1).nonzero().flatten(), seen.any(dim=0).nonzero().flatten()
+    assert config.receptive_field() == cells
+    assert (rows.max() - rows.min() + 1, cols.max() - cols.min() + 1) == (cells, cells)
+
+
 def test_rgb_head_returns_full_resolution_pixels() -> None:
     head = build_rgb_head(RgbHeadConfig(hidden=8))(HeadInputs(channels=4, stride=8, grid=GRID))
     assert head(torch.randn(2, 4, 5, 7), (40, 56)).shape == (2, 3, 40, 56)

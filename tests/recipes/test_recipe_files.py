@@ -107,3 +107,12 @@ def test_paper_training_windows_get_skyeyes_colour_jitter_and_no_flip(registry: 
         jitter = augment.colour_jitter
         assert (jitter.brightness, jitter.contrast, jitter.saturation) == ((0.8, 1.2), (0.8, 1.2), (1.0, 1.0))
         assert augment.horizontal_flip == 0.0, label(path)
+
+
+def test_paper_rgb_heads_see_a_few_mask_patches(registry: Registry) -> None:
+    """T-MAE's head must see past a masked 28 px patch: at least three patches at the semantic stride 8."""
+    for path in recipe_files(PAPER):
+        recipe = load_recipe(path, registry).recipe
+        rgb = recipe.model.heads.get("rgb")
+        if rgb is not None:
+            assert rgb.receptive_field() * 8 >= 3 * 28, label(path)
