@@ -13,6 +13,7 @@ from typing import Annotated
 import typer
 
 from letsmap.commands.context import load_or_exit, plugins_loaded
+from letsmap.data.formats import DataFormatError, MissingDataError
 from letsmap.engine.checkpoint import CheckpointError
 from letsmap.engine.distributed import launch_torchrun
 from letsmap.engine.metrics import markdown_table, table_notes
@@ -42,7 +43,7 @@ def run(
         raise typer.Exit(launch_torchrun(nproc, args))
     try:
         results = run_recipe(loaded.recipe, plugins_loaded(), out, resume=resume, overwrite=overwrite)
-    except (RecipeRunError, RunFolderError, CheckpointError) as error:
+    except (RecipeRunError, RunFolderError, CheckpointError, DataFormatError, MissingDataError) as error:
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(EXIT_PROBLEM) from None
     except TrainingDiverged as error:

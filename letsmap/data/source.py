@@ -15,6 +15,7 @@ from torch.utils.data import Dataset
 
 from letsmap.data.augment import AugmentConfig, augment_window
 from letsmap.data.batch import Sample
+from letsmap.geometry.bev import BevSpec
 
 
 class DatasetSource(ABC):
@@ -45,6 +46,10 @@ class DatasetSource(ABC):
     @abstractmethod
     def window(self, sample_id: str) -> Sample:
         """The window starting at ``sample_id``: images ``[T, C, 3, H, W]``, poses, labels."""
+
+    def bev_extent(self) -> BevSpec | None:
+        """Where the BEV labels of ``window`` lie in camera 0's frame; None without labels (or unknown)."""
+        return None
 
 
 class WindowDataset(Dataset[Sample]):

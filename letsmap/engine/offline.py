@@ -25,7 +25,7 @@ from letsmap.engine.metrics import write_tables
 from letsmap.engine.pictures import write_bev, write_evaluation_pictures
 from letsmap.engine.precision import MixedPrecision
 from letsmap.engine.priors import fit_priors
-from letsmap.engine.runner import ModelBuilders, letsmap_builders, load_model_keys
+from letsmap.engine.runner import ModelBuilders, check_label_extent, letsmap_builders, load_model_keys
 from letsmap.plugins import LoadedPlugins
 from letsmap.recipe import RecipeError, validate_recipe
 
@@ -69,6 +69,7 @@ def evaluate_checkpoint(
     builders = builders or letsmap_builders()
     model = restore_model(recipe, checkpoint_path, plugins, builders, device)
     source = plugins.registry.build("dataset", recipe.data)
+    check_label_extent(source, getattr(model, "grid", None))
     val_ids = stage_val_ids(source, stage)
     if not val_ids:
         raise ValueError(f"stage '{stage.name}' has no validation windows (val_split = {stage.val_split!r})")

@@ -29,6 +29,7 @@ from torch import Tensor, nn
 from torch.nn.parallel import DistributedDataParallel
 
 import letsmap
+from letsmap.data.source import DatasetSource
 from letsmap.engine.batches import EpochOrder, eval_batches, stage_train_ids, stage_val_ids, train_batches
 from letsmap.engine.checkpoint import Checkpoint, CheckpointFolder, load_checkpoint, read_meta, save_checkpoint
 from letsmap.engine.distributed import DistContext, all_reduce_sum, any_rank, barrier, init_distributed, shutdown
@@ -42,6 +43,7 @@ from letsmap.engine.progress import MetricsLog, StageProgress, evaluation_progre
 from letsmap.engine.provenance import git_revision, plugin_versions
 from letsmap.engine.rng import capture_rng, restore_rng, seed_everything
 from letsmap.engine.run_folder import RunFolder, RunFolderError
+from letsmap.geometry.voxels import VoxelGridSpec
 from letsmap.plugins import LoadedPlugins
 from letsmap.recipe import StageRecipe
 from letsmap.registry import Registry
@@ -108,6 +110,27 @@ def check_runnable(recipe: Any) -> None:
                 problems.append(f"{where}: loss_weights names '{kind}', not a pretext of this stage ({sorted(kinds)})")
     if problems:
         raise RecipeRunError("\n".join(problems))
+
+
+def check_label_extent(source: DatasetSource, grid: VoxelGridSpec | None) -> None:
+    """The BEV labels must cover the voxel grid's footprint (to half a label pixel), or nothing pairs a
+    label cell with the voxel above it: heads and losses resize predictions to the label raster."""
+    labels = source.bev_extent()
+    if labels is None or grid is None:
+        return
+    footprint = grid.bev_spec()
+    edges = ((labels.x_min, footprint.x_min), (labels.x_max, footprint.x_max),
+             (labels.z_min, footprint.z_min), (labels.z_max, footprint.z_max))  # fmt: skip
+    if all(abs(a - b) <= 0.5 * labels.resolution for a, b in edges):
+        return
+    raise RecipeRunError(
+        f"data: the BEV labels cover x {labels.x_min:.3f}..{labels.x_max:.3f} m, z {labels.z_min:.3f}.."
+        f"{labels.z_max:.3f} m ({labels.cols} x {labels.rows} px of {labels.resolution:g} m, from data.bev and "
+        f"the label metadata) but model.voxel_grid covers x {footprint.x_min:.3f}..{footprint.x_max:.3f} m, "
+        f"z {footprint.z_min:.3f}..{footprint.z_max:.3f} m ({footprint.cols} x {footprint.rows} voxels of "
+        f"{footprint.resolution:g} m): make data.bev (resolution, crop) and model.voxel_grid (x_range, z_range) "
+        "describe the same area"
+    )
 
 
 class Objective(nn.Module):
@@ -212,6 +235,7 @@ class Runner:
         seed_everything(recipe.seed)
         self.source = self.registry.build("dataset", recipe.data)
         self.model = builders.build_model(recipe.model, self.registry).to(ctx.device)
+        check_label_extent(self.source, getattr(self.model, "grid", None))
         self.log = MetricsLog(folder.metrics if ctx.is_main else None)
         self.camera: dict[str, Any] | None = None
         self._previous_bev: Any = None  # the last evaluation's picture BEV maps: the improvement map's baseline

@@ -30,6 +30,7 @@ from letsmap.data.augment import AugmentConfig
 from letsmap.data.batch import Sample
 from letsmap.data.formats import (
     VOID,
+    BevRaster,
     DataFormatError,
     LabelMetadata,
     kitti360_layout,
@@ -51,6 +52,7 @@ from letsmap.data.formats.errors import require_dir
 from letsmap.data.frame_split import ValFrames, WindowSplit
 from letsmap.data.image_fit import FitMode, ImageFit
 from letsmap.data.source import DatasetSource
+from letsmap.geometry.bev import BevSpec
 from letsmap.hookspecs import hookimpl
 from letsmap.slots import PluginSpec
 from plugins.datasets.fisheye import resample, virtual_pinhole_maps, virtual_view_rotation
@@ -68,6 +70,8 @@ class Kitti360Config(BaseModel):
     kind: Literal["kitti360"] = "kitti360"
     root: Path = Field(description="KITTI-360 root with data_2d_raw/, data_poses/, calibration/")
     bev_root: Path | None = Field(None, description="KITTI-360-BEV label root (metadata_ortho.bin, bev_msk/)")
+    bev: BevRaster = Field(default_factory=lambda: BevRaster(resolution=0.0744),
+                           description="label resolution and crop (SkyEye: 0.0744 m/px, crop [768, 704])")
     cameras: list[Kitti360Camera] = Field(
         default_factory=lambda: ["image_00", "image_02", "image_03"], min_length=1,
         description="camera 0 is the reference camera of the BEV map",
@@ -212,8 +216,7 @@ class Kitti360Source(DatasetSource):
         if not self.ortho.images:
             raise DataFormatError(metadata_path(bev_root, "ortho"), "its 'images' list is empty")
         first = next(iter(self.ortho.images.values()))
-        stored_rows, stored_cols = first["size"]
-        self.bev_shape = (stored_cols, stored_rows)  # in-memory [rows, cols] is the stored array rotated
+        self.bev_shape = self.config.bev.shape(tuple(first["size"]), metadata_path(bev_root, "ortho"))
         if self.config.fv_masks:
             self.front = read_metadata(bev_root, "front")
         unusable = len(set(self.ortho.images) - self.window_ids)
@@ -285,11 +288,14 @@ class Kitti360Source(DatasetSource):
         record = self.ortho.images.get(sample_id)
         if record is None:
             return np.full(self.bev_shape, VOID, dtype=np.int64)
-        bev = read_bev_label(self.config.bev_root, record)
+        bev = read_bev_label(self.config.bev_root, record, self.config.bev.crop)
         if bev.shape != self.bev_shape:
             raise DataFormatError(self.config.bev_root / "metadata_ortho.bin",
                                   f"{sample_id}: BEV label {bev.shape} differs from the first label {self.bev_shape}")
         return bev
+
+    def bev_extent(self) -> BevSpec | None:
+        return None if self.bev_shape is None else self.config.bev.spec(self.bev_shape)
 
     def _fv(self, sample_id: str) -> np.ndarray:
         """``[C, H, W]`` int64 FV classes of the reference camera (image_00 masks); void elsewhere."""

@@ -20,13 +20,23 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from letsmap.data.augment import AugmentConfig
 from letsmap.data.batch import Sample
-from letsmap.data.formats import VOID, LabelMetadata, pose_matrix, read_bev_label, read_metadata, read_rgb, read_split
+from letsmap.data.formats import (
+    VOID,
+    BevRaster,
+    LabelMetadata,
+    pose_matrix,
+    read_bev_label,
+    read_metadata,
+    read_rgb,
+    read_split,
+)
 from letsmap.data.formats import split_path as release_split_path
 from letsmap.data.formats.bev_release import metadata_path
 from letsmap.data.formats.errors import DataFormatError
 from letsmap.data.formats.nuscenes_tables import read_table
 from letsmap.data.image_fit import FitMode, ImageFit
 from letsmap.data.source import DatasetSource
+from letsmap.geometry.bev import BevSpec
 from letsmap.hookspecs import hookimpl
 from letsmap.slots import PluginSpec
 
@@ -42,6 +52,8 @@ class NuScenesConfig(BaseModel):
     root: Path = Field(description="nuScenes root with samples/, sweeps/ and the table folder")
     version: str = "v1.0-trainval"
     bev_root: Path | None = Field(None, description="PanopticBEV nuScenes label root (metadata_ortho.bin, bev_msk/)")
+    bev: BevRaster = Field(default_factory=lambda: BevRaster(resolution=26 / 336),
+                           description="label resolution and crop (PanopticBEV: 26/336 m/px, crop [896, 768])")
     cameras: list[str] = Field(default_factory=lambda: ["CAM_FRONT"], min_length=1)
     timesteps: list[int] = Field(default_factory=lambda: [0, 1, 2, 3], min_length=1)
     sweeps: bool = Field(False, description="step through every camera frame instead of keyframes only")
@@ -90,8 +102,8 @@ class NuScenesSource(DatasetSource):
             self.ortho = read_metadata(config.bev_root, "ortho")
             if not self.ortho.images:
                 raise DataFormatError(metadata_path(config.bev_root, "ortho"), "its 'images' list is empty")
-            rows, cols = next(iter(self.ortho.images.values()))["size"]
-            self.bev_shape = (cols, rows)  # in-memory [rows, cols] is the stored array rotated
+            stored_size = tuple(next(iter(self.ortho.images.values()))["size"])
+            self.bev_shape = config.bev.shape(stored_size, metadata_path(config.bev_root, "ortho"))
 
     def _next(self, table: dict[str, dict[str, Any]], token: str, steps: int) -> str | None:
         for _ in range(steps):
@@ -171,9 +183,19 @@ class NuScenesSource(DatasetSource):
         )
         if self.config.bev_root is not None:
             record = self.ortho.images.get(sample_id)
-            bev = read_bev_label(self.config.bev_root, record) if record else np.full(self.bev_shape, VOID)
+            bev = read_bev_label(self.config.bev_root, record, self.config.bev.crop) if record else None
+            if bev is None:
+                bev = np.full(self.bev_shape, VOID)
+            elif bev.shape != self.bev_shape:
+                raise DataFormatError(
+                    metadata_path(self.config.bev_root, "ortho"),
+                    f"{sample_id}: BEV label {bev.shape} differs from the first label {self.bev_shape}",
+                )
             sample.bev = torch.from_numpy(bev.astype(np.int64))
         return sample
+
+    def bev_extent(self) -> BevSpec | None:
+        return None if self.bev_shape is None else self.config.bev.spec(self.bev_shape)
 
 
 def build_nuscenes(config: NuScenesConfig) -> NuScenesSource:

@@ -21,6 +21,7 @@ from rich.console import Console
 from rich.progress import Progress
 
 from letsmap.data.augment import AugmentConfig
+from letsmap.data.formats import BevRaster
 from letsmap.data.image_fit import FitMode
 from letsmap.hookspecs import hookimpl
 from letsmap.slots import PluginSpec
@@ -89,6 +90,7 @@ def build_synthetic(config: SyntheticConfig) -> Kitti360Source:
         image_size=config.image_size or (world.height, world.width), fit=config.fit,
         val_sequences=validation_sequences(world),
         side_cameras="pinhole", fv_masks=config.fv_masks, depth=config.depth, augment=config.augment,
+        bev=BevRaster(resolution=world.bev.resolution, z_min=world.bev.z_min),
     ))  # fmt: skip
 
 

@@ -170,3 +170,17 @@ def test_depth_of_cameras_without_a_depth_folder_is_invalid(tmp_path: Path) -> N
         build_kitti360(_config(tree, cameras=["image_01", "image_00"], bev_root=None, depth=True)).window(
             kitti360_layout.sample_id_of(TRAIN, 0)
         )  # camera 0 (image_01) has no depth: its files are required
+
+
+def test_labels_are_cropped_as_skyeye_and_their_extent_comes_from_metadata_and_resolution(tree: Kitti360Tree) -> None:
+    """Stored [lateral 5, depth 6] -> crop (4 lateral, 4 forward): the first 4 lateral, the 4 nearest depths."""
+    sample_id = kitti360_layout.sample_id_of(TRAIN, 2)
+    whole = build_kitti360(_config(tree, bev={"resolution": 0.5}))
+    assert whole.window(sample_id).bev.shape == (6, 5)
+    assert whole.bev_extent() == formats.BevRaster(resolution=0.5).spec((6, 5))
+    cropped = build_kitti360(_config(tree, bev={"resolution": 2.0, "crop": (4, 4)}))
+    np.testing.assert_array_equal(cropped.window(sample_id).bev.numpy(), tree.bev[sample_id][2:, :4])
+    extent = cropped.bev_extent()
+    assert (extent.x_min, extent.x_max, extent.z_min, extent.z_max) == (-4.0, 4.0, 0.0, 8.0)
+    with pytest.raises(DataFormatError, match=r"metadata_ortho.bin.*5 x 6 px .*data.bev.crop = \[768, 704\]"):
+        build_kitti360(_config(tree, bev={"resolution": 0.0744, "crop": (768, 704)}))

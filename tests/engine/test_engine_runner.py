@@ -18,9 +18,12 @@ from letsmap.engine.runner import (
     RunControls,
     RunInterrupted,
     TrainingDiverged,
+    check_label_extent,
     run_recipe,
     selection_score,
 )
+from letsmap.geometry.bev import BevSpec
+from letsmap.geometry.voxels import VoxelGridSpec
 from letsmap.recipe import validate_recipe
 
 
@@ -190,3 +193,22 @@ def test_offline_evaluation_refuses_a_checkpoint_that_lacks_part_of_the_model(tm
     other = toy_recipe(plugins, 'model.heads.extra={kind = "toy_head"}')  # a head the run never trained
     with pytest.raises(CheckpointError, match=r"lacks \d+ weights .*heads\.extra"):
         evaluate_checkpoint(other, final, plugins, tmp_path / "eval", builders=toy_engine.TOY_BUILDERS)
+
+
+def test_label_extent_check_passes_within_half_a_label_pixel_and_names_both_extents_otherwise() -> None:
+    class Labelled:
+        def __init__(self, spec: BevSpec | None) -> None:
+            self.spec = spec
+
+        def bev_extent(self) -> BevSpec | None:
+            return self.spec
+
+    skyeye_grid = VoxelGridSpec(voxel_size=0.595, nx=96, ny=34, nz=88, x_min=-28.56, y_min=-17.0, z_min=0.0)
+    check_label_extent(Labelled(BevSpec.kitti360_skyeye()), skyeye_grid)  # 57.14 x 52.38 m vs 57.12 x 52.36 m
+    check_label_extent(Labelled(None), skyeye_grid)  # no labels: nothing to check
+    small = VoxelGridSpec(voxel_size=1.0, nx=32, ny=8, nz=32, x_min=-16.0, y_min=-5.0, z_min=0.0)
+    with pytest.raises(RecipeRunError) as caught:
+        check_label_extent(Labelled(BevSpec.kitti360_skyeye()), small)
+    message = str(caught.value)
+    assert "x -28.570..28.570 m, z 0.000..52.378 m (768 x 704 px of 0.0744 m" in message
+    assert "x -16.000..16.000 m, z 0.000..32.000 m (32 x 32 voxels of 1 m)" in message

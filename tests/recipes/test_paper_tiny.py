@@ -88,3 +88,18 @@ def test_header_commands_chain_pretraining_into_finetuning(
         assert result.exit_code == 0, result.output
     log = (tmp_path / "runs" / "kitti360-finetune" / "metrics.jsonl").read_text()
     assert "runs/kitti360-pretrain/checkpoints/pretrain/final.safetensors" in log
+
+
+def test_a_label_raster_that_does_not_cover_the_grid_stops_the_run_naming_both_extents(
+    roots: FixtureRoots, tmp_path: Path
+) -> None:
+    """1 m labels cropped to 4 x 4 px cover +-2 m, 0-4 m; the tiny grid covers +-4 m, 0-8 m: one message, exit 1."""
+    path = PAPER / "kitti360" / "no_pretraining.toml"
+    raw = load_raw(path)
+    sets = [*tiny_overrides(raw, roots), *one_step_overrides(raw), "data.bev={ resolution = 1.0, crop = [4, 4] }"]
+    result = CliRunner().invoke(app, ["recipe", "run", str(path), *(f"--set={s}" for s in sets),
+                                      "--out", str(tmp_path / "run")])
+    assert result.exit_code == 1
+    assert "the BEV labels cover x -2.000..2.000 m, z 0.000..4.000 m (4 x 4 px of 1 m" in result.output
+    assert "model.voxel_grid covers x -4.000..4.000 m, z 0.000..8.000 m (4 x 4 voxels of 2 m)" in result.output
+    assert "Traceback" not in result.output and not (tmp_path / "run" / "checkpoints").exists()

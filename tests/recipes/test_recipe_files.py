@@ -7,12 +7,15 @@ overrides of every planned run (each grid point x seed), so a grid key that name
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 
 import jsonschema
 import pytest
 from recipe_files import PAPER, label, recipe_files, run_command, sweep_files
 
+from letsmap.engine.runner import check_label_extent
 from letsmap.experiment import load_sweep, plan_runs
+from letsmap.model import grid_spec
 from letsmap.plugins import load_plugins
 from letsmap.recipe import load_raw, load_recipe, recipe_schema
 from letsmap.registry import Registry
@@ -116,3 +119,13 @@ def test_paper_rgb_heads_see_a_few_mask_patches(registry: Registry) -> None:
         rgb = recipe.model.heads.get("rgb")
         if rgb is not None:
             assert rgb.receptive_field() * 8 >= 3 * 28, label(path)
+
+
+@pytest.mark.parametrize(("dataset", "stored"), [("kitti360", (768, 704)), ("nuscenes", (896, 768))])
+def test_paper_grids_cover_their_own_label_extent(dataset: str, stored: tuple[int, int], registry: Registry) -> None:
+    """SkyEye's / PanopticBEV's label rasters (lateral x forward px) after the recipe's crop, against its grid."""
+    recipe = load_recipe(PAPER / dataset / "pretrain.toml", registry).recipe
+    labels = recipe.data.bev.spec(recipe.data.bev.shape(stored, Path("metadata_ortho.bin")))
+    grid = grid_spec(recipe.model.voxel_grid)
+    check_label_extent(SimpleNamespace(bev_extent=lambda: labels), grid)  # raises on a mismatch
+    assert (grid.nx, grid.nz) == (stored[0] // 8, stored[1] // 8)  # voxels of 8 label pixels

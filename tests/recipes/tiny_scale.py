@@ -2,9 +2,10 @@
 
 Only sizes and paths change: each backbone becomes the ``tiny`` variant of its own kind (no checkpoint),
 images 224x224 (the smallest size divisible by 14 and 32, hence by every mask patch the paper recipes use:
-14, 28, 32, 56), a 4 x 2 x 4 voxel grid of 2 m, few rays and ray samples, and data roots at small trees
-written in the real KITTI-360 / nuScenes layouts by the data tests' fixture writers. Pathways, liftings,
-heads, pretext kinds, cameras and the window stay as the recipe has them.
+14, 28, 32, 56), a 4 x 2 x 4 voxel grid of 2 m with the fixture labels cropped and scaled to its extent,
+few rays and ray samples, and data roots at small trees written in the real KITTI-360 / nuScenes layouts by
+the data tests' fixture writers. Pathways, liftings, heads, pretext kinds, cameras and the window stay as the
+recipe has them.
 """
 
 from __future__ import annotations
@@ -21,6 +22,10 @@ from test_nuscenes import _write_fixture as write_nuscenes_tree  # noqa: E402
 
 TINY_IMAGE = (224, 224)
 TINY_GRID = {"x_range": [-4.0, 4.0], "y_range": [-2.0, 2.0], "z_range": [0.0, 8.0], "voxel_size": 2.0}
+TINY_LABELS = {  # the fixture rasters (stored 5 x 6 and 3 x 4 px) cropped and scaled to TINY_GRID's 8 x 8 m
+    "kitti360": {"resolution": 2.0, "crop": [4, 4]},
+    "nuscenes": {"resolution": 8 / 3, "crop": [3, 3]},
+}
 TINY_RAY_SAMPLES = 8
 TINY_PHOTOMETRIC_PATCHES = 2
 NUSCENES_VERSION = "v1.0-mini"  # the fixture's table folder
@@ -56,6 +61,7 @@ def tiny_overrides(raw: dict[str, Any], roots: FixtureRoots) -> list[str]:
     root, bev_root = getattr(roots, kind)
     overrides = [f"data.root={_value(root)}", f"data.bev_root={_value(bev_root)}"]
     overrides.append(f"data.image_size={_value(TINY_IMAGE)}")
+    overrides.append(f"data.bev={_table(TINY_LABELS[kind])}")
     if kind == "nuscenes":
         overrides.append(f"data.version={_value(NUSCENES_VERSION)}")
     model = raw["model"]

@@ -48,6 +48,7 @@ indexed by token; ``pose_matrix`` for translation + (w, x, y, z) quaternion reco
 from letsmap.data.formats.bev_release import (
     BEV_CLASSES,
     VOID,
+    BevRaster,
     LabelMetadata,
     bev_from_stored,
     bev_mask_path,
@@ -95,6 +96,7 @@ from letsmap.data.formats.nuscenes_tables import pose_matrix, read_table, write_
 __all__ = [
     "BEV_CLASSES",
     "VOID",
+    "BevRaster",
     "DataFormatError",
     "LabelMetadata",
     "MeiCalibration",

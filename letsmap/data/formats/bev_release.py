@@ -18,6 +18,13 @@ index j (near to far). Our in-memory ``bev[r, c]`` has row 0 farthest and column
 
 Segment encoding written here: index 0 is void (cat 255), then one segment per class present.
 Reading accepts any encoding of the release; an index 255 outside ``cat`` also means void.
+
+Where a raster lies (``BevRaster``): the metadata gives its size in pixels (each image record's
+``size``), not its resolution, which SkyEye / PanopticBEV configure as ``bev_params`` (``cam_z / f``:
+25 / 336 = 0.0744 m/px for KITTI-360, 26 / 336 for nuScenes). They crop the stored mask to its first
+``bev_crop`` rows (lateral) and columns (the nearest depths): 768 x 704 px for KITTI-360 (+-28.6 m,
+0-52.4 m), 896 x 768 px for nuScenes. The raster is centred laterally on the camera, its near edge
+at ``z_min``.
 """
 
 from __future__ import annotations
@@ -29,9 +36,11 @@ from typing import Any, Literal
 
 import msgpack
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
 
 from letsmap.data.formats.errors import DataFormatError, require_file
 from letsmap.data.formats.images import read_index_png, write_index_png
+from letsmap.geometry.bev import BevSpec
 
 VOID = 255
 BEV_CLASSES = ("road", "sidewalk", "building", "terrain", "person", "2-wheeler", "car", "truck")
@@ -76,6 +85,35 @@ def bev_from_stored(stored: np.ndarray) -> np.ndarray:
 def stored_from_bev(bev: np.ndarray) -> np.ndarray:
     """Inverse of bev_from_stored."""
     return np.ascontiguousarray(np.rot90(bev, k=-1))
+
+
+class BevRaster(BaseModel):
+    """Resolution, crop and placement of a release's BEV label rasters (see the module docstring)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    resolution: float = Field(gt=0, description="metres per label pixel (SkyEye's cam_z / f)")
+    crop: tuple[int, int] | None = Field(
+        None, description="(lateral, forward) px kept from the stored raster's first rows / nearest columns, as "
+        "SkyEye's bev_crop; None: the whole raster"
+    )
+    z_min: float = Field(0.0, description="forward distance of the raster's near edge from the camera (m)")
+
+    def shape(self, stored_size: tuple[int, int], metadata: Path) -> tuple[int, int]:
+        """In-memory ``(rows, cols)`` of labels stored as ``stored_size`` (lateral, depth) after the crop."""
+        lateral, depth = stored_size
+        if self.crop is not None:
+            if self.crop[0] > lateral or self.crop[1] > depth:
+                raise DataFormatError(metadata, f"BEV labels are {lateral} x {depth} px (lateral x forward), smaller "
+                                                f"than the crop data.bev.crop = {list(self.crop)}")
+            lateral, depth = self.crop
+        return depth, lateral
+
+    def spec(self, shape: tuple[int, int]) -> BevSpec:
+        """Metric placement of an in-memory raster of ``shape`` (rows, cols)."""
+        rows, cols = shape
+        return BevSpec(resolution=self.resolution, rows=rows, cols=cols, x_min=-0.5 * cols * self.resolution,
+                       z_max=self.z_min + rows * self.resolution)
 
 
 def default_meta() -> dict[str, Any]:
@@ -153,11 +191,17 @@ def write_bev_label(bev_root: Path, sample_id: str, bev: np.ndarray) -> dict[str
     return {"id": sample_id, "cat": cat, "iscrowd": [0] * len(cat), "size": list(indices.shape)}
 
 
-def read_bev_label(bev_root: Path, record: dict[str, Any]) -> np.ndarray:
-    """In-memory BEV classes int64 ``[rows, cols]`` for one metadata_ortho image record."""
+def read_bev_label(bev_root: Path, record: dict[str, Any], crop: tuple[int, int] | None = None) -> np.ndarray:
+    """In-memory BEV classes int64 ``[rows, cols]`` for one metadata_ortho image record.
+
+    ``crop`` (lateral, forward) keeps the stored mask's first rows and columns, as SkyEye does.
+    """
     path = bev_mask_path(bev_root, record["id"])
     indices = read_index_png(path, f"BEV segment-index PNG of {record['id']} (KITTI-360-BEV bev_msk)")
-    return bev_from_stored(decode_segments(indices, list(record["cat"]), path))
+    stored = decode_segments(indices, list(record["cat"]), path)  # [lateral, depth]
+    if crop is not None:
+        stored = stored[: crop[0], : crop[1]]
+    return bev_from_stored(stored)
 
 
 def write_front_label(
