@@ -2,7 +2,7 @@
 
 Writes a KITTI-360 + KITTI-360-BEV tree at the real image sizes (rectified 376x1408, fisheye
 1400x1400, noisy PNGs) into a temporary folder, then times windows read in-process and through
-a DataLoader with workers. Run: ``/work/venv/bin/python bench/bench_data.py [--workers N]``.
+a DataLoader with workers. Run: ``python bench/bench_data.py [--workers N]``.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Generation speed of the synthetic world: one sequence, 4 cameras, default BEV grid.
 
-Run: /work/venv/bin/python bench/bench_synthetic.py [--frames 1000] [--size 192x640] [--workers 2]
+Run: python bench/bench_synthetic.py [--frames 1000] [--size 192x640] [--workers 2]
 Target (issue 4): 1,000 frames x 4 cameras at 192x640 in under 300 s on 2 cores. Prints the
 measured wall time, and when fewer frames are run, a linear extrapolation marked as such. On a
 shared machine the wall time depends on the other load, so it also prints the load average and
