@@ -10,7 +10,7 @@ from pydantic import ValidationError
 
 from letsmap.backbone import Backbone, CheckpointMismatchError
 from letsmap.commands.context import plugins_loaded
-from letsmap.recipe import parse_override
+from letsmap.recipe import apply_overrides
 from letsmap.registry import UnknownKindError
 
 app = typer.Typer(help="Backbone checkpoints.", no_args_is_help=True)
@@ -22,7 +22,8 @@ def convert(
     target: Annotated[Path, typer.Argument(help="Output .safetensors in the LetsMap layout.")],
     kind: Annotated[str, typer.Option(help="Backbone kind.")] = "dinov2",
     option: Annotated[
-        list[str], typer.Option("--option", "-o", help="Backbone config field, e.g. -o variant=vitb14.")
+        list[str],
+        typer.Option("--option", "-o", help="Backbone config field, e.g. -o variant=vitb14 or -o arch.depth=12."),
     ] = None,  # type: ignore[assignment]
     strict: Annotated[bool, typer.Option(help="Refuse checkpoints whose keys do not all match.")] = True,
 ) -> None:
@@ -36,7 +37,7 @@ def convert(
     registry = plugins_loaded().registry
     try:
         spec = registry.spec("backbone", kind)
-        settings = {".".join(path): value for path, value in map(parse_override, option or [])} | {"kind": kind}
+        settings = apply_overrides({}, option or []) | {"kind": kind}  # dotted keys nest: -o arch.depth=12
         config = spec.config.model_validate(settings)
     except UnknownKindError as error:
         typer.echo(str(error), err=True)

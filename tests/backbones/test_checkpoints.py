@@ -131,3 +131,15 @@ def test_weights_convert_no_strict_refuses_a_file_no_encoder_tensor_matches(tmp_
     with pytest.raises(CheckpointMismatchError, match="Not one tensor of the pretrained encoder"):
         backbone.load_checkpoint(tmp_path / "neck.pth", strict=False)
     assert all(torch.equal(before[k], v) for k, v in backbone.state_dict().items())  # nothing loaded
+
+
+def test_weights_convert_takes_a_custom_architecture_as_dotted_options(tmp_path: Path) -> None:
+    official = tiny_dinov2(seed=6).encoder.state_dict()
+    torch.save(official, tmp_path / "official.pth")
+    out = tmp_path / "custom.safetensors"
+    arch = ["-o", "variant=custom", "-o", "arch.embed_dim=32", "-o", "arch.depth=2", "-o", "arch.heads=2",
+            "-o", "arch.pos_grid=4"]  # fmt: skip
+    result = CliRunner().invoke(app, ["weights", "convert", str(tmp_path / "official.pth"), str(out), *arch])
+    assert result.exit_code == 0, result.output
+    converted = build_dinov2(DinoV2Config(variant="tiny", weights=out))
+    assert all(torch.equal(v, converted.encoder.state_dict()[k]) for k, v in official.items())
