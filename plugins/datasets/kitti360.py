@@ -11,7 +11,8 @@ P_rect_02/03), the synthetic world's layout; ``depth`` adds its data_depth/ maps
 camera 0 and for the other cameras whose data_depth/<seq>/<camera>/ folder exists, 0 elsewhere).
 Split: whole ``val_sequences``; in the other sequences optionally the windows whose first frame
 lies in ``val_frames`` (training windows containing such a frame are dropped, see
-``letsmap.data.frame_split``).
+``letsmap.data.frame_split``). BEV labels are cropped and placed as ``bev`` says (``BevRaster``:
+SkyEye's 768 x 704 px crop at 0.0744 m/px in the paper recipes); ``augment`` applies to training windows.
 """
 
 from __future__ import annotations

@@ -5,7 +5,8 @@ or, with ``sweeps``, camera 0's ``sample_data.next`` (every frame, ~12 Hz; camer
 takes the frame of its own chain at the same step). Per timestep the ego pose is camera 0's
 ``ego_pose`` record; ``cam_to_ego`` is each camera's ``calibrated_sensor``. For several
 cameras this ignores the few milliseconds between their exposures (the paper uses CAM_FRONT
-only). BEV labels come from the release root in the KITTI-360-BEV shape, keyed by sample token.
+only). BEV labels come from the release root in the KITTI-360-BEV shape, keyed by sample token,
+cropped and placed as ``bev`` says (PanopticBEV: 896 x 768 px at 26 / 336 m/px).
 """
 
 from __future__ import annotations
