@@ -57,7 +57,7 @@ def full_inference(images: torch.Tensor) -> Callable[[], object]:
         images=images[:, None, None],
         intrinsics=intrinsics[None, None].to(images.device),
         cam_to_ego=torch.eye(4)[None, None].to(images.device),
-        ego_poses=torch.eye(4, dtype=torch.float64)[None, None].to(images.device),
+        ego_poses=torch.eye(4, dtype=torch.float64)[None, None, None].to(images.device),
         sample_ids=["bench"],
     )
     return lambda: model.predict_bev(batch)

@@ -63,7 +63,7 @@ def random_window(height: int, width: int, steps: int, cameras: int = 2) -> Batc
         images=torch.rand(1, steps, cameras, 3, height, width),
         intrinsics=k.expand(1, cameras, 3, 3).clone(),
         cam_to_ego=torch.stack(offsets)[None].float(),
-        ego_poses=torch.stack(poses)[None],
+        ego_poses=torch.stack(poses)[None, :, None].expand(-1, -1, cameras, -1, -1).clone(),  # [1, T, C, 4, 4]
         sample_ids=["bench;0000000000"],
     )
 

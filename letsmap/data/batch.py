@@ -2,7 +2,9 @@
 
 A sample is a temporal window: timestep 0 is the frame the model maps, timesteps 1..T-1 are the
 future frames that supervise it. Cameras are ordered as the recipe lists them; camera 0 is the
-reference camera whose frame the BEV map and voxel grid live in. Conventions: see
+reference camera whose frame the BEV map and voxel grid live in. Each image carries the ego pose
+of its own frame (a dataset may take a camera at a frame offset, e.g. KITTI-360's side fisheyes
+10 frames later), so poses are per (timestep, camera). Conventions: see
 ``letsmap.geometry`` (camera x right, y down, z forward; poses are X-to-world 4x4).
 """
 
@@ -22,7 +24,7 @@ class Sample:
     images: Tensor  # [T, C, 3, H, W] float32 in [0, 1]
     intrinsics: Tensor  # [C, 3, 3] float32, pixels of the (resized/cropped) image
     cam_to_ego: Tensor  # [C, 4, 4] float32, camera-to-ego (rig) transform
-    ego_poses: Tensor  # [T, 4, 4] float64, ego-to-world per timestep
+    ego_poses: Tensor  # [T, C, 4, 4] float64, ego-to-world at the frame of each image
     sample_id: str  # dataset-specific id of timestep 0, e.g. "<seq>;<%010d frame>"
     bev: Tensor | None = None  # [rows, cols] int64 classes at t0 (row 0 farthest, cols lateral), 255 = ignore
     depth: Tensor | None = None  # [T, C, H, W] float32 metres, 0 = invalid (evaluation only)
@@ -30,7 +32,7 @@ class Sample:
 
     def cam_to_world(self) -> Tensor:
         """Camera-to-world poses ``[T, C, 4, 4]`` (float64)."""
-        return self.ego_poses[:, None] @ self.cam_to_ego.to(torch.float64)[None]
+        return self.ego_poses @ self.cam_to_ego.to(torch.float64)[None]
 
 
 @dataclass
@@ -40,7 +42,7 @@ class Batch:
     images: Tensor  # [B, T, C, 3, H, W]
     intrinsics: Tensor  # [B, C, 3, 3]
     cam_to_ego: Tensor  # [B, C, 4, 4]
-    ego_poses: Tensor  # [B, T, 4, 4] float64
+    ego_poses: Tensor  # [B, T, C, 4, 4] float64
     sample_ids: list[str]
     bev: Tensor | None = None  # [B, rows, cols]
     depth: Tensor | None = None  # [B, T, C, H, W]
@@ -54,7 +56,7 @@ class Batch:
 
     def cam_to_world(self) -> Tensor:
         """Camera-to-world poses ``[B, T, C, 4, 4]`` (float64)."""
-        return self.ego_poses[:, :, None] @ self.cam_to_ego.to(torch.float64)[:, None]
+        return self.ego_poses @ self.cam_to_ego.to(torch.float64)[:, None]
 
     def to(self, device: torch.device | str, non_blocking: bool = False) -> Batch:
         """The same batch with every tensor moved to ``device``."""
@@ -85,6 +87,10 @@ def collate(samples: list[Sample]) -> Batch:
     """Stack samples into a Batch; optional fields must be present in all or none."""
     if not samples:
         raise ValueError("collate: empty list of samples")
+    for s in samples:
+        if s.ego_poses.shape != (*s.images.shape[:2], 4, 4):
+            raise ValueError(f"collate: sample {s.sample_id} has ego_poses {tuple(s.ego_poses.shape)}, expected "
+                             f"one pose per (timestep, camera) {(*s.images.shape[:2], 4, 4)}")
     return Batch(
         images=torch.stack([s.images for s in samples]),
         intrinsics=torch.stack([s.intrinsics for s in samples]),

@@ -145,7 +145,7 @@ def infer_images(
             images=image[None, None, None].to(device),  # [1, 1, 1, 3, H, W]
             intrinsics=torch.from_numpy(k).float()[None, None].to(device),
             cam_to_ego=torch.eye(4, device=device)[None, None],
-            ego_poses=torch.eye(4, dtype=torch.float64, device=device)[None, None],
+            ego_poses=torch.eye(4, dtype=torch.float64, device=device)[None, None, None],  # [1, 1, 1, 4, 4]
             sample_ids=[path.stem],
         )
         with torch.no_grad():

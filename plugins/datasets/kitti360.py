@@ -1,11 +1,12 @@
 """KITTI-360 (raw images, calibration, poses) with the KITTI-360-BEV labels as temporal windows.
 
-A window starting at frame f of a sequence takes the posed frames at positions
-``index(f) + offset`` for each configured offset (frames without a pose are skipped, so
-offsets count posed frames). Cameras: the rectified stereo pair image_00/01 and the fisheyes
-image_02/03 resampled into virtual pinhole views with the intrinsics of image_00 (the
-paper's "one forward-facing perspective image from either fisheye camera"); all cameras of a
-timestep come from the same frame index. The ego frame is KITTI-360's pose (IMU) frame.
+A window starting at frame f of a sequence takes, for camera c at timestep t, the posed frame at
+position ``index(f) + timesteps[t] + camera_frame_offsets[c]`` (frames without a pose are skipped,
+so offsets count posed frames; ``letsmap.data.window_frames``), and each image comes with the ego
+pose of its own frame. Cameras: the rectified stereo pair image_00/01 and the fisheyes image_02/03
+resampled into virtual pinhole views with the intrinsics of image_00 (the paper's "one
+forward-facing perspective image from either fisheye camera"). The ego frame is KITTI-360's pose
+(IMU) frame.
 ``side_cameras="pinhole"`` reads image_02/03 as rectified pinhole views (data_rect/ and
 P_rect_02/03), the synthetic world's layout; ``depth`` adds its data_depth/ maps (read for
 camera 0 and for the other cameras whose data_depth/<seq>/<camera>/ folder exists, 0 elsewhere).
@@ -24,7 +25,7 @@ from typing import Literal
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from letsmap.data.batch import Sample
 from letsmap.data.formats import (
@@ -50,6 +51,7 @@ from letsmap.data.formats.errors import require_dir
 from letsmap.data.frame_split import ValFrames, WindowSplit
 from letsmap.data.image_fit import FitMode, ImageFit
 from letsmap.data.source import DatasetSource
+from letsmap.data.window_frames import check_camera_offsets, window_offsets
 from letsmap.hookspecs import hookimpl
 from letsmap.slots import PluginSpec
 from plugins.datasets.fisheye import resample, virtual_pinhole_maps, virtual_view_rotation
@@ -72,6 +74,10 @@ class Kitti360Config(BaseModel):
         description="camera 0 is the reference camera of the BEV map",
     )
     timesteps: list[int] = Field(default_factory=lambda: [0, 1, 2, 3], min_length=1)
+    camera_frame_offsets: dict[Kitti360Camera, int] = Field(
+        default_factory=dict, description="posed frames added to every timestep of that camera (e.g. image_02 = "
+        "10: the side fisheyes 10 frames later, as BehindTheScenes); cameras not listed: 0; camera 0 must be 0",
+    )
     image_size: tuple[int, int] = (448, 1344)
     fit: FitMode = "cover_crop"
     sequences: list[str] | None = Field(None, description="None: every folder of data_2d_raw/")
@@ -88,6 +94,11 @@ class Kitti360Config(BaseModel):
     fv_masks: bool = Field(False, description="also return front_msk_seam FV masks (void where absent)")
     depth: bool = Field(False, description="also return data_depth/ KITTI depth PNGs (synthetic world only); "
                         "cameras other than camera 0 without a depth folder get 0 (invalid)")
+
+    @model_validator(mode="after")
+    def _reference_camera_not_offset(self) -> Kitti360Config:
+        check_camera_offsets(self.cameras, self.camera_frame_offsets)
+        return self
 
 
 @dataclass(frozen=True)
@@ -161,6 +172,7 @@ class Kitti360Source(DatasetSource):
         self.window_ids: set[str] = set()  # ids of complete windows
         self.split = WindowSplit()
         self.depth_cameras: dict[str, set[str]] = {}  # sequence -> cameras whose depth is read
+        self.offsets = window_offsets(config.timesteps, config.cameras, config.camera_frame_offsets)  # [T][C]
         for sequence in sequences:
             self._index_sequence(sequence)
         self.ortho = LabelMetadata(images={})
@@ -172,15 +184,16 @@ class Kitti360Source(DatasetSource):
     def _index_sequence(self, sequence: str) -> None:
         poses = read_poses(kitti360_layout.poses_path(self.config.root, sequence))
         on_disk = [_frames_on_disk(self.config.root, sequence, c) for c in self.cameras]
-        imaged = set.intersection(*on_disk)
         frames = sorted(poses)
-        lowest, span = min(self.config.timesteps), max(self.config.timesteps)
+        every_offset = [offset for row in self.offsets for offset in row]
+        lowest, span = min(every_offset), max(every_offset)
         starts = range(max(0, -lowest), max(0, len(frames) - span))
         windows, incomplete = [], 0
         for index in starts:
-            window = [frames[index + offset] for offset in self.config.timesteps]
-            if all(frame in imaged for frame in window):
-                windows.append((kitti360_layout.sample_id_of(sequence, frames[index]), frames[index], window))
+            window = [[frames[index + offset] for offset in row] for row in self.offsets]  # [T][C]
+            if all(frame in on_disk[c] for row in window for c, frame in enumerate(row)):
+                every_frame = sorted({frame for row in window for frame in row})
+                windows.append((kitti360_layout.sample_id_of(sequence, frames[index]), frames[index], every_frame))
             else:
                 incomplete += 1
         dropped = self.split.add(windows, sequence in self.config.val_sequences, self.config.val_frames)
@@ -235,12 +248,13 @@ class Kitti360Source(DatasetSource):
             return read_split(percentage_split_path(self.config.bev_root, float(percentage)))
         return read_split(split_path(self.config.bev_root, name))
 
-    def _frames_of_window(self, sample_id: str) -> tuple[str, list[int]]:
+    def _frames_of_window(self, sample_id: str) -> tuple[str, list[list[int]]]:
+        """The sequence and the ``[T][C]`` frame of every image of the window at ``sample_id``."""
         sequence, frame = kitti360_layout.sequence_of(sample_id)
         index = self.position.get(sequence, {}).get(frame)
         if index is None or sample_id not in self.window_ids:
             raise KeyError(f"kitti360: {sample_id} is not the start of a complete window (pose/images missing?)")
-        return sequence, [self.frames[sequence][index + offset] for offset in self.config.timesteps]
+        return sequence, [[self.frames[sequence][index + offset] for offset in row] for row in self.offsets]
 
     def _image(self, camera: _Camera, sequence: str, frame: int) -> np.ndarray:
         path = kitti360_layout.image_path(self.config.root, sequence, camera.name, frame, rectified=camera.rectified)
@@ -251,12 +265,14 @@ class Kitti360Source(DatasetSource):
 
     def window(self, sample_id: str) -> Sample:
         sequence, frames = self._frames_of_window(sample_id)
-        images = np.stack([np.stack([self._image(c, sequence, f) for c in self.cameras]) for f in frames])
+        images = np.stack([np.stack([self._image(c, sequence, f) for c, f in zip(self.cameras, row, strict=True)])
+                           for row in frames])
         sample = Sample(
             images=torch.from_numpy(images).permute(0, 1, 4, 2, 3).float().div_(255),  # [T, C, 3, H, W]
             intrinsics=torch.tensor(np.stack([c.intrinsics for c in self.cameras]), dtype=torch.float32),
             cam_to_ego=torch.tensor(np.stack([c.cam_to_ego for c in self.cameras]), dtype=torch.float32),
-            ego_poses=torch.tensor(np.stack([self.poses[sequence][f] for f in frames]), dtype=torch.float64),
+            ego_poses=torch.tensor(np.array([[self.poses[sequence][f] for f in row] for row in frames]),
+                                   dtype=torch.float64),  # [T, C, 4, 4]
             sample_id=sample_id,
         )
         if self.config.bev_root is not None:
@@ -264,8 +280,10 @@ class Kitti360Source(DatasetSource):
         if self.config.fv_masks:
             sample.fv_semantics = torch.from_numpy(self._fv(sample_id))
         if self.config.depth:
-            sample.depth = torch.from_numpy(np.stack([np.stack([self._depth(c, sequence, f) for c in self.cameras])
-                                                      for f in frames]))  # [T, C, H, W]
+            sample.depth = torch.from_numpy(np.stack([
+                np.stack([self._depth(c, sequence, f) for c, f in zip(self.cameras, row, strict=True)])
+                for row in frames
+            ]))  # [T, C, H, W]
         return sample
 
     def _depth(self, camera: _Camera, sequence: str, frame: int) -> np.ndarray:

@@ -4,8 +4,9 @@ Files: ``letsmap.data.formats.kitti_odometry``. The ego frame is cam0 (image_0):
 the benchmark's cam0-to-world poses, and camera image_<i>'s camera-to-ego transform is the
 pure translation between the centres of P_i and P0 (rectified cameras share one rotation);
 intrinsics are ``P_i[:3, :3]`` fitted to ``image_size``. Grayscale images (image_0/1) are
-repeated to 3 channels. A window with id ``<NN>;<%010d f>`` takes frames ``f + offset`` for each
-offset of ``timesteps`` (every frame has a pose). Calibration and image size are per sequence.
+repeated to 3 channels. A window with id ``<NN>;<%010d f>`` takes camera c at timestep t from frame
+``f + timesteps[t] + camera_frame_offsets[c]`` (every frame has a pose; ``letsmap.data.window_frames``),
+each image with the pose of its own frame. Calibration and image size are per sequence.
 
 Split: windows of ``val_sequences`` are 'val'. In the other sequences, ``val_frames = [first,
 last]`` (inclusive) makes the windows whose reference frame f lies in the range 'val' and the
@@ -26,7 +27,7 @@ from typing import Literal
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from letsmap.data.batch import Sample
 from letsmap.data.formats import DataFormatError, MissingDataError, kitti360_layout, read_depth_png, read_rgb
@@ -35,6 +36,7 @@ from letsmap.data.formats.errors import require_dir
 from letsmap.data.frame_split import ValFrames, WindowSplit
 from letsmap.data.image_fit import FitMode, ImageFit
 from letsmap.data.source import DatasetSource
+from letsmap.data.window_frames import check_camera_offsets, window_offsets
 from letsmap.hookspecs import hookimpl
 from letsmap.slots import PluginSpec
 
@@ -56,6 +58,9 @@ class KittiOdometryConfig(BaseModel):
         description="image_0/1 grayscale left/right, image_2/3 colour; camera 0 is the BEV reference",
     )
     timesteps: list[int] = Field(default_factory=lambda: [0, 1, 2, 3], min_length=1)
+    camera_frame_offsets: dict[OdometryCamera, int] = Field(
+        default_factory=dict, description="frames added to every timestep of that camera; others 0; camera 0 must be 0"
+    )
     image_size: tuple[int, int] = (448, 1344)
     fit: FitMode = "cover_crop"
     sequences: list[str] | None = Field(None, description="None: every folder of sequences/")
@@ -66,6 +71,11 @@ class KittiOdometryConfig(BaseModel):
     depth: bool = Field(False, description="also return the stereo depth of depth_root (evaluation only)")
     depth_root: Path = Field(Path(".cache/letsmap/kitti-odometry-depth"),
                              description="written by 'letsmap data stereo-depth <root> --out <depth_root>'")
+
+    @model_validator(mode="after")
+    def _reference_camera_not_offset(self) -> KittiOdometryConfig:
+        check_camera_offsets(self.cameras, self.camera_frame_offsets)
+        return self
 
 
 @dataclass(frozen=True)
@@ -97,7 +107,7 @@ class KittiOdometrySource(DatasetSource):
         self.sequences = {name: self._load_sequence(name) for name in names}
         self.split = WindowSplit()
         for name, sequence in self.sequences.items():
-            windows = [(kitti360_layout.sample_id_of(name, f), f, frames)
+            windows = [(kitti360_layout.sample_id_of(name, f), f, [i for row in frames for i in row])
                        for f in range(len(sequence.poses)) if (frames := self._frames(sequence, f)) is not None]
             dropped = self.split.add(windows, name in config.val_sequences, config.val_frames)
             log.info("kitti_odometry %s: %d frames -> %d windows, %d of them dropped from 'train' for containing "
@@ -138,10 +148,12 @@ class KittiOdometrySource(DatasetSource):
                                    config.depth and depth_folder.is_dir()))
         return _Sequence(cameras, poses)
 
-    def _frames(self, sequence: _Sequence, reference: int) -> list[int] | None:
-        """Frames of the window at ``reference``, or None where an offset leaves the sequence."""
-        frames = [reference + offset for offset in self.config.timesteps]
-        return frames if all(0 <= f < len(sequence.poses) for f in frames) else None
+    def _frames(self, sequence: _Sequence, reference: int) -> list[list[int]] | None:
+        """``[T][C]`` frames of the window at ``reference``, or None where an offset leaves the sequence."""
+        config = self.config
+        frames = [[reference + offset for offset in row]
+                  for row in window_offsets(config.timesteps, config.cameras, config.camera_frame_offsets)]
+        return frames if all(0 <= f < len(sequence.poses) for row in frames for f in row) else None
 
     def ids(self, split: str) -> list[str]:
         return self.split.ids(split, "kitti_odometry")
@@ -162,17 +174,20 @@ class KittiOdometrySource(DatasetSource):
         frames = self._frames(sequence, reference) if sequence is not None else None
         if frames is None:
             raise KeyError(f"kitti_odometry: {sample_id} is not the start of a complete window")
-        images = np.stack([np.stack([self._image(name, c, f) for c in sequence.cameras]) for f in frames])
+        images = np.stack([np.stack([self._image(name, c, f) for c, f in zip(sequence.cameras, row, strict=True)])
+                           for row in frames])
         sample = Sample(
             images=torch.from_numpy(images).permute(0, 1, 4, 2, 3).float().div_(255),  # [T, C, 3, H, W]
             intrinsics=torch.tensor(np.stack([c.intrinsics for c in sequence.cameras]), dtype=torch.float32),
             cam_to_ego=torch.tensor(np.stack([c.cam_to_ego for c in sequence.cameras]), dtype=torch.float32),
-            ego_poses=torch.from_numpy(sequence.poses[frames]),
+            ego_poses=torch.from_numpy(sequence.poses[np.array(frames)]),  # [T, C, 4, 4]
             sample_id=sample_id,
         )
         if self.config.depth:
-            sample.depth = torch.from_numpy(np.stack([np.stack([self._depth(name, c, f) for c in sequence.cameras])
-                                                      for f in frames]))  # [T, C, H, W]
+            sample.depth = torch.from_numpy(np.stack([
+                np.stack([self._depth(name, c, f) for c, f in zip(sequence.cameras, row, strict=True)])
+                for row in frames
+            ]))  # [T, C, H, W]
         return sample
 
     def _image(self, sequence: str, camera: _Camera, frame: int) -> np.ndarray:

@@ -2,10 +2,10 @@
 
 Ids are sample tokens of the t0 keyframe. A window follows ``sample.next`` (keyframes, 2 Hz)
 or, with ``sweeps``, camera 0's ``sample_data.next`` (every frame, ~12 Hz; camera i > 0
-takes the frame of its own chain at the same step). Per timestep the ego pose is camera 0's
-``ego_pose`` record; ``cam_to_ego`` is each camera's ``calibrated_sensor``. For several
-cameras this ignores the few milliseconds between their exposures (the paper uses CAM_FRONT
-only). BEV labels come from the release root in the KITTI-360-BEV shape, keyed by sample token.
+takes the frame of its own chain at the same step). Each image comes with the ``ego_pose``
+record of its own ``sample_data`` (so the milliseconds between the cameras' exposures are in the
+poses); ``cam_to_ego`` is each camera's ``calibrated_sensor`` (the paper uses CAM_FRONT only).
+BEV labels come from the release root in the KITTI-360-BEV shape, keyed by sample token.
 """
 
 from __future__ import annotations
@@ -160,10 +160,9 @@ class NuScenesSource(DatasetSource):
             images=torch.from_numpy(np.stack(images)).permute(0, 1, 4, 2, 3).float().div_(255),
             intrinsics=torch.tensor(np.stack(intrinsics), dtype=torch.float32),
             cam_to_ego=torch.tensor(np.stack([pose_matrix(cal) for cal in calibrations]), dtype=torch.float32),
-            ego_poses=torch.tensor(
-                np.stack([pose_matrix(self.ego_pose[self.frames[step[0]]["ego_pose_token"]]) for step in frames]),
-                dtype=torch.float64,
-            ),
+            ego_poses=torch.tensor(np.array([
+                [pose_matrix(self.ego_pose[self.frames[token]["ego_pose_token"]]) for token in step] for step in frames
+            ]), dtype=torch.float64),  # [T, C, 4, 4]
             sample_id=sample_id,
         )
         if self.config.bev_root is not None:

@@ -43,6 +43,9 @@ class SyntheticConfig(BaseModel):
         description="camera 0 is the reference camera of the BEV map",
     )
     timesteps: list[int] = Field(default_factory=lambda: [0, 1, 2, 3], min_length=1)
+    camera_frame_offsets: dict[Kitti360Camera, int] = Field(
+        default_factory=dict, description="frames added to every timestep of that camera (kitti360's option)"
+    )
     image_size: tuple[int, int] | None = Field(None, description="(H, W) fed to the model; None: as generated")
     fit: FitMode = "cover_crop"
     fv_masks: bool = False
@@ -84,6 +87,7 @@ def build_synthetic(config: SyntheticConfig) -> Kitti360Source:
     root, bev_root = dataset_roots(ensure_generated(config.cache, world))
     return build_kitti360(Kitti360Config(
         root=root, bev_root=bev_root, cameras=config.cameras, timesteps=config.timesteps,
+        camera_frame_offsets=config.camera_frame_offsets,
         image_size=config.image_size or (world.height, world.width), fit=config.fit,
         val_sequences=validation_sequences(world),
         side_cameras="pinhole", fv_masks=config.fv_masks, depth=config.depth,

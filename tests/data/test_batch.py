@@ -16,7 +16,7 @@ def _sample(sample_id: str, with_bev: bool = True) -> Sample:
         images=torch.rand(2, 1, 3, 4, 6),
         intrinsics=torch.eye(3)[None],
         cam_to_ego=cam_to_ego,
-        ego_poses=ego_poses.to(torch.float64),
+        ego_poses=ego_poses.to(torch.float64)[:, None],  # [T, C=1, 4, 4]
         sample_id=sample_id,
         bev=torch.zeros(5, 3, dtype=torch.int64) if with_bev else None,
     )

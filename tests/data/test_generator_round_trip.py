@@ -64,6 +64,6 @@ def test_world_written_with_the_formats_reads_back_exactly(tmp_path: Path) -> No
     torch.testing.assert_close(sample.intrinsics, torch.tensor(np.stack([k] * 4), dtype=torch.float32), rtol=0, atol=0)
     expected_cam_to_ego = torch.tensor(np.stack([cam_to_ego[n] for n in kitti360_layout.CAMERAS]), dtype=torch.float32)
     torch.testing.assert_close(sample.cam_to_ego, expected_cam_to_ego, rtol=0, atol=0)
-    expected_poses = torch.tensor(np.stack([poses[f] for f in range(1, 5)]))
+    expected_poses = torch.tensor(np.stack([[poses[f]] * 4 for f in range(1, 5)]))  # [T, C, 4, 4]
     torch.testing.assert_close(sample.ego_poses, expected_poses, rtol=0, atol=0)
     np.testing.assert_array_equal(sample.bev.numpy(), bev[1])

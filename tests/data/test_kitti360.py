@@ -58,7 +58,7 @@ def test_window_gives_aligned_frames_calibration_poses_and_labels(tree: Kitti360
     blue = (sample.images[0, :2, 2, 0, 0] * 255).round()
     np.testing.assert_array_equal(blue, [0, 40])
     for t, frame in enumerate((2, 4, 5)):
-        np.testing.assert_array_equal(sample.ego_poses[t].numpy(), tree.poses[TRAIN][frame])
+        np.testing.assert_array_equal(sample.ego_poses[t].numpy(), np.stack([tree.poses[TRAIN][frame]] * 4))
     assert sample.ego_poses.dtype == torch.float64
     np.testing.assert_allclose(sample.intrinsics[0], tree.perspective["image_00"].intrinsics)
     np.testing.assert_allclose(sample.intrinsics[2], tree.perspective["image_00"].intrinsics)  # virtual view

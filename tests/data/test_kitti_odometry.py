@@ -95,7 +95,7 @@ def test_window_gives_poses_intrinsics_baseline_and_gray_as_three_channels(tree:
     for t, frame in enumerate((2, 3, 4)):
         for camera in (0, 1):
             assert (values[t, camera] == 8 * frame + 40 * camera).all()  # every channel holds the gray value
-        np.testing.assert_array_equal(sample.ego_poses[t].numpy(), tree.poses["00"][frame])
+        np.testing.assert_array_equal(sample.ego_poses[t].numpy(), np.stack([tree.poses["00"][frame]] * 3))
     np.testing.assert_array_equal((sample.images[0, 2, :, 0, 5] * 255).round(), [16, 5, 80])  # colour image_2
     assert sample.ego_poses.dtype == torch.float64
     np.testing.assert_allclose(sample.intrinsics.numpy(), np.stack([K] * 3))
@@ -234,4 +234,4 @@ def test_reads_the_real_kitti_excerpt() -> None:
     np.testing.assert_allclose(sample.intrinsics[0].numpy(), [[718.856, 0, 607.1928], [0, 718.856, 185.2157],
                                                               [0, 0, 1]], rtol=1e-6)  # fmt: skip
     first = np.array([float(v) for v in (EXCERPT / "poses" / "00.txt").read_text().split()[:12]]).reshape(3, 4)
-    np.testing.assert_array_equal(sample.ego_poses[0, :3].numpy(), first)
+    np.testing.assert_array_equal(sample.ego_poses[0, 0, :3].numpy(), first)

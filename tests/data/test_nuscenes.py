@@ -31,10 +31,10 @@ def test_real_keyframe_tables_give_cam_front_image_intrinsics_and_ego_pose() -> 
         sample.intrinsics[0], [[1266.417203046554, 0, 816.2670197447984], [0, 1266.417203046554, 491.50706579294757],
                                [0, 0, 1]], rtol=1e-6)
     np.testing.assert_allclose(sample.cam_to_ego[0, :3, 3], [1.70079118954, 0.0159456324149, 1.51095763913], rtol=1e-6)
-    np.testing.assert_allclose(sample.ego_poses[0, :3, 3], [411.4199861830012, 1181.197175631848, 0.0])
+    np.testing.assert_allclose(sample.ego_poses[0, 0, :3, 3], [411.4199861830012, 1181.197175631848, 0.0])
     rotation = quaternion_to_matrix([0.5720063498929273, -0.0021434844534272707, 0.011564094980151613,
                                      -0.8201648693182716])
-    np.testing.assert_allclose(sample.ego_poses[0, :3, :3].numpy(), rotation)
+    np.testing.assert_allclose(sample.ego_poses[0, 0, :3, :3].numpy(), rotation)
     # The camera looks forward: its z axis lies in the ego x-y plane, roughly along ego +x.
     assert sample.cam_to_ego[0, 0, 2] > 0.99
 
@@ -91,7 +91,7 @@ def test_keyframe_windows_follow_sample_next(tmp_path: Path) -> None:
     sample = source.window("scene-A-k0")
     # chain A: k0 (frame 0), k0-sweep (1), k1 (2): the next keyframe is frame 2.
     np.testing.assert_array_equal((sample.images[:, 0, 0, 0, 0] * 255).round(), [0, 20])
-    np.testing.assert_array_equal(sample.ego_poses[:, 0, 3], [0.0, 2.0])
+    np.testing.assert_array_equal(sample.ego_poses[:, 0, 0, 3], [0.0, 2.0])
     np.testing.assert_array_equal(sample.bev.numpy(), bev["scene-A-k0"])
     assert source.labelled_ids("train") == ["scene-A-k0"]
     assert (source.window("scene-A-k1").bev == 255).all()
@@ -101,7 +101,7 @@ def test_sweep_windows_follow_sample_data_next(tmp_path: Path) -> None:
     _write_fixture(tmp_path / "nuscenes", tmp_path / "bev")
     source = build_nuscenes(_config(tmp_path, sweeps=True, timesteps=[0, 1, 2]))
     sample = source.window("scene-A-k0")
-    np.testing.assert_array_equal(sample.ego_poses[:, 0, 3], [0.0, 1.0, 2.0])
+    np.testing.assert_array_equal(sample.ego_poses[:, 0, 0, 3], [0.0, 1.0, 2.0])
     assert source.ids("val") == []
 
 

@@ -43,7 +43,8 @@ def test_kitti360_plugin_reads_back_the_generated_world_exactly(generated: Path)
                                rtol=0, atol=0)
     torch.testing.assert_close(sample.cam_to_ego, torch.tensor(world.rig.cam_to_ego, dtype=torch.float32),
                                rtol=0, atol=0)
-    torch.testing.assert_close(sample.ego_poses, torch.tensor(world.poses[1:4]), rtol=0, atol=0)
+    every_camera = torch.tensor(world.poses[1:4])[:, None].expand(-1, len(kitti360_layout.CAMERAS), -1, -1)
+    torch.testing.assert_close(sample.ego_poses, every_camera, rtol=0, atol=0)
     for t, frame in enumerate((1, 2, 3)):
         pose = world.poses[frame]
         prims = world.town.primitives_at(frame)

@@ -104,7 +104,7 @@ class ToyWindows(DatasetSource):
             images=images,
             intrinsics=intrinsics[None].repeat(CAMERAS, 1, 1),
             cam_to_ego=torch.eye(4)[None].repeat(CAMERAS, 1, 1),
-            ego_poses=torch.eye(4, dtype=torch.float64)[None].repeat(STEPS, 1, 1),
+            ego_poses=torch.eye(4, dtype=torch.float64)[None, None].repeat(STEPS, CAMERAS, 1, 1),
             sample_id=sample_id,
             bev=bev,
             depth=depth,

@@ -112,7 +112,7 @@ def street_window(
         images=images,
         intrinsics=k.expand(cameras, 3, 3).clone(),
         cam_to_ego=cam_to_ego,
-        ego_poses=ego_poses,
+        ego_poses=ego_poses[:, None].expand(-1, cameras, -1, -1).clone(),  # [T, C, 4, 4]
         sample_id="street;0000000000",
         bev=bev_labels(*bev_grid),
         depth=depth,

@@ -17,8 +17,8 @@ KITTI-360 raw root (``kitti360_layout`` gives every path)::
 
 How our Sample maps onto these files (what the kitti360 plugin computes):
 ``intrinsics = P_rect[:, :3]``, ``cam_to_ego = T_cam_to_pose @ inv(R_rect)`` (4x4, R_rect
-padded), ``ego_poses[t] = poses.txt[frame]`` (IMU-to-world). A generator with pinhole K,
-camera-to-rig ``cam_to_ego`` and rig-to-world poses therefore writes ``P_rect = [K | 0]``,
+padded), ``ego_poses[t, c] = poses.txt[frame of camera c at t]`` (IMU-to-world). A generator with
+pinhole K, camera-to-rig ``cam_to_ego`` and rig-to-world poses therefore writes ``P_rect = [K | 0]``,
 ``R_rect = I``, ``calib_cam_to_pose[image_0X] = cam_to_ego`` and the poses as they are.
 Pinhole views standing for the fisheyes go to image_02/03 with ``pinhole_as_mei(K)`` as their
 yaml (xi = 0 makes MEI a pinhole); read them with ``fisheye_rotation_deg = (0, 0)`` and the
