@@ -2,7 +2,8 @@
 
 Ids are sample tokens of the t0 keyframe. A window follows ``sample.next`` (keyframes, 2 Hz)
 or, with ``sweeps``, camera 0's ``sample_data.next`` (every frame, ~12 Hz; camera i > 0
-takes the frame of its own chain at the same step). Each image comes with the ``ego_pose``
+takes the frame of its own chain at the same step), ``camera_frame_offsets[c]`` steps further for
+camera c (``letsmap.data.window_frames``). Each image comes with the ``ego_pose``
 record of its own ``sample_data`` (so the milliseconds between the cameras' exposures are in the
 poses); ``cam_to_ego`` is each camera's ``calibrated_sensor`` (the paper uses CAM_FRONT only).
 BEV labels come from the release root in the KITTI-360-BEV shape, keyed by sample token.
@@ -16,7 +17,7 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from letsmap.data.batch import Sample
 from letsmap.data.formats import VOID, LabelMetadata, pose_matrix, read_bev_label, read_metadata, read_rgb, read_split
@@ -26,6 +27,7 @@ from letsmap.data.formats.errors import DataFormatError
 from letsmap.data.formats.nuscenes_tables import read_table
 from letsmap.data.image_fit import FitMode, ImageFit
 from letsmap.data.source import DatasetSource
+from letsmap.data.window_frames import check_camera_offsets, window_offsets
 from letsmap.hookspecs import hookimpl
 from letsmap.slots import PluginSpec
 
@@ -43,18 +45,28 @@ class NuScenesConfig(BaseModel):
     bev_root: Path | None = Field(None, description="PanopticBEV nuScenes label root (metadata_ortho.bin, bev_msk/)")
     cameras: list[str] = Field(default_factory=lambda: ["CAM_FRONT"], min_length=1)
     timesteps: list[int] = Field(default_factory=lambda: [0, 1, 2, 3], min_length=1)
+    camera_frame_offsets: dict[str, int] = Field(
+        default_factory=dict, description="steps added to every timestep of that camera; cameras not read are "
+        "ignored (a recipe extending a KITTI-360 one inherits its names); camera 0 must be 0",
+    )
     sweeps: bool = Field(False, description="step through every camera frame instead of keyframes only")
     image_size: tuple[int, int] = (448, 896)
     fit: FitMode = "cover_crop"
     val_scenes: list[str] = Field(default_factory=list, description="scene names of the val split (PON split)")
+
+    @model_validator(mode="after")
+    def _reference_camera_not_offset(self) -> NuScenesConfig:
+        check_camera_offsets(self.cameras, self.camera_frame_offsets)
+        return self
 
 
 class NuScenesSource(DatasetSource):
     """nuScenes windows; the tables are read once and reduced to the configured cameras."""
 
     def __init__(self, config: NuScenesConfig) -> None:
-        if any(t < 0 for t in config.timesteps):
-            raise ValueError("nuscenes: timesteps must be >= 0 (windows follow 'next' links)")
+        self.offsets = window_offsets(config.timesteps, config.cameras, config.camera_frame_offsets)  # [T][C]
+        if any(offset < 0 for row in self.offsets for offset in row):
+            raise ValueError("nuscenes: timesteps and camera_frame_offsets must be >= 0 (windows follow 'next' links)")
         self.config = config
         tables = {name: read_table(config.root, config.version, name)
                   for name in ("scene", "sample", "sample_data", "calibrated_sensor", "ego_pose", "sensor")}
@@ -103,12 +115,13 @@ class NuScenesSource(DatasetSource):
         if None in starts:
             return None
         window = []
-        for offset in self.config.timesteps:
+        for row in self.offsets:
             if self.config.sweeps:
-                step = [self._next(self.frames, s, offset) for s in starts]
+                step = [self._next(self.frames, s, offset) for s, offset in zip(starts, row, strict=True)]
             else:
-                later = self._next(self.samples, sample_token, offset)
-                step = [self.keyframe.get((later, c)) if later else None for c in self.config.cameras]
+                later = [self._next(self.samples, sample_token, offset) for offset in row]
+                step = [self.keyframe.get((sample, c)) if sample else None
+                        for sample, c in zip(later, self.config.cameras, strict=True)]
             if None in step:
                 return None
             window.append(step)

@@ -35,7 +35,7 @@ class FixtureRoots:
 
 
 def write_fixture_trees(base: Path) -> FixtureRoots:
-    kitti = write_tree(base / "kitti360")
+    kitti = write_tree(base / "kitti360", frames=range(0, 16))  # a window of 4 with side cameras 10 frames later
     nuscenes_root, nuscenes_bev = base / "nuscenes" / "raw", base / "nuscenes" / "bev"
     write_nuscenes_tree(nuscenes_root, nuscenes_bev)
     return FixtureRoots(kitti360=(kitti.root, kitti.bev_root), nuscenes=(nuscenes_root, nuscenes_bev))
