@@ -1,6 +1,8 @@
 """One evaluation pass: BEV confusion matrix, depth errors and pretext losses over a split, all-reduced over ranks.
 
-mIoU needs BEV truth (finetuning stages); depth metrics need true depth (synthetic data) and a
+mIoU needs BEV truth (finetuning stages); beside it, the share of labelled BEV cells in voxel columns
+outside the view of camera 0 at t0 (the lifted view: those cells never get a valid voxel, so a crop of
+the image's field of view shows here). Depth metrics need true depth (synthetic data) and a
 model with a geometric pathway, and count truth within the field's [near, far]. Priors fitted on
 the training truth (``letsmap.engine.priors``) are scored on the same windows with the same
 metrics. A pretraining stage also gets its validation pretext loss, which picks its best
@@ -23,6 +25,8 @@ from letsmap.engine.distributed import all_reduce_sum
 from letsmap.engine.metrics import ConfusionMatrix, DepthMetrics, DepthRange
 from letsmap.engine.precision import MixedPrecision
 from letsmap.engine.priors import Priors
+from letsmap.geometry.voxels import VoxelGridSpec, columns_in_view
+from letsmap.palette import IGNORE_INDEX
 
 EVAL_SEED = 0
 
@@ -64,6 +68,7 @@ class _Scores:
 
     def __init__(self, device: torch.device, semantic: bool, depth_range: DepthRange | None, priors: Priors) -> None:
         self.confusion = ConfusionMatrix(device=device) if semantic else None
+        self.unseen = torch.zeros(2, dtype=torch.float64, device=device)  # [labelled cells unseen, labelled cells]
         self.depth = DepthMetrics(device=device, depth_range=depth_range)
         depth_labels = priors.depth.labels if priors.depth is not None else ()
         bev_labels = priors.bev.labels if semantic and priors.bev is not None else ()
@@ -82,10 +87,13 @@ class _Scores:
         for metrics in (self.depth, *self.prior_depth.values()):
             metrics.reduce(all_reduce_sum)
         self.losses = {key: all_reduce_sum(value) for key, value in sorted(self.losses.items())}
+        self.unseen = all_reduce_sum(self.unseen)
 
     def model_metrics(self) -> dict[str, float]:
         losses = {key: float(v[0] / v[1]) for key, v in self.losses.items() if v[1] > 0}
-        return {**(self.confusion.summary() if self.confusion is not None else {}), **self.depth.summary(), **losses}
+        unseen = {"bev/unseen": float(self.unseen[0] / self.unseen[1])} if self.unseen[1] > 0 else {}
+        semantic = self.confusion.summary() if self.confusion is not None else {}
+        return {**semantic, **unseen, **self.depth.summary(), **losses}
 
     def prior_metrics(self) -> dict[str, dict[str, float]]:
         rows = {label: m.summary() for label, m in self.prior_depth.items()}
@@ -130,6 +138,9 @@ def evaluate(
                 logits = F.interpolate(logits.float(), size=batch.bev.shape[-2:], mode="bilinear", align_corners=False)
             prediction = logits.argmax(1) if logits is not None else None  # [B, R, C] at the labels' resolution
             _score_batch(scores, batch, prediction, rendered, priors)
+            grid = getattr(model, "grid", None)
+            if prediction is not None and isinstance(grid, VoxelGridSpec):
+                scores.unseen += unseen_labelled_cells(grid, batch)
             if loss_weights is not None:
                 windows = batch.images.shape[0]
                 total = sum(loss_weights.get(kind, 1.0) * float(out.loss) for kind, out in outputs)
@@ -159,6 +170,17 @@ def evaluate(
         pictures=pictures,
         priors=scores.prior_metrics(),
     )
+
+
+def unseen_labelled_cells(grid: VoxelGridSpec, batch: Batch) -> Tensor:
+    """``[unseen, labelled]`` counts of the batch's labelled BEV cells, unseen = in a voxel column outside the
+    image of camera 0 at t0 (the raster is taken to span the grid's footprint, as the BEV loss does)."""
+    batch_size = batch.images.shape[0]
+    eye = torch.eye(4, device=batch.images.device).expand(batch_size, 1, 4, 4)  # camera 0 at t0 is the grid frame
+    seen = columns_in_view(grid, batch.intrinsics[:, :1], eye, tuple(batch.images.shape[-2:]))  # [B, Z, X]
+    seen = F.interpolate(seen[:, None].float(), size=batch.bev.shape[-2:], mode="nearest")[:, 0] > 0.5  # [B, R, C]
+    labelled = batch.bev != IGNORE_INDEX
+    return torch.stack([(labelled & ~seen).sum(), labelled.sum()]).to(torch.float64)
 
 
 def _to_cpu(visual: Tensor) -> Tensor:

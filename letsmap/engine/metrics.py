@@ -130,7 +130,8 @@ class DepthMetrics:
         return out
 
 
-DEPTH_COLUMNS = (
+SCALAR_COLUMNS = (
+    ("bev/unseen", "Unseen labels", ".2f", 100.0),
     ("depth/abs_rel", "AbsRel", ".3f", 1.0),
     ("depth/rmse", "RMSE [m]", ".3f", 1.0),
     ("depth/delta1", "δ<1.25", ".2f", 100.0),
@@ -141,10 +142,11 @@ DEPTH_COLUMNS = (
 def markdown_table(rows: Mapping[str, Mapping[str, float]]) -> str:
     """Rows ``{label: summary}`` -> a Markdown table in the paper's layout (%).
 
-    BEV columns (IoU per class, mIoU) only if a row has them; each depth / loss column only if a row has it.
+    BEV columns (IoU per class, mIoU) only if a row has them; each other column (unseen labels, depth, loss)
+    only if a row has it.
     """
     bev = any("miou" in r for r in rows.values())
-    shown = [c for c in DEPTH_COLUMNS if any(c[0] in r for r in rows.values())]
+    shown = [c for c in SCALAR_COLUMNS if any(c[0] in r for r in rows.values())]
     header = ["Model", *((*BEV_TABLE_HEADERS, "mIoU") if bev else ()), *(title for _, title, _, _ in shown)]
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + [":-:"] * (len(header) - 1)) + "|"]
     for label, summary in rows.items():
@@ -167,6 +169,8 @@ def table_notes(rows: Mapping[str, Mapping[str, float]]) -> str:
     notes = []
     if any("miou" in r for r in rows.values()):
         notes.append("IoU per class and mIoU in %.")
+    if any("bev/unseen" in r for r in rows.values()):
+        notes.append("Unseen labels: % of the labelled BEV cells outside the view of camera 0 at t0 (no valid voxel).")
     depth = [r for r in rows.values() if "depth/abs_rel" in r]
     if depth:
         ranged = next((r for r in depth if "depth/near" in r), None)

@@ -30,7 +30,7 @@ rays:       ray_directions, distance_to_depth, sample_patches, sample_along_rays
 rendering:  render_weights, expected_depth, expected_values, opacity
 bev:        BevSpec (cell_centres, kitti360_skyeye)
 voxels:     VoxelGridSpec (centres, normalise, bev_spec, kitti360_skyeye), lift_uniform, resample_grid,
-            collapse_perspective, collapse_bev
+            collapse_perspective, collapse_bev, columns_in_view
 chunking:   map_chunks
 """
 
@@ -60,6 +60,7 @@ from letsmap.geometry.voxels import (
     VoxelGridSpec,
     collapse_bev,
     collapse_perspective,
+    columns_in_view,
     lift_uniform,
     resample_grid,
 )
@@ -85,6 +86,7 @@ __all__ = [
     "intrinsics_matrix",
     "invert_pose",
     "inverse_warp",
+    "columns_in_view",
     "lift_uniform",
     "make_pose",
     "map_chunks",

@@ -1,4 +1,4 @@
-"""Voxel grids in the reference camera frame: lifting image features, resampling, collapsing.
+"""Voxel grids in the reference camera frame: lifting image features, resampling, collapsing, visibility.
 
 A grid is axis-aligned in a camera frame (x right, y down, z forward) and stores features as
 ``[B, F, Y, Z, X]``: index (j, k, i) is the voxel centred at x = x_min + (i + 0.5) s,
@@ -17,7 +17,7 @@ from torch import Tensor
 from letsmap.geometry.bev import BevSpec
 from letsmap.geometry.camera import backproject, pixel_grid, project
 from letsmap.geometry.chunking import map_chunks
-from letsmap.geometry.sampling import Masked, grid_sample_float32, sample_pixels
+from letsmap.geometry.sampling import Masked, grid_sample_float32, in_image, sample_pixels
 from letsmap.geometry.se3 import transform_points
 
 
@@ -113,6 +113,25 @@ def lift_uniform(
         values=(sampled.values * valid).reshape(batch, -1, *spec.shape),
         valid=valid.reshape(batch, 1, *spec.shape),
     )
+
+
+def columns_in_view(
+    spec: VoxelGridSpec, intrinsics: Tensor, grid_to_cameras: Tensor, image_size: tuple[int, int],
+    min_depth: float = 1e-3,
+) -> Tensor:
+    """Which voxel columns some camera sees: ``[B, Z, X]`` bool in the BEV convention (row 0 farthest).
+
+    A column is seen when any of its voxel centres projects inside an image ``image_size (h, w)`` of
+    one of the C cameras, intrinsics ``[B, C, 3, 3]``, grid_to_cameras ``[B, C, 4, 4]`` (the lifting's
+    validity, over every camera). A labelled BEV cell of an unseen column never gets a valid voxel.
+    """
+    batch, cameras = intrinsics.shape[:2]
+    height, width = image_size
+    centres = spec.centres(device=intrinsics.device).reshape(1, 1, -1, 3)  # [1, 1, N, 3]
+    projection = project(transform_points(grid_to_cameras, centres), intrinsics, min_depth)  # uv [B, C, N, 2]
+    inside = (projection.depth > min_depth) & in_image(projection.uv, height, width)  # [B, C, N]
+    seen = inside.reshape(batch, cameras, *spec.shape).any(dim=1).any(dim=1)  # [B, Z, X], Z near to far
+    return seen.flip(dims=(1,))
 
 
 def resample_grid(

@@ -19,6 +19,7 @@ from pydantic import ValidationError
 from letsmap.data.batch import Sample
 from letsmap.data.formats import kitti360_layout, read_poses
 from letsmap.geometry.camera import backproject, pixel_grid, project
+from letsmap.geometry.sampling import in_image
 from letsmap.geometry.se3 import relative_pose, transform_points
 from letsmap.plugins import load_plugins
 from letsmap.recipe import load_recipe
@@ -44,9 +45,7 @@ def reference_overlap(sample: Sample, timestep: int, camera: int, near: float = 
     poses = sample.cam_to_world()  # [T, C, 4, 4]
     seen = project(transform_points(relative_pose(poses[0, 0], poses[timestep, camera]), points),
                    sample.intrinsics[camera].double())
-    u, v = seen.uv.unbind(-1)
-    inside = (seen.depth > 0.1) & (u >= -0.5) & (u <= width - 0.5) & (v >= -0.5) & (v <= height - 0.5)
-    return inside.double().mean().item()
+    return ((seen.depth > 0.1) & in_image(seen.uv, height, width)).double().mean().item()
 
 
 def _rig_sample(root: Path, offset: int, fit: str) -> Sample:

@@ -40,3 +40,6 @@ def test_tiny_real_recipe_trains_evaluates_and_infers(tmp_path: Path) -> None:
     evaluated = runner.invoke(cli.app, ["eval", str(RECIPE), cache, "--checkpoint", str(final)])
     assert evaluated.exit_code == 0, evaluated.output
     assert "| Road | Side. |" in evaluated.output and (final.parent / "eval_finetune.md").is_file()
+    assert "Unseen labels" in evaluated.output  # labelled BEV cells outside camera 0's view, in %
+    rows = json.loads((final.parent / "eval_finetune.json").read_text())
+    assert 0.0 <= rows["tiny-real (final.safetensors)"]["bev/unseen"] <= 1.0

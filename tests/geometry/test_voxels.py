@@ -7,6 +7,7 @@ from letsmap.geometry import (
     VoxelGridSpec,
     collapse_bev,
     collapse_perspective,
+    columns_in_view,
     intrinsics_matrix,
     lift_uniform,
     make_pose,
@@ -144,3 +145,17 @@ def test_collapse_perspective_misses_rays_that_never_cross_the_grid() -> None:
     collapsed = collapse_perspective(volume, right, CAMERA, IDENTITY, (24, 32), torch.linspace(1.0, 5.0, 30))
     assert not collapsed.valid[..., :16].any()  # u < 15.5 means x < 0
     assert collapsed.valid[0, 0, 11, 31]  # u = 31: x / z = 0.97, crosses the grid at z ~ 3.1 .. 4 (y ~ 0)
+
+
+def test_columns_in_view_is_the_union_of_the_cameras_frustums_in_bev_order() -> None:
+    narrow = intrinsics_matrix(32.0, 32.0, 15.5, 11.5)  # 32 x 24 image: seen where |x| <= z / 2, |y| <= 3 z / 8
+    cameras = torch.cat([IDENTITY, translation(-1.0, 0.0, 0.0)])[None]  # [1, 2, 4, 4]; camera 1 sits at x = +1
+    seen = columns_in_view(SPEC, narrow.expand(1, 2, 3, 3), cameras, (24, 32))
+    centres = SPEC.centres()[0]  # [Z, X, 3]; every column has a centre at y = -0.25, inside |y| <= 3 z / 8
+    x, z = centres[..., 0], centres[..., 2]
+    expected = ((x.abs() <= z / 2) | ((x - 1).abs() <= z / 2)).flip(0)  # row 0 = farthest
+    assert seen.shape == (1, 8, 6)
+    assert torch.equal(seen[0], expected)
+    assert not seen[0, -1, 0] and seen[0, 0, 0]  # near left column unseen, far left seen
+    only_first = columns_in_view(SPEC, narrow[None, None], IDENTITY[None], (24, 32))
+    assert torch.equal(only_first[0], (x.abs() <= z / 2).flip(0))
