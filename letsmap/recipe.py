@@ -92,6 +92,13 @@ class LabelsConfig(Strict):
     set_index: int = Field(0, ge=0)  # which random set of that fraction (the paper uses 3)
     seed: int = 0
     fixed_name: str | None = None  # for mode 'fixed', e.g. SkyEye's "train_1"
+    pool: Literal["windows", "frames"] = Field(
+        "windows",
+        description="what finetuning draws its labels and validation frames from: 'windows', the labelled frames "
+        "that start a complete window of the data section (the set then depends on the window and cameras); "
+        "'frames', every labelled frame of the split, read as camera 0 at t0 only, so every arm with the same "
+        "seed trains and validates on the same frames",
+    )
 
 
 class OptimizerConfig(Strict):

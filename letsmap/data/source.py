@@ -3,7 +3,8 @@
 A source indexes one dataset on disk once (calibration, poses, splits) and then builds any
 temporal window on demand, so it can be pickled into DataLoader workers cheaply. Ids are the
 id of timestep 0 of a window (``<seq>;<%010d frame>`` for KITTI-360, a sample token for
-nuScenes).
+nuScenes). ``LabelledFrames`` sees a source's labelled frames as one-image windows, independent of
+its window and cameras (``labels.pool = "frames"``).
 """
 
 from __future__ import annotations
@@ -37,6 +38,37 @@ class DatasetSource(ABC):
     @abstractmethod
     def window(self, sample_id: str) -> Sample:
         """The window starting at ``sample_id``: images ``[T, C, 3, H, W]``, poses, labels."""
+
+    def labelled_frames(self, split: str) -> list[str]:
+        """Ids of every labelled frame of ``split`` whose camera 0 image exists, whatever the window and cameras."""
+        raise ValueError(f"{type(self).__name__} cannot read single labelled frames: set labels.pool = 'windows'")
+
+    def frame(self, sample_id: str) -> Sample:
+        """The labelled frame ``sample_id`` as a window of one image: camera 0 at t0 (T = C = 1)."""
+        raise ValueError(f"{type(self).__name__} cannot read single labelled frames: set labels.pool = 'windows'")
+
+
+class LabelledFrames(DatasetSource):
+    """A source's labelled frames as one-image windows (camera 0 at t0), so that label sets and validation
+    frames drawn from it depend on the labelled frames of the split only, not on the window or cameras."""
+
+    def __init__(self, source: DatasetSource) -> None:
+        self.source = source
+
+    def ids(self, split: str) -> list[str]:
+        return self.source.labelled_frames(split)
+
+    def labelled_ids(self, split: str) -> list[str]:
+        return self.source.labelled_frames(split)
+
+    def group(self, sample_id: str) -> str:
+        return self.source.group(sample_id)
+
+    def fixed_split(self, name: str) -> list[str]:
+        return self.source.fixed_split(name)
+
+    def window(self, sample_id: str) -> Sample:
+        return self.source.frame(sample_id)
 
 
 class WindowDataset(Dataset[Sample]):

@@ -14,9 +14,17 @@ import torch
 from torch.utils.data import DataLoader
 
 from letsmap.data.batch import Batch, collate
-from letsmap.data.source import DatasetSource, WindowDataset
+from letsmap.data.source import DatasetSource, LabelledFrames, WindowDataset
 from letsmap.data.splits import LabelSplit, choose_fixed, choose_one_per_group, choose_percentage
 from letsmap.recipe import StageRecipe
+
+
+def stage_source(source: DatasetSource, stage: StageRecipe) -> DatasetSource:
+    """What a stage reads: the windows of the data section, or, for finetuning with ``labels.pool = 'frames'``,
+    the labelled frames alone (camera 0 at t0), the same for every data window and camera list."""
+    if stage.mode == "finetune" and stage.labels.pool == "frames":
+        return LabelledFrames(source)
+    return source
 
 
 def choose_stage_labels(source: DatasetSource, stage: StageRecipe) -> LabelSplit:

@@ -17,7 +17,7 @@ from torch import nn
 
 from letsmap.data.batch import Batch
 from letsmap.data.image_fit import FitMode, ImageFit
-from letsmap.engine.batches import eval_batches, stage_val_ids
+from letsmap.engine.batches import eval_batches, stage_source, stage_val_ids
 from letsmap.engine.checkpoint import CheckpointError, load_checkpoint
 from letsmap.engine.distributed import pick_device
 from letsmap.engine.evaluation import evaluate, field_depth_range, has_geometry
@@ -68,7 +68,7 @@ def evaluate_checkpoint(
     precision = MixedPrecision(recipe.runtime.precision, device)
     builders = builders or letsmap_builders()
     model = restore_model(recipe, checkpoint_path, plugins, builders, device)
-    source = plugins.registry.build("dataset", recipe.data)
+    source = stage_source(plugins.registry.build("dataset", recipe.data), stage)
     val_ids = stage_val_ids(source, stage)
     if not val_ids:
         raise ValueError(f"stage '{stage.name}' has no validation windows (val_split = {stage.val_split!r})")

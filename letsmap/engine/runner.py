@@ -29,7 +29,15 @@ from torch import Tensor, nn
 from torch.nn.parallel import DistributedDataParallel
 
 import letsmap
-from letsmap.engine.batches import EpochOrder, eval_batches, stage_train_ids, stage_val_ids, train_batches
+from letsmap.data.source import DatasetSource
+from letsmap.engine.batches import (
+    EpochOrder,
+    eval_batches,
+    stage_source,
+    stage_train_ids,
+    stage_val_ids,
+    train_batches,
+)
 from letsmap.engine.checkpoint import Checkpoint, CheckpointFolder, load_checkpoint, read_meta, save_checkpoint
 from letsmap.engine.distributed import DistContext, all_reduce_sum, any_rank, barrier, init_distributed, shutdown
 from letsmap.engine.evaluation import EvalResult, evaluate, field_depth_range, has_geometry
@@ -238,16 +246,17 @@ class Runner:
         pretexts = nn.ModuleList(self.builders.build_pretexts(list(stage.pretext), self.registry)).to(self.ctx.device)
         if hasattr(self.model, "set_mode"):
             self.model.set_mode(stage.mode)
-        train_ids, labels = stage_train_ids(self.source, stage)
+        source = stage_source(self.source, stage)
+        train_ids, labels = stage_train_ids(source, stage)
         if labels is not None and self.ctx.is_main:
             self.folder.labels(stage.name).parent.mkdir(parents=True, exist_ok=True)
             self.folder.labels(stage.name).write_text(labels.to_json() + "\n", encoding="utf-8")
-        val_ids = stage_val_ids(self.source, stage)
+        val_ids = stage_val_ids(source, stage)
         ctx = self.ctx
         order = EpochOrder(len(train_ids), stage.batch_size, ctx.world_size, ctx.rank, self.recipe.seed + index)
         total = stage.steps or math.ceil(stage.epochs * order.steps_per_epoch)
         if self.camera is None:
-            self.camera = self._record_camera(train_ids[0])
+            self.camera = self._record_camera(source, train_ids[0])
 
         resume_from = folder.latest()
         checkpoint = load_checkpoint(resume_from, self.ctx.device) if resume_from is not None else None
@@ -273,9 +282,11 @@ class Runner:
             ids = [self.ctx.device.index] if self.ctx.device.type == "cuda" else None
             trained = DistributedDataParallel(objective, device_ids=ids, find_unused_parameters=True)
         batches = train_batches(
-            self.source, train_ids, order, start, stage.num_workers, pin=self.ctx.device.type == "cuda"
+            source, train_ids, order, start, stage.num_workers, pin=self.ctx.device.type == "cuda"
         )
-        state = _StageState(index, stage, folder, optimizer, params, pretexts, val_ids, order.steps_per_epoch, total)
+        state = _StageState(
+            index, stage, source, folder, optimizer, params, pretexts, val_ids, order.steps_per_epoch, total
+        )
         if checkpoint is not None:  # a resumed stage keeps its best score and the rows of its evaluation table
             state.best = checkpoint.meta.get("best_score")
             state.evaluations = self._earlier_evaluations(stage)
@@ -369,9 +380,9 @@ class Runner:
         taken = load_model_keys(self.model, load_checkpoint(path, self.ctx.device), stage.init_keys)
         self.log.write({"stage": stage.name, "event": "init_from", "checkpoint": str(path), "keys": len(taken)})
 
-    def _record_camera(self, sample_id: str) -> dict[str, Any]:
+    def _record_camera(self, source: DatasetSource, sample_id: str) -> dict[str, Any]:
         """Image size and intrinsics of camera 0 in training, kept in checkpoints for ``letsmap infer``."""
-        sample = self.source.window(sample_id)
+        sample = source.window(sample_id)
         height, width = sample.images.shape[-2:]
         return {"height": int(height), "width": int(width), "intrinsics": sample.intrinsics[0].tolist()}
 
@@ -444,12 +455,12 @@ class Runner:
             return {}
         stage = state.stage
         loader = eval_batches(
-            self.source, state.val_ids, stage.batch_size, self.ctx.world_size, self.ctx.rank, stage.num_workers
+            state.source, state.val_ids, stage.batch_size, self.ctx.world_size, self.ctx.rank, stage.num_workers
         )
         semantic = stage.mode == "finetune"
         depth_range = field_depth_range(self.model)
         if state.priors is None:  # fitted once per stage, on every rank alike (no training randomness drawn)
-            state.priors = fit_priors(self.source, stage, has_geometry(self.model), semantic, depth_range)
+            state.priors = fit_priors(state.source, stage, has_geometry(self.model), semantic, depth_range)
         result = evaluate(  # seeds and restores its own randomness: training continues as if not evaluated
             self.model,
             list(state.pretexts),
@@ -484,6 +495,7 @@ class _StageState:
 
     index: int
     stage: StageRecipe
+    source: DatasetSource  # what the stage reads (stage_source)
     folder: CheckpointFolder
     optimizer: torch.optim.Optimizer
     params: list[nn.Parameter]

@@ -12,7 +12,8 @@ P_rect_02/03), the synthetic world's layout; ``depth`` adds its data_depth/ maps
 camera 0 and for the other cameras whose data_depth/<seq>/<camera>/ folder exists, 0 elsewhere).
 Split: whole ``val_sequences``; in the other sequences optionally the windows whose first frame
 lies in ``val_frames`` (training windows containing such a frame are dropped, see
-``letsmap.data.frame_split``).
+``letsmap.data.frame_split``). Single labelled frames (``labelled_frames``, ``frame``: camera 0
+only) are split the same way, as windows of one frame.
 """
 
 from __future__ import annotations
@@ -171,6 +172,8 @@ class Kitti360Source(DatasetSource):
         self.position: dict[str, dict[int, int]] = {}
         self.window_ids: set[str] = set()  # ids of complete windows
         self.split = WindowSplit()
+        self.frame_split = WindowSplit()  # every posed frame with a camera 0 image, as a window of one frame
+        self.frame_ids: set[str] = set()
         self.depth_cameras: dict[str, set[str]] = {}  # sequence -> cameras whose depth is read
         self.offsets = window_offsets(config.timesteps, config.cameras, config.camera_frame_offsets)  # [T][C]
         for sequence in sequences:
@@ -197,6 +200,9 @@ class Kitti360Source(DatasetSource):
             else:
                 incomplete += 1
         dropped = self.split.add(windows, sequence in self.config.val_sequences, self.config.val_frames)
+        singles = [(kitti360_layout.sample_id_of(sequence, f), f, [f]) for f in frames if f in on_disk[0]]
+        self.frame_split.add(singles, sequence in self.config.val_sequences, self.config.val_frames)
+        self.frame_ids.update(sample_id for sample_id, _, _ in singles)
         unposed = len(set.union(*on_disk) - set(poses))
         log.info(
             "kitti360 %s: %d posed frames -> %d windows; skipped: %d frames with images but no pose, "
@@ -237,6 +243,9 @@ class Kitti360Source(DatasetSource):
     def labelled_ids(self, split: str) -> list[str]:
         return [i for i in self.ids(split) if i in self.ortho.images]
 
+    def labelled_frames(self, split: str) -> list[str]:
+        return [i for i in self.frame_split.ids(split, "kitti360") if i in self.ortho.images]
+
     def group(self, sample_id: str) -> str:
         return kitti360_layout.sequence_of(sample_id)[0]
 
@@ -265,12 +274,22 @@ class Kitti360Source(DatasetSource):
 
     def window(self, sample_id: str) -> Sample:
         sequence, frames = self._frames_of_window(sample_id)
-        images = np.stack([np.stack([self._image(c, sequence, f) for c, f in zip(self.cameras, row, strict=True)])
+        return self._sample(sample_id, sequence, self.cameras, frames)
+
+    def frame(self, sample_id: str) -> Sample:
+        if sample_id not in self.frame_ids:
+            raise KeyError(f"kitti360: {sample_id} is not a posed frame with a {self.cameras[0].name} image")
+        sequence, frame = kitti360_layout.sequence_of(sample_id)
+        return self._sample(sample_id, sequence, self.cameras[:1], [[frame]])
+
+    def _sample(self, sample_id: str, sequence: str, cameras: list[_Camera], frames: list[list[int]]) -> Sample:
+        """The images ``frames [T][C]`` of ``cameras`` with their poses and the labels of ``sample_id``."""
+        images = np.stack([np.stack([self._image(c, sequence, f) for c, f in zip(cameras, row, strict=True)])
                            for row in frames])
         sample = Sample(
             images=torch.from_numpy(images).permute(0, 1, 4, 2, 3).float().div_(255),  # [T, C, 3, H, W]
-            intrinsics=torch.tensor(np.stack([c.intrinsics for c in self.cameras]), dtype=torch.float32),
-            cam_to_ego=torch.tensor(np.stack([c.cam_to_ego for c in self.cameras]), dtype=torch.float32),
+            intrinsics=torch.tensor(np.stack([c.intrinsics for c in cameras]), dtype=torch.float32),
+            cam_to_ego=torch.tensor(np.stack([c.cam_to_ego for c in cameras]), dtype=torch.float32),
             ego_poses=torch.tensor(np.array([[self.poses[sequence][f] for f in row] for row in frames]),
                                    dtype=torch.float64),  # [T, C, 4, 4]
             sample_id=sample_id,
@@ -278,10 +297,10 @@ class Kitti360Source(DatasetSource):
         if self.config.bev_root is not None:
             sample.bev = torch.from_numpy(self._bev(sample_id))
         if self.config.fv_masks:
-            sample.fv_semantics = torch.from_numpy(self._fv(sample_id))
+            sample.fv_semantics = torch.from_numpy(self._fv(sample_id, len(cameras)))
         if self.config.depth:
             sample.depth = torch.from_numpy(np.stack([
-                np.stack([self._depth(c, sequence, f) for c, f in zip(self.cameras, row, strict=True)])
+                np.stack([self._depth(c, sequence, f) for c, f in zip(cameras, row, strict=True)])
                 for row in frames
             ]))  # [T, C, H, W]
         return sample
@@ -306,10 +325,10 @@ class Kitti360Source(DatasetSource):
                                   f"{sample_id}: BEV label {bev.shape} differs from the first label {self.bev_shape}")
         return bev
 
-    def _fv(self, sample_id: str) -> np.ndarray:
+    def _fv(self, sample_id: str, cameras: int) -> np.ndarray:
         """``[C, H, W]`` int64 FV classes of the reference camera (image_00 masks); void elsewhere."""
         height, width = self.config.image_size
-        masks = np.full((len(self.cameras), height, width), VOID, dtype=np.int64)
+        masks = np.full((cameras, height, width), VOID, dtype=np.int64)
         record = self.front.images.get(sample_id)
         if record is not None and self.cameras[0].name == "image_00":
             masks[0] = self.cameras[0].fit.nearest(read_front_label(self.config.bev_root, record))

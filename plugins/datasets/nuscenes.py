@@ -127,16 +127,31 @@ class NuScenesSource(DatasetSource):
             window.append(step)
         return window
 
-    def ids(self, split: str) -> list[str]:
+    def _of_split(self, tokens: list[str], split: str) -> list[str]:
+        """The sample tokens of ``tokens`` whose scene is in ``split`` ('val': val_scenes, 'train': the rest)."""
         if split not in ("train", "val"):
             raise ValueError(f"nuscenes: unknown split {split!r}; expected 'train' or 'val'")
         if split == "val" and not self.config.val_scenes:
             raise ValueError("nuscenes: no val scenes configured; set val_scenes (the PON val split names)")
         val = set(self.config.val_scenes)
-        return [t for t in self.windows if (self.group(t) in val) == (split == "val")]
+        return [t for t in tokens if (self.group(t) in val) == (split == "val")]
+
+    def ids(self, split: str) -> list[str]:
+        return self._of_split(self.windows, split)
 
     def labelled_ids(self, split: str) -> list[str]:
         return [t for t in self.ids(split) if t in self.ortho.images]
+
+    def labelled_frames(self, split: str) -> list[str]:
+        camera = self.config.cameras[0]
+        labelled = [t for t in self.samples if t in self.ortho.images and (t, camera) in self.keyframe]
+        return self._of_split(labelled, split)
+
+    def frame(self, sample_id: str) -> Sample:
+        token = self.keyframe.get((sample_id, self.config.cameras[0]))
+        if token is None:
+            raise KeyError(f"nuscenes: sample {sample_id} has no {self.config.cameras[0]} keyframe")
+        return self._sample(sample_id, [[token]])
 
     def group(self, sample_id: str) -> str:
         return self.scene_name[self.samples[sample_id]["scene_token"]]
@@ -150,6 +165,10 @@ class NuScenesSource(DatasetSource):
         frames = self._window_frames(sample_id) if sample_id in self.samples else None
         if frames is None:
             raise KeyError(f"nuscenes: {sample_id} is not the start of a complete window")
+        return self._sample(sample_id, frames)
+
+    def _sample(self, sample_id: str, frames: list[list[str]]) -> Sample:
+        """Images of the sample_data tokens ``frames [T][C]`` with their poses, and the BEV label of ``sample_id``."""
         fits = []
         images = []  # [T][C] fitted RGB
         for step in frames:

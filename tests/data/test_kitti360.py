@@ -170,3 +170,19 @@ def test_depth_of_cameras_without_a_depth_folder_is_invalid(tmp_path: Path) -> N
         build_kitti360(_config(tree, cameras=["image_01", "image_00"], bev_root=None, depth=True)).window(
             kitti360_layout.sample_id_of(TRAIN, 0)
         )  # camera 0 (image_01) has no depth: its files are required
+
+
+def test_labelled_frames_are_the_same_whatever_the_window_and_cameras(tree: Kitti360Tree) -> None:
+    wide = build_kitti360(_config(tree, timesteps=[0, 1, 2, 3], camera_frame_offsets={"image_02": 2}, fv_masks=True))
+    single = build_kitti360(_config(tree, cameras=["image_00"], timesteps=[0], fv_masks=True))
+    labelled = [kitti360_layout.sample_id_of(TRAIN, f) for f in (0, 2, 4, 6)]  # posed even frames
+    assert single.labelled_ids("train") == labelled and len(wide.labelled_ids("train")) < len(labelled)
+    for split in ("train", "val"):
+        assert wide.labelled_frames(split) == single.labelled_frames(split) == single.labelled_ids(split)
+    frame = wide.frame(labelled[-1])  # frame 6 starts no window of the wide config
+    reference = single.window(labelled[-1])  # camera 0 at t0 alone
+    assert frame.images.shape == (1, 1, 3, 16, 48)
+    for name in ("images", "intrinsics", "cam_to_ego", "ego_poses", "bev", "fv_semantics"):
+        torch.testing.assert_close(getattr(frame, name), getattr(reference, name), rtol=0, atol=0)
+    with pytest.raises(KeyError, match="not a posed frame"):
+        wide.frame(kitti360_layout.sample_id_of(TRAIN, 3))  # frame 3 has no pose

@@ -117,3 +117,13 @@ def test_missing_tables_and_plugin_spec(tmp_path: Path) -> None:
         build_nuscenes(_config(tmp_path))
     (spec,) = letsmap_datasets()
     assert spec.kind == "nuscenes" and spec.config is NuScenesConfig
+
+
+def test_labelled_frames_do_not_need_a_window(tmp_path: Path) -> None:
+    bev = _write_fixture(tmp_path / "nuscenes", tmp_path / "bev")
+    source = build_nuscenes(_config(tmp_path))  # windows of 2 keyframes: scene B (1 keyframe) has none
+    assert source.labelled_ids("val") == [] and source.labelled_frames("val") == ["scene-B-k0"]
+    assert source.labelled_frames("train") == ["scene-A-k0"]
+    sample = source.frame("scene-B-k0")
+    assert sample.images.shape[:2] == (1, 1) and sample.ego_poses.shape == (1, 1, 4, 4)
+    np.testing.assert_array_equal(sample.bev.numpy(), bev["scene-B-k0"])
