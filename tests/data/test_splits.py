@@ -6,9 +6,12 @@ import logging
 
 import pytest
 
+from letsmap.data.batch import Sample
+from letsmap.data.source import DatasetSource, LabelledFrames
 from letsmap.data.splits import LabelSplit, choose_fixed, choose_percentage
-from letsmap.engine.batches import choose_stage_labels
+from letsmap.engine.batches import choose_stage_labels, stage_source, stage_train_ids
 from letsmap.recipe import LabelsConfig, StageRecipe
+from plugins.datasets.kitti_odometry import KittiOdometrySource
 
 POOL = [f"seq{s};{f:010d}" for s in range(3) for f in range(200)]  # 600 labelled frames
 
@@ -67,3 +70,28 @@ def test_stage_labels_dispatch_on_the_recipe_block() -> None:
     assert chosen == choose_percentage(POOL, 10, 1)
     with pytest.raises(ValueError, match="no labelled frames"):
         choose_stage_labels(source, _stage(split="val", mode="all"))
+
+
+def test_pool_frames_reads_the_labelled_frames_and_says_when_a_dataset_cannot() -> None:
+    class Windows(DatasetSource):  # labelled windows are a subset of the labelled frames
+        def ids(self, split: str) -> list[str]:
+            return POOL[:2]
+
+        labelled_ids = ids
+
+        def labelled_frames(self, split: str) -> list[str]:
+            return POOL
+
+        group = _Source.group
+        fixed_split = _Source.fixed_split
+
+        def window(self, sample_id: str) -> Sample:
+            raise AssertionError("pool 'frames' must not read windows")
+
+    stage = _stage(mode="all", pool="frames")
+    frames = stage_source(Windows(), stage)
+    assert isinstance(frames, LabelledFrames) and stage_train_ids(frames, stage)[0] == sorted(POOL)
+    assert stage_source(Windows(), _stage(mode="all")).labelled_ids("train") == POOL[:2]  # pool 'windows'
+    without = stage_source(KittiOdometrySource.__new__(KittiOdometrySource), stage)
+    with pytest.raises(ValueError, match="KittiOdometrySource cannot read single labelled frames: set labels.pool"):
+        without.ids("train")
