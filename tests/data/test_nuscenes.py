@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from letsmap.data import formats
 from letsmap.data.formats import MissingDataError
@@ -127,3 +128,11 @@ def test_labelled_frames_do_not_need_a_window(tmp_path: Path) -> None:
     sample = source.frame("scene-B-k0")
     assert sample.images.shape[:2] == (1, 1) and sample.ego_poses.shape == (1, 1, 4, 4)
     np.testing.assert_array_equal(sample.bev.numpy(), bev["scene-B-k0"])
+
+
+def test_camera_offsets_of_cameras_not_read_are_ignored_and_camera_0_is_refused(tmp_path: Path) -> None:
+    _write_fixture(tmp_path / "nuscenes", tmp_path / "bev")
+    inherited = build_nuscenes(_config(tmp_path, camera_frame_offsets={"image_02": 10}))  # from a KITTI-360 recipe
+    assert inherited.ids("train") == build_nuscenes(_config(tmp_path)).ids("train")
+    with pytest.raises(ValidationError, match="camera_frame_offsets: CAM_FRONT is camera 0"):
+        _config(tmp_path, camera_frame_offsets={"CAM_FRONT": 1})
