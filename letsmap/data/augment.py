@@ -90,14 +90,14 @@ def flip_horizontally(sample: Sample) -> Sample:
     intrinsics[:, 0, 2] = width - 1 - intrinsics[:, 0, 2]
     cam_to_ego = sample.cam_to_ego.to(torch.float64)  # [C, 4, 4]
     mirror_ego = cam_to_ego[0] @ _MIRROR_X @ torch.linalg.inv(cam_to_ego[0])  # R: camera 0's mirror in the ego frame
-    first = sample.ego_poses[0]
+    first = sample.ego_poses[0, 0]  # camera 0 at t0
     mirror_world = first @ mirror_ego @ torch.linalg.inv(first)  # camera 0's mirror at t0, in the world
     return replace(
         sample,
         images=sample.images.flip(-1),  # [T, C, 3, H, W]
         intrinsics=intrinsics,
         cam_to_ego=(mirror_ego @ cam_to_ego @ _MIRROR_X).to(sample.cam_to_ego.dtype),
-        ego_poses=mirror_world @ sample.ego_poses @ mirror_ego,  # [T, 4, 4]
+        ego_poses=mirror_world @ sample.ego_poses @ mirror_ego,  # [T, C, 4, 4]
         bev=None if sample.bev is None else sample.bev.flip(-1),  # [rows, cols]: columns are lateral
         depth=None if sample.depth is None else sample.depth.flip(-1),
         fv_semantics=None if sample.fv_semantics is None else sample.fv_semantics.flip(-1),

@@ -17,7 +17,7 @@ from torch import nn
 
 from letsmap.data.batch import Batch
 from letsmap.data.image_fit import FitMode, ImageFit
-from letsmap.engine.batches import eval_batches, stage_val_ids
+from letsmap.engine.batches import eval_batches, stage_source, stage_val_ids
 from letsmap.engine.checkpoint import CheckpointError, load_checkpoint
 from letsmap.engine.distributed import pick_device
 from letsmap.engine.evaluation import evaluate, field_depth_range, has_geometry
@@ -68,7 +68,7 @@ def evaluate_checkpoint(
     precision = MixedPrecision(recipe.runtime.precision, device)
     builders = builders or letsmap_builders()
     model = restore_model(recipe, checkpoint_path, plugins, builders, device)
-    source = plugins.registry.build("dataset", recipe.data)
+    source = stage_source(plugins.registry.build("dataset", recipe.data), stage)
     check_label_extent(source, getattr(model, "grid", None))
     val_ids = stage_val_ids(source, stage)
     if not val_ids:
@@ -146,7 +146,7 @@ def infer_images(
             images=image[None, None, None].to(device),  # [1, 1, 1, 3, H, W]
             intrinsics=torch.from_numpy(k).float()[None, None].to(device),
             cam_to_ego=torch.eye(4, device=device)[None, None],
-            ego_poses=torch.eye(4, dtype=torch.float64, device=device)[None, None],
+            ego_poses=torch.eye(4, dtype=torch.float64, device=device)[None, None, None],  # [1, 1, 1, 4, 4]
             sample_ids=[path.stem],
         )
         with torch.no_grad():

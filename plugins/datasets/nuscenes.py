@@ -2,10 +2,11 @@
 
 Ids are sample tokens of the t0 keyframe. A window follows ``sample.next`` (keyframes, 2 Hz)
 or, with ``sweeps``, camera 0's ``sample_data.next`` (every frame, ~12 Hz; camera i > 0
-takes the frame of its own chain at the same step). Per timestep the ego pose is camera 0's
-``ego_pose`` record; ``cam_to_ego`` is each camera's ``calibrated_sensor``. For several
-cameras this ignores the few milliseconds between their exposures (the paper uses CAM_FRONT
-only). BEV labels come from the release root in the KITTI-360-BEV shape, keyed by sample token,
+takes the frame of its own chain at the same step), ``camera_frame_offsets[c]`` steps further for
+camera c (``letsmap.data.window_frames``). Each image comes with the ``ego_pose``
+record of its own ``sample_data`` (so the milliseconds between the cameras' exposures are in the
+poses); ``cam_to_ego`` is each camera's ``calibrated_sensor`` (the paper uses CAM_FRONT only).
+BEV labels come from the release root in the KITTI-360-BEV shape, keyed by sample token,
 cropped and placed as ``bev`` says (PanopticBEV: 896 x 768 px at 26 / 336 m/px).
 """
 
@@ -17,7 +18,7 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from letsmap.data.augment import AugmentConfig
 from letsmap.data.batch import Sample
@@ -37,6 +38,7 @@ from letsmap.data.formats.errors import DataFormatError
 from letsmap.data.formats.nuscenes_tables import read_table
 from letsmap.data.image_fit import FitMode, ImageFit
 from letsmap.data.source import DatasetSource
+from letsmap.data.window_frames import check_camera_offsets, window_offsets
 from letsmap.geometry.bev import BevSpec
 from letsmap.hookspecs import hookimpl
 from letsmap.slots import PluginSpec
@@ -57,19 +59,29 @@ class NuScenesConfig(BaseModel):
                            description="label resolution and crop (PanopticBEV: 26/336 m/px, crop [896, 768])")
     cameras: list[str] = Field(default_factory=lambda: ["CAM_FRONT"], min_length=1)
     timesteps: list[int] = Field(default_factory=lambda: [0, 1, 2, 3], min_length=1)
+    camera_frame_offsets: dict[str, int] = Field(
+        default_factory=dict, description="steps added to every timestep of that camera; cameras not read are "
+        "ignored (a recipe extending a KITTI-360 one inherits its names); camera 0 must be 0",
+    )
     sweeps: bool = Field(False, description="step through every camera frame instead of keyframes only")
     image_size: tuple[int, int] = (448, 896)
     fit: FitMode = "cover_crop"
     val_scenes: list[str] = Field(default_factory=list, description="scene names of the val split (PON split)")
     augment: AugmentConfig = Field(default_factory=AugmentConfig, description="training-window augmentations")
 
+    @model_validator(mode="after")
+    def _reference_camera_not_offset(self) -> NuScenesConfig:
+        check_camera_offsets(self.cameras, self.camera_frame_offsets)
+        return self
+
 
 class NuScenesSource(DatasetSource):
     """nuScenes windows; the tables are read once and reduced to the configured cameras."""
 
     def __init__(self, config: NuScenesConfig) -> None:
-        if any(t < 0 for t in config.timesteps):
-            raise ValueError("nuscenes: timesteps must be >= 0 (windows follow 'next' links)")
+        self.offsets = window_offsets(config.timesteps, config.cameras, config.camera_frame_offsets)  # [T][C]
+        if any(offset < 0 for row in self.offsets for offset in row):
+            raise ValueError("nuscenes: timesteps and camera_frame_offsets must be >= 0 (windows follow 'next' links)")
         self.config = config
         self.augmentation = config.augment
         tables = {name: read_table(config.root, config.version, name)
@@ -119,27 +131,43 @@ class NuScenesSource(DatasetSource):
         if None in starts:
             return None
         window = []
-        for offset in self.config.timesteps:
+        for row in self.offsets:
             if self.config.sweeps:
-                step = [self._next(self.frames, s, offset) for s in starts]
+                step = [self._next(self.frames, s, offset) for s, offset in zip(starts, row, strict=True)]
             else:
-                later = self._next(self.samples, sample_token, offset)
-                step = [self.keyframe.get((later, c)) if later else None for c in self.config.cameras]
+                later = [self._next(self.samples, sample_token, offset) for offset in row]
+                step = [self.keyframe.get((sample, c)) if sample else None
+                        for sample, c in zip(later, self.config.cameras, strict=True)]
             if None in step:
                 return None
             window.append(step)
         return window
 
-    def ids(self, split: str) -> list[str]:
+    def _of_split(self, tokens: list[str], split: str) -> list[str]:
+        """The sample tokens of ``tokens`` whose scene is in ``split`` ('val': val_scenes, 'train': the rest)."""
         if split not in ("train", "val"):
             raise ValueError(f"nuscenes: unknown split {split!r}; expected 'train' or 'val'")
         if split == "val" and not self.config.val_scenes:
             raise ValueError("nuscenes: no val scenes configured; set val_scenes (the PON val split names)")
         val = set(self.config.val_scenes)
-        return [t for t in self.windows if (self.group(t) in val) == (split == "val")]
+        return [t for t in tokens if (self.group(t) in val) == (split == "val")]
+
+    def ids(self, split: str) -> list[str]:
+        return self._of_split(self.windows, split)
 
     def labelled_ids(self, split: str) -> list[str]:
         return [t for t in self.ids(split) if t in self.ortho.images]
+
+    def labelled_frames(self, split: str) -> list[str]:
+        camera = self.config.cameras[0]
+        labelled = [t for t in self.samples if t in self.ortho.images and (t, camera) in self.keyframe]
+        return self._of_split(labelled, split)
+
+    def frame(self, sample_id: str) -> Sample:
+        token = self.keyframe.get((sample_id, self.config.cameras[0]))
+        if token is None:
+            raise KeyError(f"nuscenes: sample {sample_id} has no {self.config.cameras[0]} keyframe")
+        return self._sample(sample_id, [[token]])
 
     def group(self, sample_id: str) -> str:
         return self.scene_name[self.samples[sample_id]["scene_token"]]
@@ -153,6 +181,10 @@ class NuScenesSource(DatasetSource):
         frames = self._window_frames(sample_id) if sample_id in self.samples else None
         if frames is None:
             raise KeyError(f"nuscenes: {sample_id} is not the start of a complete window")
+        return self._sample(sample_id, frames)
+
+    def _sample(self, sample_id: str, frames: list[list[str]]) -> Sample:
+        """Images of the sample_data tokens ``frames [T][C]`` with their poses, and the BEV label of ``sample_id``."""
         fits = []
         images = []  # [T][C] fitted RGB
         for step in frames:
@@ -176,10 +208,9 @@ class NuScenesSource(DatasetSource):
             images=torch.from_numpy(np.stack(images)).permute(0, 1, 4, 2, 3).float().div_(255),
             intrinsics=torch.tensor(np.stack(intrinsics), dtype=torch.float32),
             cam_to_ego=torch.tensor(np.stack([pose_matrix(cal) for cal in calibrations]), dtype=torch.float32),
-            ego_poses=torch.tensor(
-                np.stack([pose_matrix(self.ego_pose[self.frames[step[0]]["ego_pose_token"]]) for step in frames]),
-                dtype=torch.float64,
-            ),
+            ego_poses=torch.tensor(np.array([
+                [pose_matrix(self.ego_pose[self.frames[token]["ego_pose_token"]]) for token in step] for step in frames
+            ]), dtype=torch.float64),  # [T, C, 4, 4]
             sample_id=sample_id,
         )
         if self.config.bev_root is not None:

@@ -31,7 +31,7 @@ def window() -> Sample:
         images=images,
         intrinsics=intrinsics_matrix(2.0, 2.0, 1.0, 0.5).expand(2, 3, 3).clone(),
         cam_to_ego=torch.stack([torch.eye(4), right]),
-        ego_poses=torch.stack([torch.eye(4, dtype=torch.float64), yaw(0.3, 2.0)]),
+        ego_poses=torch.stack([torch.eye(4, dtype=torch.float64), yaw(0.3, 2.0)])[:, None].repeat(1, 2, 1, 1),  # [T, C]
         sample_id="seq;0000000000",
         bev=bev,
     )
@@ -45,7 +45,7 @@ def test_a_flip_mirrors_image_and_bev_columns_together_and_the_rig_with_them() -
     assert flipped.intrinsics[0, 0, 2].item() == 2.0  # cx 1 -> W - 1 - cx
     assert torch.equal(flipped.cam_to_ego[0], torch.eye(4))  # camera 0 keeps its place ...
     assert flipped.cam_to_ego[1, :3, 3].tolist() == [-0.5, 0.0, 0.0]  # ... camera 1 moves to its left
-    assert torch.allclose(flipped.ego_poses[1], yaw(-0.3, 2.0))  # the turn is mirrored, the advance kept
+    assert torch.allclose(flipped.ego_poses[1, 0], yaw(-0.3, 2.0))  # the turn is mirrored, the advance kept
     # a world point seen by camera 1 at t1: its mirror image lands on the mirrored pixel
     point = torch.tensor([[1.5, 0.2, 6.0]], dtype=torch.float64)
     seen = project(transform_points(invert_pose(sample.cam_to_world()[1, 1]), point).float(), sample.intrinsics[1])

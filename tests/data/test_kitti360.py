@@ -58,7 +58,7 @@ def test_window_gives_aligned_frames_calibration_poses_and_labels(tree: Kitti360
     blue = (sample.images[0, :2, 2, 0, 0] * 255).round()
     np.testing.assert_array_equal(blue, [0, 40])
     for t, frame in enumerate((2, 4, 5)):
-        np.testing.assert_array_equal(sample.ego_poses[t].numpy(), tree.poses[TRAIN][frame])
+        np.testing.assert_array_equal(sample.ego_poses[t].numpy(), np.stack([tree.poses[TRAIN][frame]] * 4))
     assert sample.ego_poses.dtype == torch.float64
     np.testing.assert_allclose(sample.intrinsics[0], tree.perspective["image_00"].intrinsics)
     np.testing.assert_allclose(sample.intrinsics[2], tree.perspective["image_00"].intrinsics)  # virtual view
@@ -184,3 +184,19 @@ def test_labels_are_cropped_as_skyeye_and_their_extent_comes_from_metadata_and_r
     assert (extent.x_min, extent.x_max, extent.z_min, extent.z_max) == (-4.0, 4.0, 0.0, 8.0)
     with pytest.raises(DataFormatError, match=r"metadata_ortho.bin.*5 x 6 px .*data.bev.crop = \[768, 704\]"):
         build_kitti360(_config(tree, bev={"resolution": 0.0744, "crop": (768, 704)}))
+
+
+def test_labelled_frames_are_the_same_whatever_the_window_and_cameras(tree: Kitti360Tree) -> None:
+    wide = build_kitti360(_config(tree, timesteps=[0, 1, 2, 3], camera_frame_offsets={"image_02": 2}, fv_masks=True))
+    single = build_kitti360(_config(tree, cameras=["image_00"], timesteps=[0], fv_masks=True))
+    labelled = [kitti360_layout.sample_id_of(TRAIN, f) for f in (0, 2, 4, 6)]  # posed even frames
+    assert single.labelled_ids("train") == labelled and len(wide.labelled_ids("train")) < len(labelled)
+    for split in ("train", "val"):
+        assert wide.labelled_frames(split) == single.labelled_frames(split) == single.labelled_ids(split)
+    frame = wide.frame(labelled[-1])  # frame 6 starts no window of the wide config
+    reference = single.window(labelled[-1])  # camera 0 at t0 alone
+    assert frame.images.shape == (1, 1, 3, 16, 48)
+    for name in ("images", "intrinsics", "cam_to_ego", "ego_poses", "bev", "fv_semantics"):
+        torch.testing.assert_close(getattr(frame, name), getattr(reference, name), rtol=0, atol=0)
+    with pytest.raises(KeyError, match="not a posed frame"):
+        wide.frame(kitti360_layout.sample_id_of(TRAIN, 3))  # frame 3 has no pose

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from letsmap.data import formats
 from letsmap.data.formats import MissingDataError
@@ -31,10 +32,10 @@ def test_real_keyframe_tables_give_cam_front_image_intrinsics_and_ego_pose() -> 
         sample.intrinsics[0], [[1266.417203046554, 0, 816.2670197447984], [0, 1266.417203046554, 491.50706579294757],
                                [0, 0, 1]], rtol=1e-6)
     np.testing.assert_allclose(sample.cam_to_ego[0, :3, 3], [1.70079118954, 0.0159456324149, 1.51095763913], rtol=1e-6)
-    np.testing.assert_allclose(sample.ego_poses[0, :3, 3], [411.4199861830012, 1181.197175631848, 0.0])
+    np.testing.assert_allclose(sample.ego_poses[0, 0, :3, 3], [411.4199861830012, 1181.197175631848, 0.0])
     rotation = quaternion_to_matrix([0.5720063498929273, -0.0021434844534272707, 0.011564094980151613,
                                      -0.8201648693182716])
-    np.testing.assert_allclose(sample.ego_poses[0, :3, :3].numpy(), rotation)
+    np.testing.assert_allclose(sample.ego_poses[0, 0, :3, :3].numpy(), rotation)
     # The camera looks forward: its z axis lies in the ego x-y plane, roughly along ego +x.
     assert sample.cam_to_ego[0, 0, 2] > 0.99
 
@@ -91,7 +92,7 @@ def test_keyframe_windows_follow_sample_next(tmp_path: Path) -> None:
     sample = source.window("scene-A-k0")
     # chain A: k0 (frame 0), k0-sweep (1), k1 (2): the next keyframe is frame 2.
     np.testing.assert_array_equal((sample.images[:, 0, 0, 0, 0] * 255).round(), [0, 20])
-    np.testing.assert_array_equal(sample.ego_poses[:, 0, 3], [0.0, 2.0])
+    np.testing.assert_array_equal(sample.ego_poses[:, 0, 0, 3], [0.0, 2.0])
     np.testing.assert_array_equal(sample.bev.numpy(), bev["scene-A-k0"])
     assert source.labelled_ids("train") == ["scene-A-k0"]
     assert (source.window("scene-A-k1").bev == 255).all()
@@ -101,7 +102,7 @@ def test_sweep_windows_follow_sample_data_next(tmp_path: Path) -> None:
     _write_fixture(tmp_path / "nuscenes", tmp_path / "bev")
     source = build_nuscenes(_config(tmp_path, sweeps=True, timesteps=[0, 1, 2]))
     sample = source.window("scene-A-k0")
-    np.testing.assert_array_equal(sample.ego_poses[:, 0, 3], [0.0, 1.0, 2.0])
+    np.testing.assert_array_equal(sample.ego_poses[:, 0, 0, 3], [0.0, 1.0, 2.0])
     assert source.ids("val") == []
 
 
@@ -117,3 +118,21 @@ def test_missing_tables_and_plugin_spec(tmp_path: Path) -> None:
         build_nuscenes(_config(tmp_path))
     (spec,) = letsmap_datasets()
     assert spec.kind == "nuscenes" and spec.config is NuScenesConfig
+
+
+def test_labelled_frames_do_not_need_a_window(tmp_path: Path) -> None:
+    bev = _write_fixture(tmp_path / "nuscenes", tmp_path / "bev")
+    source = build_nuscenes(_config(tmp_path))  # windows of 2 keyframes: scene B (1 keyframe) has none
+    assert source.labelled_ids("val") == [] and source.labelled_frames("val") == ["scene-B-k0"]
+    assert source.labelled_frames("train") == ["scene-A-k0"]
+    sample = source.frame("scene-B-k0")
+    assert sample.images.shape[:2] == (1, 1) and sample.ego_poses.shape == (1, 1, 4, 4)
+    np.testing.assert_array_equal(sample.bev.numpy(), bev["scene-B-k0"])
+
+
+def test_camera_offsets_of_cameras_not_read_are_ignored_and_camera_0_is_refused(tmp_path: Path) -> None:
+    _write_fixture(tmp_path / "nuscenes", tmp_path / "bev")
+    inherited = build_nuscenes(_config(tmp_path, camera_frame_offsets={"image_02": 10}))  # from a KITTI-360 recipe
+    assert inherited.ids("train") == build_nuscenes(_config(tmp_path)).ids("train")
+    with pytest.raises(ValidationError, match="camera_frame_offsets: CAM_FRONT is camera 0"):
+        _config(tmp_path, camera_frame_offsets={"CAM_FRONT": 1})
