@@ -9,6 +9,7 @@ from typing import Annotated
 import typer
 
 from letsmap.commands.context import plugins_loaded
+from letsmap.engine.run_folder import RunFolder
 from letsmap.engine.runner import run_recipe
 from letsmap.experiment import run_sweep
 from letsmap.recipe import RecipeError, load_recipe
@@ -19,7 +20,7 @@ app = typer.Typer(help="Sweeps over recipes.", no_args_is_help=True)
 def run_one(recipe: Path, overrides: list[str], out: Path) -> Mapping[str, float]:
     """Train one sweep run (resuming a run folder left by an interrupted sweep); last stage's metrics."""
     loaded = load_recipe(recipe, plugins_loaded().registry, overrides)
-    resume = (out / "recipe.json").is_file()
+    resume = RunFolder(out).marker.is_file()
     results = run_recipe(loaded.recipe, plugins_loaded(), out, resume=resume)
     return results[loaded.recipe.stages[-1].name]
 

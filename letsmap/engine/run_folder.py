@@ -1,7 +1,10 @@
-"""The output folder of one run and its rules: never clobbered unless asked, resumable.
+"""The output folder of one run and its rules: never clobbered unless asked, resumable, one process at a time.
 
 Layout under ``--out`` (default ``runs/<recipe name>``)::
 
+    .letsmap-run           marks the folder as a run folder (holds the run id): only such a folder is
+                           ever resumed or deleted by ``--overwrite``
+    .letsmap-lock          locked (flock) by the process running it; holds that process's pid
     recipe.json            the resolved recipe (defaults filled in)
     labels/<stage>.json    the labelled ids a finetuning stage used, and how they were chosen
     checkpoints/<stage>/   step_<n>.safetensors (last K), best.safetensors (finetuning: highest mIoU;
@@ -10,19 +13,62 @@ Layout under ``--out`` (default ``runs/<recipe name>``)::
     eval/<stage>.json|md   every evaluation of the stage and the priors ("prior: ..." rows, see
                            letsmap.engine.priors), Markdown in the paper's table layout
     pictures/<stage>/step_<n>/   PNGs of each evaluation
+    result.json            written by ``letsmap experiment run`` when the run is done
+
+``--overwrite`` deletes only a marked folder whose top level holds nothing but these entries, and
+never the working directory or a folder containing it. The lock is the kernel's (``flock``): it is
+released however the holder ends, even by SIGKILL, so a lock file left by a dead process is taken over.
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
+import os
 import shutil
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+MARKER, LOCK = ".letsmap-run", ".letsmap-lock"
+RUN_ENTRIES = frozenset(
+    {MARKER, LOCK, "recipe.json", "labels", "checkpoints", "metrics.jsonl", "eval", "pictures", "result.json"}
+)
+
 
 class RunFolderError(Exception):
-    """The output folder cannot be used as asked (exists, or nothing to resume)."""
+    """The output folder cannot be used as asked (exists, in use, not a run folder, nothing to resume)."""
+
+
+class RunLock:
+    """The exclusive lock of one run folder, held from ``acquire`` to ``release`` (or the process's end)."""
+
+    def __init__(self, descriptor: int) -> None:
+        self._descriptor: int | None = descriptor
+
+    @classmethod
+    def acquire(cls, path: Path) -> RunLock:
+        """Lock ``path`` (created if missing) and write this process's pid into it; refuse naming the holder."""
+        descriptor = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(descriptor)
+            holder = path.read_text(encoding="utf-8").strip() or "unknown"
+            raise RunFolderError(
+                f"{path.parent} is in use by process {holder} (lock {path}); wait for that run to end or stop it, "
+                "or choose another --out"
+            ) from None
+        os.ftruncate(descriptor, 0)
+        os.write(descriptor, f"{os.getpid()}\n".encode())
+        return cls(descriptor)
+
+    def release(self) -> None:
+        if self._descriptor is not None:
+            fcntl.flock(self._descriptor, fcntl.LOCK_UN)
+            os.close(self._descriptor)
+            self._descriptor = None
 
 
 @dataclass(frozen=True)
@@ -50,15 +96,52 @@ class RunFolder:
     def pictures(self, stage: str, step: int) -> Path:
         return self.root / "pictures" / stage / f"step_{step:08d}"
 
-    def prepare(self, resolved_recipe: dict[str, Any], resume: bool, overwrite: bool) -> None:
-        """Create the folder, or reuse it for ``resume``, or clear it for ``overwrite``."""
+    @property
+    def marker(self) -> Path:
+        return self.root / MARKER
+
+    def prepare(self, resolved_recipe: dict[str, Any], resume: bool, overwrite: bool) -> RunLock:
+        """Lock the folder for this run, then reuse it for ``resume``, empty it for ``overwrite``, or create it.
+
+        The checks run once before anything is written (a refused folder gets no lock file) and again
+        under the lock, since another run may have started on the same folder in between.
+        """
         if resume and overwrite:
             raise RunFolderError("--resume and --overwrite exclude each other")
-        exists = self.root.exists() and any(self.root.iterdir())
+        self._check(resolved_recipe, resume, overwrite)
+        self.root.mkdir(parents=True, exist_ok=True)
+        lock = RunLock.acquire(self.root / LOCK)
+        try:
+            self._check(resolved_recipe, resume, overwrite)
+            if resume:
+                return lock
+            for name in self._entries():  # all of them run entries (checked): what --overwrite deletes
+                entry = self.root / name
+                if entry.is_dir():
+                    shutil.rmtree(entry)
+                else:
+                    entry.unlink()
+            self.marker.write_text(f"{uuid.uuid4().hex}\n", encoding="utf-8")
+            self.recipe.write_text(json.dumps(resolved_recipe, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+        except BaseException:
+            lock.release()
+            raise
+        return lock
+
+    def _entries(self) -> list[str]:
+        """Names at the top level of the folder, the lock file aside (empty when there is no folder)."""
+        if not self.root.is_dir():
+            return []
+        return sorted(p.name for p in self.root.iterdir() if p.name != LOCK)
+
+    def _check(self, resolved_recipe: dict[str, Any], resume: bool, overwrite: bool) -> None:
+        """Raise RunFolderError when the folder cannot be used as asked; writes nothing."""
         if resume:
-            if not self.recipe.is_file():
-                raise RunFolderError(f"{self.root}: nothing to resume (no recipe.json); run without --resume")
-            saved = json.loads(self.recipe.read_text(encoding="utf-8"))
+            if not self.marker.is_file():
+                raise RunFolderError(
+                    f"{self.root}: nothing to resume (no {MARKER}: not a LetsMap run folder); run without --resume"
+                )
+            saved = json.loads(self.recipe.read_text(encoding="utf-8")) if self.recipe.is_file() else {}
             if saved != resolved_recipe:
                 changed = sorted(k for k in {*saved, *resolved_recipe} if saved.get(k) != resolved_recipe.get(k))
                 raise RunFolderError(
@@ -66,11 +149,21 @@ class RunFolder:
                     f"{', '.join(changed)}); resume with the same recipe, or use --overwrite or another --out"
                 )
             return
-        if exists and not overwrite:
+        entries = self._entries()
+        if not entries:
+            return
+        if not overwrite:
             raise RunFolderError(f"{self.root} exists; pass --resume to continue it or --overwrite to replace it")
-        if exists:
-            if not self.recipe.is_file():
-                raise RunFolderError(f"{self.root} is not empty and not a LetsMap run folder; refusing to delete it")
-            shutil.rmtree(self.root)
-        self.root.mkdir(parents=True, exist_ok=True)
-        self.recipe.write_text(json.dumps(resolved_recipe, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+        root, here = self.root.resolve(), Path.cwd().resolve()
+        if root == here or root in here.parents:
+            raise RunFolderError(f"{self.root} is the working directory or contains it; refusing to delete it")
+        if not self.marker.is_file():
+            raise RunFolderError(
+                f"{self.root} is not empty and not a LetsMap run folder (no {MARKER}); refusing to delete it"
+            )
+        foreign = [name for name in entries if name not in RUN_ENTRIES or (self.root / name).is_symlink()]
+        if foreign:
+            raise RunFolderError(
+                f"{self.root} holds entries no run writes ({', '.join(foreign)}); refusing to delete it: "
+                "move them away or choose another --out"
+            )

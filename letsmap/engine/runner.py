@@ -42,7 +42,7 @@ from letsmap.engine.priors import PRIOR_PREFIX, Priors, fit_priors
 from letsmap.engine.progress import MetricsLog, StageProgress, evaluation_progress
 from letsmap.engine.provenance import git_revision, plugin_versions
 from letsmap.engine.rng import capture_rng, restore_rng, seed_everything
-from letsmap.engine.run_folder import RunFolder, RunFolderError
+from letsmap.engine.run_folder import RunFolder, RunFolderError, RunLock
 from letsmap.geometry.voxels import VoxelGridSpec
 from letsmap.plugins import LoadedPlugins
 from letsmap.recipe import StageRecipe
@@ -555,13 +555,14 @@ def run_recipe(
     check_runnable(recipe)
     ctx = init_distributed(recipe.runtime.device)
     controls = controls or RunControls()
+    lock: RunLock | None = None
     try:
         folder = RunFolder(Path(out))
         runner = Runner(recipe, plugins, folder, builders or letsmap_builders(), ctx, controls, show_progress)
         problem: RunFolderError | None = None
         if ctx.is_main:
             try:
-                folder.prepare(runner.resolved, resume=resume, overwrite=overwrite)
+                lock = folder.prepare(runner.resolved, resume=resume, overwrite=overwrite)
             except RunFolderError as error:
                 problem = error
         if any_rank(problem is not None, ctx.device):
@@ -569,4 +570,6 @@ def run_recipe(
         with stop_on_sigint(controls.stop):
             return runner.run()
     finally:
+        if lock is not None:
+            lock.release()
         shutdown(ctx)
