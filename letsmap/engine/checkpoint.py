@@ -2,8 +2,9 @@
 
 The metadata (key ``letsmap``) carries the resolved recipe, plugin versions, git revision, the
 training position and every non-tensor piece of optimiser state, and a SHA-256 of all tensor
-bytes so a damaged file is caught on load. Writes go to a temporary file in the same folder,
-then are renamed over the target, so a crash never leaves a half-written checkpoint behind.
+bytes so a damaged file is caught on load. Writes go to a temporary file in the same folder
+(``.<name>.tmp-<pid>``), then are renamed over the target, so a crash never leaves a half-written
+checkpoint under a checkpoint's name; a resumed run deletes the temporary files a kill left.
 """
 
 from __future__ import annotations
@@ -26,6 +27,12 @@ from torch import Tensor
 FORMAT = "letsmap-checkpoint/1"
 MODEL_PREFIX, OPTIM_PREFIX, RNG_PREFIX = "model/", "optim/", "rng/"
 _STEP_FILE = re.compile(r"step_(\d+)\.safetensors$")
+PARTIAL_WRITES = ".*.tmp-*"  # the temporary files of _temporary_path
+
+
+def _temporary_path(target: Path) -> Path:
+    """Where ``target`` is written before it is renamed into place (hidden, named by the writing process)."""
+    return target.with_name(f".{target.name}.tmp-{os.getpid()}")
 
 
 class CheckpointError(Exception):
@@ -106,7 +113,7 @@ def save_checkpoint(
     tensors = _own_storage(tensors)
     full_meta["sha256"] = _tensor_digest(tensors)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp = _temporary_path(path)
     try:
         save_file(tensors, str(tmp), metadata={"letsmap": json.dumps(full_meta)})
         with open(tmp, "rb") as handle:
@@ -184,6 +191,29 @@ class CheckpointFolder:
         steps = self.steps()
         return self.step_path(steps[-1]) if steps else None
 
+    def remove_partial_writes(self) -> list[Path]:
+        """Delete the temporary files of writes a killed process never finished; returns them."""
+        partial = sorted(self.root.glob(PARTIAL_WRITES)) if self.root.is_dir() else []
+        for path in partial:
+            path.unlink(missing_ok=True)
+        return partial
+
+    def latest_intact(self, device: torch.device | str) -> tuple[Checkpoint | None, dict[int, CheckpointError]]:
+        """The newest step checkpoint that loads and verifies, and the steps newer than it that did not (why)."""
+        damaged: dict[int, CheckpointError] = {}
+        for step in reversed(self.steps()):
+            try:
+                return load_checkpoint(self.step_path(step), device), damaged
+            except CheckpointError as error:
+                damaged[step] = error
+        return None, damaged
+
+    def set_aside(self, step: int) -> Path:
+        """Rename a damaged step checkpoint to ``step_<n>.safetensors.damaged``: kept, never loaded or pruned."""
+        damaged = self.step_path(step).with_suffix(".safetensors.damaged")
+        os.replace(self.step_path(step), damaged)
+        return damaged
+
     def prune(self) -> None:
         """Delete step checkpoints beyond the newest ``keep_last``."""
         for step in self.steps()[: -self.keep_last]:
@@ -191,6 +221,6 @@ class CheckpointFolder:
 
     def copy_to(self, source: Path, target: Path) -> None:
         """Copy a written checkpoint to ``best``/``final`` atomically."""
-        tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}")
+        tmp = _temporary_path(target)
         shutil.copyfile(source, tmp)
         os.replace(tmp, target)

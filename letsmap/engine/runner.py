@@ -31,7 +31,14 @@ from torch.nn.parallel import DistributedDataParallel
 import letsmap
 from letsmap.data.source import DatasetSource
 from letsmap.engine.batches import EpochOrder, eval_batches, stage_train_ids, stage_val_ids, train_batches
-from letsmap.engine.checkpoint import Checkpoint, CheckpointFolder, load_checkpoint, read_meta, save_checkpoint
+from letsmap.engine.checkpoint import (
+    Checkpoint,
+    CheckpointError,
+    CheckpointFolder,
+    load_checkpoint,
+    read_meta,
+    save_checkpoint,
+)
 from letsmap.engine.distributed import DistContext, all_reduce_sum, any_rank, barrier, init_distributed, shutdown
 from letsmap.engine.evaluation import EvalResult, evaluate, field_depth_range, has_geometry
 from letsmap.engine.metrics import write_tables
@@ -39,7 +46,7 @@ from letsmap.engine.optim import build_optimizer, lr_factor, set_lr
 from letsmap.engine.pictures import write_evaluation_pictures
 from letsmap.engine.precision import MixedPrecision
 from letsmap.engine.priors import PRIOR_PREFIX, Priors, fit_priors
-from letsmap.engine.progress import MetricsLog, StageProgress, evaluation_progress
+from letsmap.engine.progress import MetricsLog, StageProgress, evaluation_progress, notice
 from letsmap.engine.provenance import git_revision, plugin_versions
 from letsmap.engine.rng import capture_rng, restore_rng, seed_everything
 from letsmap.engine.run_folder import RunFolder, RunFolderError, RunLock
@@ -273,8 +280,7 @@ class Runner:
         if self.camera is None:
             self.camera = self._record_camera(train_ids[0])
 
-        resume_from = folder.latest()
-        checkpoint = load_checkpoint(resume_from, self.ctx.device) if resume_from is not None else None
+        checkpoint = self._resume_point(stage, folder)
         if checkpoint is not None:
             load_model_keys(self.model, checkpoint, [])
         else:
@@ -302,7 +308,7 @@ class Runner:
         state = _StageState(index, stage, folder, optimizer, params, pretexts, val_ids, order.steps_per_epoch, total)
         if checkpoint is not None:  # a resumed stage keeps its best score and the rows of its evaluation table
             state.best = checkpoint.meta.get("best_score")
-            state.evaluations = self._earlier_evaluations(stage)
+            state.evaluations = self._earlier_evaluations(stage, start)
         metrics = self._train(state, trained, batches, start)
         if self.ctx.is_main:
             self.hooks.letsmap_stage_end(stage=stage.name, metrics=metrics, out_dir=self.folder.root)
@@ -409,14 +415,52 @@ class Runner:
             f"weights, {keep}. Lower the learning rate, set clip_grad_norm, or use fp32."
         )
 
-    def _earlier_evaluations(self, stage: StageRecipe) -> dict[str, dict[str, float]]:
-        """The rows of ``eval/<stage>.json`` written before an interruption (empty when there is none)."""
+    def _earlier_evaluations(self, stage: StageRecipe, step: int) -> dict[str, dict[str, float]]:
+        """The rows of ``eval/<stage>.json`` up to ``step``, written before an interruption (empty when none)."""
         table = self.folder.eval_dir / f"{stage.name}.json"
         if not (self.ctx.is_main and table.is_file()):
             return {}
         rows = json.loads(table.read_text(encoding="utf-8"))  # keys "<stage> @ step <n>" (see _report), sorted as text
-        rows = {label: row for label, row in rows.items() if not label.startswith(PRIOR_PREFIX)}  # refitted
-        return dict(sorted(rows.items(), key=lambda row: int(row[0].rsplit(" ", 1)[-1])))
+        # the priors' rows are refitted, not kept
+        steps = {label: int(label.rsplit(" ", 1)[-1]) for label in rows if not label.startswith(PRIOR_PREFIX)}
+        return {label: rows[label] for label in sorted(steps, key=steps.get) if steps[label] <= step}
+
+    def _resume_point(self, stage: StageRecipe, folder: CheckpointFolder) -> Checkpoint | None:
+        """The newest intact step checkpoint of the stage (None: the stage starts afresh), the folder tidied for it.
+
+        Rank 0 deletes the temporary files a kill left, sets newer damaged checkpoints aside (saying so),
+        drops the metrics rows logged after the resumed step (they are replayed, no step is logged twice)
+        and marks the resumption in ``metrics.jsonl``.
+        """
+        checkpoint, damaged = folder.latest_intact(self.ctx.device)
+        if checkpoint is None and damaged:
+            reasons = "; ".join(str(error) for error in damaged.values())
+            raise CheckpointError(
+                f"stage '{stage.name}': no intact step checkpoint to resume from ({reasons}); delete them to start the "
+                "stage afresh"
+            )
+        if not self.ctx.is_main:
+            return checkpoint
+        partial = folder.remove_partial_writes()
+        set_aside = []
+        for step, error in damaged.items():
+            set_aside.append(folder.set_aside(step).name)
+            notice(f"warning: {error}; set aside as {set_aside[-1]}, resuming from {checkpoint.path.name}")
+        start = int(checkpoint.meta["step"]) if checkpoint is not None else 0
+        dropped = self.log.rewind(stage.name, start)
+        if checkpoint is not None or dropped or partial:
+            self.log.write(
+                {
+                    "stage": stage.name,
+                    "step": start,
+                    "event": "resumed",
+                    "checkpoint": str(checkpoint.path) if checkpoint is not None else None,
+                    "set_aside": set_aside,
+                    "removed_partial_writes": [p.name for p in partial],
+                    "dropped_rows": dropped,
+                }
+            )
+        return checkpoint
 
     def _rng_states(self) -> dict[str, Tensor]:
         """Every rank's generator states, gathered to all ranks, keyed ``<rank>/<generator>``."""
