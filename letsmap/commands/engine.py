@@ -63,11 +63,21 @@ def eval_command(
     set_: Annotated[list[str], typer.Option("--set", help="Override: dotted.path=value (TOML value).")] = None,  # type: ignore[assignment]
     stage: Annotated[str | None, typer.Option(help="Stage whose validation split to use (default: last).")] = None,
     out: Annotated[Path | None, typer.Option("--out", help="Output folder (default: the checkpoint's).")] = None,
+    allow_untrained_head: Annotated[
+        bool, typer.Option("--allow-untrained-head", help="Score the mIoU of a checkpoint whose BEV head is untrained.")
+    ] = False,
 ) -> None:
     """Evaluate a checkpoint beside the priors: IoU per class, mIoU and depth metrics as JSON and a Markdown table."""
     loaded = load_or_exit(recipe, set_ or [])
     try:
-        rows = evaluate_checkpoint(loaded.recipe, checkpoint, plugins_loaded(), out or checkpoint.parent, stage)
+        rows = evaluate_checkpoint(
+            loaded.recipe,
+            checkpoint,
+            plugins_loaded(),
+            out or checkpoint.parent,
+            stage,
+            allow_untrained_head=allow_untrained_head,
+        )
     except (CheckpointError, RecipeRunError, ValueError) as error:
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(EXIT_PROBLEM) from None

@@ -2,9 +2,11 @@
 
 The metadata (key ``letsmap``) carries the resolved recipe, plugin versions, git revision, the
 training position and every non-tensor piece of optimiser state, and a SHA-256 of all tensor
-bytes so a damaged file is caught on load. Writes go to a temporary file in the same folder
-(``.<name>.tmp-<pid>``), then are renamed over the target, so a crash never leaves a half-written
-checkpoint under a checkpoint's name; a resumed run deletes the temporary files a kill left.
+bytes; the key ``letsmap_sha256`` holds a SHA-256 of that metadata text, so a damaged or edited
+byte anywhere (a tensor, or a recorded camera or recipe value) is caught on load. Writes go to a
+temporary file in the same folder (``.<name>.tmp-<pid>``), then are renamed over the target, so a
+crash never leaves a half-written checkpoint under a checkpoint's name; a resumed run deletes the
+temporary files a kill left.
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 from torch import Tensor
 
-FORMAT = "letsmap-checkpoint/1"
+FORMAT = "letsmap-checkpoint/2"  # /1 had no checksum over its metadata
+META_KEY, META_DIGEST_KEY = "letsmap", "letsmap_sha256"
 MODEL_PREFIX, OPTIM_PREFIX, RNG_PREFIX = "model/", "optim/", "rng/"
 _STEP_FILE = re.compile(r"step_(\d+)\.safetensors$")
 PARTIAL_WRITES = ".*.tmp-*"  # the temporary files of _temporary_path
@@ -112,10 +115,11 @@ def save_checkpoint(
     tensors.update({f"{RNG_PREFIX}{k}": v for k, v in (rng or {}).items()})
     tensors = _own_storage(tensors)
     full_meta["sha256"] = _tensor_digest(tensors)
+    text = json.dumps(full_meta)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = _temporary_path(path)
     try:
-        save_file(tensors, str(tmp), metadata={"letsmap": json.dumps(full_meta)})
+        save_file(tensors, str(tmp), metadata={META_KEY: text, META_DIGEST_KEY: _text_digest(text)})
         with open(tmp, "rb") as handle:
             os.fsync(handle.fileno())
         os.replace(tmp, path)
@@ -124,21 +128,44 @@ def save_checkpoint(
     return path
 
 
-def read_meta(path: Path) -> dict[str, Any]:
-    """Only the metadata of a checkpoint (cheap: the header alone is read)."""
+def _text_digest(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _header(path: Path) -> dict[str, str]:
     try:
         with safe_open(str(path), framework="pt") as handle:
-            raw = (handle.metadata() or {}).get("letsmap")
+            return handle.metadata() or {}
     except (SafetensorError, OSError, ValueError) as error:
         raise CheckpointError(f"{path}: not a readable checkpoint ({error}); is it truncated or corrupted?") from None
+
+
+def is_run_checkpoint(path: Path) -> bool:
+    """Whether ``path`` is a safetensors file written by ``save_checkpoint`` (header only; False when unreadable)."""
+    try:
+        return META_KEY in _header(path)
+    except CheckpointError:
+        return False
+
+
+def read_meta(path: Path) -> dict[str, Any]:
+    """Only the metadata of a checkpoint, verified against its checksum (cheap: the header alone is read)."""
+    header = _header(path)
+    raw = header.get(META_KEY)
     if raw is None:
         raise CheckpointError(f"{path}: safetensors file without LetsMap metadata; not a LetsMap checkpoint")
     try:
         meta = json.loads(raw)
     except json.JSONDecodeError as error:
         raise CheckpointError(f"{path}: checkpoint metadata is not valid JSON ({error})") from None
-    if meta.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: checkpoint format {meta.get('format')!r}, expected {FORMAT!r}")
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        found = meta.get("format") if isinstance(meta, dict) else None
+        raise CheckpointError(
+            f"{path}: checkpoint format {found!r}, expected {FORMAT!r} (checkpoints of format /1, whose checksum "
+            "does not cover their metadata, are no longer read)"
+        )
+    if header.get(META_DIGEST_KEY) != _text_digest(raw):
+        raise CheckpointError(f"{path}: the metadata does not match its checksum; the file is corrupted or was edited")
     return meta
 
 

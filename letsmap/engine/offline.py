@@ -18,36 +18,56 @@ from torch import nn
 from letsmap.data.batch import Batch
 from letsmap.data.image_fit import FitMode, ImageFit
 from letsmap.engine.batches import eval_batches, stage_val_ids
-from letsmap.engine.checkpoint import CheckpointError, load_checkpoint
+from letsmap.engine.checkpoint import Checkpoint, CheckpointError, load_checkpoint
 from letsmap.engine.distributed import pick_device
 from letsmap.engine.evaluation import evaluate, field_depth_range, has_geometry
 from letsmap.engine.metrics import write_tables
 from letsmap.engine.pictures import write_bev, write_evaluation_pictures
 from letsmap.engine.precision import MixedPrecision
 from letsmap.engine.priors import fit_priors
-from letsmap.engine.runner import ModelBuilders, check_label_extent, letsmap_builders, load_model_keys
+from letsmap.engine.runner import ModelBuilders, check_label_extent, letsmap_builders, load_model_keys, prefix_match
 from letsmap.plugins import LoadedPlugins
 from letsmap.recipe import RecipeError, validate_recipe
 
+BEV_HEAD = "heads.bev"  # the module prefix of the head ``predict_bev`` uses
+
 
 def restore_model(
-    recipe: Any, checkpoint_path: Path, plugins: LoadedPlugins, builders: ModelBuilders, device: torch.device
+    recipe: Any, checkpoint: Checkpoint, plugins: LoadedPlugins, builders: ModelBuilders, device: torch.device
 ) -> nn.Module:
     """Build the recipe's model and load every model key of the checkpoint into it (eval mode).
 
     The checkpoint must cover the whole model: a key it lacks would stay randomly initialised.
     """
-    checkpoint = load_checkpoint(checkpoint_path, device)
     model = builders.build_model(recipe.model, plugins.registry).to(device)
     missing = sorted(set(model.state_dict()) - set(load_model_keys(model, checkpoint, [])))
     if missing:
         raise CheckpointError(
-            f"{checkpoint_path}: lacks {len(missing)} weights of the recipe's model (e.g. {missing[:5]}); "
+            f"{checkpoint.path}: lacks {len(missing)} weights of the recipe's model (e.g. {missing[:5]}); "
             "was it written by a run of another recipe?"
         )
     if hasattr(model, "set_mode"):
         model.set_mode("finetune")
     return model.eval()
+
+
+def bev_head_trained(meta: dict[str, Any]) -> bool:
+    """Whether the BEV head of a checkpoint was trained: some stage up to the one that wrote it finetuned,
+    named the head in ``trainable``, or took weights from a checkpoint file (which may hold a trained head).
+
+    A checkpoint without a recorded recipe gives no answer and counts as trained.
+    """
+    recipe, index = meta.get("recipe"), meta.get("stage_index")
+    if not isinstance(recipe, dict) or not isinstance(index, int):
+        return True
+    names = [stage.get("name") for stage in recipe.get("stages", [])]
+    for stage in recipe.get("stages", [])[: index + 1]:
+        trainable = stage.get("trainable") or []
+        names_head = any(prefix_match(BEV_HEAD, [p]) or prefix_match(p, [BEV_HEAD]) for p in trainable)
+        from_file = stage.get("init_from") is not None and stage["init_from"] not in names
+        if stage.get("mode") == "finetune" or names_head or from_file:
+            return True
+    return False
 
 
 def evaluate_checkpoint(
@@ -57,9 +77,13 @@ def evaluate_checkpoint(
     out: Path,
     stage_name: str | None = None,
     builders: ModelBuilders | None = None,
+    allow_untrained_head: bool = False,
 ) -> dict[str, dict[str, float]]:
     """Evaluate on the validation split of a stage (default: the last one), beside the priors fitted on its
-    training truth; write JSON, Markdown, pictures. Returns the rows of the table ``{label: metrics}``."""
+    training truth; write JSON, Markdown, pictures. Returns the rows of the table ``{label: metrics}``.
+
+    The mIoU of a checkpoint whose BEV head never trained (a pretraining checkpoint) would score a random
+    head: refused unless ``allow_untrained_head``."""
     names = [s.name for s in recipe.stages]
     if stage_name is not None and stage_name not in names:
         raise ValueError(f"no stage '{stage_name}' in recipe '{recipe.name}': stages are {names}")
@@ -67,7 +91,14 @@ def evaluate_checkpoint(
     device = pick_device(recipe.runtime.device, 0)
     precision = MixedPrecision(recipe.runtime.precision, device)
     builders = builders or letsmap_builders()
-    model = restore_model(recipe, checkpoint_path, plugins, builders, device)
+    checkpoint = load_checkpoint(checkpoint_path, device)
+    if stage.mode == "finetune" and not allow_untrained_head and not bev_head_trained(checkpoint.meta):
+        raise CheckpointError(
+            f"{checkpoint_path}: written by the pretraining stage '{checkpoint.meta.get('stage')}', so its BEV head "
+            "was never trained and its mIoU would score a random head; evaluate a finetuned checkpoint, or pass "
+            "--allow-untrained-head"
+        )
+    model = restore_model(recipe, checkpoint, plugins, builders, device)
     source = plugins.registry.build("dataset", recipe.data)
     check_label_extent(source, getattr(model, "grid", None))
     val_ids = stage_val_ids(source, stage)
@@ -126,7 +157,7 @@ def infer_images(
     if len(set(stems)) != len(stems):
         raise ValueError(f"input images must have distinct file names, got {stems}")
     device = pick_device(device_request, 0)
-    model = restore_model(recipe, checkpoint_path, plugins, builders or letsmap_builders(), device)
+    model = restore_model(recipe, checkpoint, plugins, builders or letsmap_builders(), device)
     target = (camera["height"], camera["width"])
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []

@@ -70,3 +70,15 @@ def test_folder_keeps_the_last_k(tmp_path: Path) -> None:
         folder.prune()
     assert folder.steps() == [4, 6]
     assert folder.latest() == folder.step_path(6)
+
+
+def test_one_edited_byte_of_the_metadata_is_caught_by_the_checksum(tmp_path: Path) -> None:
+    path = tmp_path / "edited.safetensors"
+    _written(path)
+    data = path.read_bytes()
+    header_end = 8 + int.from_bytes(data[:8], "little")  # safetensors: u64 header length, JSON header, tensors
+    recorded = b'\\"step\\": 7'  # the metadata is a JSON string inside the JSON header
+    assert data[:header_end].count(recorded) == 1
+    path.write_bytes(data.replace(recorded, b'\\"step\\": 8'))  # still valid JSON, one byte changed
+    with pytest.raises(CheckpointError, match=r"edited\.safetensors: the metadata does not match its checksum"):
+        load_checkpoint(path)

@@ -1,0 +1,54 @@
+"""`letsmap eval` and `letsmap weights convert` given the checkpoints of a real tiny run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+from engine_fixtures import TINY_REAL, tiny_real_run
+from safetensors.torch import load_file
+from typer.testing import CliRunner
+
+from letsmap import cli
+from letsmap.commands.context import set_autoload
+from letsmap.engine.checkpoint import load_checkpoint
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory: pytest.TempPathFactory, tiny_cache: Path) -> Path:
+    set_autoload(False)
+    out = tmp_path_factory.mktemp("checkpoints") / "run"
+    result = runner.invoke(cli.app, tiny_real_run(tiny_cache, "--out", str(out)))
+    assert result.exit_code == 0, result.output
+    return out
+
+
+def test_eval_refuses_the_miou_of_a_pretraining_checkpoint_unless_asked(
+    tiny_run: Path, tiny_cache: Path, tmp_path: Path
+) -> None:
+    pretrained = tiny_run / "checkpoints" / "pretrain" / "final.safetensors"
+    command = ["--no-plugins", "eval", str(TINY_REAL), f'--set=data.cache="{tiny_cache}"', f"--checkpoint={pretrained}"]
+    refused = runner.invoke(cli.app, [*command, "--out", str(tmp_path / "refused")])
+    assert refused.exit_code == 1, refused.output
+    assert "BEV head was never trained" in refused.output and "--allow-untrained-head" in refused.output
+    assert not (tmp_path / "refused").exists()
+    allowed = runner.invoke(cli.app, [*command, "--out", str(tmp_path / "allowed"), "--allow-untrained-head"])
+    assert allowed.exit_code == 0, allowed.output
+
+
+def test_weights_convert_takes_the_backbone_of_a_run_checkpoint(tiny_run: Path, tmp_path: Path) -> None:
+    final = tiny_run / "checkpoints" / "finetune" / "final.safetensors"
+    target = tmp_path / "backbone.safetensors"
+    converted = runner.invoke(cli.app, ["--no-plugins", "weights", "convert", str(final), str(target)])
+    assert converted.exit_code == 0, converted.output
+    model, written = load_checkpoint(final).model, load_file(target)
+    assert written and written.keys() == {k.removeprefix("backbone.") for k in model if k.startswith("backbone.")}
+    assert all(torch.equal(tensor, model[f"backbone.{key}"]) for key, tensor in written.items())
+
+    convert = ["--no-plugins", "weights", "convert", str(final), str(target)]
+    other_kind = runner.invoke(cli.app, [*convert, "--kind", "dinov2"])
+    assert other_kind.exit_code == 1 and "backbone is of kind 'resnet', not 'dinov2'" in other_kind.output
+    assert other_kind.output.count("\n") <= 2  # one message, not a list of every key
