@@ -1,0 +1,104 @@
+"""`letsmap recipe run R --nproc 2` for real: torchrun, gloo, two CPU processes, one run folder, like one process."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import plain_adapter
+import pytest
+import tomllib
+from engine_fixtures import TINY_REAL, final_weights, max_difference
+
+from letsmap.engine.checkpoint import load_checkpoint
+from letsmap.engine.runner import run_recipe
+from letsmap.plugins import load_plugins
+from letsmap.recipe import load_recipe
+
+EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "letsmap-example-head"
+# float32 sums in another order (gloo adds the two processes' mean gradients, one process averages
+# both samples at once): a few ulps per step on weights of order 1; the weights move by > 1e-3 per step
+TOLERANCE = 1e-6
+
+
+def _installed(site: Path) -> None:
+    """Entry points for the example head and the plain adapter, as pip would write them."""
+    info = site / "letsmap_torchrun_test-0.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: letsmap-torchrun-test\nVersion: 0\n")
+    (info / "entry_points.txt").write_text(
+        "[letsmap]\nmlp-bev-head = letsmap_example_head\nplain-adapter = plain_adapter\n"
+    )
+
+
+def _recipe(path: Path, cache: Path) -> Path:
+    """The tiny real recipe as one finetuning stage on BatchNorm-free parts (see plain_adapter)."""
+    recipe = tomllib.loads(TINY_REAL.read_text())
+    recipe["data"]["cache"] = str(cache)
+    recipe["runtime"] = {"device": "cpu"}  # gloo even where a GPU is present
+    model = recipe["model"]
+    recipe["model"] = {
+        "backbone": model["backbone"],  # frozen: its BatchNorm runs in eval mode
+        "semantic": {"adapter": {"kind": "plain_adapter"}},
+        "lifting": model["lifting"],
+        "voxel_grid": model["voxel_grid"],
+        "heads": {"bev": {"kind": "mlp_bev", "hidden": 16}},
+    }
+    recipe["stages"] = [
+        {
+            "name": "finetune",
+            "mode": "finetune",
+            "pretext": [{"kind": "bev_ce"}],
+            "steps": 2,
+            "batch_size": 2,
+            "log_every": 1,
+            "checkpoint_every": 1,
+            "optimizer": {"lr": 0.05},
+        }
+    ]
+    path.write_text(json.dumps(recipe))
+    return path
+
+
+def _tree(root: Path) -> set[str]:
+    return {str(p.relative_to(root)) for p in root.rglob("*")}
+
+
+def _rows(run: Path) -> list[tuple]:
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    return [(r["stage"], r.get("step"), r.get("event")) for r in rows]
+
+
+def test_nproc_2_through_torchrun_writes_one_run_folder_and_trains_like_one_process(
+    tmp_path: Path, tiny_cache: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    site, work = tmp_path / "site", tmp_path / "work"
+    _installed(site)
+    work.mkdir()
+    recipe = _recipe(tmp_path / "plain.json", tiny_cache)
+    env = {k: v for k, v in os.environ.items() if k not in ("LETSMAP_DISABLE_PLUGIN_AUTOLOAD", "WORLD_SIZE")}
+    path = os.pathsep.join([str(site), str(EXAMPLE), str(Path(__file__).parent)])
+    env |= {"OMP_NUM_THREADS": "1", "PYTHONPATH": path}
+    command = [sys.executable, "-m", "letsmap.cli", "recipe", "run", str(recipe), "--nproc", "2", "--out", "ddp"]
+    launched = subprocess.run(command, cwd=work, env=env, capture_output=True, text=True, timeout=400)
+    assert launched.returncode == 0, launched.stdout + launched.stderr
+    assert launched.stdout.count("run folder: ddp") == 1  # only rank 0 reports
+
+    monkeypatch.syspath_prepend(str(EXAMPLE))
+    import letsmap_example_head
+
+    plugins = load_plugins(autoload=False, extra_modules=[plain_adapter, letsmap_example_head])
+    single, ddp = tmp_path / "single", work / "ddp"
+    run_recipe(load_recipe(recipe, plugins.registry).recipe, plugins, single, show_progress=False)
+
+    assert sorted(os.listdir(work)) == ["ddp"]  # one run folder, nothing beside it
+    assert _rows(ddp) == _rows(single)  # every metrics row once: rank 0 alone writes
+    # the same files, but pictures of fewer windows: they show rank 0's first batch, half of a global one
+    assert _tree(ddp) < _tree(single) and all(name.startswith("pictures/") for name in _tree(single) - _tree(ddp))
+    assert load_checkpoint(ddp / "checkpoints" / "finetune" / "final.safetensors").meta["world_size"] == 2
+    assert max_difference(final_weights(single), final_weights(ddp)) <= TOLERANCE
+    step_1 = load_checkpoint(single / "checkpoints" / "finetune" / "step_00000001.safetensors").model
+    assert max_difference(step_1, final_weights(single)) > 1000 * TOLERANCE  # the comparison is not vacuous
