@@ -50,8 +50,9 @@ class RunLock:
     @classmethod
     def acquire(cls, path: Path) -> RunLock:
         """Lock ``path`` (created if missing) and write this process's pid into it; refuse naming the holder."""
-        descriptor = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        descriptor = -1
         try:
+            descriptor = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
             fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             os.close(descriptor)
@@ -60,6 +61,10 @@ class RunLock:
                 f"{path.parent} is in use by process {holder} (lock {path}); wait for that run to end or stop it, "
                 "or choose another --out"
             ) from None
+        except OSError as error:  # not writable, or a network file system without locks
+            if descriptor >= 0:
+                os.close(descriptor)
+            raise RunFolderError(f"{path}: cannot lock the run folder ({error})") from None
         os.ftruncate(descriptor, 0)
         os.write(descriptor, f"{os.getpid()}\n".encode())
         return cls(descriptor)
@@ -136,6 +141,8 @@ class RunFolder:
 
     def _check(self, resolved_recipe: dict[str, Any], resume: bool, overwrite: bool) -> None:
         """Raise RunFolderError when the folder cannot be used as asked; writes nothing."""
+        if self.root.exists() and not self.root.is_dir():
+            raise RunFolderError(f"{self.root} is a file, not a folder; choose another --out")
         if resume:
             if not self.marker.is_file():
                 raise RunFolderError(

@@ -59,7 +59,8 @@ def test_a_running_run_refuses_a_second_resume_or_overwrite_naming_its_pid(tmp_p
     holder = letsmap_process(tiny_real_run(tiny_cache, *endless), tmp_path)
     lock = out / ".letsmap-lock"
     try:
-        wait_for(lambda: lock.is_file() and lock.read_text().strip() == str(holder.pid), holder)
+        training = out / "metrics.jsonl"  # written once the folder is prepared
+        wait_for(lambda: training.is_file() and lock.read_text().strip() == str(holder.pid), holder)
         run_id = (out / ".letsmap-run").read_text()
         for flag in ("--resume", "--overwrite"):
             refused = runner.invoke(cli.app, tiny_real_run(tiny_cache, *endless, flag))
