@@ -1,11 +1,19 @@
-"""Make the engine tests' toy model path importable (also in spawned DDP workers); share one tiny world."""
+"""The engine tests' toy model path importable (also in DDP workers), one tiny world, CLI state per test."""
 
 import sys
 from pathlib import Path
 
 import pytest
 
+from letsmap.commands import context
+
 sys.path.insert(0, str(Path(__file__).parent))
+
+
+@pytest.fixture(autouse=True)
+def _cli_state_kept(monkeypatch: pytest.MonkeyPatch) -> None:
+    """What a CLI call leaves in this process (the plugins loaded, --no-plugins) goes with the test."""
+    monkeypatch.setattr(context, "_state", dict(context._state))
 
 
 @pytest.fixture(scope="session")

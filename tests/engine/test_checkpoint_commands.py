@@ -11,7 +11,7 @@ from safetensors.torch import load_file
 from typer.testing import CliRunner
 
 from letsmap import cli
-from letsmap.commands.context import set_autoload
+from letsmap.commands import context
 from letsmap.engine.checkpoint import load_checkpoint
 
 runner = CliRunner()
@@ -19,9 +19,10 @@ runner = CliRunner()
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory: pytest.TempPathFactory, tiny_cache: Path) -> Path:
-    set_autoload(False)
     out = tmp_path_factory.mktemp("checkpoints") / "run"
-    result = runner.invoke(cli.app, tiny_real_run(tiny_cache, "--out", str(out)))
+    with pytest.MonkeyPatch.context() as patch:  # the CLI state goes with the run (see conftest)
+        patch.setattr(context, "_state", dict(context._state))
+        result = runner.invoke(cli.app, tiny_real_run(tiny_cache, "--out", str(out)))
     assert result.exit_code == 0, result.output
     return out
 

@@ -11,7 +11,6 @@ from engine_fixtures import final_weights, letsmap_process, max_difference, tiny
 from typer.testing import CliRunner
 
 from letsmap import cli
-from letsmap.commands.context import set_autoload
 
 RECIPE = ("--set=stages.0.steps=24", "--set=stages.0.checkpoint_every=3", "--set=stages.0.log_every=1")
 
@@ -32,7 +31,6 @@ def _step_files(folder: Path) -> list[Path]:
 def test_killed_run_resumes_from_the_last_intact_checkpoint_logging_each_step_once(
     tmp_path: Path, tiny_cache: Path
 ) -> None:
-    set_autoload(False)
     out, runner = tmp_path / "killed", CliRunner()
     folder = out / "checkpoints" / "pretrain"
 

@@ -10,14 +10,8 @@ from engine_fixtures import letsmap_process, tiny_real_run, wait_for
 from typer.testing import CliRunner
 
 from letsmap import cli
-from letsmap.commands.context import set_autoload
 
 runner = CliRunner()
-
-
-@pytest.fixture(autouse=True)
-def _builtins_only() -> None:
-    set_autoload(False)
 
 
 def test_overwrite_deletes_only_a_marked_run_folder_of_run_entries(
