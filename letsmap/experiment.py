@@ -38,6 +38,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from letsmap.engine.run_folder import temporary_path
 from letsmap.recipe import RecipeError, read_recipe_file
 
 RunFunction = Callable[[Path, list[str], Path], Mapping[str, float]]  # (recipe, overrides, out) -> metrics
@@ -135,7 +136,7 @@ def run_sweep(sweep_path: Path, out: Path, run: RunFunction, log: Callable[[str]
         metrics = dict(run(base, list(item.overrides), item.out))
         record = {"arm": item.arm, "seed": item.seed, "overrides": list(item.overrides), "metrics": metrics}
         item.out.mkdir(parents=True, exist_ok=True)
-        temporary = result_file.with_suffix(".tmp")
+        temporary = temporary_path(result_file)
         temporary.write_text(json.dumps(record, indent=2))
         temporary.replace(result_file)
     return write_table(sweep, runs, out)

@@ -26,16 +26,12 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 from torch import Tensor
 
+from letsmap.engine.run_folder import PARTIAL_WRITES, temporary_path
+
 FORMAT = "letsmap-checkpoint/2"  # /1 had no checksum over its metadata
 META_KEY, META_DIGEST_KEY = "letsmap", "letsmap_sha256"
 MODEL_PREFIX, OPTIM_PREFIX, RNG_PREFIX = "model/", "optim/", "rng/"
 _STEP_FILE = re.compile(r"step_(\d+)\.safetensors$")
-PARTIAL_WRITES = ".*.tmp-*"  # the temporary files of _temporary_path
-
-
-def _temporary_path(target: Path) -> Path:
-    """Where ``target`` is written before it is renamed into place (hidden, named by the writing process)."""
-    return target.with_name(f".{target.name}.tmp-{os.getpid()}")
 
 
 class CheckpointError(Exception):
@@ -117,7 +113,7 @@ def save_checkpoint(
     full_meta["sha256"] = _tensor_digest(tensors)
     text = json.dumps(full_meta)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _temporary_path(path)
+    tmp = temporary_path(path)
     try:
         save_file(tensors, str(tmp), metadata={META_KEY: text, META_DIGEST_KEY: _text_digest(text)})
         with open(tmp, "rb") as handle:
@@ -248,6 +244,6 @@ class CheckpointFolder:
 
     def copy_to(self, source: Path, target: Path) -> None:
         """Copy a written checkpoint to ``best``/``final`` atomically."""
-        tmp = _temporary_path(target)
+        tmp = temporary_path(target)
         shutil.copyfile(source, tmp)
         os.replace(tmp, target)

@@ -23,6 +23,8 @@ from rich.progress import (
     track,
 )
 
+from letsmap.engine.run_folder import temporary_path
+
 T = TypeVar("T")
 
 
@@ -56,7 +58,7 @@ class MetricsLog:
             else:
                 kept.append(line + "\n")
         if dropped:
-            temporary = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
+            temporary = temporary_path(self.path)
             temporary.write_text("".join(kept), encoding="utf-8")
             os.replace(temporary, self.path)
         return dropped

@@ -37,6 +37,22 @@ RUN_ENTRIES = frozenset(
 )
 
 
+def is_run_entry(name: str) -> bool:
+    """Whether a run writes ``name`` at the top level: an entry of the layout, or a temporary file of
+    one (``.<entry>.tmp-<pid>``, left when a process was killed while replacing it)."""
+    if name.startswith(".") and ".tmp-" in name:
+        name = name[1:].split(".tmp-")[0]
+    return name in RUN_ENTRIES
+
+
+PARTIAL_WRITES = ".*.tmp-*"  # the names temporary_path gives
+
+
+def temporary_path(target: Path) -> Path:
+    """Where ``target`` is written before it is renamed into place (hidden, named by the writing process)."""
+    return target.with_name(f".{target.name}.tmp-{os.getpid()}")
+
+
 class RunFolderError(Exception):
     """The output folder cannot be used as asked (exists, in use, not a run folder, nothing to resume)."""
 
@@ -119,6 +135,8 @@ class RunFolder:
         try:
             self._check(resolved_recipe, resume, overwrite)
             if resume:
+                for partial in self.root.glob(PARTIAL_WRITES):  # e.g. metrics.jsonl's, killed while replaced
+                    partial.unlink()
                 return lock
             for name in self._entries():  # all of them run entries (checked): what --overwrite deletes
                 entry = self.root / name
@@ -168,7 +186,7 @@ class RunFolder:
             raise RunFolderError(
                 f"{self.root} is not empty and not a LetsMap run folder (no {MARKER}); refusing to delete it"
             )
-        foreign = [name for name in entries if name not in RUN_ENTRIES or (self.root / name).is_symlink()]
+        foreign = [name for name in entries if not is_run_entry(name) or (self.root / name).is_symlink()]
         if foreign:
             raise RunFolderError(
                 f"{self.root} holds entries no run writes ({', '.join(foreign)}); refusing to delete it: "

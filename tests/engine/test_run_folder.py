@@ -35,9 +35,10 @@ def test_overwrite_deletes_only_a_marked_run_folder_of_run_entries(
     assert refused.exit_code == 1 and "notes.txt" in refused.output, refused.output
     assert (run / "notes.txt").read_text() == "my notes" and (run / "checkpoints").is_dir()
     (run / "notes.txt").unlink()
+    (run / ".metrics.jsonl.tmp-4242").write_text("")  # a run's own temporary file, left by a kill
     replaced = runner.invoke(cli.app, tiny_real_run(tiny_cache, "--out", "run", "--overwrite"))
     assert replaced.exit_code == 0, replaced.output
-    assert (run / ".letsmap-run").read_text() != first_id  # a new run
+    assert (run / ".letsmap-run").read_text() != first_id and not (run / ".metrics.jsonl.tmp-4242").exists()
 
     lookalike = project / "lookalike"  # run entries, but no marker: not ours to delete
     (lookalike / "checkpoints").mkdir(parents=True)
