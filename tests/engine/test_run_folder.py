@@ -1,12 +1,11 @@
-"""The run folder through the CLI, on real files: what --overwrite may delete, and one process per run folder."""
+"""What --overwrite may delete, through the CLI on real files (the lock: test_killed_run.py)."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest
-from engine_fixtures import letsmap_process, tiny_real_run, wait_for
+from engine_fixtures import tiny_real_run
 from typer.testing import CliRunner
 
 from letsmap import cli
@@ -47,24 +46,3 @@ def test_overwrite_deletes_only_a_marked_run_folder_of_run_entries(
     assert refused.exit_code == 1 and "not a LetsMap run folder" in refused.output, refused.output
     assert (lookalike / "checkpoints").is_dir() and (lookalike / "recipe.json").is_file()
 
-
-def test_a_running_run_refuses_a_second_resume_or_overwrite_naming_its_pid(tmp_path: Path, tiny_cache: Path) -> None:
-    out = tmp_path / "run"
-    endless = ("--set=stages.0.steps=100000", "--out", str(out))
-    holder = letsmap_process(tiny_real_run(tiny_cache, *endless), tmp_path)
-    lock = out / ".letsmap-lock"
-    try:
-        training = out / "metrics.jsonl"  # written once the folder is prepared
-        wait_for(lambda: training.is_file() and lock.read_text().strip() == str(holder.pid), holder)
-        run_id = (out / ".letsmap-run").read_text()
-        for flag in ("--resume", "--overwrite"):
-            refused = runner.invoke(cli.app, tiny_real_run(tiny_cache, *endless, flag))
-            assert refused.exit_code == 1 and f"in use by process {holder.pid}" in refused.output, refused.output
-        assert holder.poll() is None and (out / ".letsmap-run").read_text() == run_id  # untouched, still training
-    finally:
-        holder.kill()  # SIGKILL: no clean-up code of the holder runs
-        holder.communicate()
-    assert lock.read_text().strip() == str(holder.pid)  # the file outlives its holder, the lock does not
-    taken_over = runner.invoke(cli.app, tiny_real_run(tiny_cache, "--out", str(out), "--overwrite"))
-    assert taken_over.exit_code == 0, taken_over.output
-    assert lock.read_text().strip() == str(os.getpid())
