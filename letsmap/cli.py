@@ -77,7 +77,9 @@ def recipe_run(
     set_: SetOption = None,  # type: ignore[assignment]
     out: Annotated[Path | None, typer.Option("--out", help="Output folder (default runs/<name>).")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out where it stopped.")] = False,
-    overwrite: Annotated[bool, typer.Option("--overwrite", help="Delete the run in --out and start over.")] = False,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Delete the run in --out (a LetsMap run folder only) and start over.")
+    ] = False,
     nproc: Annotated[int, typer.Option("--nproc", min=1, help="Processes (DDP through torchrun).")] = 1,
 ) -> None:
     """Run a recipe's stages: train, checkpoint, evaluate (exit 3: loss diverged, 130: stopped)."""
