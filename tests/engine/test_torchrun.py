@@ -10,13 +10,12 @@ from pathlib import Path
 
 import plain_adapter
 import pytest
-import tomllib
 from engine_fixtures import TINY_REAL, final_weights, max_difference
 
 from letsmap.engine.checkpoint import load_checkpoint
 from letsmap.engine.runner import run_recipe
 from letsmap.plugins import load_plugins
-from letsmap.recipe import load_recipe
+from letsmap.recipe import load_recipe, read_recipe_file
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "letsmap-example-head"
 # float32 sums in another order (gloo adds the two processes' mean gradients, one process averages
@@ -36,7 +35,7 @@ def _installed(site: Path) -> None:
 
 def _recipe(path: Path, cache: Path) -> Path:
     """The tiny real recipe as one finetuning stage on BatchNorm-free parts (see plain_adapter)."""
-    recipe = tomllib.loads(TINY_REAL.read_text())
+    recipe = read_recipe_file(TINY_REAL)
     recipe["data"]["cache"] = str(cache)
     recipe["runtime"] = {"device": "cpu"}  # gloo even where a GPU is present
     model = recipe["model"]
