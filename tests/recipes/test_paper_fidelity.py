@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from recipe_files import PAPER, label, recipe_files
-from tiny_scale import FixtureRoots, write_fixture_trees
+from tiny_scale import TINY_LABELS, FixtureRoots, write_fixture_trees
 
 from letsmap.data.image_fit import ImageFit
 from letsmap.engine.batches import stage_source, stage_train_ids, stage_val_ids
@@ -66,7 +66,9 @@ def test_every_arm_of_a_table_trains_and_validates_on_the_same_frames(
     table: str, registry: Registry, roots: FixtureRoots
 ) -> None:
     root, bev_root = roots.kitti360
+    crop = TINY_LABELS["kitti360"]  # the fixture's small rasters, not SkyEye's 768 x 704 px crop
     data = [f"data.root={str(root)!r}", f"data.bev_root={str(bev_root)!r}", "data.image_size=[32, 96]"]
+    data.append(f"data.bev={{ resolution = {crop['resolution']}, crop = {crop['crop']} }}")
     drawn: dict[tuple[float, int], set[tuple[tuple[str, ...], tuple[str, ...]]]] = {}
     for path in TABLES[table]:
         recipe = load_recipe(path, registry, data).recipe
