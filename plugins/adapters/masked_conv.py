@@ -33,11 +33,16 @@ class MaskedConvConfig(BaseModel):
 
 
 class MaskedBatchNorm(nn.BatchNorm2d):
-    """BatchNorm whose batch statistics are taken over visible positions only."""
+    """BatchNorm whose batch statistics are taken over visible positions only.
+
+    The statistics are summed in float32 whatever the autocast dtype (bf16 sums over many pixels
+    lose the mean, and the running buffers stay float32); the output has the input's dtype.
+    """
 
     def forward(self, x: Tensor, visible: Tensor | None = None) -> Tensor:  # x [N, C, h, w], visible [N, 1, h, w]
         if visible is None or not self.training:
             return super().forward(x)
+        dtype, x = x.dtype, x.float()
         weight = visible.to(x.dtype)
         count = weight.sum().clamp(min=1.0)
         mean = (x * weight).sum(dim=(0, 2, 3)) / count  # [C]
@@ -48,7 +53,7 @@ class MaskedBatchNorm(nn.BatchNorm2d):
             self.running_var.lerp_(unbiased, self.momentum)
             self.num_batches_tracked += 1
         normalised = (x - mean[None, :, None, None]) / torch.sqrt(var[None, :, None, None] + self.eps)
-        return normalised * self.weight[None, :, None, None] + self.bias[None, :, None, None]
+        return (normalised * self.weight[None, :, None, None] + self.bias[None, :, None, None]).to(dtype)
 
 
 def visible_at(mask: Tensor | None, size: tuple[int, int]) -> Tensor | None:

@@ -26,7 +26,8 @@ class TokenReassembly(nn.Module):
     def forward(self, grid: Tensor, size: tuple[int, int]) -> Tensor:
         x = self.project(grid)  # project first: resampling C < D channels is cheaper
         shrink = size[0] < x.shape[-2]
-        x = F.interpolate(x, size=size, mode="bilinear", align_corners=False, antialias=shrink)
+        # antialiased resampling has no bf16 kernel on CPU: resample in float32, keep the autocast dtype
+        x = F.interpolate(x.float(), size=size, mode="bilinear", align_corners=False, antialias=shrink).to(x.dtype)
         return self.refine(x)
 
 
