@@ -2,7 +2,8 @@
 
 The recipe model is built once from the frozen registry (``recipe_model(registry)``), so a
 third-party kind validates exactly like a built-in. Files are TOML (comments for the header
-command, no implicit type coercions, a parser in the standard library) or JSON. A recipe may
+command, no implicit type coercions, a parser in the standard library) or JSON, validated strictly
+(``"no"`` is not False, ``1`` not True, ``"7"`` not 7; numbers finite). A recipe may
 ``extends = "base.toml"`` one base recipe (resolved relative to the file); tables merge deeply,
 lists replace. ``--set a.b.c=value`` overrides are applied after merging, values parsed as TOML.
 """
@@ -11,13 +12,15 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
+import re
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, create_model, model_validator
 
 from letsmap.registry import Registry, nearest_kind
 from letsmap.slots import SLOTS, Slot
@@ -37,6 +40,20 @@ class Strict(BaseModel):
 
 
 # --- core (non-plugin) sections ---------------------------------------------------------------
+
+_SLUG = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
+
+
+def _slug(name: str) -> str:
+    """A recipe name names its run folder (``runs/<name>``): one path segment, no ``..``."""
+    if not _SLUG.fullmatch(name) or ".." in name:
+        raise ValueError(
+            "must be a slug (letters, digits, '.', '_', '-'; starting with a letter or digit; no '/', no '..')"
+        )
+    return name
+
+
+RecipeName = Annotated[str, AfterValidator(_slug)]
 
 
 class VoxelGridConfig(Strict):
@@ -201,7 +218,7 @@ def recipe_model(registry: Registry) -> type[BaseModel]:
     recipe = create_model(
         "Recipe",
         __config__=strict,
-        name=(str, ...),
+        name=(RecipeName, ...),
         description=(str, ""),
         seed=(int, 0),
         data=(u["dataset"], ...),
@@ -233,11 +250,16 @@ def read_recipe_file(path: Path) -> dict[str, Any]:
         raise RecipeError(path, ["file not found"])
     if path.suffix not in RECIPE_SUFFIXES:
         raise RecipeError(path, [f"unsupported recipe format '{path.suffix}': use one of {RECIPE_SUFFIXES}"])
-    text = path.read_text(encoding="utf-8")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as error:
+        raise RecipeError(path, [f"not UTF-8 text (byte {error.start}): save the recipe as UTF-8"]) from None
     try:
         data = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
     except (tomllib.TOMLDecodeError, json.JSONDecodeError) as error:
         raise RecipeError(path, [f"cannot parse: {error}"]) from error
+    except RecursionError:
+        raise RecipeError(path, ["nested too deeply to parse: a recipe is a few levels of tables"]) from None
     if not isinstance(data, dict):
         raise RecipeError(path, ["a recipe must be a table/object at the top level"])
     return data
@@ -390,10 +412,29 @@ class LoadedRecipe:
     raw: dict[str, Any]
 
 
+def non_finite_numbers(data: Any, where: str = "") -> list[str]:
+    """Paths of every inf / nan in a parsed recipe (no recipe setting means anything by them)."""
+    if isinstance(data, float) and not math.isfinite(data):
+        return [f"{where or '<recipe>'}: {data} is not a finite number"]
+    if isinstance(data, Mapping):
+        return [p for key, value in data.items() for p in non_finite_numbers(value, f"{where}.{key}".lstrip("."))]
+    if isinstance(data, list):
+        return [p for i, value in enumerate(data) for p in non_finite_numbers(value, f"{where}.{i}")]
+    return []
+
+
 def validate_recipe(data: dict[str, Any], registry: Registry, path: Path | str = "<recipe>") -> BaseModel:
-    """Validate a recipe dict; RecipeError lists every problem."""
+    """Validate a recipe dict strictly (as JSON: lists are tuples, ints are floats, nothing else converts);
+    RecipeError lists every problem."""
     try:
-        return recipe_model(registry).model_validate(data)
+        text = json.dumps(data, default=str)  # TOML dates become strings, which no field takes
+    except RecursionError:
+        raise RecipeError(path, ["nested too deeply: a recipe is a few levels of tables"]) from None
+    problems = non_finite_numbers(data)
+    if problems:
+        raise RecipeError(path, problems)
+    try:
+        return recipe_model(registry).model_validate_json(text, strict=True)
     except ValidationError as error:
         raise RecipeError(path, describe_errors(error, registry, data)) from None
 

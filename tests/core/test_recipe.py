@@ -135,3 +135,45 @@ def test_schedule_milestones_must_increase(registry) -> None:
         validate_recipe(data, registry)
     data["stages"][0]["schedule"]["milestones"] = [1.0, 2.0]
     assert validate_recipe(data, registry).stages[0].schedule.milestones == [1.0, 2.0]
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "message"),
+    [
+        (("runtime", "deterministic"), "no", "runtime.deterministic: Input should be a valid boolean"),
+        (("runtime", "deterministic"), 1, "runtime.deterministic: Input should be a valid boolean"),
+        (("seed",), "7", "seed: Input should be a valid integer"),
+        (("seed",), 7.0, "seed: Input should be a valid integer"),
+        (("stages", 0, "optimizer", "lr"), float("inf"), "stages.0.optimizer.lr: inf is not a finite number"),
+        (("stages", 0, "loss_weights"), {"toy_pretext": float("nan")}, "loss_weights.toy_pretext: nan is not"),
+        (("name",), "../escape", "name: Value error, must be a slug"),
+        (("name",), "runs/x", "name: Value error, must be a slug"),
+        (("name",), "/tmp/x", "name: Value error, must be a slug"),
+    ],
+)
+def test_recipes_validate_strictly_with_finite_numbers_and_a_slug_name(registry, path, value, message) -> None:
+    data = toy_recipe()
+    node = data
+    for key in path[:-1]:
+        node = node.setdefault(key, {}) if isinstance(node, dict) else node[key]
+    node[path[-1]] = value
+    with pytest.raises(RecipeError, match=re.escape(message)):
+        validate_recipe(data, registry, "strict.toml")
+
+
+def test_lists_are_tuples_and_ints_are_floats_under_strict_validation(registry) -> None:
+    data = toy_recipe()
+    data["stages"][0]["optimizer"] = {"lr": 1, "betas": [0.8, 0.9]}
+    assert validate_recipe(data, registry).stages[0].optimizer.betas == (0.8, 0.9)
+
+
+def test_deeply_nested_and_non_utf8_recipes_are_messages(tmp_path: Path, registry) -> None:
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * 100_000 + "]" * 100_000)
+    latin = tmp_path / "latin.toml"
+    latin.write_bytes('name = "caf\xe9"\n'.encode("latin-1"))
+    toml_deep = tmp_path / "deep.toml"
+    toml_deep.write_text("x = " + "[" * 100_000 + "]" * 100_000)
+    for path, message in ((deep, "nested too deeply"), (toml_deep, "nested too deeply"), (latin, "not UTF-8")):
+        with pytest.raises(RecipeError, match=message):
+            load_recipe(path, registry)
