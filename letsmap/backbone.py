@@ -32,6 +32,8 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import Tensor, nn
 
+from letsmap.errors import LetsMapError
+
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 LETSMAP_FORMAT = "letsmap-backbone"
@@ -63,7 +65,7 @@ class LoadReport:
         return "\n".join(lines)
 
 
-class CheckpointMismatchError(ValueError):
+class CheckpointMismatchError(LetsMapError, ValueError):
     """A strict load found missing, unexpected or mis-shaped keys, or no encoder tensor matched; nothing was loaded."""
 
     def __init__(self, report: LoadReport, encoder_matched: bool = True) -> None:

@@ -16,9 +16,12 @@ from letsmap.commands import engine as engine_commands
 from letsmap.commands import experiment as experiment_commands
 from letsmap.commands import weights as weights_commands
 from letsmap.commands.context import load_or_exit, plugins_loaded, set_autoload
+from letsmap.commands.error_report import ErrorReportingGroup
+from letsmap.engine.preflight import data_problems, run_problems
+from letsmap.model import build_model
 from letsmap.recipe import RecipeError, load_recipe, recipe_schema
 
-app = typer.Typer(help="LetsMap: label-efficient semantic BEV mapping.", no_args_is_help=True)
+app = typer.Typer(help="LetsMap: label-efficient semantic BEV mapping.", no_args_is_help=True, cls=ErrorReportingGroup)
 recipe_app = typer.Typer(help="Validate, show and run recipes.", no_args_is_help=True)
 app.add_typer(recipe_app, name="recipe")
 app.add_typer(weights_commands.app, name="weights")
@@ -34,6 +37,9 @@ def main(
     no_plugins: Annotated[
         bool, typer.Option("--no-plugins", help="Do not autoload third-party plugins (built-ins still load).")
     ] = False,
+    debug: Annotated[  # read by ErrorReportingGroup
+        bool, typer.Option("--debug", help="Show an error's traceback instead of its one-line message.")
+    ] = False,
 ) -> None:
     set_autoload(False if no_plugins else None)
 
@@ -42,13 +48,23 @@ SetOption = Annotated[list[str], typer.Option("--set", help="Override: dotted.pa
 
 
 @recipe_app.command("validate")
-def recipe_validate(recipes: Annotated[list[Path], typer.Argument(help="Recipe files.")]) -> None:
-    """Validate recipes; every error of every file in one report, exit 1 on any error."""
-    registry = plugins_loaded().registry
+def recipe_validate(
+    recipes: Annotated[list[Path], typer.Argument(help="Recipe files.")],
+    data: Annotated[
+        bool, typer.Option("--data", help="Also read (or generate) the dataset and count each stage's windows.")
+    ] = False,
+) -> None:
+    """Validate recipes as ``recipe run`` would before training; every problem of every file, exit 1 on any."""
+    loaded = plugins_loaded()
     failures = 0
     for path in recipes:
         try:
-            load_recipe(path, registry)
+            recipe = load_recipe(path, loaded.registry).recipe
+            problems = run_problems(recipe, loaded.registry, build_model)
+            if data and not problems:
+                problems = data_problems(recipe, loaded.registry.build("dataset", recipe.data))
+            if problems:
+                raise RecipeError(path, problems)
             console.print(f"{path}: ok")
         except RecipeError as error:
             failures += 1

@@ -42,6 +42,7 @@ from letsmap.engine.run_folder import temporary_path
 from letsmap.recipe import RecipeError, read_recipe_file
 
 RunFunction = Callable[[Path, list[str], Path], Mapping[str, float]]  # (recipe, overrides, out) -> metrics
+CheckFunction = Callable[[Path, list[str]], None]  # (recipe, overrides); raises RecipeError
 
 
 class SweepConfig(BaseModel):
@@ -122,11 +123,30 @@ def plan_runs(sweep: SweepConfig, out: Path) -> list[SweepRun]:
     return runs
 
 
-def run_sweep(sweep_path: Path, out: Path, run: RunFunction, log: Callable[[str], None] = print) -> Path:
-    """Run every pending run of a sweep, then write the comparison table; returns the Markdown path."""
+def run_sweep(
+    sweep_path: Path,
+    out: Path,
+    run: RunFunction,
+    log: Callable[[str], None] = print,
+    check: CheckFunction | None = None,
+) -> Path:
+    """Run every pending run of a sweep, then write the comparison table; returns the Markdown path.
+
+    With ``check``, every pending run is checked before the first one starts (a bad grid point
+    found after hours of training the others wastes them); one RecipeError lists all problems.
+    """
     sweep = load_sweep(sweep_path)
     base = (sweep_path.parent / sweep.base).resolve()
     runs = plan_runs(sweep, out)
+    pending = [item for item in runs if not (item.out / "result.json").is_file()]
+    problems = []
+    for item in pending if check is not None else []:
+        try:
+            check(base, list(item.overrides))
+        except RecipeError as error:
+            problems += [f"{item.arm} seed {item.seed}: {p}" for p in error.problems]
+    if problems:
+        raise RecipeError(sweep_path, problems)
     for i, item in enumerate(runs, 1):
         result_file = item.out / "result.json"
         if result_file.is_file():

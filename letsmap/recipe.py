@@ -22,6 +22,7 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, create_model, model_validator
 
+from letsmap.errors import LetsMapError
 from letsmap.registry import Registry, nearest_kind
 from letsmap.slots import SLOTS, Slot
 
@@ -177,6 +178,9 @@ class RuntimeConfig(Strict):
     precision: Literal["fp32", "bf16", "fp16"] = "fp32"
     keep_last: int = Field(2, ge=1)
     deterministic: bool = False
+    voxel_memory_gib: float = Field(
+        8.0, gt=0, description="the most one batch's voxel features may take (refused before the run otherwise)"
+    )
 
 
 # --- assembling the plugin unions ---------------------------------------------------------------
@@ -236,7 +240,7 @@ _RECIPE_MODELS: dict[int, tuple[Registry, type[BaseModel]]] = {}
 # --- reading files ------------------------------------------------------------------------------
 
 
-class RecipeError(Exception):
+class RecipeError(LetsMapError):
     """One or more problems with one recipe file, each naming the file and the field path."""
 
     def __init__(self, path: Path | str, problems: Sequence[str]) -> None:

@@ -7,10 +7,11 @@ from collections.abc import Iterator, Mapping
 from types import MappingProxyType
 from typing import Any
 
+from letsmap.errors import LetsMapError
 from letsmap.slots import SLOTS, PluginSpec, RegisteredPlugin, Slot
 
 
-class RegistryError(Exception):
+class RegistryError(LetsMapError):
     """A registry lookup or registration that cannot succeed, with what would be valid."""
 
 

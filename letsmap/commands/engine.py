@@ -13,13 +13,10 @@ from typing import Annotated
 import typer
 
 from letsmap.commands.context import load_or_exit, plugins_loaded
-from letsmap.data.formats import DataFormatError, MissingDataError
-from letsmap.engine.checkpoint import CheckpointError
 from letsmap.engine.distributed import launch_torchrun
 from letsmap.engine.metrics import markdown_table, table_notes
 from letsmap.engine.offline import evaluate_checkpoint, infer_images
-from letsmap.engine.run_folder import RunFolderError
-from letsmap.engine.runner import RecipeRunError, RunInterrupted, TrainingDiverged, run_recipe
+from letsmap.engine.runner import RunInterrupted, TrainingDiverged, run_recipe
 
 EXIT_PROBLEM, EXIT_DIVERGED, EXIT_INTERRUPTED = 1, 3, 130
 
@@ -43,9 +40,6 @@ def run(
         raise typer.Exit(launch_torchrun(nproc, args))
     try:
         results = run_recipe(loaded.recipe, plugins_loaded(), out, resume=resume, overwrite=overwrite)
-    except (RecipeRunError, RunFolderError, CheckpointError, DataFormatError, MissingDataError) as error:
-        typer.echo(f"error: {error}", err=True)
-        raise typer.Exit(EXIT_PROBLEM) from None
     except TrainingDiverged as error:
         typer.echo(f"training diverged: {error}", err=True)
         raise typer.Exit(EXIT_DIVERGED) from None
@@ -69,18 +63,14 @@ def eval_command(
 ) -> None:
     """Evaluate a checkpoint beside the priors: IoU per class, mIoU and depth metrics as JSON and a Markdown table."""
     loaded = load_or_exit(recipe, set_ or [])
-    try:
-        rows = evaluate_checkpoint(
-            loaded.recipe,
-            checkpoint,
-            plugins_loaded(),
-            out or checkpoint.parent,
-            stage,
-            allow_untrained_head=allow_untrained_head,
-        )
-    except (CheckpointError, RecipeRunError, ValueError) as error:
-        typer.echo(f"error: {error}", err=True)
-        raise typer.Exit(EXIT_PROBLEM) from None
+    rows = evaluate_checkpoint(
+        loaded.recipe,
+        checkpoint,
+        plugins_loaded(),
+        out or checkpoint.parent,
+        stage,
+        allow_untrained_head=allow_untrained_head,
+    )
     typer.echo(markdown_table(rows) + "\n" + table_notes(rows))
 
 
@@ -107,9 +97,5 @@ def infer_command(
     if fit not in ("stretch", "cover_crop"):
         typer.echo(f"--fit: expected stretch or cover_crop, got {fit!r}", err=True)
         raise typer.Exit(EXIT_PROBLEM)
-    try:
-        written = infer_images(checkpoint, images, out, plugins_loaded(), parsed, fit)  # type: ignore[arg-type]
-    except (CheckpointError, ValueError) as error:
-        typer.echo(f"error: {error}", err=True)
-        raise typer.Exit(EXIT_PROBLEM) from None
+    written = infer_images(checkpoint, images, out, plugins_loaded(), parsed, fit)  # type: ignore[arg-type]
     typer.echo(f"wrote {len(written)} files to {out}")

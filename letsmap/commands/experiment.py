@@ -9,9 +9,11 @@ from typing import Annotated
 import typer
 
 from letsmap.commands.context import plugins_loaded
+from letsmap.engine.preflight import run_problems
 from letsmap.engine.run_folder import RunFolder
 from letsmap.engine.runner import run_recipe
 from letsmap.experiment import run_sweep
+from letsmap.model import build_model
 from letsmap.recipe import RecipeError, load_recipe
 
 app = typer.Typer(help="Sweeps over recipes.", no_args_is_help=True)
@@ -25,6 +27,14 @@ def run_one(recipe: Path, overrides: list[str], out: Path) -> Mapping[str, float
     return results[loaded.recipe.stages[-1].name]
 
 
+def check_one(recipe: Path, overrides: list[str]) -> None:
+    """Everything ``recipe run`` checks before training, for one sweep run."""
+    loaded = load_recipe(recipe, plugins_loaded().registry, overrides)
+    problems = run_problems(loaded.recipe, plugins_loaded().registry, build_model)
+    if problems:
+        raise RecipeError(recipe, problems)
+
+
 @app.command("run")
 def run(
     sweep: Annotated[Path, typer.Argument(help="Sweep file (TOML or JSON), see letsmap.experiment.")],
@@ -33,7 +43,7 @@ def run(
     """Run a sweep (finished runs are skipped) and write results.md / results.csv."""
     out = out or Path("runs") / "sweeps" / sweep.stem
     try:
-        table = run_sweep(sweep, out, run_one, log=typer.echo)
+        table = run_sweep(sweep, out, run_one, log=typer.echo, check=check_one)
     except RecipeError as error:
         typer.echo(str(error), err=True)
         raise typer.Exit(1) from None

@@ -27,6 +27,7 @@ from safetensors.torch import save_file
 from torch import Tensor
 
 from letsmap.engine.run_folder import PARTIAL_WRITES, temporary_path
+from letsmap.errors import LetsMapError
 
 FORMAT = "letsmap-checkpoint/2"  # /1 had no checksum over its metadata
 META_KEY, META_DIGEST_KEY = "letsmap", "letsmap_sha256"
@@ -34,7 +35,7 @@ MODEL_PREFIX, OPTIM_PREFIX, RNG_PREFIX = "model/", "optim/", "rng/"
 _STEP_FILE = re.compile(r"step_(\d+)\.safetensors$")
 
 
-class CheckpointError(Exception):
+class CheckpointError(LetsMapError):
     """A checkpoint that cannot be read or does not fit; the message names the file."""
 
 

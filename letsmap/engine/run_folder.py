@@ -31,6 +31,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from letsmap.errors import LetsMapError
+
 MARKER, LOCK = ".letsmap-run", ".letsmap-lock"
 RUN_ENTRIES = frozenset(
     {MARKER, LOCK, "recipe.json", "labels", "checkpoints", "metrics.jsonl", "eval", "pictures", "result.json"}
@@ -53,7 +55,7 @@ def temporary_path(target: Path) -> Path:
     return target.with_name(f".{target.name}.tmp-{os.getpid()}")
 
 
-class RunFolderError(Exception):
+class RunFolderError(LetsMapError):
     """The output folder cannot be used as asked (exists, in use, not a run folder, nothing to resume)."""
 
 

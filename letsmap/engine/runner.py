@@ -52,6 +52,7 @@ from letsmap.engine.metrics import write_tables
 from letsmap.engine.optim import build_optimizer, lr_factor, set_lr
 from letsmap.engine.pictures import write_evaluation_pictures
 from letsmap.engine.precision import MixedPrecision
+from letsmap.engine.preflight import RecipeRunError, check_runnable, data_problems
 from letsmap.engine.priors import PRIOR_PREFIX, Priors, fit_priors
 from letsmap.engine.progress import MetricsLog, StageProgress, evaluation_progress, notice
 from letsmap.engine.provenance import git_revision, plugin_versions
@@ -64,10 +65,6 @@ from letsmap.registry import Registry
 
 ModelFactory = Callable[[Any, Registry], nn.Module]
 PretextFactory = Callable[[list[Any], Registry], list[nn.Module]]
-
-
-class RecipeRunError(ValueError):
-    """A recipe that validates but cannot run as written (checked before anything is written)."""
 
 
 class TrainingDiverged(RuntimeError):
@@ -102,28 +99,6 @@ class RunControls:
 
     stop: threading.Event = field(default_factory=threading.Event)
     on_step: Callable[[str, int], None] | None = None  # (stage name, steps done) after every step
-
-
-def check_runnable(recipe: Any) -> None:
-    """Cross-field checks a recipe schema cannot express; raises RecipeRunError listing all."""
-    problems = []
-    names = [s.name for s in recipe.stages]
-    for index, stage in enumerate(recipe.stages):
-        where = f"stages.{index} ('{stage.name}')"
-        if names.count(stage.name) > 1:
-            problems.append(f"{where}: stage names must be unique")
-        if stage.steps is None and stage.epochs is None:
-            problems.append(f"{where}: set 'epochs' or 'steps'")
-        if stage.init_from is not None and stage.init_from in names and names.index(stage.init_from) >= index:
-            problems.append(f"{where}: init_from '{stage.init_from}' must be an earlier stage")
-        if stage.init_from is not None and stage.init_from not in names and not Path(stage.init_from).is_file():
-            problems.append(f"{where}: init_from '{stage.init_from}' is neither an earlier stage nor a checkpoint file")
-        kinds = {p.kind for p in stage.pretext}
-        for kind in stage.loss_weights:
-            if kind not in kinds:
-                problems.append(f"{where}: loss_weights names '{kind}', not a pretext of this stage ({sorted(kinds)})")
-    if problems:
-        raise RecipeRunError("\n".join(problems))
 
 
 def check_label_extent(source: DatasetSource, grid: VoxelGridSpec | None) -> None:
@@ -607,13 +582,17 @@ def run_recipe(
     show_progress: bool = True,
 ) -> dict[str, dict[str, float]]:
     """Run a validated recipe into ``out`` (in one process, or in each of torchrun's processes)."""
-    check_runnable(recipe)
+    builders = builders or letsmap_builders()
+    check_runnable(recipe, plugins.registry, builders.build_model)
     ctx = init_distributed(recipe.runtime.device)
     controls = controls or RunControls()
     lock: RunLock | None = None
     try:
         folder = RunFolder(Path(out))
-        runner = Runner(recipe, plugins, folder, builders or letsmap_builders(), ctx, controls, show_progress)
+        runner = Runner(recipe, plugins, folder, builders, ctx, controls, show_progress)
+        problems = data_problems(recipe, runner.source)
+        if problems:  # before the first stage trains: a later stage without a full batch would waste it
+            raise RecipeRunError("\n".join(problems))
         problem: RunFolderError | None = None
         if ctx.is_main:
             try:

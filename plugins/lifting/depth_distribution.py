@@ -81,7 +81,7 @@ def letsmap_liftings() -> list[PluginSpec]:
             kind="depth_distribution",
             config=DepthDistributionConfig,
             factory=build_depth_distribution,
-            capabilities={"uses_density": "optional"},
+            capabilities={"uses_density": "optional", "visibility": True},
             summary="LSS-style categorical depth distribution lifting",
         )
     ]

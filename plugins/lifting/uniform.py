@@ -77,7 +77,7 @@ def letsmap_liftings() -> list[PluginSpec]:
             kind="uniform",
             config=UniformLiftingConfig,
             factory=build_uniform,
-            capabilities={"uses_density": True},
+            capabilities={"uses_density": True, "visibility": True},
             summary="uniform lifting of 2D features into the voxel grid, weighted by the field's density",
         )
     ]

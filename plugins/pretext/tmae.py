@@ -183,7 +183,7 @@ def letsmap_pretexts() -> list[PluginSpec]:
             kind="tmae",
             config=TmaeConfig,
             factory=build_tmae,
-            capabilities={"needs": ["semantic"], "heads": ["rgb"], "stage": "pretrain"},
+            capabilities={"needs": ["semantic"], "heads": ["rgb"], "stage": "pretrain", "masks": True},
             summary="temporal masked autoencoding: masked I_0 -> voxel grid -> RGB of t0..t_n",
         )
     ]

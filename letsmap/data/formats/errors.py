@@ -8,8 +8,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from letsmap.errors import LetsMapError
 
-class MissingDataError(FileNotFoundError):
+
+class MissingDataError(LetsMapError, FileNotFoundError):
     """An expected file or folder of a dataset is absent."""
 
     def __init__(self, path: Path | str, expected: str) -> None:
@@ -18,7 +20,7 @@ class MissingDataError(FileNotFoundError):
         super().__init__(f"missing {self.path}: expected {expected}")
 
 
-class DataFormatError(ValueError):
+class DataFormatError(LetsMapError, ValueError):
     """A dataset file exists but its content cannot be read as the documented format."""
 
     def __init__(self, path: Path | str, problem: str) -> None:

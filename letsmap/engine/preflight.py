@@ -1,0 +1,155 @@
+"""Everything a run can check before it writes anything; ``recipe validate`` and ``recipe run`` share it.
+
+Schema validation (``letsmap.recipe``) checks fields one at a time; these checks read several
+sections together, build the model on the meta device (no memory, no weights read) and, where
+the data is on disk, count the training windows. Each problem names the recipe field it is about.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from letsmap.data.source import DatasetSource
+from letsmap.engine.batches import stage_train_ids
+from letsmap.engine.checkpoint import read_meta
+from letsmap.errors import LetsMapError
+from letsmap.registry import Registry
+
+ModelFactory = Callable[[Any, Registry], nn.Module]
+BYTES_PER_VALUE = 4  # float32 voxel features
+GIB = 2**30
+
+
+class RecipeRunError(LetsMapError, ValueError):
+    """A recipe that validates but cannot run as written (checked before anything is written)."""
+
+
+def stage_problems(recipe: Any) -> list[str]:
+    """Stage names, lengths, ``init_from`` and ``loss_weights``."""
+    problems = []
+    names = [s.name for s in recipe.stages]
+    for index, stage in enumerate(recipe.stages):
+        where = f"stages.{index} ('{stage.name}')"
+        if names.count(stage.name) > 1:
+            problems.append(f"{where}: stage names must be unique")
+        if stage.steps is None and stage.epochs is None:
+            problems.append(f"{where}: set 'epochs' or 'steps'")
+        if stage.init_from is not None:
+            problems += _init_from_problems(where, stage.init_from, names[:index], names)
+        kinds = {p.kind for p in stage.pretext}
+        for kind in stage.loss_weights:
+            if kind not in kinds:
+                problems.append(f"{where}: loss_weights names '{kind}', not a pretext of this stage ({sorted(kinds)})")
+    return problems
+
+
+def _init_from_problems(where: str, init_from: str, earlier: list[str], names: list[str]) -> list[str]:
+    """``init_from`` is an earlier stage, or a checkpoint file whose metadata reads."""
+    if init_from in earlier:
+        return []
+    if init_from in names:
+        return [f"{where}.init_from: '{init_from}' must be an earlier stage"]
+    if not Path(init_from).is_file():
+        return [f"{where}.init_from: '{init_from}' is neither an earlier stage nor a checkpoint file"]
+    try:
+        read_meta(Path(init_from))
+    except (LetsMapError, OSError, ValueError) as error:
+        return [f"{where}.init_from: {error}"]
+    return []
+
+
+def pretext_problems(recipe: Any, registry: Registry) -> list[str]:
+    """What each stage's pretext tasks declare they need (capabilities): pathways, heads, stage mode, masking."""
+    model = recipe.model
+    problems = []
+    for index, stage in enumerate(recipe.stages):
+        for position, pretext in enumerate(stage.pretext):
+            where = f"stages.{index}.pretext.{position} ('{pretext.kind}')"
+            caps = registry.spec("pretext", pretext.kind).capabilities
+            for pathway in ("geometric", "semantic"):
+                if pathway in caps.get("needs", []) and getattr(model, pathway) is None:
+                    problems.append(f"{where}: needs model.{pathway}")
+            heads = [pretext.head] if isinstance(getattr(pretext, "head", None), str) else caps.get("heads", [])
+            defined = ", ".join(model.heads) or "none"
+            missing = [head for head in heads if head not in model.heads]
+            problems += [f"{where}: needs model.heads.{head} (model.heads has: {defined})" for head in missing]
+            if caps.get("stage", stage.mode) != stage.mode:
+                problems.append(f"{where}: runs in {caps['stage']} stages, but stages.{index}.mode is '{stage.mode}'")
+            if caps.get("masks"):
+                problems += _masking_problems(where, model, registry)
+    return problems
+
+
+def _masking_problems(where: str, model: Any, registry: Registry) -> list[str]:
+    problems = []
+    if model.semantic is None or not registry.spec("adapter", model.semantic.adapter.kind).capabilities.get("masking"):
+        problems.append(f"{where}: masks images: model.semantic.adapter must be a masking adapter (e.g. masked_conv)")
+    if model.lifting is None or not registry.spec("lifting", model.lifting.kind).capabilities.get("visibility"):
+        problems.append(f"{where}: masks images: model.lifting must report voxel visibility (e.g. uniform)")
+    return problems
+
+
+def model_problems(recipe: Any, registry: Registry, build_model: ModelFactory) -> list[str]:
+    """The voxel grid (whole voxels, memory within ``runtime.voxel_memory_gib``) and the model built on meta."""
+    from letsmap.model import grid_spec
+
+    grid = None
+    if recipe.model.voxel_grid is not None:
+        try:
+            grid = grid_spec(recipe.model.voxel_grid)
+        except ValueError as error:
+            return [f"model.{error}"]
+    try:
+        with torch.device("meta"):
+            model = build_model(recipe.model, registry)
+    except (LetsMapError, OSError, ValueError) as error:
+        return [f"model: cannot be built: {error}"]
+    lifting = getattr(model, "lifting", None)
+    if grid is None or lifting is None:
+        return []
+    batch = max(stage.batch_size for stage in recipe.stages)
+    estimate = math.prod(grid.shape) * lifting.out_channels * batch * BYTES_PER_VALUE / GIB
+    limit = recipe.runtime.voxel_memory_gib
+    if estimate > limit:
+        return [
+            f"model.voxel_grid: {grid.ny} x {grid.nz} x {grid.nx} voxels x {lifting.out_channels} channels x batch "
+            f"{batch} need about {estimate:.3g} GiB for one voxel tensor, over runtime.voxel_memory_gib = {limit}: "
+            "use a larger voxel_size or smaller ranges, or raise runtime.voxel_memory_gib"
+        ]
+    return []
+
+
+def run_problems(recipe: Any, registry: Registry, build_model: ModelFactory) -> list[str]:
+    """Every problem found without reading the data."""
+    return stage_problems(recipe) + pretext_problems(recipe, registry) + model_problems(recipe, registry, build_model)
+
+
+def data_problems(recipe: Any, source: DatasetSource) -> list[str]:
+    """Each stage has at least one batch of training windows (labelled ones in finetuning)."""
+    problems = []
+    for index, stage in enumerate(recipe.stages):
+        where = f"stages.{index} ('{stage.name}')"
+        try:
+            ids, _ = stage_train_ids(source, stage)
+        except (LetsMapError, ValueError) as error:
+            problems.append(f"{where}: {error}")
+            continue
+        if len(ids) < stage.batch_size:
+            what = "labelled training windows" if stage.mode == "finetune" else "training windows"
+            problems.append(
+                f"{where}.batch_size: {stage.batch_size} is more than the {len(ids)} {what}: lower it or label more"
+            )
+    return problems
+
+
+def check_runnable(recipe: Any, registry: Registry, build_model: ModelFactory) -> None:
+    """Raise RecipeRunError listing every problem ``run_problems`` finds."""
+    problems = run_problems(recipe, registry, build_model)
+    if problems:
+        raise RecipeRunError("\n".join(problems))
