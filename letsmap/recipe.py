@@ -376,6 +376,10 @@ def describe_errors(error: ValidationError, registry: Registry, data: Mapping[st
             valid = registry.kinds(slot)
             given = item.get("input")
             given = given.get("kind") if isinstance(given, Mapping) else given
+            conflict = registry.conflict(slot, given) if isinstance(given, str) else None
+            if conflict is not None:
+                problems.append(f"{_field_path(loc)}: {conflict}")
+                continue
             near = nearest_kind(str(given), valid) if given is not None else None
             hint = f"; did you mean '{near}'?" if near else ""
             problems.append(f"{_field_path(loc)}: unknown {slot} kind {given!r}; valid kinds: {', '.join(valid)}{hint}")

@@ -35,12 +35,29 @@ def nearest_kind(kind: str, valid: list[str]) -> str | None:
 
 
 class Registry:
-    """Kinds per slot. Built once by the plugin manager, then read-only."""
+    """Kinds per slot. Built once by the plugin manager, then read-only.
 
-    def __init__(self, entries: Mapping[Slot, Mapping[str, RegisteredPlugin]]) -> None:
+    A kind that two distributions provide (or that shadows a built-in) is in neither: it is a
+    *conflict*, an error only for what uses that kind, so every other recipe and command works.
+    """
+
+    def __init__(
+        self,
+        entries: Mapping[Slot, Mapping[str, RegisteredPlugin]],
+        conflicts: Mapping[tuple[Slot, str], str] | None = None,
+    ) -> None:
         self._entries: Mapping[Slot, Mapping[str, RegisteredPlugin]] = MappingProxyType(
             {slot: MappingProxyType(dict(sorted(entries.get(slot, {}).items()))) for slot in SLOTS}
         )
+        self._conflicts: Mapping[tuple[Slot, str], str] = MappingProxyType(dict(conflicts or {}))
+
+    def conflict(self, slot: Slot, kind: str) -> str | None:
+        """Why ``kind`` is unusable in ``slot`` (provided twice), or None."""
+        return self._conflicts.get((slot, kind))
+
+    def conflicts(self) -> list[str]:
+        """Every conflict message, for ``letsmap plugins`` to show."""
+        return list(self._conflicts.values())
 
     def kinds(self, slot: Slot) -> list[str]:
         """Registered kinds of one slot, sorted."""
@@ -49,6 +66,9 @@ class Registry:
     def get(self, slot: Slot, kind: str) -> RegisteredPlugin:
         """The plugin registered for ``kind`` in ``slot``; UnknownKindError lists the valid ones."""
         entries = self._slot(slot)
+        conflict = self.conflict(slot, kind)  # type: ignore[arg-type]
+        if conflict is not None:
+            raise RegistryError(conflict)
         if kind not in entries:
             raise UnknownKindError(slot, kind, list(entries))
         return entries[kind]
@@ -79,19 +99,24 @@ class RegistryBuilder:
 
     def __init__(self) -> None:
         self._entries: dict[Slot, dict[str, RegisteredPlugin]] = {slot: {} for slot in SLOTS}
+        self._providers: dict[tuple[Slot, str], list[str]] = {}
 
     def add(self, slot: Slot, spec: PluginSpec, provider: str) -> None:
-        """Register one spec; a second provider of the same kind in a slot is an error naming both."""
+        """Register one spec; a second provider of the same kind in a slot makes the kind a conflict."""
         check_spec(slot, spec, provider)
-        existing = self._entries[slot].get(spec.kind)
-        if existing is not None:
-            raise RegistryError(
-                f"{slot} kind '{spec.kind}' is provided twice: by '{existing.provider}' and by '{provider}'"
-            )
-        self._entries[slot][spec.kind] = RegisteredPlugin(slot=slot, spec=spec, provider=provider)
+        self._providers.setdefault((slot, spec.kind), []).append(provider)
+        self._entries[slot].setdefault(spec.kind, RegisteredPlugin(slot=slot, spec=spec, provider=provider))
 
     def freeze(self) -> Registry:
-        return Registry(self._entries)
+        conflicts = {}
+        for (slot, kind), providers in self._providers.items():
+            if len(providers) > 1:
+                del self._entries[slot][kind]
+                names = " and by ".join(f"'{p}'" for p in providers)
+                conflicts[(slot, kind)] = (
+                    f"{slot} kind '{kind}' is provided twice: by {names}; uninstall one of them to use it"
+                )
+        return Registry(self._entries, conflicts)
 
 
 def check_spec(slot: Slot, spec: PluginSpec, provider: str) -> None:

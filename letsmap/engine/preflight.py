@@ -108,8 +108,8 @@ def model_problems(recipe: Any, registry: Registry, build_model: ModelFactory) -
     try:
         with torch.device("meta"):
             model = build_model(recipe.model, registry)
-    except (LetsMapError, OSError, ValueError) as error:
-        return [f"model: cannot be built: {error}"]
+    except Exception as error:  # noqa: BLE001 - whatever stops the build, the run would stop there too
+        return [f"model: cannot be built ({type(error).__name__}): {error}"]
     lifting = getattr(model, "lifting", None)
     if grid is None or lifting is None:
         return []

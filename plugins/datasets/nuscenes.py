@@ -35,7 +35,7 @@ from letsmap.data.formats import (
 from letsmap.data.formats import split_path as release_split_path
 from letsmap.data.formats.bev_release import metadata_path
 from letsmap.data.formats.errors import DataFormatError
-from letsmap.data.formats.nuscenes_tables import read_table
+from letsmap.data.formats.nuscenes_tables import check_pose_records, read_table
 from letsmap.data.image_fit import FitMode, ImageFit
 from letsmap.data.source import DatasetSource
 from letsmap.data.window_frames import check_camera_offsets, window_offsets
@@ -86,6 +86,8 @@ class NuScenesSource(DatasetSource):
         self.augmentation = config.augment
         tables = {name: read_table(config.root, config.version, name)
                   for name in ("scene", "sample", "sample_data", "calibrated_sensor", "ego_pose", "sensor")}
+        for name in ("calibrated_sensor", "ego_pose"):
+            check_pose_records(config.root, config.version, name, tables[name])
         channel_of_sensor = {t: r["channel"] for t, r in tables["sensor"].items()}
         self.calibration = tables["calibrated_sensor"]
         self.ego_pose = tables["ego_pose"]

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 import tomli_w
+import torch
 from recipe_fixtures import toy_plugins_loaded, toy_recipe
 from typer.testing import CliRunner
 
@@ -26,6 +27,7 @@ runner = CliRunner()
 @pytest.fixture(autouse=True)
 def toy_registry(monkeypatch):
     monkeypatch.setitem(context._state, "loaded", toy_plugins_loaded())
+    monkeypatch.setattr(cli, "build_model", lambda model, registry: torch.nn.Identity())  # toy parts are no model
 
 
 def write(path: Path, data: dict) -> Path:
@@ -42,7 +44,9 @@ def broken_recipe() -> dict:
 
 
 def test_validate_reports_every_error_of_every_file(tmp_path: Path) -> None:
-    good = write(tmp_path / "good.toml", toy_recipe())
+    runnable = toy_recipe()
+    runnable["stages"][0]["steps"] = 1  # validate checks what run checks: a stage needs a length
+    good = write(tmp_path / "good.toml", runnable)
     bad = write(tmp_path / "bad.toml", broken_recipe())
     also_bad = write(tmp_path / "also_bad.toml", {**toy_recipe(), "nme": "typo"})
     result = runner.invoke(cli.app, ["recipe", "validate", str(good), str(bad), str(also_bad)])

@@ -11,6 +11,7 @@ import pytest
 import toy_plugins
 
 from letsmap.plugins import DISABLE_AUTOLOAD_ENV, PluginLoadWarning, load_plugins
+from letsmap.recipe import RecipeError, load_recipe
 from letsmap.registry import RegistryError
 
 EXAMPLE_PACKAGE = Path(__file__).resolve().parents[2] / "examples" / "letsmap-example-head"
@@ -54,8 +55,11 @@ def test_duplicate_kind_across_distributions_names_both(tmp_path: Path, monkeypa
     write_distribution(tmp_path, "dup-one", {"a": "dup_one"}, {"dup_one": source})
     write_distribution(tmp_path, "dup-two", {"b": "dup_two"}, {"dup_two": source})
     monkeypatch.syspath_prepend(str(tmp_path))
-    with pytest.raises(RegistryError, match="provided twice: by 'dup-(one|two)' and by 'dup-(one|two)'"):
-        load_plugins(autoload=True)
+    with pytest.warns(PluginLoadWarning, match="provided twice: by 'dup-(one|two)' and by 'dup-(one|two)'"):
+        loaded = load_plugins(autoload=True)
+    with pytest.raises(RegistryError, match="backbone kind 'toy_backbone' is provided twice: by 'dup-"):
+        loaded.registry.get("backbone", "toy_backbone")
+    assert loaded.registry.get("backbone", "resnet").provider == "letsmap"  # every other kind still works
 
 
 def test_hook_that_raises_is_skipped_with_a_warning(tmp_path: Path, monkeypatch) -> None:
@@ -164,3 +168,59 @@ def test_broken_entry_point_does_not_break_the_cli(tmp_path: Path) -> None:
     result = _run_cli(tmp_path, "plugins")
     assert result.returncode == 0
     assert "broken-plugin:oops" in result.stderr and "skipped" in result.stderr
+
+
+@pytest.mark.parametrize(
+    ("body", "error"),
+    [("import sys\nsys.exit(0)\n", "SystemExit"), ("raise KeyboardInterrupt\n", "KeyboardInterrupt"),
+     ("raise SystemExit('plugin quit')\n", "SystemExit: plugin quit")],
+)
+def test_a_plugin_that_exits_or_interrupts_at_import_is_skipped(tmp_path: Path, monkeypatch, body, error) -> None:
+    write_distribution(tmp_path, "exiting-plugin", {"x": "exiting_plugin"}, {"exiting_plugin": body})
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.warns(PluginLoadWarning, match=f"exiting-plugin:x.*{error}"):
+        loaded = load_plugins(autoload=True)
+    assert "resnet" in loaded.registry.kinds("backbone")
+
+
+def test_a_hook_raising_system_exit_is_skipped(tmp_path: Path, monkeypatch) -> None:
+    source = "from letsmap.hookspecs import hookimpl\n@hookimpl\ndef letsmap_heads():\n    raise SystemExit(3)\n"
+    write_distribution(tmp_path, "exit-hook", {"e": "exit_hook"}, {"exit_hook": source})
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.warns(PluginLoadWarning, match="exit-hook.*letsmap_heads: SystemExit"):
+        load_plugins(autoload=True)
+
+
+def test_a_real_ctrl_c_while_loading_still_stops_the_program(tmp_path: Path, monkeypatch) -> None:
+    source = "import os, signal, time\nos.kill(os.getpid(), signal.SIGINT)\ntime.sleep(5)\n"
+    write_distribution(tmp_path, "slow-plugin", {"s": "slow_plugin"}, {"slow_plugin": source})
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(KeyboardInterrupt):
+        load_plugins(autoload=True)
+
+
+def test_a_misspelled_hook_name_warns_with_the_nearest_hook(tmp_path: Path, monkeypatch) -> None:
+    source = "from letsmap.hookspecs import hookimpl\n@hookimpl\ndef letsmap_head():\n    return []\n"
+    write_distribution(tmp_path, "typo-plugin", {"t": "typo_plugin"}, {"typo_plugin": source})
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.warns(PluginLoadWarning, match="'letsmap_head' is not a LetsMap hook.*did you mean 'letsmap_heads'"):
+        load_plugins(autoload=True)
+
+
+def test_a_kind_shadowing_a_builtin_fails_only_recipes_using_it(tmp_path: Path, monkeypatch) -> None:
+    source = (
+        "from letsmap.hookspecs import hookimpl\n"
+        "from plugins.backbones.resnet import ResNetConfig, build_resnet\n"
+        "from letsmap.slots import PluginSpec\n"
+        "@hookimpl\n"
+        "def letsmap_backbones():\n"
+        "    return [PluginSpec(kind='resnet', config=ResNetConfig, factory=build_resnet)]\n"
+    )
+    write_distribution(tmp_path, "shadow-plugin", {"s": "shadow_plugin"}, {"shadow_plugin": source})
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.warns(PluginLoadWarning, match="backbone kind 'resnet' is provided twice"):
+        loaded = load_plugins(autoload=True)
+    recipe = Path(__file__).resolve().parents[1] / "engine" / "tiny_real.toml"
+    with pytest.raises(RecipeError, match="model.backbone.kind: backbone kind 'resnet' is provided twice: by '"):
+        load_recipe(recipe, loaded.registry)
+    assert "dinov2" in loaded.registry.kinds("backbone")

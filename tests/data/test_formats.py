@@ -54,10 +54,30 @@ def test_official_perspective_parses(tmp_path: Path) -> None:
     np.testing.assert_array_equal(cameras["image_01"].rectification, [[0, -1, 0], [1, 0, 0], [0, 0, 1]])
 
 
+def random_rotation(rng: np.random.Generator) -> np.ndarray:
+    """A proper rotation [3, 3] with every digit random (the readers refuse non-orthonormal ones)."""
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q * np.sign(np.linalg.det(q))
+
+
+def random_pose(rng: np.random.Generator, scale: float = 1.0) -> np.ndarray:
+    pose = np.eye(4)
+    pose[:3, :3], pose[:3, 3] = random_rotation(rng), rng.normal(size=3) * scale
+    return pose
+
+
+def random_projection(rng: np.random.Generator) -> np.ndarray:
+    """[3, 4] with positive focal lengths."""
+    projection = rng.normal(size=(3, 4))
+    projection[0, 0], projection[1, 1] = 500 + rng.random(), 500 + rng.random()
+    return projection
+
+
 def test_perspective_round_trip(tmp_path: Path) -> None:
     rng = np.random.default_rng(0)
     cameras = {
-        name: formats.RectifiedCamera(rng.normal(size=(3, 4)), rng.normal(size=(3, 3)), (64, 32))
+        name: formats.RectifiedCamera(random_projection(rng), random_rotation(rng), (64, 32))
         for name in ("image_00", "image_01")
     }
     formats.write_perspective(tmp_path / "p.txt", cameras)
@@ -72,9 +92,7 @@ def test_cam_to_pose_round_trip(tmp_path: Path) -> None:
     rng = np.random.default_rng(1)
     transforms = {}
     for name in kitti360_layout.CAMERAS:
-        t = np.eye(4)
-        t[:3] = rng.normal(size=(3, 4))
-        transforms[name] = t
+        transforms[name] = random_pose(rng)
     formats.write_cam_to_pose(tmp_path / "c.txt", transforms)
     back = formats.read_cam_to_pose(tmp_path / "c.txt")
     assert list(back) == list(transforms)
@@ -106,9 +124,7 @@ def test_poses_round_trip_keeps_gaps(tmp_path: Path) -> None:
     rng = np.random.default_rng(2)
     poses = {}
     for frame in (3, 4, 9):
-        pose = np.eye(4)
-        pose[:3] = rng.normal(size=(3, 4)) * 100
-        poses[frame] = pose
+        poses[frame] = random_pose(rng, scale=100)
     formats.write_poses(tmp_path / "poses.txt", poses)
     back = formats.read_poses(tmp_path / "poses.txt")
     assert list(back) == [3, 4, 9]

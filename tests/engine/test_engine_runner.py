@@ -145,7 +145,7 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path: Path) -> No
 
 def test_recipe_problems_write_nothing_and_existing_folders_are_refused(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    with pytest.raises(RecipeRunError, match="init_from 'finetune' must be an earlier stage"):
+    with pytest.raises(RecipeRunError, match="init_from: 'finetune' must be an earlier stage"):
         run(out, "stages.0.init_from='finetune'")
     with pytest.raises(RecipeRunError, match="loss_weights names 'nope'"):
         run(out, "stages.0.loss_weights={nope = 1.0}")

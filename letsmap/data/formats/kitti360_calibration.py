@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from letsmap.data.formats.errors import DataFormatError, require_file
+from letsmap.data.formats.plausible import check_finite, check_intrinsics, check_pose, check_rotation
 
 
 def _format_values(values: np.ndarray) -> str:
@@ -35,6 +36,8 @@ def _read_key_values(path: Path, expected: str) -> dict[str, np.ndarray | str]:
             entries[key.strip()] = np.array([float(v) for v in rest.split()], dtype=np.float64)
         except ValueError:
             entries[key.strip()] = rest.strip()
+            continue
+        check_finite(path, f"line {number} ('{key.strip()}')", entries[key.strip()])
     return entries
 
 
@@ -72,11 +75,16 @@ def read_perspective(path: Path) -> dict[str, RectifiedCamera]:
     cameras: dict[str, RectifiedCamera] = {}
     for index in ("00", "01") + tuple(i for i in ("02", "03") if f"P_rect_{i}" in entries):
         size = _take(entries, f"S_rect_{index}", 2, path)
-        cameras[f"image_{index}"] = RectifiedCamera(
+        camera = RectifiedCamera(
             projection=_take(entries, f"P_rect_{index}", 12, path).reshape(3, 4),
             rectification=_take(entries, f"R_rect_{index}", 9, path).reshape(3, 3),
             size=(int(round(size[0])), int(round(size[1]))),
         )
+        check_intrinsics(path, f"key 'P_rect_{index}'", camera.intrinsics)
+        check_rotation(path, f"key 'R_rect_{index}'", camera.rectification)
+        if min(camera.size) < 1:
+            raise DataFormatError(path, f"key 'S_rect_{index}': image size must be positive, got {camera.size}")
+        cameras[f"image_{index}"] = camera
     return cameras
 
 
@@ -99,6 +107,7 @@ def read_cam_to_pose(path: Path) -> dict[str, np.ndarray]:
     for key in entries:
         matrix = np.eye(4)
         matrix[:3] = _take(entries, key, 12, path).reshape(3, 4)
+        check_pose(path, f"key '{key}'", matrix)
         transforms[key] = matrix
     return transforms
 
@@ -153,6 +162,9 @@ def read_mei_yaml(path: Path) -> MeiCalibration:
         parsed = {k: float(values[k]) for k in numeric}
     except ValueError as error:
         raise DataFormatError(path, f"non-numeric calibration value ({error})") from error
+    check_finite(path, "calibration values", np.array(list(parsed.values())))
+    if parsed["gamma1"] <= 0 or parsed["gamma2"] <= 0 or parsed["image_width"] < 1 or parsed["image_height"] < 1:
+        raise DataFormatError(path, "gamma1, gamma2, image_width and image_height must be positive")
     return MeiCalibration(
         camera_name=values.get("camera_name", path.stem),
         width=int(parsed.pop("image_width")),

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from letsmap.data.formats.errors import DataFormatError, require_file
+from letsmap.data.formats.plausible import check_pose
 
 
 def read_poses(path: Path) -> dict[int, np.ndarray]:
@@ -29,6 +30,7 @@ def read_poses(path: Path) -> dict[int, np.ndarray]:
             pose[:3] = np.array([float(v) for v in fields[1:]], dtype=np.float64).reshape(3, 4)
         except ValueError as error:
             raise DataFormatError(path, f"line {number} is not numeric ({error})") from error
+        check_pose(path, f"line {number}", pose)
         poses[frame] = pose
     return poses
 

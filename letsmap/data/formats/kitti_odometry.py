@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from letsmap.data.formats.errors import DataFormatError, MissingDataError, require_dir, require_file
+from letsmap.data.formats.plausible import check_finite, check_intrinsics, check_pose
 
 CAMERAS = ("image_0", "image_1", "image_2", "image_3")
 
@@ -85,10 +86,11 @@ def read_calib(path: Path, cameras: list[str]) -> dict[str, np.ndarray]:
     """{camera: [3, 4] float64 projection} for ``cameras``; only their ``P<i>:`` lines are required."""
     require_file(path, "KITTI odometry calib.txt with lines 'P0: <12 numbers>' .. 'P3: ...'")
     lines: dict[str, str] = {}
-    for line in path.read_text().splitlines():
+    numbers: dict[str, int] = {}
+    for number, line in enumerate(path.read_text().splitlines(), start=1):
         key, sep, values = line.partition(":")
         if sep:
-            lines[key.strip()] = values
+            lines[key.strip()], numbers[key.strip()] = values, number
     projections = {}
     for camera in cameras:
         key = f"P{camera.removeprefix('image_')}"
@@ -101,6 +103,8 @@ def read_calib(path: Path, cameras: list[str]) -> dict[str, np.ndarray]:
         if len(values) != 12:
             raise DataFormatError(path, f"line '{key}:' has {len(values)} numbers, expected 12 (a 3x4 matrix)")
         projection = np.array(values, dtype=np.float64).reshape(3, 4)
+        check_finite(path, f"line {numbers[key]} ('{key}:')", projection)
+        check_intrinsics(path, f"line {numbers[key]} ('{key}:')", projection[:, :3])
         if projection[1, 0] != 0 or not np.allclose(projection[2, :3], [0, 0, 1]) or projection[0, 0] <= 0:
             raise DataFormatError(path, f"line '{key}:' is not a rectified projection K [I | t] "
                                         "(K upper triangular, last row 0 0 1)")
@@ -139,6 +143,7 @@ def read_poses(path: Path) -> np.ndarray:
             pose[:3] = np.array([float(v) for v in fields], dtype=np.float64).reshape(3, 4)
         except ValueError as error:
             raise DataFormatError(path, f"line {number} is not numeric ({error})") from error
+        check_pose(path, f"line {number}", pose)
         poses.append(pose)
     return np.stack(poses) if poses else np.zeros((0, 4, 4))
 

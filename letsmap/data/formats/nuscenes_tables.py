@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from letsmap.data.formats.errors import DataFormatError, require_dir, require_file
+from letsmap.data.formats.plausible import check_finite, check_intrinsics
 
 TABLES = ("scene", "sample", "sample_data", "calibrated_sensor", "ego_pose", "sensor")
 
@@ -56,3 +57,22 @@ def pose_matrix(record: dict[str, Any]) -> np.ndarray:
     matrix[:3, :3] = quaternion_to_matrix(record["rotation"])
     matrix[:3, 3] = record["translation"]
     return matrix
+
+
+def check_pose_records(root: Path, version: str, name: str, records: dict[str, dict[str, Any]]) -> None:
+    """Every record of a pose table (``ego_pose``, ``calibrated_sensor``): a finite translation [3] and a
+    finite, non-zero quaternion [4]; cameras also a finite pinhole with fx, fy > 0. Errors name the token."""
+    path = table_path(root, version, name)
+    for token, record in records.items():
+        where = f"record '{token}'"
+        try:
+            translation = np.asarray(record["translation"], dtype=np.float64).reshape(3)
+            rotation = np.asarray(record["rotation"], dtype=np.float64).reshape(4)
+            intrinsic = np.asarray(record.get("camera_intrinsic") or np.eye(3), dtype=np.float64).reshape(3, 3)
+        except (KeyError, TypeError, ValueError) as error:
+            raise DataFormatError(path, f"{where}: translation [3], rotation (w, x, y, z) expected ({error})") from None
+        check_finite(path, f"{where} translation", translation)
+        check_finite(path, f"{where} rotation", rotation)
+        if np.linalg.norm(rotation) < 1e-6:
+            raise DataFormatError(path, f"{where}: rotation quaternion is zero")
+        check_intrinsics(path, f"{where} camera_intrinsic", intrinsic)
