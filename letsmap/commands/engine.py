@@ -6,6 +6,7 @@ diverged (last good checkpoint kept), 130 stopped by Ctrl-C after writing a chec
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Annotated
@@ -15,7 +16,7 @@ import typer
 from letsmap.commands.context import load_or_exit, plugins_loaded
 from letsmap.engine.distributed import launch_torchrun
 from letsmap.engine.metrics import markdown_table, table_notes
-from letsmap.engine.offline import evaluate_checkpoint, infer_images
+from letsmap.engine.offline import DEFAULT_MAX_PIXELS, evaluate_checkpoint, infer_images
 from letsmap.engine.runner import RunInterrupted, TrainingDiverged, run_recipe
 
 EXIT_PROBLEM, EXIT_DIVERGED, EXIT_INTERRUPTED = 1, 3, 130
@@ -82,6 +83,9 @@ def infer_command(
         str | None, typer.Option(help="fx,fy,cx,cy of the given images (default: the training camera's).")
     ] = None,
     fit: Annotated[str, typer.Option(help="stretch or cover_crop onto the training image size.")] = "cover_crop",
+    max_pixels: Annotated[
+        int, typer.Option(min=1, help="Refuse larger images (checked from the file header before decoding).")
+    ] = DEFAULT_MAX_PIXELS,
 ) -> None:
     """Predict BEV maps of single images: colour PNGs in the KITTI-360 palette and uint8 class arrays."""
     parsed = None
@@ -90,12 +94,14 @@ def infer_command(
             values = [float(v) for v in intrinsics.split(",")]
         except ValueError:
             values = []
-        if len(values) != 4:
-            typer.echo(f"--intrinsics: expected fx,fy,cx,cy, got {intrinsics!r}", err=True)
+        if len(values) != 4 or not all(math.isfinite(v) for v in values) or min(values[:2]) <= 0:
+            typer.echo(f"--intrinsics: expected finite fx,fy,cx,cy with fx, fy > 0, got {intrinsics!r}", err=True)
             raise typer.Exit(EXIT_PROBLEM)
         parsed = (values[0], values[1], values[2], values[3])
     if fit not in ("stretch", "cover_crop"):
         typer.echo(f"--fit: expected stretch or cover_crop, got {fit!r}", err=True)
         raise typer.Exit(EXIT_PROBLEM)
-    written = infer_images(checkpoint, images, out, plugins_loaded(), parsed, fit)  # type: ignore[arg-type]
+    written = infer_images(
+        checkpoint, images, out, plugins_loaded(), parsed, fit, max_pixels=max_pixels  # type: ignore[arg-type]
+    )
     typer.echo(f"wrote {len(written)} files to {out}")

@@ -6,6 +6,7 @@ the camera (image size, intrinsics) is the one recorded from the training data, 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -16,6 +17,7 @@ import torch
 from torch import nn
 
 from letsmap.data.batch import Batch
+from letsmap.data.formats.image_header import header_size
 from letsmap.data.image_fit import FitMode, ImageFit
 from letsmap.engine.batches import eval_batches, stage_source, stage_val_ids
 from letsmap.engine.checkpoint import Checkpoint, CheckpointError, load_checkpoint
@@ -30,6 +32,17 @@ from letsmap.plugins import LoadedPlugins
 from letsmap.recipe import RecipeError, validate_recipe
 
 BEV_HEAD = "heads.bev"  # the module prefix of the head ``predict_bev`` uses
+DEFAULT_MAX_PIXELS = 50_000_000  # a 8K frame is 33 Mpx; far beyond any camera the model is trained on
+
+
+def check_image_pixels(path: Path, size: tuple[int, int] | None, max_pixels: int) -> None:
+    """Refuse an image of more than ``max_pixels`` (``size`` = (height, width); None: not known yet)."""
+    if size is not None and size[0] * size[1] > max_pixels:
+        height, width = size
+        raise ValueError(
+            f"{path}: {width} x {height} = {width * height:,} pixels is more than --max-pixels {max_pixels:,} "
+            f"(decoding alone would take {3 * width * height / 2**30:.1f} GiB): resize the image or raise --max-pixels"
+        )
 
 
 def restore_model(
@@ -121,6 +134,12 @@ def evaluate_checkpoint(
         priors=priors,
         loss_weights=dict(stage.loss_weights) if stage.mode == "pretrain" else None,
     )
+    non_finite = sorted(name for name, value in result.metrics.items() if not math.isfinite(value))
+    if non_finite:  # a table of NaN would pass for a result
+        raise CheckpointError(
+            f"{checkpoint_path}: evaluation gave non-finite {', '.join(non_finite)}: the weights or the data hold "
+            "NaN / inf (nothing written)"
+        )
     label = checkpoint_path.stem if checkpoint_path.stem not in ("final", "best") else checkpoint_path.parent.name
     rows = {f"{recipe.name} ({checkpoint_path.name})": result.metrics, **result.priors}
     write_tables(out, f"eval_{label}", rows, priors.note())
@@ -138,12 +157,17 @@ def infer_images(
     fit: FitMode = "cover_crop",
     builders: ModelBuilders | None = None,
     device_request: str = "auto",
+    max_pixels: int = DEFAULT_MAX_PIXELS,
 ) -> list[Path]:
     """BEV maps of single front images: ``<stem>_bev.png`` (KITTI-360 palette) and ``<stem>_bev.npy`` (uint8).
 
     ``intrinsics`` (fx, fy, cx, cy) describe the given images; without them the training camera's
     intrinsics are used, which assumes the images come from that camera at the training size.
+    Every image is checked (from its header where the format allows) to hold at most ``max_pixels``
+    before anything is decoded or written.
     """
+    for path in images:
+        check_image_pixels(path, header_size(path) if path.is_file() else None, max_pixels)
     checkpoint = load_checkpoint(checkpoint_path)
     try:
         recipe = validate_recipe(checkpoint.meta["recipe"], plugins.registry, checkpoint_path)
@@ -165,6 +189,7 @@ def infer_images(
         bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if bgr is None:
             raise ValueError(f"{path}: cannot read this image")
+        check_image_pixels(path, bgr.shape[:2], max_pixels)  # formats without a header read above
         rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
         plan = ImageFit.plan(rgb.shape[:2], target, fit)
         if intrinsics is not None:
