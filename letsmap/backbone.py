@@ -84,9 +84,17 @@ def read_state_dict(path: Path) -> dict[str, Tensor]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint {path} does not exist or is not a file")
-    if path.suffix == ".safetensors":
-        return load_file(path)
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        if path.suffix == ".safetensors":
+            return load_file(path)
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # noqa: BLE001 - unpickling, zip, safetensors and EOF errors all mean "unreadable"
+        # the first line only: torch's advice to retry with weights_only=False would let the file run code
+        reason = str(error).strip().splitlines()[0][:200] if str(error).strip() else ""
+        raise ValueError(
+            f"checkpoint {path} cannot be read ({type(error).__name__}: {reason}); is it a truncated file or "
+            "another format (official .pth, HF .safetensors/.bin and LetsMap .safetensors are read)?"
+        ) from None
     if not isinstance(state, Mapping) or not all(isinstance(v, Tensor) for v in state.values()):
         raise ValueError(
             f"checkpoint {path} is not a flat name -> tensor state dict (got {type(state).__name__}); "

@@ -113,4 +113,4 @@ def test_weights_convert_with_unknown_kind_or_bad_option_exits_1_without_traceba
 def test_infer_with_non_numeric_intrinsics_exits_1_naming_the_option(tmp_path: Path) -> None:
     command = ["infer", str(tmp_path / "a.png"), "--checkpoint", str(tmp_path / "c.safetensors")]
     result = runner.invoke(cli.app, [*command, "--out", str(tmp_path), "--intrinsics", "1,2,3,x"])
-    assert result.exit_code == 1 and "--intrinsics: expected fx,fy,cx,cy" in result.output
+    assert result.exit_code == 1 and "--intrinsics: expected finite fx,fy,cx,cy" in result.output

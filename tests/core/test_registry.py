@@ -37,8 +37,11 @@ def test_unknown_kind_lists_valid_kinds_and_the_nearest() -> None:
 def test_duplicate_kind_in_a_slot_names_both_providers() -> None:
     builder = RegistryBuilder()
     builder.add("head", _spec("toy_head"), "first-dist")
+    builder.add("head", _spec("toy_head"), "second-dist")
+    registry = builder.freeze()  # the kind is a conflict: an error only where it is used
     with pytest.raises(RegistryError, match="first-dist.*second-dist"):
-        builder.add("head", _spec("toy_head"), "second-dist")
+        registry.get("head", "toy_head")
+    assert "toy_head" not in registry.kinds("head") and "first-dist" in registry.conflicts()[0]
 
 
 def test_spec_whose_config_kind_disagrees_is_rejected() -> None:
