@@ -212,3 +212,19 @@ def test_label_extent_check_passes_within_half_a_label_pixel_and_names_both_exte
     message = str(caught.value)
     assert "x -28.570..28.570 m, z 0.000..52.378 m (768 x 704 px of 0.0744 m" in message
     assert "x -16.000..16.000 m, z 0.000..32.000 m (32 x 32 voxels of 1 m)" in message
+
+
+def test_offline_evaluation_refuses_non_finite_metrics_and_writes_no_table(tmp_path: Path) -> None:
+    from letsmap.engine.checkpoint import CheckpointError, save_checkpoint
+    from letsmap.engine.offline import evaluate_checkpoint
+
+    out = tmp_path / "run"
+    run(out)
+    final = load_checkpoint(out / "checkpoints" / "finetune" / "final.safetensors")
+    poisoned = {key: torch.full_like(value, float("nan")) for key, value in final.model.items()}
+    meta = {key: value for key, value in final.meta.items() if key not in ("format", "sha256", "optimizer")}
+    nan_path = save_checkpoint(tmp_path / "nan" / "final.safetensors", poisoned, meta)
+    plugins = toy_plugins()
+    with pytest.raises(CheckpointError, match=r"nan.*final.safetensors: evaluation gave non-finite"):
+        evaluate_checkpoint(toy_recipe(plugins), nan_path, plugins, tmp_path / "eval", builders=toy_engine.TOY_BUILDERS)
+    assert not (tmp_path / "eval").exists()
