@@ -8,6 +8,7 @@ the data is on disk, count the training windows. Each problem names the recipe f
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -19,6 +20,7 @@ from letsmap.data.source import DatasetSource
 from letsmap.engine.batches import stage_train_ids
 from letsmap.engine.checkpoint import read_meta
 from letsmap.errors import LetsMapError
+from letsmap.model import grid_spec
 from letsmap.registry import Registry
 
 ModelFactory = Callable[[Any, Registry], nn.Module]
@@ -97,16 +99,15 @@ def _masking_problems(where: str, model: Any, registry: Registry) -> list[str]:
 
 def model_problems(recipe: Any, registry: Registry, build_model: ModelFactory) -> list[str]:
     """The voxel grid (whole voxels, memory within ``runtime.voxel_memory_gib``) and the model built on meta."""
-    from letsmap.model import grid_spec
-
     grid = None
     if recipe.model.voxel_grid is not None:
         try:
             grid = grid_spec(recipe.model.voxel_grid)
         except ValueError as error:
             return [f"model.{error}"]
-    try:
-        with torch.device("meta"):
+    try:  # weights files are read and matched key by key; copying them into meta tensors is the no-op torch warns of
+        with torch.device("meta"), warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*copying from a non-meta parameter", category=UserWarning)
             model = build_model(recipe.model, registry)
     except Exception as error:  # noqa: BLE001 - whatever stops the build, the run would stop there too
         return [f"model: cannot be built ({type(error).__name__}): {error}"]

@@ -52,7 +52,7 @@ from letsmap.engine.metrics import write_tables
 from letsmap.engine.optim import build_optimizer, lr_factor, set_lr
 from letsmap.engine.pictures import write_evaluation_pictures
 from letsmap.engine.precision import MixedPrecision
-from letsmap.engine.preflight import RecipeRunError, check_runnable, data_problems
+from letsmap.engine.preflight import ModelFactory, RecipeRunError, check_runnable, data_problems
 from letsmap.engine.priors import PRIOR_PREFIX, Priors, fit_priors
 from letsmap.engine.progress import MetricsLog, StageProgress, evaluation_progress, notice
 from letsmap.engine.provenance import git_revision, plugin_versions
@@ -63,7 +63,6 @@ from letsmap.plugins import LoadedPlugins
 from letsmap.recipe import StageRecipe
 from letsmap.registry import Registry
 
-ModelFactory = Callable[[Any, Registry], nn.Module]
 PretextFactory = Callable[[list[Any], Registry], list[nn.Module]]
 
 
