@@ -17,7 +17,9 @@ from letsmap.commands.context import load_or_exit, plugins_loaded
 from letsmap.engine.distributed import launch_torchrun
 from letsmap.engine.metrics import markdown_table, table_notes
 from letsmap.engine.offline import DEFAULT_MAX_PIXELS, evaluate_checkpoint, infer_images
+from letsmap.engine.preflight import check_runnable
 from letsmap.engine.runner import RunInterrupted, TrainingDiverged, run_recipe
+from letsmap.model import build_model
 
 EXIT_PROBLEM, EXIT_DIVERGED, EXIT_INTERRUPTED = 1, 3, 130
 
@@ -35,6 +37,7 @@ def run(
     loaded = load_or_exit(recipe, overrides)
     out = out or Path("runs") / loaded.recipe.name
     if nproc > 1 and "WORLD_SIZE" not in os.environ:
+        check_runnable(loaded.recipe, plugins_loaded().registry, build_model)  # once here, not once per process
         args = ["letsmap.cli", *(["--no-plugins"] if no_plugins else []), "recipe", "run", str(recipe)]
         args += [f"--set={o}" for o in overrides] + ["--out", str(out)]
         args += ["--resume"] * resume + ["--overwrite"] * overwrite

@@ -689,3 +689,17 @@ def test_every_other_command_works_beside_a_conflicting_plugin(tmp_path: Path, m
     depth = Path(__file__).resolve().parents[2] / "recipes" / "synthetic" / "depth.toml"  # geometry only: no lifting
     shown = CliRunner().invoke(cli.app, ["recipe", "show", str(depth)])  # the plugins loaded above, once
     assert shown.exit_code == 0, shown.output
+
+
+def test_nproc_checks_the_recipe_once_before_launching_torchrun(tmp_path: Path, monkeypatch) -> None:
+    from letsmap.commands import engine
+
+    monkeypatch.setattr(engine, "launch_torchrun", lambda nproc, args: pytest.fail("launched a bad recipe"))
+    monkeypatch.delenv("WORLD_SIZE", raising=False)
+    bad = tmp_path / "r.toml"
+    bad.write_text(tiny_text().replace("voxel_size = 1.0", "voxel_size = 0.7"))
+    result = CliRunner().invoke(
+        cli.app, ["--no-plugins", "recipe", "run", str(bad), "--nproc", "2", "--out", str(tmp_path / RUN)]
+    )
+    assert result.exit_code == 1 and result.output.count("voxel_grid.x_range") == 1
+    assert not (tmp_path / RUN).exists()
