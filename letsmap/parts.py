@@ -159,6 +159,10 @@ class PretextTask(nn.Module, ABC):
     def forward(self, model: LetsMapModel, batch: Batch) -> PretextOutput:
         """Loss, logs and visuals of one batch."""
 
+    def problems(self, model: LetsMapModel) -> list[str]:
+        """Why this task cannot run on ``model`` (asked before training, on the meta-device model); none here."""
+        return []
+
 
 AdapterBuilder = Callable[[FeatureSpec], Adapter]
 FieldBuilder = Callable[[int], DensityField]  # input: the geometric adapter's channels

@@ -111,19 +111,32 @@ def model_problems(recipe: Any, registry: Registry, build_model: ModelFactory) -
             model = build_model(recipe.model, registry)
     except Exception as error:  # noqa: BLE001 - whatever stops the build, the run would stop there too
         return [f"model: cannot be built ({type(error).__name__}): {error}"]
+    problems = _task_problems(recipe, registry, model)
     lifting = getattr(model, "lifting", None)
     if grid is None or lifting is None:
-        return []
+        return problems
     batch = max(stage.batch_size for stage in recipe.stages)
     estimate = math.prod(grid.shape) * lifting.out_channels * batch * BYTES_PER_VALUE / GIB
     limit = recipe.runtime.voxel_memory_gib
     if estimate > limit:
-        return [
+        return problems + [
             f"model.voxel_grid: {grid.ny} x {grid.nz} x {grid.nx} voxels x {lifting.out_channels} channels x batch "
             f"{batch} need about {estimate:.3g} GiB for one voxel tensor, over runtime.voxel_memory_gib = {limit}: "
             "use a larger voxel_size or smaller ranges, or raise runtime.voxel_memory_gib"
         ]
-    return []
+    return problems
+
+
+def _task_problems(recipe: Any, registry: Registry, model: nn.Module) -> list[str]:
+    """What each pretext task says about the built model (``PretextTask.problems``)."""
+    problems = []
+    for index, stage in enumerate(recipe.stages):
+        for position, config in enumerate(stage.pretext):
+            with torch.device("meta"):
+                task = registry.build("pretext", config)
+            for problem in getattr(task, "problems", lambda model: [])(model):
+                problems.append(f"stages.{index}.pretext.{position} ('{config.kind}'): {problem}")
+    return problems
 
 
 def run_problems(recipe: Any, registry: Registry, build_model: ModelFactory) -> list[str]:

@@ -132,15 +132,19 @@ class TemporalMae(PretextTask):
             return voxels.density
         return voxels.density * voxels.visible + (1 - voxels.visible)  # a mask-token voxel weighs 1
 
+    def problems(self, model: LetsMapModel) -> list[str]:
+        patch, granularity = self.config.mask_patch, model.backbone.mask_granularity
+        if patch % granularity:
+            return [f"mask_patch {patch} must be a multiple of the backbone's mask granularity {granularity}"]
+        return []
+
     def forward(self, model: LetsMapModel, batch: Batch) -> PretextOutput:
         config = self.config
         batch_size, _, _, height, width = batch.shape
         granularity = model.backbone.mask_granularity
-        if config.mask_patch % granularity:
-            raise ValueError(
-                f"tmae: mask_patch {config.mask_patch} must be a multiple of the backbone's mask "
-                f"granularity {granularity}"
-            )
+        problems = self.problems(model)
+        if problems:
+            raise ValueError(f"tmae: {problems[0]}")
         if height % config.mask_patch or width % config.mask_patch:
             raise ValueError(f"tmae: image size {height}x{width} must be a multiple of mask_patch {config.mask_patch}")
         mask = random_patch_mask(

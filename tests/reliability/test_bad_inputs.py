@@ -208,6 +208,11 @@ RECIPE_CASES = [
         "model.semantic.adapter must be a masking adapter",
     ),
     Case(
+        "tmae-patch-off-granularity",
+        edited("r.toml", "mask_patch = 32", "mask_patch = 48"),
+        "stages.0.pretext.1 ('tmae'): mask_patch 48 must be a multiple of the backbone's mask granularity 32",
+    ),
+    Case(
         "tmae-in-finetune",
         edited("r.toml", 'pretext = [{ kind = "bev_ce" }]', 'pretext = [{ kind = "tmae" }]'),
         "stages.1.mode is 'finetune'",
