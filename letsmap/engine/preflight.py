@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +30,21 @@ GIB = 2**30
 
 class RecipeRunError(LetsMapError, ValueError):
     """A recipe that validates but cannot run as written (checked before anything is written)."""
+
+
+def prefix_match(name: str, prefixes: Sequence[str]) -> bool:
+    """``name`` is one of ``prefixes`` or lies under one (``heads.bev`` matches ``heads.bev.conv.weight``)."""
+    return any(name == p or name.startswith(p + ".") for p in prefixes)
+
+
+def unmatched_trainable(model: nn.Module, prefixes: Sequence[str]) -> str | None:
+    """What is wrong with a ``trainable`` list whose prefixes match no parameter of ``model`` (None: nothing)."""
+    names = [n for n, _ in model.named_parameters()]
+    unmatched = [p for p in prefixes if not any(prefix_match(n, [p]) for n in names)]
+    if not unmatched:
+        return None
+    modules = sorted({".".join(n.split(".")[:2]) for n in names})
+    return f"trainable prefixes {unmatched} match no parameter; modules with parameters: {modules}"
 
 
 def stage_problems(recipe: Any) -> list[str]:
@@ -112,6 +127,10 @@ def model_problems(recipe: Any, registry: Registry, build_model: ModelFactory) -
     except Exception as error:  # noqa: BLE001 - whatever stops the build, the run would stop there too
         return [f"model: cannot be built ({type(error).__name__}): {error}"]
     problems = _task_problems(recipe, registry, model)
+    for index, stage in enumerate(recipe.stages):
+        problem = unmatched_trainable(model, stage.trainable) if stage.trainable is not None else None
+        if problem is not None:
+            problems.append(f"stages.{index}.trainable: {problem}")
     lifting = getattr(model, "lifting", None)
     if grid is None or lifting is None:
         return problems

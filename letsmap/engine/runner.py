@@ -52,7 +52,14 @@ from letsmap.engine.metrics import write_tables
 from letsmap.engine.optim import build_optimizer, lr_factor, set_lr
 from letsmap.engine.pictures import write_evaluation_pictures
 from letsmap.engine.precision import MixedPrecision
-from letsmap.engine.preflight import ModelFactory, RecipeRunError, check_runnable, data_problems
+from letsmap.engine.preflight import (
+    ModelFactory,
+    RecipeRunError,
+    check_runnable,
+    data_problems,
+    prefix_match,
+    unmatched_trainable,
+)
 from letsmap.engine.priors import PRIOR_PREFIX, Priors, fit_priors
 from letsmap.engine.progress import MetricsLog, StageProgress, evaluation_progress, notice
 from letsmap.engine.provenance import git_revision, plugin_versions
@@ -139,22 +146,15 @@ class Objective(nn.Module):
         return total, logs  # type: ignore[return-value]
 
 
-def prefix_match(name: str, prefixes: Sequence[str]) -> bool:
-    """``name`` is one of ``prefixes`` or lies under one (``heads.bev`` matches ``heads.bev.conv.weight``)."""
-    return any(name == p or name.startswith(p + ".") for p in prefixes)
-
-
 def select_trainable(model: nn.Module, prefixes: Sequence[str], strict: bool) -> list[nn.Parameter]:
     """Freeze every parameter outside ``prefixes``; when ``strict`` each prefix must match a parameter.
 
     A recipe's own ``trainable`` list is strict (a typo must not silently freeze a module); the
     model's default list may name modules that happen to have no parameters (e.g. uniform lifting).
     """
-    names = [n for n, _ in model.named_parameters()]
-    unmatched = [p for p in prefixes if not any(prefix_match(n, [p]) for n in names)]
-    if unmatched and strict:
-        modules = sorted({".".join(n.split(".")[:2]) for n in names})
-        raise RecipeRunError(f"trainable prefixes {unmatched} match no parameter; modules with parameters: {modules}")
+    problem = unmatched_trainable(model, prefixes) if strict else None
+    if problem is not None:
+        raise RecipeRunError(problem)
     params = []
     for name, param in model.named_parameters():
         param.requires_grad_(prefix_match(name, prefixes))

@@ -213,6 +213,11 @@ RECIPE_CASES = [
         "stages.0.pretext.1 ('tmae'): mask_patch 48 must be a multiple of the backbone's mask granularity 32",
     ),
     Case(
+        "trainable-typo",
+        edited("r.toml", 'init_from = "pretrain"', 'init_from = "pretrain"\ntrainable = ["heads.bevv"]'),
+        "stages.1.trainable: trainable prefixes ['heads.bevv'] match no parameter",
+    ),
+    Case(
         "tmae-in-finetune",
         edited("r.toml", 'pretext = [{ kind = "bev_ce" }]', 'pretext = [{ kind = "tmae" }]'),
         "stages.1.mode is 'finetune'",
