@@ -118,6 +118,12 @@ class LabelsConfig(Strict):
         "seed trains and validates on the same frames",
     )
 
+    @model_validator(mode="after")
+    def _fixed_mode_names_its_split(self) -> LabelsConfig:
+        if self.mode == "fixed" and self.fixed_name is None:
+            raise ValueError("mode 'fixed' needs fixed_name, the label release's split (e.g. 'train_1')")
+        return self
+
 
 class OptimizerConfig(Strict):
     name: Literal["sgd", "adamw"] = "sgd"

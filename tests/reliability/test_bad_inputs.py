@@ -246,6 +246,11 @@ RECIPE_CASES = [
         ),
         "stages.1.labels.fraction",
     ),
+    Case(
+        "fixed-labels-without-name",
+        edited("r.toml", 'init_from = "pretrain"', 'init_from = "pretrain"\nlabels = { mode = "fixed" }'),
+        "stages.1.labels: Value error, mode 'fixed' needs fixed_name",
+    ),
     Case("precision-unknown", appended("r.toml", '\n[runtime]\nprecision = "fp8"\n'), "runtime.precision"),
     Case("run-unknown-kind", run_recipe_case("r.toml", 'kind = "resnet"', 'kind = "resnte"'), "model.backbone.kind"),
     Case("run-huge-grid", run_recipe_case("r.toml", "voxel_size = 1.0", "voxel_size = 0.001"), "voxel_memory_gib"),
