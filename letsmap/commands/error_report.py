@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
-import click
+import typer
 from pydantic import ValidationError
 from typer.core import TyperGroup
 
@@ -23,17 +23,20 @@ EXIT_PROBLEM = 1
 def error_message(error: BaseException) -> str:
     """One message: what went wrong (the error names the file or field) and how to see more."""
     text = str(error).strip() or type(error).__name__
+    if isinstance(error, ValidationError):  # one line per field, without pydantic's links
+        fields = (f"{'.'.join(map(str, e['loc']))}: {e['msg']} (got {e.get('input')!r})" for e in error.errors())
+        text = f"{error.title}: " + "; ".join(fields)
     return f"error: {text}\n(run 'letsmap --debug ...' to see the traceback)"
 
 
 class ErrorReportingGroup(TyperGroup):
     """The root command group: every subcommand runs inside ``invoke``, so one handler covers all."""
 
-    def invoke(self, ctx: click.Context) -> Any:
+    def invoke(self, ctx: typer.Context) -> Any:
         try:
             return super().invoke(ctx)
         except EXPECTED_ERRORS as error:
             if ctx.params.get("debug"):
                 raise
-            click.echo(error_message(error), err=True)
-            raise click.exceptions.Exit(EXIT_PROBLEM) from None
+            typer.echo(error_message(error), err=True)
+            raise typer.Exit(EXIT_PROBLEM) from None

@@ -7,7 +7,9 @@ trains: recipes are refused before training, data before a run folder exists.
 
 from __future__ import annotations
 
+import os
 import struct
+import subprocess
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -16,7 +18,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from click.exceptions import Exit
 from typer.testing import CliRunner
 
 from letsmap import cli
@@ -670,7 +671,7 @@ def test_a_bad_input_is_one_message_naming_it_and_writes_nothing_else(
         result = CliRunner().invoke(cli.app, [*flags, *args])
     message = result.stderr or result.output
     assert result.exit_code in (1, 2), f"exit {result.exit_code}: {result.output}"
-    assert result.exception is None or isinstance(result.exception, SystemExit | Exit), repr(result.exception)
+    assert result.exception is None or isinstance(result.exception, SystemExit), repr(result.exception)
     assert "Traceback" not in result.output
     assert case.names in message, message
     assert snapshot(work) == before  # nothing outside the run folder changed
@@ -682,7 +683,7 @@ def test_debug_shows_the_traceback_the_message_hides(tmp_path: Path) -> None:
     args = ["infer", "--checkpoint", str(tmp_path / "none.safetensors"), str(image(tmp_path)), "--out", str(tmp_path)]
     quiet = CliRunner().invoke(cli.app, ["--no-plugins", *args])
     assert quiet.exit_code == 1 and "none.safetensors: checkpoint file not found" in quiet.output
-    assert "--debug" in quiet.output and isinstance(quiet.exception, SystemExit | Exit)
+    assert "--debug" in quiet.output and isinstance(quiet.exception, SystemExit)
     loud = CliRunner().invoke(cli.app, ["--no-plugins", "--debug", *args])
     assert loud.exit_code == 1 and type(loud.exception).__name__ == "CheckpointError"
 
@@ -718,3 +719,19 @@ def test_nproc_checks_the_recipe_once_before_launching_torchrun(tmp_path: Path, 
     )
     assert result.exit_code == 1 and result.output.count("voxel_grid.x_range") == 1
     assert not (tmp_path / RUN).exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "names"),
+    [(["recipe", "validate", "missing.toml"], "missing.toml: file not found"),
+     (["data", "synth", "out", "--frames", "0"], "error: SynthOptions: frames: Input should be greater"),
+     (["infer", "--checkpoint", "none.safetensors", "x.png", "--out", "out"], "error: none.safetensors")],
+)
+def test_the_installed_command_prints_no_traceback(tmp_path: Path, args: list[str], names: str) -> None:
+    """Outside CliRunner too: the process a user starts exits 1 with the message alone."""
+    done = subprocess.run(
+        [sys.executable, "-m", "letsmap.cli", "--no-plugins", *args], cwd=tmp_path, capture_output=True, text=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 1 and names in done.stderr, done.stderr
+    assert "Traceback" not in done.stderr and not any(tmp_path.iterdir())
