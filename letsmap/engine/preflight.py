@@ -20,6 +20,7 @@ from letsmap.data.source import DatasetSource
 from letsmap.engine.batches import stage_train_ids
 from letsmap.engine.checkpoint import read_meta
 from letsmap.errors import LetsMapError
+from letsmap.geometry.voxels import VoxelGridSpec
 from letsmap.model import grid_spec
 from letsmap.registry import Registry
 
@@ -163,9 +164,34 @@ def run_problems(recipe: Any, registry: Registry, build_model: ModelFactory) -> 
     return stage_problems(recipe) + pretext_problems(recipe, registry) + model_problems(recipe, registry, build_model)
 
 
+def check_label_extent(source: DatasetSource, grid: VoxelGridSpec | None) -> None:
+    """The BEV labels must cover the voxel grid's footprint (to half a label pixel), or nothing pairs a
+    label cell with the voxel above it: heads and losses resize predictions to the label raster."""
+    labels = source.bev_extent()
+    if labels is None or grid is None:
+        return
+    footprint = grid.bev_spec()
+    edges = ((labels.x_min, footprint.x_min), (labels.x_max, footprint.x_max),
+             (labels.z_min, footprint.z_min), (labels.z_max, footprint.z_max))  # fmt: skip
+    if all(abs(a - b) <= 0.5 * labels.resolution for a, b in edges):
+        return
+    raise RecipeRunError(
+        f"data: the BEV labels cover x {labels.x_min:.3f}..{labels.x_max:.3f} m, z {labels.z_min:.3f}.."
+        f"{labels.z_max:.3f} m ({labels.cols} x {labels.rows} px of {labels.resolution:g} m, from data.bev and "
+        f"the label metadata) but model.voxel_grid covers x {footprint.x_min:.3f}..{footprint.x_max:.3f} m, "
+        f"z {footprint.z_min:.3f}..{footprint.z_max:.3f} m ({footprint.cols} x {footprint.rows} voxels of "
+        f"{footprint.resolution:g} m): make data.bev (resolution, crop) and model.voxel_grid (x_range, z_range) "
+        "describe the same area"
+    )
+
+
 def data_problems(recipe: Any, source: DatasetSource) -> list[str]:
-    """Each stage has at least one batch of training windows (labelled ones in finetuning)."""
+    """The labels cover the voxel grid; each stage has a batch of training windows (labelled ones in finetuning)."""
     problems = []
+    try:
+        check_label_extent(source, grid_spec(recipe.model.voxel_grid) if recipe.model.voxel_grid else None)
+    except RecipeRunError as error:
+        problems.append(str(error))
     for index, stage in enumerate(recipe.stages):
         where = f"stages.{index} ('{stage.name}')"
         try:

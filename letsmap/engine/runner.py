@@ -55,6 +55,7 @@ from letsmap.engine.precision import MixedPrecision
 from letsmap.engine.preflight import (
     ModelFactory,
     RecipeRunError,
+    check_label_extent,
     check_runnable,
     data_problems,
     prefix_match,
@@ -65,7 +66,6 @@ from letsmap.engine.progress import MetricsLog, StageProgress, evaluation_progre
 from letsmap.engine.provenance import git_revision, plugin_versions
 from letsmap.engine.rng import capture_rng, restore_rng, seed_everything
 from letsmap.engine.run_folder import RunFolder, RunFolderError, RunLock
-from letsmap.geometry.voxels import VoxelGridSpec
 from letsmap.plugins import LoadedPlugins
 from letsmap.recipe import StageRecipe
 from letsmap.registry import Registry
@@ -105,27 +105,6 @@ class RunControls:
 
     stop: threading.Event = field(default_factory=threading.Event)
     on_step: Callable[[str, int], None] | None = None  # (stage name, steps done) after every step
-
-
-def check_label_extent(source: DatasetSource, grid: VoxelGridSpec | None) -> None:
-    """The BEV labels must cover the voxel grid's footprint (to half a label pixel), or nothing pairs a
-    label cell with the voxel above it: heads and losses resize predictions to the label raster."""
-    labels = source.bev_extent()
-    if labels is None or grid is None:
-        return
-    footprint = grid.bev_spec()
-    edges = ((labels.x_min, footprint.x_min), (labels.x_max, footprint.x_max),
-             (labels.z_min, footprint.z_min), (labels.z_max, footprint.z_max))  # fmt: skip
-    if all(abs(a - b) <= 0.5 * labels.resolution for a, b in edges):
-        return
-    raise RecipeRunError(
-        f"data: the BEV labels cover x {labels.x_min:.3f}..{labels.x_max:.3f} m, z {labels.z_min:.3f}.."
-        f"{labels.z_max:.3f} m ({labels.cols} x {labels.rows} px of {labels.resolution:g} m, from data.bev and "
-        f"the label metadata) but model.voxel_grid covers x {footprint.x_min:.3f}..{footprint.x_max:.3f} m, "
-        f"z {footprint.z_min:.3f}..{footprint.z_max:.3f} m ({footprint.cols} x {footprint.rows} voxels of "
-        f"{footprint.resolution:g} m): make data.bev (resolution, crop) and model.voxel_grid (x_range, z_range) "
-        "describe the same area"
-    )
 
 
 class Objective(nn.Module):
