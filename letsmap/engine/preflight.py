@@ -17,7 +17,7 @@ import torch
 from torch import nn
 
 from letsmap.data.source import DatasetSource
-from letsmap.engine.batches import stage_train_ids
+from letsmap.engine.batches import stage_source, stage_train_ids
 from letsmap.engine.checkpoint import read_meta
 from letsmap.errors import LetsMapError
 from letsmap.geometry.voxels import VoxelGridSpec
@@ -195,7 +195,7 @@ def data_problems(recipe: Any, source: DatasetSource) -> list[str]:
     for index, stage in enumerate(recipe.stages):
         where = f"stages.{index} ('{stage.name}')"
         try:
-            ids, _ = stage_train_ids(source, stage)
+            ids, _ = stage_train_ids(stage_source(source, stage), stage)
         except (LetsMapError, ValueError) as error:
             problems.append(f"{where}: {error}")
             continue
