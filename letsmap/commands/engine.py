@@ -6,6 +6,7 @@ diverged (last good checkpoint kept), 130 stopped by Ctrl-C after writing a chec
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Annotated
@@ -13,13 +14,12 @@ from typing import Annotated
 import typer
 
 from letsmap.commands.context import load_or_exit, plugins_loaded
-from letsmap.data.formats import DataFormatError, MissingDataError
-from letsmap.engine.checkpoint import CheckpointError
 from letsmap.engine.distributed import launch_torchrun
 from letsmap.engine.metrics import markdown_table, table_notes
-from letsmap.engine.offline import evaluate_checkpoint, infer_images
-from letsmap.engine.run_folder import RunFolderError
-from letsmap.engine.runner import RecipeRunError, RunInterrupted, TrainingDiverged, run_recipe
+from letsmap.engine.offline import DEFAULT_MAX_PIXELS, evaluate_checkpoint, infer_images
+from letsmap.engine.preflight import check_runnable
+from letsmap.engine.runner import RunInterrupted, TrainingDiverged, run_recipe
+from letsmap.model import build_model
 
 EXIT_PROBLEM, EXIT_DIVERGED, EXIT_INTERRUPTED = 1, 3, 130
 
@@ -37,15 +37,13 @@ def run(
     loaded = load_or_exit(recipe, overrides)
     out = out or Path("runs") / loaded.recipe.name
     if nproc > 1 and "WORLD_SIZE" not in os.environ:
+        check_runnable(loaded.recipe, plugins_loaded().registry, build_model)  # once here, not once per process
         args = ["letsmap.cli", *(["--no-plugins"] if no_plugins else []), "recipe", "run", str(recipe)]
         args += [f"--set={o}" for o in overrides] + ["--out", str(out)]
         args += ["--resume"] * resume + ["--overwrite"] * overwrite
         raise typer.Exit(launch_torchrun(nproc, args))
     try:
         results = run_recipe(loaded.recipe, plugins_loaded(), out, resume=resume, overwrite=overwrite)
-    except (RecipeRunError, RunFolderError, CheckpointError, DataFormatError, MissingDataError) as error:
-        typer.echo(f"error: {error}", err=True)
-        raise typer.Exit(EXIT_PROBLEM) from None
     except TrainingDiverged as error:
         typer.echo(f"training diverged: {error}", err=True)
         raise typer.Exit(EXIT_DIVERGED) from None
@@ -69,18 +67,14 @@ def eval_command(
 ) -> None:
     """Evaluate a checkpoint beside the priors: IoU per class, mIoU and depth metrics as JSON and a Markdown table."""
     loaded = load_or_exit(recipe, set_ or [])
-    try:
-        rows = evaluate_checkpoint(
-            loaded.recipe,
-            checkpoint,
-            plugins_loaded(),
-            out or checkpoint.parent,
-            stage,
-            allow_untrained_head=allow_untrained_head,
-        )
-    except (CheckpointError, RecipeRunError, ValueError) as error:
-        typer.echo(f"error: {error}", err=True)
-        raise typer.Exit(EXIT_PROBLEM) from None
+    rows = evaluate_checkpoint(
+        loaded.recipe,
+        checkpoint,
+        plugins_loaded(),
+        out or checkpoint.parent,
+        stage,
+        allow_untrained_head=allow_untrained_head,
+    )
     typer.echo(markdown_table(rows) + "\n" + table_notes(rows))
 
 
@@ -92,6 +86,9 @@ def infer_command(
         str | None, typer.Option(help="fx,fy,cx,cy of the given images (default: the training camera's).")
     ] = None,
     fit: Annotated[str, typer.Option(help="stretch or cover_crop onto the training image size.")] = "cover_crop",
+    max_pixels: Annotated[
+        int, typer.Option(min=1, help="Refuse larger images (checked from the file header before decoding).")
+    ] = DEFAULT_MAX_PIXELS,
 ) -> None:
     """Predict BEV maps of single images: colour PNGs in the KITTI-360 palette and uint8 class arrays."""
     parsed = None
@@ -100,16 +97,14 @@ def infer_command(
             values = [float(v) for v in intrinsics.split(",")]
         except ValueError:
             values = []
-        if len(values) != 4:
-            typer.echo(f"--intrinsics: expected fx,fy,cx,cy, got {intrinsics!r}", err=True)
+        if len(values) != 4 or not all(math.isfinite(v) for v in values) or min(values[:2]) <= 0:
+            typer.echo(f"--intrinsics: expected finite fx,fy,cx,cy with fx, fy > 0, got {intrinsics!r}", err=True)
             raise typer.Exit(EXIT_PROBLEM)
         parsed = (values[0], values[1], values[2], values[3])
     if fit not in ("stretch", "cover_crop"):
         typer.echo(f"--fit: expected stretch or cover_crop, got {fit!r}", err=True)
         raise typer.Exit(EXIT_PROBLEM)
-    try:
-        written = infer_images(checkpoint, images, out, plugins_loaded(), parsed, fit)  # type: ignore[arg-type]
-    except (CheckpointError, ValueError) as error:
-        typer.echo(f"error: {error}", err=True)
-        raise typer.Exit(EXIT_PROBLEM) from None
+    written = infer_images(
+        checkpoint, images, out, plugins_loaded(), parsed, fit, max_pixels=max_pixels  # type: ignore[arg-type]
+    )
     typer.echo(f"wrote {len(written)} files to {out}")

@@ -52,22 +52,25 @@ from letsmap.engine.metrics import write_tables
 from letsmap.engine.optim import build_optimizer, lr_factor, set_lr
 from letsmap.engine.pictures import write_evaluation_pictures
 from letsmap.engine.precision import MixedPrecision
+from letsmap.engine.preflight import (
+    ModelFactory,
+    RecipeRunError,
+    check_label_extent,
+    check_runnable,
+    data_problems,
+    prefix_match,
+    unmatched_trainable,
+)
 from letsmap.engine.priors import PRIOR_PREFIX, Priors, fit_priors
 from letsmap.engine.progress import MetricsLog, StageProgress, evaluation_progress, notice
 from letsmap.engine.provenance import git_revision, plugin_versions
 from letsmap.engine.rng import capture_rng, restore_rng, seed_everything
 from letsmap.engine.run_folder import RunFolder, RunFolderError, RunLock
-from letsmap.geometry.voxels import VoxelGridSpec
 from letsmap.plugins import LoadedPlugins
 from letsmap.recipe import StageRecipe
 from letsmap.registry import Registry
 
-ModelFactory = Callable[[Any, Registry], nn.Module]
 PretextFactory = Callable[[list[Any], Registry], list[nn.Module]]
-
-
-class RecipeRunError(ValueError):
-    """A recipe that validates but cannot run as written (checked before anything is written)."""
 
 
 class TrainingDiverged(RuntimeError):
@@ -104,49 +107,6 @@ class RunControls:
     on_step: Callable[[str, int], None] | None = None  # (stage name, steps done) after every step
 
 
-def check_runnable(recipe: Any) -> None:
-    """Cross-field checks a recipe schema cannot express; raises RecipeRunError listing all."""
-    problems = []
-    names = [s.name for s in recipe.stages]
-    for index, stage in enumerate(recipe.stages):
-        where = f"stages.{index} ('{stage.name}')"
-        if names.count(stage.name) > 1:
-            problems.append(f"{where}: stage names must be unique")
-        if stage.steps is None and stage.epochs is None:
-            problems.append(f"{where}: set 'epochs' or 'steps'")
-        if stage.init_from is not None and stage.init_from in names and names.index(stage.init_from) >= index:
-            problems.append(f"{where}: init_from '{stage.init_from}' must be an earlier stage")
-        if stage.init_from is not None and stage.init_from not in names and not Path(stage.init_from).is_file():
-            problems.append(f"{where}: init_from '{stage.init_from}' is neither an earlier stage nor a checkpoint file")
-        kinds = {p.kind for p in stage.pretext}
-        for kind in stage.loss_weights:
-            if kind not in kinds:
-                problems.append(f"{where}: loss_weights names '{kind}', not a pretext of this stage ({sorted(kinds)})")
-    if problems:
-        raise RecipeRunError("\n".join(problems))
-
-
-def check_label_extent(source: DatasetSource, grid: VoxelGridSpec | None) -> None:
-    """The BEV labels must cover the voxel grid's footprint (to half a label pixel), or nothing pairs a
-    label cell with the voxel above it: heads and losses resize predictions to the label raster."""
-    labels = source.bev_extent()
-    if labels is None or grid is None:
-        return
-    footprint = grid.bev_spec()
-    edges = ((labels.x_min, footprint.x_min), (labels.x_max, footprint.x_max),
-             (labels.z_min, footprint.z_min), (labels.z_max, footprint.z_max))  # fmt: skip
-    if all(abs(a - b) <= 0.5 * labels.resolution for a, b in edges):
-        return
-    raise RecipeRunError(
-        f"data: the BEV labels cover x {labels.x_min:.3f}..{labels.x_max:.3f} m, z {labels.z_min:.3f}.."
-        f"{labels.z_max:.3f} m ({labels.cols} x {labels.rows} px of {labels.resolution:g} m, from data.bev and "
-        f"the label metadata) but model.voxel_grid covers x {footprint.x_min:.3f}..{footprint.x_max:.3f} m, "
-        f"z {footprint.z_min:.3f}..{footprint.z_max:.3f} m ({footprint.cols} x {footprint.rows} voxels of "
-        f"{footprint.resolution:g} m): make data.bev (resolution, crop) and model.voxel_grid (x_range, z_range) "
-        "describe the same area"
-    )
-
-
 class Objective(nn.Module):
     """Model + pretext tasks as one module, so DDP sees every forward: returns the weighted loss."""
 
@@ -165,22 +125,15 @@ class Objective(nn.Module):
         return total, logs  # type: ignore[return-value]
 
 
-def prefix_match(name: str, prefixes: Sequence[str]) -> bool:
-    """``name`` is one of ``prefixes`` or lies under one (``heads.bev`` matches ``heads.bev.conv.weight``)."""
-    return any(name == p or name.startswith(p + ".") for p in prefixes)
-
-
 def select_trainable(model: nn.Module, prefixes: Sequence[str], strict: bool) -> list[nn.Parameter]:
     """Freeze every parameter outside ``prefixes``; when ``strict`` each prefix must match a parameter.
 
     A recipe's own ``trainable`` list is strict (a typo must not silently freeze a module); the
     model's default list may name modules that happen to have no parameters (e.g. uniform lifting).
     """
-    names = [n for n, _ in model.named_parameters()]
-    unmatched = [p for p in prefixes if not any(prefix_match(n, [p]) for n in names)]
-    if unmatched and strict:
-        modules = sorted({".".join(n.split(".")[:2]) for n in names})
-        raise RecipeRunError(f"trainable prefixes {unmatched} match no parameter; modules with parameters: {modules}")
+    problem = unmatched_trainable(model, prefixes) if strict else None
+    if problem is not None:
+        raise RecipeRunError(problem)
     params = []
     for name, param in model.named_parameters():
         param.requires_grad_(prefix_match(name, prefixes))
@@ -607,13 +560,17 @@ def run_recipe(
     show_progress: bool = True,
 ) -> dict[str, dict[str, float]]:
     """Run a validated recipe into ``out`` (in one process, or in each of torchrun's processes)."""
-    check_runnable(recipe)
+    builders = builders or letsmap_builders()
+    check_runnable(recipe, plugins.registry, builders.build_model)
     ctx = init_distributed(recipe.runtime.device)
     controls = controls or RunControls()
     lock: RunLock | None = None
     try:
         folder = RunFolder(Path(out))
-        runner = Runner(recipe, plugins, folder, builders or letsmap_builders(), ctx, controls, show_progress)
+        runner = Runner(recipe, plugins, folder, builders, ctx, controls, show_progress)
+        problems = data_problems(recipe, runner.source)
+        if problems:  # before the first stage trains: a later stage without a full batch would waste it
+            raise RecipeRunError("\n".join(problems))
         problem: RunFolderError | None = None
         if ctx.is_main:
             try:
