@@ -12,6 +12,7 @@ from rich.console import Console
 from rich.table import Table
 
 from letsmap.commands import data as data_commands
+from letsmap.commands import deploy as deploy_commands
 from letsmap.commands import engine as engine_commands
 from letsmap.commands import experiment as experiment_commands
 from letsmap.commands import weights as weights_commands
@@ -88,7 +89,8 @@ def recipe_run(
 
 
 app.command("eval")(engine_commands.eval_command)
-app.command("infer")(engine_commands.infer_command)
+app.command("infer")(deploy_commands.infer_command)
+app.command("export")(deploy_commands.export_command)
 
 
 @app.command("plugins")

@@ -263,19 +263,25 @@ class LetsMapModel(nn.Module):
 
     def predict_bev(self, batch: Batch) -> BevPrediction:
         """Semantic BEV logits of camera 0 at t0, no masking."""
-        voxels = self.lift(batch.images[:, 0, 0], batch.intrinsics[:, 0])
-        return self.head("bev")(voxels)
+        return self.predict_bev_of(batch.images[:, 0, 0], batch.intrinsics[:, 0])
+
+    def predict_bev_of(self, images: Tensor, intrinsics: Tensor) -> BevPrediction:
+        """BEV logits of reference images ``[B, 3, H, W]`` with intrinsics ``[B, 3, 3]`` (what ONNX exports)."""
+        return self.head("bev")(self.lift(images, intrinsics))
 
     @torch.no_grad()
     def predict_depth(self, batch: Batch) -> Tensor:
         """Rendered depth ``[B, H, W]`` of camera 0 at t0 (bin centres, deterministic; no autograd graph)."""
-        images = batch.images[:, 0, 0]
+        return self.predict_depth_of(batch.images[:, 0, 0], batch.intrinsics[:, 0])
+
+    @torch.no_grad()
+    def predict_depth_of(self, images: Tensor, intrinsics: Tensor) -> Tensor:
+        """Rendered depth ``[B, H, W]`` of reference images ``[B, 3, H, W]`` with intrinsics ``[B, 3, 3]``."""
         batch_size, _, height, width = images.shape
         geometry = self.geometric_features(self.encode(images))
         uv = pixel_grid(height, width, device=images.device).reshape(1, -1, 2).expand(batch_size, -1, -1)
-        rays = self.render_rays(geometry, batch.intrinsics[:, 0], uv, (height, width), stratified=False)
+        rays = self.render_rays(geometry, intrinsics, uv, (height, width), stratified=False)
         return rays.depth.reshape(batch_size, height, width)
-
 
 def build_model(cfg: BaseModel, registry: Registry) -> LetsMapModel:
     """Assemble a model from the ``model`` section of a validated recipe."""

@@ -1,4 +1,4 @@
-"""Engine commands: ``letsmap recipe run`` (with ``--nproc`` through torchrun), ``letsmap eval``, ``letsmap infer``.
+"""Engine commands: ``letsmap recipe run`` (with ``--nproc`` through torchrun) and ``letsmap eval``.
 
 Exit codes: 0 done, 1 a recipe / folder / checkpoint problem (nothing trained), 3 the loss
 diverged (last good checkpoint kept), 130 stopped by Ctrl-C after writing a checkpoint.
@@ -17,7 +17,7 @@ from letsmap.data.formats import DataFormatError, MissingDataError
 from letsmap.engine.checkpoint import CheckpointError
 from letsmap.engine.distributed import launch_torchrun
 from letsmap.engine.metrics import markdown_table, table_notes
-from letsmap.engine.offline import evaluate_checkpoint, infer_images
+from letsmap.engine.offline import evaluate_checkpoint
 from letsmap.engine.run_folder import RunFolderError
 from letsmap.engine.runner import RecipeRunError, RunInterrupted, TrainingDiverged, run_recipe
 
@@ -83,33 +83,3 @@ def eval_command(
         raise typer.Exit(EXIT_PROBLEM) from None
     typer.echo(markdown_table(rows) + "\n" + table_notes(rows))
 
-
-def infer_command(
-    images: Annotated[list[Path], typer.Argument(help="Front camera images.")],
-    checkpoint: Annotated[Path, typer.Option("--checkpoint", help="A finetuned .safetensors checkpoint.")],
-    out: Annotated[Path, typer.Option("--out", help="Folder for <image>_bev.png and <image>_bev.npy.")],
-    intrinsics: Annotated[
-        str | None, typer.Option(help="fx,fy,cx,cy of the given images (default: the training camera's).")
-    ] = None,
-    fit: Annotated[str, typer.Option(help="stretch or cover_crop onto the training image size.")] = "cover_crop",
-) -> None:
-    """Predict BEV maps of single images: colour PNGs in the KITTI-360 palette and uint8 class arrays."""
-    parsed = None
-    if intrinsics is not None:
-        try:
-            values = [float(v) for v in intrinsics.split(",")]
-        except ValueError:
-            values = []
-        if len(values) != 4:
-            typer.echo(f"--intrinsics: expected fx,fy,cx,cy, got {intrinsics!r}", err=True)
-            raise typer.Exit(EXIT_PROBLEM)
-        parsed = (values[0], values[1], values[2], values[3])
-    if fit not in ("stretch", "cover_crop"):
-        typer.echo(f"--fit: expected stretch or cover_crop, got {fit!r}", err=True)
-        raise typer.Exit(EXIT_PROBLEM)
-    try:
-        written = infer_images(checkpoint, images, out, plugins_loaded(), parsed, fit)  # type: ignore[arg-type]
-    except (CheckpointError, ValueError) as error:
-        typer.echo(f"error: {error}", err=True)
-        raise typer.Exit(EXIT_PROBLEM) from None
-    typer.echo(f"wrote {len(written)} files to {out}")

@@ -1,33 +1,27 @@
-"""Using a trained checkpoint outside training: ``letsmap eval`` and ``letsmap infer``.
+"""Using a trained checkpoint outside training: ``letsmap eval``, and the model rebuilt for inference.
 
-Inference needs no dataset: the model is rebuilt from the recipe stored in the checkpoint, and
-the camera (image size, intrinsics) is the one recorded from the training data, unless given.
+Inference (``letsmap.deploy``) needs no dataset: the model is rebuilt from the recipe stored in
+the checkpoint, and the camera (image size, intrinsics) is the one recorded from the training data.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import cv2
-import numpy as np
 import torch
 from torch import nn
 
-from letsmap.data.batch import Batch
-from letsmap.data.image_fit import FitMode, ImageFit
 from letsmap.engine.batches import eval_batches, stage_source, stage_val_ids
 from letsmap.engine.checkpoint import Checkpoint, CheckpointError, load_checkpoint
 from letsmap.engine.distributed import pick_device
 from letsmap.engine.evaluation import evaluate, field_depth_range, has_geometry
 from letsmap.engine.metrics import write_tables
-from letsmap.engine.pictures import write_bev, write_evaluation_pictures
+from letsmap.engine.pictures import write_evaluation_pictures
 from letsmap.engine.precision import MixedPrecision
 from letsmap.engine.priors import fit_priors
 from letsmap.engine.runner import ModelBuilders, check_label_extent, letsmap_builders, load_model_keys, prefix_match
 from letsmap.plugins import LoadedPlugins
-from letsmap.recipe import RecipeError, validate_recipe
 
 BEV_HEAD = "heads.bev"  # the module prefix of the head ``predict_bev`` uses
 
@@ -127,63 +121,3 @@ def evaluate_checkpoint(
     if result.pictures is not None:
         write_evaluation_pictures(out / f"pictures_{label}", result.pictures, None)
     return rows
-
-
-def infer_images(
-    checkpoint_path: Path,
-    images: Sequence[Path],
-    out: Path,
-    plugins: LoadedPlugins,
-    intrinsics: tuple[float, float, float, float] | None = None,
-    fit: FitMode = "cover_crop",
-    builders: ModelBuilders | None = None,
-    device_request: str = "auto",
-) -> list[Path]:
-    """BEV maps of single front images: ``<stem>_bev.png`` (KITTI-360 palette) and ``<stem>_bev.npy`` (uint8).
-
-    ``intrinsics`` (fx, fy, cx, cy) describe the given images; without them the training camera's
-    intrinsics are used, which assumes the images come from that camera at the training size.
-    """
-    checkpoint = load_checkpoint(checkpoint_path)
-    try:
-        recipe = validate_recipe(checkpoint.meta["recipe"], plugins.registry, checkpoint_path)
-    except RecipeError as error:
-        problem = f"{checkpoint_path}: its recipe does not validate with the installed plugins: {error}"
-        raise CheckpointError(problem) from None
-    camera = checkpoint.meta.get("camera")
-    if camera is None:
-        raise CheckpointError(f"{checkpoint_path}: no training camera recorded; cannot size the input images")
-    stems = [p.stem for p in images]
-    if len(set(stems)) != len(stems):
-        raise ValueError(f"input images must have distinct file names, got {stems}")
-    device = pick_device(device_request, 0)
-    model = restore_model(recipe, checkpoint, plugins, builders or letsmap_builders(), device)
-    target = (camera["height"], camera["width"])
-    out.mkdir(parents=True, exist_ok=True)
-    written: list[Path] = []
-    for path in images:
-        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise ValueError(f"{path}: cannot read this image")
-        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-        plan = ImageFit.plan(rgb.shape[:2], target, fit)
-        if intrinsics is not None:
-            fx, fy, cx, cy = intrinsics
-            k = plan.intrinsics(np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], dtype=np.float64))
-        else:
-            k = np.array(camera["intrinsics"], dtype=np.float64)
-        image = torch.from_numpy(np.ascontiguousarray(plan.image(rgb))).permute(2, 0, 1).float() / 255.0
-        batch = Batch(
-            images=image[None, None, None].to(device),  # [1, 1, 1, 3, H, W]
-            intrinsics=torch.from_numpy(k).float()[None, None].to(device),
-            cam_to_ego=torch.eye(4, device=device)[None, None],
-            ego_poses=torch.eye(4, dtype=torch.float64, device=device)[None, None, None],  # [1, 1, 1, 4, 4]
-            sample_ids=[path.stem],
-        )
-        with torch.no_grad():
-            classes = model.predict_bev(batch).logits.argmax(1)[0].cpu().numpy().astype(np.uint8)  # [R, C]
-        array_path, picture_path = out / f"{path.stem}_bev.npy", out / f"{path.stem}_bev.png"
-        np.save(array_path, classes)
-        write_bev(picture_path, classes)
-        written += [picture_path, array_path]
-    return written

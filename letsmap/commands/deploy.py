@@ -1,0 +1,110 @@
+"""Deployment commands: ``letsmap infer`` (images or a clip, PyTorch or ONNX Runtime) and ``letsmap export``.
+
+Exit codes: 0 done, 1 a checkpoint / input / export problem (named in one message), nothing half-written
+by export.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal
+
+import typer
+
+from letsmap.commands.context import plugins_loaded
+from letsmap.deploy.bev_images import Intrinsics, infer_images
+from letsmap.deploy.onnx_export import ExportError, export_onnx
+from letsmap.deploy.predictor import BevPredictor
+from letsmap.deploy.video import VIDEO_SUFFIXES, write_bev_video
+from letsmap.engine.checkpoint import CheckpointError
+from letsmap.extras import MissingExtraError
+
+EXIT_PROBLEM = 1
+Runtime = Literal["torch", "onnx"]
+
+
+def _fail(message: str) -> typer.Exit:
+    typer.echo(message, err=True)
+    return typer.Exit(EXIT_PROBLEM)
+
+
+def parse_intrinsics(text: str | None) -> Intrinsics | None:
+    """'fx,fy,cx,cy' -> four floats; a message naming --intrinsics otherwise."""
+    if text is None:
+        return None
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != 4:
+        raise _fail(f"--intrinsics: expected fx,fy,cx,cy, got {text!r}")
+    return values[0], values[1], values[2], values[3]
+
+
+def load_predictor(checkpoint: Path, runtime: Runtime) -> BevPredictor:
+    """The PyTorch model of a ``.safetensors`` checkpoint, or an exported ``.onnx`` model in ONNX Runtime."""
+    if runtime == "onnx":
+        from letsmap.deploy.onnx_runtime import OnnxPredictor
+
+        return OnnxPredictor(checkpoint)
+    if checkpoint.suffix == ".onnx":
+        raise ValueError(f"{checkpoint}: an ONNX model runs with --runtime onnx")
+    from letsmap.deploy.predictor import torch_predictor
+
+    return torch_predictor(checkpoint, plugins_loaded())
+
+
+def infer_command(
+    inputs: Annotated[list[Path], typer.Argument(help="Front images, or one clip (video file or frame folder).")],
+    checkpoint: Annotated[Path, typer.Option("--checkpoint", help="A finetuned .safetensors (or, for onnx, .onnx).")],
+    out: Annotated[Path, typer.Option("--out", help="Folder for <image>_bev.png|.npy, or a video file for a clip.")],
+    runtime: Annotated[str, typer.Option(help="torch (the checkpoint) or onnx (a 'letsmap export' model).")] = "torch",
+    intrinsics: Annotated[
+        str | None, typer.Option(help="fx,fy,cx,cy of the given images (default: the training camera's).")
+    ] = None,
+    fit: Annotated[str, typer.Option(help="stretch or cover_crop onto the training image size.")] = "cover_crop",
+) -> None:
+    """Predict BEV maps: per image a palette PNG and a uint8 class array, or for a clip a side-by-side video
+    (input | depth | BEV map with a legend) when --out is a video file."""
+    parsed = parse_intrinsics(intrinsics)
+    if fit not in ("stretch", "cover_crop"):
+        raise _fail(f"--fit: expected stretch or cover_crop, got {fit!r}")
+    if runtime not in ("torch", "onnx"):
+        raise _fail(f"--runtime: expected torch or onnx, got {runtime!r}")
+    video = out.suffix.lower() in VIDEO_SUFFIXES
+    clip_like = [p for p in inputs if p.is_dir() or p.suffix.lower() in VIDEO_SUFFIXES]
+    if video and len(inputs) != 1:
+        raise _fail(f"--out {out}: a video is written from one clip (a video file or a folder of frames)")
+    if clip_like and not video:
+        raise _fail(f"{clip_like[0]}: a clip writes a video: give --out a video file ({', '.join(VIDEO_SUFFIXES)})")
+    try:
+        predictor = load_predictor(checkpoint, runtime)  # type: ignore[arg-type]
+        if video:
+            report = write_bev_video(predictor, inputs[0], out, parsed, fit)  # type: ignore[arg-type]
+            typer.echo(f"wrote {out}: {report.frames} frames of {report.size[1]}x{report.size[0]}")
+            return
+        written = infer_images(predictor, inputs, out, parsed, fit)  # type: ignore[arg-type]
+    except (CheckpointError, MissingExtraError, ValueError) as error:
+        raise _fail(f"error: {error}") from None
+    typer.echo(f"wrote {len(written)} files to {out}")
+
+
+def export_command(
+    checkpoint: Annotated[Path, typer.Option("--checkpoint", help="A finetuned .safetensors checkpoint.")],
+    out: Annotated[Path, typer.Option("--out", help="The model file to write, e.g. model.onnx.")],
+    format_: Annotated[str, typer.Option("--format", help="Export format (onnx).")] = "onnx",
+    sample: Annotated[
+        Path | None, typer.Option(help="An image for the parity check (default: seeded noise).")
+    ] = None,
+) -> None:
+    """Export the BEV inference path (image + intrinsics -> BEV logits), checked against PyTorch on a sample."""
+    if format_ != "onnx":
+        raise _fail(f"--format: only onnx is supported, got {format_!r}")
+    try:
+        report = export_onnx(checkpoint, out, plugins_loaded(), sample)
+    except (CheckpointError, ExportError, MissingExtraError, ValueError) as error:
+        raise _fail(f"error: {error}") from None
+    typer.echo(
+        f"wrote {report.path}: image {report.camera.height}x{report.camera.width}, ONNX Runtime vs PyTorch max abs "
+        f"difference {report.parity.max_abs_difference:.2e}, argmax agreement {report.parity.argmax_agreement:.2%}"
+    )

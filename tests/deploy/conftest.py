@@ -1,0 +1,27 @@
+"""A tiny trained checkpoint (one step per stage of tests/engine/tiny_real.toml), shared by the deploy tests."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from letsmap.engine.runner import run_recipe
+from letsmap.plugins import load_plugins
+from letsmap.recipe import load_recipe
+
+sys.path.insert(0, str(Path(__file__).parent))
+TINY_RECIPE = Path(__file__).parents[1] / "engine" / "tiny_real.toml"
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``final.safetensors`` of the finetuning stage of a tiny real-model run."""
+    root = tmp_path_factory.mktemp("tiny_run")
+    plugins = load_plugins(autoload=False)
+    recipe = load_recipe(TINY_RECIPE, plugins.registry, [f'data.cache="{root / "cache"}"']).recipe
+    run_recipe(recipe, plugins, root / "run", show_progress=False)
+    return root / "run" / "checkpoints" / "finetune" / "final.safetensors"
