@@ -55,6 +55,11 @@ def letsmap_datasets() -> Sequence[PluginSpec]:
 
 
 @hookspec
+def letsmap_loggers() -> Sequence[PluginSpec]:
+    """Run loggers (``letsmap.engine.loggers.RunLogger``): where metrics and pictures go. Called once."""
+
+
+@hookspec
 def letsmap_run_start(recipe: Mapping[str, Any], out_dir: Path) -> None:
     """Called on rank 0 after the output folder is prepared and before the first stage runs."""
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, create_model, model_validator
 
 from letsmap.registry import Registry, nearest_kind
 from letsmap.slots import SLOTS, Slot
@@ -156,6 +156,8 @@ class StageRecipe(Strict):
 
 
 class RuntimeConfig(Strict):
+    """Where and how a run computes; ``loggers`` (added in ``recipe_model``) are where its records go."""
+
     device: Literal["auto", "cpu", "cuda"] = "auto"
     precision: Literal["fp32", "bf16", "fp16"] = "fp32"
     keep_last: int = Field(2, ge=1)
@@ -173,6 +175,11 @@ def slot_union(registry: Registry, slot: Slot) -> Any:
     if len(configs) == 1:
         return configs[0]
     return Annotated[Union[tuple(configs)], Field(discriminator="kind")]  # noqa: UP007
+
+
+def kind_shorthand(value: Any) -> Any:
+    """A bare kind name stands for the table ``{ kind = name }`` (``runtime.loggers = ["jsonl"]``)."""
+    return {"kind": value} if isinstance(value, str) else value
 
 
 def recipe_model(registry: Registry) -> type[BaseModel]:
@@ -198,6 +205,12 @@ def recipe_model(registry: Registry) -> type[BaseModel]:
         heads=(dict[str, head_union], {}),
     )
     stage = create_model("Stage", __base__=StageRecipe, pretext=(list[pretext_union], Field(min_length=1)))
+    logger = Annotated[u["logger"], BeforeValidator(kind_shorthand)]
+    runtime = create_model(
+        "Runtime",
+        __base__=RuntimeConfig,
+        loggers=(list[logger], Field(default_factory=lambda: ["jsonl"], validate_default=True)),
+    )
     recipe = create_model(
         "Recipe",
         __config__=strict,
@@ -207,7 +220,7 @@ def recipe_model(registry: Registry) -> type[BaseModel]:
         data=(u["dataset"], ...),
         model=(model, ...),
         stages=(list[stage], Field(min_length=1)),
-        runtime=(RuntimeConfig, RuntimeConfig()),
+        runtime=(runtime, Field(default_factory=dict, validate_default=True)),
     )
     _RECIPE_MODELS[id(registry)] = (registry, recipe)
     return recipe
@@ -330,6 +343,8 @@ def _slot_of(loc: Sequence[Any]) -> Slot | None:
         return "head"
     if names[:1] == ["stages"] and "pretext" in names:
         return "pretext"
+    if names[:2] == ["runtime", "loggers"]:
+        return "logger"
     if names[:2] in (["model", "geometric"], ["model", "semantic"]) and len(names) > 2:
         return "field" if names[2] == "field" else "adapter"
     return None
@@ -366,6 +381,8 @@ def _without_union_tags(loc: Sequence[Any], data: Any) -> list[Any]:
     for part in loc:
         if isinstance(node, Mapping) and part not in node and node.get("kind") == part:
             continue  # a tag, not a key
+        if isinstance(node, str) and node == part:
+            continue  # the tag of a kind given by name alone
         clean.append(part)
         if isinstance(node, Mapping):
             node = node.get(part)

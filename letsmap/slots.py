@@ -8,7 +8,7 @@ from typing import Any, Literal, get_args
 
 from pydantic import BaseModel
 
-Slot = Literal["backbone", "adapter", "field", "lifting", "pretext", "head", "dataset"]
+Slot = Literal["backbone", "adapter", "field", "lifting", "pretext", "head", "dataset", "logger"]
 SLOTS: tuple[Slot, ...] = get_args(Slot)
 
 # The hook that yields the specs of each slot (see letsmap.hookspecs).
@@ -20,6 +20,7 @@ SLOT_HOOKS: dict[Slot, str] = {
     "pretext": "letsmap_pretexts",
     "head": "letsmap_heads",
     "dataset": "letsmap_datasets",
+    "logger": "letsmap_loggers",
 }
 
 

@@ -160,41 +160,51 @@ def write_bev(path: Path, classes: np.ndarray) -> None:
     write_png(path, enlarge(colourise_bev(classes)))
 
 
-def write_evaluation_pictures(
-    directory: Path, material: PictureMaterial, baseline: np.ndarray | None, limit: int = 2
-) -> list[Path]:
-    """One set of pictures per sample (at most ``limit``) under ``directory/<i>_<what>.png``.
+def draw_evaluation_pictures(material: PictureMaterial, baseline: np.ndarray | None, limit: int = 2
+                             ) -> dict[str, np.ndarray]:  # fmt: skip
+    """One set of pictures ``<i>_<what>`` -> RGB ``[H, W, 3]`` uint8 per sample (at most ``limit``).
 
     ``material.visuals`` are the pretexts' pictures (``[B, 3, H, W]`` images, ``[B, H, W]`` float
     depth, ``[B, R, C]`` integer class maps); ``baseline`` the previous evaluation's BEV maps.
     """
-    written: list[Path] = []
+    drawn: dict[str, np.ndarray] = {}
     images, truth = material.images, material.depth_truth
     depth_range = picture_range(material)
-
-    def put(name: str, rgb: np.ndarray) -> None:
-        path = directory / f"{name}.png"
-        write_png(path, rgb)
-        written.append(path)
-
     for i in range(min(limit, images.shape[0])):
-        put(f"{i}_input", image_rgb(images[i]))
+        drawn[f"{i}_input"] = image_rgb(images[i])
         for key, value in sorted(material.visuals.items()):
             if key in OWN_PICTURES:  # e.g. bev_ce's prediction: drawn below at the labels' resolution
                 continue
             if not value.is_floating_point():  # a class map, e.g. a pretext's BEV prediction
-                put(f"{i}_{key}", enlarge(colourise_bev(value[i].numpy())))
+                drawn[f"{i}_{key}"] = enlarge(colourise_bev(value[i].numpy()))
             elif value.dim() == 3:  # depth in metres; 0 where nothing was rendered
                 title = DEPTH_TITLES.get(key, key.replace("_", " "))
                 panels = [(title, value[i]), *([("truth (same scale)", truth[i])] if truth is not None else [])]
-                put(f"{i}_{key}", depth_picture(panels, depth_range, images[i]))
+                drawn[f"{i}_{key}"] = depth_picture(panels, depth_range, images[i])
             else:
-                put(f"{i}_{key}", image_rgb(value[i]))
+                drawn[f"{i}_{key}"] = image_rgb(value[i])
         if material.bev_prediction is not None:
-            put(f"{i}_bev_prediction", enlarge(colourise_bev(material.bev_prediction[i])))
+            drawn[f"{i}_bev_prediction"] = enlarge(colourise_bev(material.bev_prediction[i]))
         if material.bev_truth is not None:
-            put(f"{i}_bev_truth", enlarge(colourise_bev(material.bev_truth[i])))
+            drawn[f"{i}_bev_truth"] = enlarge(colourise_bev(material.bev_truth[i]))
         if material.bev_prediction is not None and material.bev_truth is not None:
             base = baseline[i] if baseline is not None else None
-            put(f"{i}_improvement", enlarge(improvement_map(material.bev_prediction[i], material.bev_truth[i], base)))
+            improvement = improvement_map(material.bev_prediction[i], material.bev_truth[i], base)
+            drawn[f"{i}_improvement"] = enlarge(improvement)
+    return drawn
+
+
+def write_pictures(directory: Path, pictures: dict[str, np.ndarray]) -> list[Path]:
+    """Every picture as ``directory/<name>.png``, in order."""
+    written = []
+    for name, rgb in pictures.items():
+        write_png(directory / f"{name}.png", rgb)
+        written.append(directory / f"{name}.png")
     return written
+
+
+def write_evaluation_pictures(
+    directory: Path, material: PictureMaterial, baseline: np.ndarray | None, limit: int = 2
+) -> list[Path]:
+    """``draw_evaluation_pictures`` written as PNGs under ``directory/<i>_<what>.png``."""
+    return write_pictures(directory, draw_evaluation_pictures(material, baseline, limit))

@@ -1,16 +1,12 @@
-"""What a user sees while training: a rich progress bar (loss, LR, throughput, ETA) and JSONL metrics."""
+"""What a user sees while training: a rich progress bar (loss, LR, throughput, ETA) and notices on stderr."""
 
 from __future__ import annotations
 
-import json
-import math
-import os
 import sys
 import time
 from collections.abc import Iterable, Iterator, Sized
-from pathlib import Path
 from types import TracebackType
-from typing import Any, TypeVar
+from typing import TypeVar
 
 from rich.console import Console
 from rich.progress import (
@@ -23,52 +19,12 @@ from rich.progress import (
     track,
 )
 
-from letsmap.engine.run_folder import temporary_path
-
 T = TypeVar("T")
 
 
 def notice(message: str) -> None:
     """A line the user must read (e.g. a damaged checkpoint skipped on resume), on stderr."""
     print(message, file=sys.stderr, flush=True)
-
-
-class MetricsLog:
-    """Appends one JSON object per line to ``metrics.jsonl`` (rank 0 only)."""
-
-    def __init__(self, path: Path | None) -> None:
-        self.path = path
-
-    def rewind(self, stage: str, step: int) -> int:
-        """Drop the rows ``stage`` logged after ``step`` (all of its rows when 0) and a line torn by a kill.
-
-        A resumed stage replays the steps after its checkpoint: without this they would appear twice.
-        Returns how many lines were dropped; the file is replaced atomically.
-        """
-        if self.path is None or not self.path.is_file():
-            return 0
-        kept, dropped = [], 0
-        for line in self.path.read_text(encoding="utf-8").splitlines():
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError:
-                row = None
-            if row is None or (row.get("stage") == stage and (step == 0 or row.get("step", 0) > step)):
-                dropped += 1
-            else:
-                kept.append(line + "\n")
-        if dropped:
-            temporary = temporary_path(self.path)
-            temporary.write_text("".join(kept), encoding="utf-8")
-            os.replace(temporary, self.path)
-        return dropped
-
-    def write(self, record: dict[str, Any]) -> None:
-        if self.path is None:
-            return
-        clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in record.items()}
-        with open(self.path, "a", encoding="utf-8") as handle:
-            handle.write(json.dumps({"time": round(time.time(), 3), **clean}) + "\n")
 
 
 class StageProgress:

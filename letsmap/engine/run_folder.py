@@ -9,7 +9,8 @@ Layout under ``--out`` (default ``runs/<recipe name>``)::
     labels/<stage>.json    the labelled ids a finetuning stage used, and how they were chosen
     checkpoints/<stage>/   step_<n>.safetensors (last K), best.safetensors (finetuning: highest mIoU;
                            pretraining: lowest validation pretext loss), final.safetensors
-    metrics.jsonl          one JSON object per logged step and per evaluation
+    metrics.jsonl          one JSON object per logged step and per evaluation (the ``jsonl`` logger)
+    tb/                    TensorBoard events of the same records and pictures (the ``tensorboard`` logger)
     eval/<stage>.json|md   every evaluation of the stage and the priors ("prior: ..." rows, see
                            letsmap.engine.priors), Markdown in the paper's table layout
     pictures/<stage>/step_<n>/   PNGs of each evaluation
@@ -33,7 +34,7 @@ from typing import Any
 
 MARKER, LOCK = ".letsmap-run", ".letsmap-lock"
 RUN_ENTRIES = frozenset(
-    {MARKER, LOCK, "recipe.json", "labels", "checkpoints", "metrics.jsonl", "eval", "pictures", "result.json"}
+    {MARKER, LOCK, "recipe.json", "labels", "checkpoints", "metrics.jsonl", "eval", "pictures", "result.json", "tb"}
 )
 
 

@@ -48,12 +48,13 @@ from letsmap.engine.checkpoint import (
 )
 from letsmap.engine.distributed import DistContext, all_reduce_sum, any_rank, barrier, init_distributed, shutdown
 from letsmap.engine.evaluation import EvalResult, evaluate, field_depth_range, has_geometry
+from letsmap.engine.loggers import RunLog
 from letsmap.engine.metrics import write_tables
 from letsmap.engine.optim import build_optimizer, lr_factor, set_lr
-from letsmap.engine.pictures import write_evaluation_pictures
+from letsmap.engine.pictures import draw_evaluation_pictures, write_pictures
 from letsmap.engine.precision import MixedPrecision
 from letsmap.engine.priors import PRIOR_PREFIX, Priors, fit_priors
-from letsmap.engine.progress import MetricsLog, StageProgress, evaluation_progress, notice
+from letsmap.engine.progress import StageProgress, evaluation_progress, notice
 from letsmap.engine.provenance import git_revision, plugin_versions
 from letsmap.engine.rng import capture_rng, restore_rng, seed_everything
 from letsmap.engine.run_folder import RunFolder, RunFolderError, RunLock
@@ -250,7 +251,7 @@ class Runner:
         self.source = self.registry.build("dataset", recipe.data)
         self.model = builders.build_model(recipe.model, self.registry).to(ctx.device)
         check_label_extent(self.source, getattr(self.model, "grid", None))
-        self.log = MetricsLog(folder.metrics if ctx.is_main else None)
+        self.log = RunLog([self.registry.build("logger", config) for config in recipe.runtime.loggers])
         self.camera: dict[str, Any] | None = None
         self._previous_bev: Any = None  # the last evaluation's picture BEV maps: the improvement map's baseline
 
@@ -259,10 +260,14 @@ class Runner:
     def run(self) -> dict[str, dict[str, float]]:
         """Every stage in order; returns each stage's final evaluation metrics."""
         if self.ctx.is_main:
+            self.log.open(self.folder.root)
             self.hooks.letsmap_run_start(recipe=self.resolved, out_dir=self.folder.root)
         results = {}
-        for index, stage in enumerate(self.recipe.stages):
-            results[stage.name] = self.run_stage(index, stage)
+        try:
+            for index, stage in enumerate(self.recipe.stages):
+                results[stage.name] = self.run_stage(index, stage)
+        finally:
+            self.log.close()
         return results
 
     def checkpoints(self, stage: StageRecipe) -> CheckpointFolder:
@@ -552,7 +557,9 @@ class Runner:
         notes = state.priors.note() if state.priors is not None else ""
         write_tables(self.folder.eval_dir, stage.name, {**state.evaluations, **result.priors}, notes)
         if result.pictures is not None:
-            write_evaluation_pictures(self.folder.pictures(stage.name, step), result.pictures, self._previous_bev)
+            pictures = draw_evaluation_pictures(result.pictures, self._previous_bev)
+            write_pictures(self.folder.pictures(stage.name, step), pictures)
+            self.log.pictures(stage.name, step, pictures)
             self._previous_bev = result.pictures.bev_prediction
 
 

@@ -1,0 +1,1 @@
+"""Built-in run loggers: ``jsonl`` (metrics.jsonl) and ``tensorboard`` (event files under tb/)."""
