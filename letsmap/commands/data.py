@@ -1,4 +1,5 @@
-"""``letsmap data synth`` / ``preview`` (the procedural synthetic world) and ``stereo-depth`` (KITTI odometry)."""
+"""``letsmap data synth`` / ``preview`` (the procedural synthetic world), ``clip`` (a split as a video) and
+``stereo-depth`` (KITTI odometry)."""
 
 from __future__ import annotations
 
@@ -8,9 +9,12 @@ from typing import Annotated
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+from letsmap.commands.context import load_or_exit, plugins_loaded
+from letsmap.data.clip import write_split_clip
 from letsmap.data.formats import DataFormatError, MissingDataError
 from letsmap.data.formats import kitti_odometry as odometry
 from letsmap.data.formats.errors import require_dir
+from letsmap.data.formats.video import VIDEO_SUFFIXES
 from letsmap.data.stereo_depth import LEFT, RIGHT, StereoParams, write_kitti_odometry_depth
 from letsmap.synthetic import SynthOptions, generate_dataset, write_preview
 
@@ -66,6 +70,28 @@ def preview(
     write_preview(dataset, out, timesteps=timesteps, stride=stride)
     typer.echo(f"wrote {out}")
 
+
+@app.command("clip")
+def clip(
+    recipe: Annotated[Path, typer.Argument(help="A recipe whose dataset to read (e.g. recipes/quickstart.toml).")],
+    out: Annotated[Path, typer.Option("--out", help="Video file to write, e.g. town.mp4.")],
+    split: Annotated[str, typer.Option(help="Split whose first sequence becomes the clip.")] = "val",
+    frames: Annotated[int | None, typer.Option(min=1, help="At most this many frames (default: all).")] = None,
+    fps: Annotated[float, typer.Option(min=1, help="Frames per second.")] = 10.0,
+    set_: Annotated[list[str], typer.Option("--set", help="Override: dotted.path=value (TOML value).")] = None,  # type: ignore[assignment]
+) -> None:
+    """Write camera 0 of a split's first sequence (the synthetic world's validation town) as a video."""
+    if out.suffix.lower() not in VIDEO_SUFFIXES:
+        typer.echo(f"--out {out}: expected a video file ({', '.join(VIDEO_SUFFIXES)})", err=True)
+        raise typer.Exit(1)
+    loaded = load_or_exit(recipe, set_ or [])
+    try:
+        source = plugins_loaded().registry.build("dataset", loaded.recipe.data)
+        count = write_split_clip(source, split, out, frames, fps)
+    except (DataFormatError, MissingDataError, ValueError) as error:
+        typer.echo(f"error: {error}", err=True)
+        raise typer.Exit(1) from None
+    typer.echo(f"wrote {out}: {count} frames of split '{split}'")
 
 
 def _stereo_sequences(root: Path) -> list[str]:

@@ -12,10 +12,12 @@ from typing import Annotated, Literal
 import typer
 
 from letsmap.commands.context import plugins_loaded
+from letsmap.data.formats.errors import DataFormatError
+from letsmap.data.formats.video import VIDEO_SUFFIXES
 from letsmap.deploy.bev_images import Intrinsics, infer_images
 from letsmap.deploy.onnx_export import ExportError, export_onnx
 from letsmap.deploy.predictor import BevPredictor
-from letsmap.deploy.video import VIDEO_SUFFIXES, write_bev_video
+from letsmap.deploy.video import write_bev_video
 from letsmap.engine.checkpoint import CheckpointError
 from letsmap.extras import MissingExtraError
 
@@ -84,7 +86,7 @@ def infer_command(
             typer.echo(f"wrote {out}: {report.frames} frames of {report.size[1]}x{report.size[0]}")
             return
         written = infer_images(predictor, inputs, out, parsed, fit)  # type: ignore[arg-type]
-    except (CheckpointError, MissingExtraError, ValueError) as error:
+    except (CheckpointError, DataFormatError, MissingExtraError, ValueError) as error:
         raise _fail(f"error: {error}") from None
     typer.echo(f"wrote {len(written)} files to {out}")
 

@@ -20,6 +20,8 @@ import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+from letsmap.data.formats.errors import DataFormatError
+from letsmap.data.formats.video import VIDEO_SUFFIXES, VideoFile, read_video, video_info
 from letsmap.data.image_fit import FitMode
 from letsmap.deploy.bev_images import Intrinsics, fit_to_camera, read_rgb
 from letsmap.deploy.predictor import BevPredictor
@@ -27,36 +29,25 @@ from letsmap.engine.metrics import DepthRange
 from letsmap.engine.pictures import FONT, TEXT, TITLE_HEIGHT, depth_colours, titled
 from letsmap.palette import BEV_CLASSES, BEV_PALETTE, colourise_bev
 
-VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv")
 FRAME_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 PANEL_HEIGHT = 256
 LEGEND_WIDTH = 120
 FOLDER_FPS = 10.0  # frame rate of a clip given as a folder of frames
-FOURCC = "mp4v"
 
 
 @dataclass(frozen=True)
 class Clip:
-    """Frames of a drive: how many, at what rate, and an iterator over them (RGB ``[h, w, 3]`` uint8)."""
+    """Frames of a drive: a video file or a folder of frame images, how many and at what rate."""
 
     source: Path
     count: int
     fps: float
 
     def frames(self) -> Iterator[np.ndarray]:
+        """RGB ``[h, w, 3]`` uint8 frames in order."""
         if self.source.is_dir():
-            for path in frame_files(self.source):
-                yield read_rgb(path)
-            return
-        capture = cv2.VideoCapture(str(self.source))
-        try:
-            while True:
-                ok, bgr = capture.read()
-                if not ok:
-                    return
-                yield cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-        finally:
-            capture.release()
+            return (read_rgb(path) for path in frame_files(self.source))
+        return read_video(self.source)
 
 
 def frame_files(folder: Path) -> list[Path]:
@@ -72,12 +63,11 @@ def open_clip(source: Path) -> Clip:
         return Clip(source, count, FOLDER_FPS)
     if source.suffix.lower() not in VIDEO_SUFFIXES or not source.is_file():
         raise ValueError(f"{source}: not a video file ({', '.join(VIDEO_SUFFIXES)}) nor a folder of frames")
-    capture = cv2.VideoCapture(str(source))
-    count, fps = int(capture.get(cv2.CAP_PROP_FRAME_COUNT)), float(capture.get(cv2.CAP_PROP_FPS))
-    capture.release()
-    if count <= 0:
-        raise ValueError(f"{source}: OpenCV reads no frames from this video")
-    return Clip(source, count, fps if fps > 0 else FOLDER_FPS)
+    try:
+        info = video_info(source)
+    except DataFormatError as error:
+        raise ValueError(str(error)) from None
+    return Clip(source, info.frames, info.fps if info.fps > 0 else FOLDER_FPS)
 
 
 def even(value: float) -> int:
@@ -154,29 +144,14 @@ def write_bev_video(
 ) -> VideoReport:
     """Predict every frame of ``source`` and write the side-by-side video ``out`` (see the module docstring)."""
     clip = open_clip(source)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    writer: cv2.VideoWriter | None = None
-    size = (0, 0)
-    written = 0
     progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                         TimeRemainingColumn(), console=Console(stderr=True), disable=not show_progress)  # fmt: skip
-    try:
-        with progress:
-            task = progress.add_task(f"BEV video {out.name}", total=clip.count)
-            for rgb in clip.frames():
-                image, k = fit_to_camera(rgb, predictor.camera, intrinsics, fit)
-                classes = predictor.bev_logits(image, k).argmax(0)  # [R, C]
-                fitted = (image.transpose(1, 2, 0) * 255.0 + 0.5).astype(np.uint8)  # [H, W, 3]
-                frame = compose_frame(fitted, predictor.depth(image, k), predictor.depth_range, classes)
-                if writer is None:
-                    size = frame.shape[:2]
-                    writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*FOURCC), clip.fps, (size[1], size[0]))
-                    if not writer.isOpened():
-                        raise ValueError(f"{out}: OpenCV cannot write this video (codec {FOURCC})")
-                writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
-                written += 1
-                progress.advance(task)
-    finally:
-        if writer is not None:
-            writer.release()
-    return VideoReport(out, written, size)
+    with progress, VideoFile(out, clip.fps) as video:
+        task = progress.add_task(f"BEV video {out.name}", total=clip.count)
+        for rgb in clip.frames():
+            image, k = fit_to_camera(rgb, predictor.camera, intrinsics, fit)
+            classes = predictor.bev_logits(image, k).argmax(0)  # [R, C]
+            fitted = (image.transpose(1, 2, 0) * 255.0 + 0.5).astype(np.uint8)  # [H, W, 3]
+            video.write(compose_frame(fitted, predictor.depth(image, k), predictor.depth_range, classes))
+            progress.advance(task)
+    return VideoReport(out, video.frames, video.size or (0, 0))

@@ -18,10 +18,17 @@ torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="session")
-def tiny_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """``final.safetensors`` of the finetuning stage of a tiny real-model run."""
+def tiny_world(tmp_path_factory: pytest.TempPathFactory) -> list[str]:
+    """``--set`` overrides of the tiny recipe: its world cached in a temporary folder, a 21-frame validation
+    town (20 windows of 2 timesteps: the 20-frame clip)."""
+    return [f'data.cache="{tmp_path_factory.mktemp("tiny_world")}"', "data.world.frames=21"]
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoint(tmp_path_factory: pytest.TempPathFactory, tiny_world: list[str]) -> Path:
+    """``final.safetensors`` of the finetuning stage of a tiny real-model run (one step per stage)."""
     root = tmp_path_factory.mktemp("tiny_run")
     plugins = load_plugins(autoload=False)
-    recipe = load_recipe(TINY_RECIPE, plugins.registry, [f'data.cache="{root / "cache"}"']).recipe
+    recipe = load_recipe(TINY_RECIPE, plugins.registry, tiny_world).recipe
     run_recipe(recipe, plugins, root / "run", show_progress=False)
     return root / "run" / "checkpoints" / "finetune" / "final.safetensors"

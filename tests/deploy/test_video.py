@@ -1,0 +1,67 @@
+"""The BEV video: a 20-frame synthetic clip (the validation town) in, a side-by-side MP4 of 20 frames out."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+from typer.testing import CliRunner
+
+from letsmap import cli
+from letsmap.commands.context import set_autoload
+from letsmap.deploy.video import video_frame_size
+from letsmap.palette import BEV_PALETTE
+
+TINY_RECIPE = Path(__file__).parents[1] / "engine" / "tiny_real.toml"
+
+
+def decoded_frames(path: Path) -> list[np.ndarray]:
+    capture = cv2.VideoCapture(str(path))
+    frames = []
+    while True:
+        ok, frame = capture.read()
+        if not ok:
+            break
+        frames.append(frame)
+    capture.release()
+    return frames
+
+
+def test_infer_on_a_20_frame_synthetic_clip_writes_20_side_by_side_frames(
+    tiny_checkpoint: Path, tiny_world: list[str], tmp_path: Path
+) -> None:
+    set_autoload(False)
+    runner = CliRunner()
+    clip = tmp_path / "town.mp4"
+    written = runner.invoke(cli.app, ["data", "clip", str(TINY_RECIPE), *(f"--set={o}" for o in tiny_world),
+                                      "--out", str(clip)])  # fmt: skip
+    assert written.exit_code == 0, written.output
+    assert len(decoded_frames(clip)) == 20
+
+    drive = tmp_path / "drive.mp4"
+    inferred = runner.invoke(cli.app, ["infer", "--checkpoint", str(tiny_checkpoint), str(clip), "--out", str(drive)])
+    assert inferred.exit_code == 0, inferred.output
+    frames = decoded_frames(drive)
+    rows, columns = video_frame_size((64, 96), (16, 16))  # the tiny recipe's image and BEV sizes
+    assert (rows, columns) == (18 + 256, 2 * 384 + 256 + 120)
+    assert len(frames) == 20 and all(frame.shape == (rows, columns, 3) for frame in frames)
+    bev_rgb = frames[0][18:, 2 * 384 : 2 * 384 + 256, ::-1].reshape(-1, 3).astype(int)  # BGR -> RGB
+    distance = np.abs(np.median(bev_rgb, axis=0) - BEV_PALETTE.astype(int)).max(axis=1)
+    assert distance.min() <= 12  # the BEV panel is painted in the palette (MP4 compression blurs it a little)
+
+
+def test_a_folder_of_frames_is_a_clip_and_a_clip_needs_a_video_out(tiny_checkpoint: Path, tmp_path: Path) -> None:
+    set_autoload(False)
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    rng = np.random.default_rng(0)
+    for index in range(3):
+        cv2.imwrite(str(folder / f"{index:04d}.png"), rng.integers(0, 255, (120, 200, 3), dtype=np.uint8))
+    runner = CliRunner()
+    refused = runner.invoke(cli.app, ["infer", "--checkpoint", str(tiny_checkpoint), str(folder), "--out", "bev"])
+    assert refused.exit_code == 1 and "give --out a video file" in refused.output
+    drive = tmp_path / "drive.mp4"
+    inferred = runner.invoke(cli.app, ["infer", "--checkpoint", str(tiny_checkpoint), str(folder), "--out", str(drive)])
+    assert inferred.exit_code == 0, inferred.output
+    assert len(decoded_frames(drive)) == 3
