@@ -267,7 +267,8 @@ class LetsMapModel(nn.Module):
 
     def predict_bev_of(self, images: Tensor, intrinsics: Tensor) -> BevPrediction:
         """BEV logits of reference images ``[B, 3, H, W]`` with intrinsics ``[B, 3, 3]`` (what ONNX exports)."""
-        return self.head("bev")(self.lift(images, intrinsics))
+        voxels = self.lift(images, intrinsics)
+        return self.head("bev")(voxels)
 
     @torch.no_grad()
     def predict_depth(self, batch: Batch) -> Tensor:

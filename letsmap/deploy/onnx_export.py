@@ -15,8 +15,10 @@ while tracing is blamed on the innermost part of the inference path it happened 
 from __future__ import annotations
 
 import json
+import logging
 import warnings
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -146,6 +148,18 @@ def sample_input(camera: TrainingCamera, sample: Path | None) -> tuple[np.ndarra
     return image, intrinsics.astype(np.float32)
 
 
+@contextmanager
+def quiet_exporter_log() -> Iterator[None]:
+    """torch.onnx logs a line per optional operator library it lacks (torchvision); keep its errors only."""
+    log = logging.getLogger("torch.onnx")
+    level = log.level
+    log.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        log.setLevel(level)
+
+
 def trace_to_onnx(module: nn.Module, image: np.ndarray, intrinsics: np.ndarray, parts: list[InferencePart]) -> Any:
     """The ONNX ModelProto of ``module(image, intrinsics)``.
 
@@ -153,7 +167,7 @@ def trace_to_onnx(module: nn.Module, image: np.ndarray, intrinsics: np.ndarray, 
     that would bake values a plugin computes outside torch into constants; errors are blamed there.
     """
     args = (torch.from_numpy(image)[None], torch.from_numpy(intrinsics)[None])
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), quiet_exporter_log():
         warnings.simplefilter("ignore")  # exporter chatter about Python control flow on static shapes
         try:
             program = torch.export.export(module, args, strict=False)
