@@ -39,7 +39,7 @@ from letsmap.deploy.onnx_runtime import (
 )
 from letsmap.deploy.predictor import BevLogits, TrainingCamera, restore_checkpoint
 from letsmap.engine.provenance import git_revision
-from letsmap.extras import require_extra
+from letsmap.extras import MissingExtraError, require_extra
 from letsmap.plugins import LoadedPlugins
 from letsmap.registry import Registry
 from letsmap.slots import Slot
@@ -177,9 +177,10 @@ def trace_to_onnx(module: nn.Module, image: np.ndarray, intrinsics: np.ndarray, 
             first_line = (str(error).strip() or type(error).__name__).splitlines()[0]
             raise ExportError(f"{where} cannot be exported to ONNX: {type(error).__name__}: {first_line}") from None
         try:
-            onnx_program = torch.onnx.export(
-                program, args, dynamo=True, external_data=False, opset_version=OPSET, verbose=False,
-                input_names=[IMAGE_INPUT, INTRINSICS_INPUT], output_names=[LOGITS_OUTPUT],
+            onnx_program = torch.onnx.export(  # optimize=False: onnxscript's optimizer (0.7) drops the output of
+                program, args, dynamo=True, external_data=False, opset_version=OPSET, verbose=False,  # a clamp of
+                input_names=[IMAGE_INPUT, INTRINSICS_INPUT], output_names=[LOGITS_OUTPUT],  # a floor that gather_sample
+                optimize=False,  # uses; ONNX Runtime optimises the graph itself when it loads it
             )  # fmt: skip
         except Exception as error:
             first_line = (str(error).strip() or type(error).__name__).splitlines()[0]
@@ -227,7 +228,12 @@ def export_onnx(
     module = BevLogits(restored.model).eval()
     inputs = parity_inputs(restored.camera, sample)
     proto = trace_to_onnx(module, *inputs[0], parts)
-    parity = worst_parity(module, onnx_session(proto.SerializeToString()), inputs)
+    try:
+        parity = worst_parity(module, onnx_session(proto.SerializeToString()), inputs)
+    except MissingExtraError:
+        raise
+    except Exception as error:  # ONNX Runtime's own error types: a graph it cannot load or run
+        raise ExportError(f"{checkpoint_path}: ONNX Runtime cannot run the exported graph: {error}") from None
     if not parity.passed:
         raise ExportError(
             f"{checkpoint_path}: ONNX Runtime disagrees with PyTorch on the sample inputs (max abs difference "

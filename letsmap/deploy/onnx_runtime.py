@@ -21,6 +21,7 @@ def onnx_session(model: bytes | Path, threads: int = 0) -> Any:
     runtime = require_extra("onnxruntime", EXPORT_EXTRA, "ONNX Runtime inference")
     options = runtime.SessionOptions()
     options.intra_op_num_threads = threads
+    options.log_severity_level = 3  # errors only: no notes on nodes it cannot constant-fold
     source = str(model) if isinstance(model, Path) else model
     return runtime.InferenceSession(source, options, providers=["CPUExecutionProvider"])
 

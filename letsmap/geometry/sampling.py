@@ -62,8 +62,41 @@ def grid_sample_float32(
 
     Half-precision grids cannot address pixels of wide images (bfloat16 steps are 1/128 of the
     extent near the edge), so reduced-precision sources are sampled in float32 and cast back,
-    as CUDA autocast does for grid_sample.
+    as CUDA autocast does for grid_sample. While ``torch.export`` traces (ONNX export), images
+    ``[B, C, H, W]`` are sampled by ``gather_sample`` instead: the same values, and ONNX Runtime
+    runs row gathers much faster than its GridSample kernel on CPU.
     """
     dtype = torch.promote_types(source.dtype, torch.float32)
+    if torch.compiler.is_exporting() and source.dim() == 4 and padding_mode != "reflection":
+        return gather_sample(source.to(dtype), grid.to(dtype), mode, padding_mode).to(source.dtype)
     sampled = F.grid_sample(source.to(dtype), grid.to(dtype), mode=mode, padding_mode=padding_mode, align_corners=False)
     return sampled.to(source.dtype)
+
+
+def gather_sample(
+    source: Tensor, grid: Tensor, mode: SampleMode, padding_mode: Literal["zeros", "border"]
+) -> Tensor:
+    """``F.grid_sample(source [B, C, H, W], grid [B, h, w, 2], align_corners=False)`` -> ``[B, C, h, w]``
+    written as row gathers of the corner pixels (what ONNX export traces; see ``grid_sample_float32``)."""
+    batch, channels, height, width = source.shape
+    rows = source.permute(0, 2, 3, 1).reshape(batch * height * width, channels)  # one row per pixel
+    first_row = (torch.arange(batch, device=source.device) * (height * width)).reshape(batch, 1, 1)
+    x = ((grid[..., 0] + 1) * width - 1) / 2  # [B, h, w] pixel coordinates, centres at integers
+    y = ((grid[..., 1] + 1) * height - 1) / 2
+    if padding_mode == "border":
+        x, y = x.clamp(0, width - 1), y.clamp(0, height - 1)
+
+    def pixel(xi: Tensor, yi: Tensor, weight: Tensor) -> Tensor:  # integer coordinates [B, h, w] -> [B, h, w, C]
+        if padding_mode == "zeros":  # corners outside the image count 0
+            weight = weight * ((xi >= 0) & (xi <= width - 1) & (yi >= 0) & (yi <= height - 1)).to(source.dtype)
+        index = first_row + yi.clamp(0, height - 1).long() * width + xi.clamp(0, width - 1).long()
+        return rows.index_select(0, index.reshape(-1)).reshape(*index.shape, channels) * weight[..., None]
+
+    if mode == "nearest":
+        sampled = pixel(torch.round(x), torch.round(y), torch.ones_like(x))
+    else:
+        x0, y0 = torch.floor(x), torch.floor(y)
+        wx, wy = x - x0, y - y0
+        sampled = (pixel(x0, y0, (1 - wx) * (1 - wy)) + pixel(x0 + 1, y0, wx * (1 - wy))
+                   + pixel(x0, y0 + 1, (1 - wx) * wy) + pixel(x0 + 1, y0 + 1, wx * wy))  # fmt: skip
+    return sampled.permute(0, 3, 1, 2)  # [B, C, h, w]

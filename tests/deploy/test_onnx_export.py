@@ -52,7 +52,9 @@ def test_onnx_runtime_logits_match_pytorch_on_a_new_input(exported: Path, tiny_c
 
 
 def test_metadata_records_recipe_provenance_camera_and_parity(exported: Path, tiny_checkpoint: Path) -> None:
-    metadata = {entry.key: json.loads(entry.value) for entry in onnx.load(str(exported)).metadata_props}
+    model = onnx.load(str(exported))
+    assert "GridSample" not in {node.op_type for node in model.graph.node}  # sampled by gathers (faster in ORT)
+    metadata = {entry.key: json.loads(entry.value) for entry in model.metadata_props}
     assert metadata["letsmap.recipe"]["name"] == "tiny-real"
     assert metadata["letsmap.provenance"]["checkpoint"] == tiny_checkpoint.name
     assert metadata["letsmap.provenance"]["stage"] == "finetune"

@@ -1,8 +1,10 @@
 """Pixel sampling with pixel centres at integers and align_corners=False."""
 
 import torch
+import torch.nn.functional as F
 
 from letsmap.geometry import grid_sample_float32, in_image, pixels_to_grid, sample_pixels
+from letsmap.geometry.sampling import gather_sample
 
 
 def test_pixels_to_grid_puts_centres_inside_and_edges_at_minus_one_and_one() -> None:
@@ -40,3 +42,14 @@ def test_grid_sample_float32_addresses_wide_bfloat16_images_exactly() -> None:
     sampled = grid_sample_float32(image, grid)
     assert sampled.dtype == torch.bfloat16
     assert sampled[0, 0, 0, 0] == image[0, 0, 0, 997]
+
+
+def test_gather_sample_equals_grid_sample_inside_outside_and_on_the_edges() -> None:
+    generator = torch.Generator().manual_seed(0)
+    image = torch.rand(2, 3, 5, 7, generator=generator)
+    grid = torch.rand(2, 4, 9, 2, generator=generator) * 2.6 - 1.3  # beyond the image on every side
+    grid[0, 0, :3] = torch.tensor([[-1.0, -1.0], [1.0, 1.0], [0.0, 1.0]])  # the extent's corners and edge
+    for mode in ("bilinear", "nearest"):
+        for padding in ("zeros", "border"):
+            expected = F.grid_sample(image, grid, mode=mode, padding_mode=padding, align_corners=False)
+            torch.testing.assert_close(gather_sample(image, grid, mode, padding), expected, atol=1e-6, rtol=1e-6)
