@@ -223,6 +223,8 @@ def export_onnx(
     onnx = require_extra("onnx", EXPORT_EXTRA, "ONNX export")
     require_extra("onnxscript", EXPORT_EXTRA, "ONNX export (torch.onnx's exporter)")
     restored = restore_checkpoint(checkpoint_path, plugins, torch.device("cpu"))
+    if "bev" not in restored.recipe.model.heads:
+        raise ExportError(f"{checkpoint_path}: its model has no BEV head (model.heads.bev): export a finetuned one")
     parts = inference_parts(restored.recipe.model, restored.model, plugins.registry)
     refuse_declared(parts, plugins.registry)
     module = BevLogits(restored.model).eval()

@@ -52,6 +52,12 @@ def sample_pixels(
     return Masked(values=values.reshape(batch, -1, *sample_shape), valid=valid)
 
 
+def exporting() -> bool:
+    """Whether ``torch.export`` is tracing (never on torch versions before ``torch.compiler.is_exporting``)."""
+    is_exporting = getattr(torch.compiler, "is_exporting", None)
+    return bool(is_exporting is not None and is_exporting())
+
+
 def grid_sample_float32(
     source: Tensor,
     grid: Tensor,
@@ -67,7 +73,7 @@ def grid_sample_float32(
     runs row gathers much faster than its GridSample kernel on CPU.
     """
     dtype = torch.promote_types(source.dtype, torch.float32)
-    if torch.compiler.is_exporting() and source.dim() == 4 and padding_mode != "reflection":
+    if exporting() and source.dim() == 4 and padding_mode != "reflection":
         return gather_sample(source.to(dtype), grid.to(dtype), mode, padding_mode).to(source.dtype)
     sampled = F.grid_sample(source.to(dtype), grid.to(dtype), mode=mode, padding_mode=padding_mode, align_corners=False)
     return sampled.to(source.dtype)
