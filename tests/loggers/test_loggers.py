@@ -14,6 +14,7 @@ from typer.testing import CliRunner
 
 from letsmap import cli
 from letsmap.commands.context import set_autoload
+from letsmap.engine.loggers import RunLog
 from letsmap.engine.runner import run_recipe
 from letsmap.plugins import load_plugins
 from letsmap.recipe import load_recipe
@@ -94,5 +95,10 @@ def test_jsonl_alone_by_default_and_no_tb_folder(tmp_path: Path) -> None:
     plugins = load_plugins(autoload=False)
     recipe = load_recipe(TINY_RECIPE, plugins.registry, [f'data.cache="{tmp_path / "cache"}"']).recipe
     assert [logger.kind for logger in recipe.runtime.loggers] == ["jsonl"]
-    run_recipe(recipe, plugins, tmp_path / "run", show_progress=False)
-    assert (tmp_path / "run" / "metrics.jsonl").is_file() and not (tmp_path / "run" / "tb").exists()
+    log = RunLog([plugins.registry.build("logger", config) for config in recipe.runtime.loggers])
+    log.open(tmp_path)
+    log.write({"stage": "pretrain", "step": 1, "loss": 0.5})
+    log.pictures("pretrain", 1, {"0_input": np.zeros((4, 4, 3), dtype=np.uint8)})
+    log.close()
+    assert json.loads((tmp_path / "metrics.jsonl").read_text())["loss"] == 0.5
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["metrics.jsonl"]
