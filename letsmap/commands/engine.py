@@ -1,4 +1,4 @@
-"""Engine commands: ``letsmap recipe run`` (with ``--nproc`` through torchrun), ``letsmap eval``, ``letsmap infer``.
+"""Engine commands: ``letsmap recipe run`` (with ``--nproc`` through torchrun) and ``letsmap eval``.
 
 Exit codes: 0 done, 1 a recipe / folder / checkpoint problem (nothing trained), 3 the loss
 diverged (last good checkpoint kept), 130 stopped by Ctrl-C after writing a checkpoint.
@@ -6,7 +6,6 @@ diverged (last good checkpoint kept), 130 stopped by Ctrl-C after writing a chec
 
 from __future__ import annotations
 
-import math
 import os
 from pathlib import Path
 from typing import Annotated
@@ -16,7 +15,7 @@ import typer
 from letsmap.commands.context import load_or_exit, plugins_loaded
 from letsmap.engine.distributed import launch_torchrun
 from letsmap.engine.metrics import markdown_table, table_notes
-from letsmap.engine.offline import DEFAULT_MAX_PIXELS, evaluate_checkpoint, infer_images
+from letsmap.engine.offline import evaluate_checkpoint
 from letsmap.engine.preflight import check_runnable
 from letsmap.engine.runner import RunInterrupted, TrainingDiverged, run_recipe
 from letsmap.model import build_model
@@ -77,34 +76,3 @@ def eval_command(
     )
     typer.echo(markdown_table(rows) + "\n" + table_notes(rows))
 
-
-def infer_command(
-    images: Annotated[list[Path], typer.Argument(help="Front camera images.")],
-    checkpoint: Annotated[Path, typer.Option("--checkpoint", help="A finetuned .safetensors checkpoint.")],
-    out: Annotated[Path, typer.Option("--out", help="Folder for <image>_bev.png and <image>_bev.npy.")],
-    intrinsics: Annotated[
-        str | None, typer.Option(help="fx,fy,cx,cy of the given images (default: the training camera's).")
-    ] = None,
-    fit: Annotated[str, typer.Option(help="stretch or cover_crop onto the training image size.")] = "cover_crop",
-    max_pixels: Annotated[
-        int, typer.Option(min=1, help="Refuse larger images (checked from the file header before decoding).")
-    ] = DEFAULT_MAX_PIXELS,
-) -> None:
-    """Predict BEV maps of single images: colour PNGs in the KITTI-360 palette and uint8 class arrays."""
-    parsed = None
-    if intrinsics is not None:
-        try:
-            values = [float(v) for v in intrinsics.split(",")]
-        except ValueError:
-            values = []
-        if len(values) != 4 or not all(math.isfinite(v) for v in values) or min(values[:2]) <= 0:
-            typer.echo(f"--intrinsics: expected finite fx,fy,cx,cy with fx, fy > 0, got {intrinsics!r}", err=True)
-            raise typer.Exit(EXIT_PROBLEM)
-        parsed = (values[0], values[1], values[2], values[3])
-    if fit not in ("stretch", "cover_crop"):
-        typer.echo(f"--fit: expected stretch or cover_crop, got {fit!r}", err=True)
-        raise typer.Exit(EXIT_PROBLEM)
-    written = infer_images(
-        checkpoint, images, out, plugins_loaded(), parsed, fit, max_pixels=max_pixels  # type: ignore[arg-type]
-    )
-    typer.echo(f"wrote {len(written)} files to {out}")
