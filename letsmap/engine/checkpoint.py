@@ -169,6 +169,8 @@ def read_meta(path: Path) -> dict[str, Any]:
 def load_checkpoint(path: Path | str, device: torch.device | str = "cpu") -> Checkpoint:
     """Read and verify a checkpoint; CheckpointError names the file on any damage."""
     path = Path(path)
+    if path.is_dir():
+        raise CheckpointError(f"{path}: is a folder, not a checkpoint file (a .safetensors file written by a run)")
     if not path.is_file():
         raise CheckpointError(f"{path}: checkpoint file not found")
     meta = read_meta(path)

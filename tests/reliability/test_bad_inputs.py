@@ -505,7 +505,7 @@ CHECKPOINT_CASES = [
     Case(
         "infer-checkpoint-is-folder",
         lambda tmp: ["infer", "--checkpoint", str(tmp), str(image(tmp)), "--out", str(tmp / RUN)],
-        str(Path(".")),
+        "is a folder, not a checkpoint file",
     ),
     Case(
         "eval-checkpoint-missing",
