@@ -39,7 +39,7 @@ def parse_intrinsics(text: str | None) -> Intrinsics | None:
     except ValueError:
         values = []
     if len(values) != 4:
-        raise _fail(f"--intrinsics: expected fx,fy,cx,cy, got {text!r}")
+        raise _fail(f"--intrinsics: expected finite fx,fy,cx,cy with fx, fy > 0, got {text!r}")
     parsed = (values[0], values[1], values[2], values[3])
     try:
         check_intrinsics(parsed)
