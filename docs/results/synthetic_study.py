@@ -55,9 +55,9 @@ def cell(values: list[float], scale: float = 100.0, digits: int = 2, count: bool
 
 
 def last_pretrain_eval(run: Path) -> dict[str, float]:
-    """Depth metrics of the pretraining stage's last evaluation."""
+    """Depth metrics of the pretraining stage's last evaluation of the model (not a prior's row)."""
     evaluations = json.loads((run / "eval" / "pretrain.json").read_text())
-    return list(evaluations.values())[-1]
+    return [metrics for label, metrics in evaluations.items() if not label.startswith("prior: ")][-1]
 
 
 def logged(run: Path, stage: str, key: str) -> list[tuple[int, float]]:
