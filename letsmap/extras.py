@@ -6,8 +6,10 @@ import importlib
 import importlib.util
 from types import ModuleType
 
+from letsmap.errors import LetsMapError
 
-class MissingExtraError(ImportError):
+
+class MissingExtraError(LetsMapError, ImportError):
     """A feature needs a package of an optional extra that is not installed; the message says how to install it."""
 
 

@@ -12,14 +12,11 @@ from typing import Annotated, Literal
 import typer
 
 from letsmap.commands.context import plugins_loaded
-from letsmap.data.formats.errors import DataFormatError
 from letsmap.data.formats.video import VIDEO_SUFFIXES
 from letsmap.deploy.bev_images import DEFAULT_MAX_PIXELS, Intrinsics, check_intrinsics, infer_images
-from letsmap.deploy.onnx_export import ExportError, export_onnx
+from letsmap.deploy.onnx_export import export_onnx
 from letsmap.deploy.predictor import BevPredictor
 from letsmap.deploy.video import write_bev_video
-from letsmap.engine.checkpoint import CheckpointError
-from letsmap.extras import MissingExtraError
 
 EXIT_PROBLEM = 1
 Runtime = Literal["torch", "onnx"]
@@ -87,15 +84,12 @@ def infer_command(
         raise _fail(f"--out {out}: a video is written from one clip (a video file or a folder of frames)")
     if clip_like and not video:
         raise _fail(f"{clip_like[0]}: a clip writes a video: give --out a video file ({', '.join(VIDEO_SUFFIXES)})")
-    try:
-        predictor = load_predictor(checkpoint, runtime)  # type: ignore[arg-type]
-        if video:
-            report = write_bev_video(predictor, inputs[0], out, parsed, fit)  # type: ignore[arg-type]
-            typer.echo(f"wrote {out}: {report.frames} frames of {report.size[1]}x{report.size[0]}")
-            return
-        written = infer_images(predictor, inputs, out, parsed, fit, max_pixels)  # type: ignore[arg-type]
-    except (CheckpointError, DataFormatError, MissingExtraError, ValueError) as error:
-        raise _fail(f"error: {error}") from None
+    predictor = load_predictor(checkpoint, runtime)  # type: ignore[arg-type]  # errors: commands.error_report
+    if video:
+        report = write_bev_video(predictor, inputs[0], out, parsed, fit)  # type: ignore[arg-type]
+        typer.echo(f"wrote {out}: {report.frames} frames of {report.size[1]}x{report.size[0]}")
+        return
+    written = infer_images(predictor, inputs, out, parsed, fit, max_pixels)  # type: ignore[arg-type]
     typer.echo(f"wrote {len(written)} files to {out}")
 
 
@@ -110,10 +104,7 @@ def export_command(
     """Export the BEV inference path (image + intrinsics -> BEV logits), checked against PyTorch on a sample."""
     if format_ != "onnx":
         raise _fail(f"--format: only onnx is supported, got {format_!r}")
-    try:
-        report = export_onnx(checkpoint, out, plugins_loaded(), sample)
-    except (CheckpointError, ExportError, MissingExtraError, ValueError) as error:
-        raise _fail(f"error: {error}") from None
+    report = export_onnx(checkpoint, out, plugins_loaded(), sample)  # errors: one message (commands.error_report)
     typer.echo(
         f"wrote {report.path}: image {report.camera.height}x{report.camera.width}, ONNX Runtime vs PyTorch max abs "
         f"difference {report.parity.max_abs_difference:.2e}, argmax agreement {report.parity.argmax_agreement:.2%}"

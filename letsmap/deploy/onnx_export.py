@@ -39,6 +39,7 @@ from letsmap.deploy.onnx_runtime import (
 )
 from letsmap.deploy.predictor import BevLogits, TrainingCamera, restore_checkpoint
 from letsmap.engine.provenance import git_revision
+from letsmap.errors import LetsMapError
 from letsmap.extras import MissingExtraError, require_extra
 from letsmap.plugins import LoadedPlugins
 from letsmap.registry import Registry
@@ -51,7 +52,7 @@ OPSET = 18
 RECIPE_KEY, PROVENANCE_KEY, PARITY_KEY = "letsmap.recipe", "letsmap.provenance", "letsmap.parity"
 
 
-class ExportError(Exception):
+class ExportError(LetsMapError):
     """The model cannot be exported, or its export disagrees with PyTorch; nothing was written."""
 
 
