@@ -6,9 +6,9 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-import cv2
 import numpy as np
 
+from letsmap.data import formats
 from letsmap.data.formats.image_header import header_size
 from letsmap.data.image_fit import FitMode, ImageFit
 from letsmap.deploy.predictor import BevPredictor, TrainingCamera
@@ -54,15 +54,24 @@ def fit_to_camera(
     return image, k
 
 
-def read_rgb(path: Path, max_pixels: int = DEFAULT_MAX_PIXELS) -> np.ndarray:
-    """An image file -> ``[h, w, 3]`` uint8 RGB; a ValueError naming the file when it cannot be read or holds
-    more than ``max_pixels`` (checked from the header before decoding where the format allows)."""
+def check_image_header(path: Path, max_pixels: int) -> None:
+    """Refuse an image over ``max_pixels`` from its file header, before decoding (PNG and JPEG)."""
     check_image_pixels(path, header_size(path) if path.is_file() else None, max_pixels)
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise ValueError(f"{path}: cannot read this image")
-    check_image_pixels(path, bgr.shape[:2], max_pixels)  # formats without a readable header
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def decode_rgb(path: Path, max_pixels: int) -> np.ndarray:
+    """The decoded ``[h, w, 3]`` uint8 RGB (``letsmap.data.formats.read_rgb``), checked against ``max_pixels``
+    once more for formats whose header says nothing of the size."""
+    rgb = formats.read_rgb(path)
+    check_image_pixels(path, rgb.shape[:2], max_pixels)
+    return rgb
+
+
+def read_rgb(path: Path, max_pixels: int = DEFAULT_MAX_PIXELS) -> np.ndarray:
+    """An image file -> ``[h, w, 3]`` uint8 RGB, refused (naming the file) when it cannot be read or holds
+    more than ``max_pixels``."""
+    check_image_header(path, max_pixels)
+    return decode_rgb(path, max_pixels)
 
 
 def infer_images(
@@ -80,12 +89,12 @@ def infer_images(
     stems = [p.stem for p in images]
     if len(set(stems)) != len(stems):
         raise ValueError(f"input images must have distinct file names, got {stems}")
-    for path in images:
-        check_image_pixels(path, header_size(path) if path.is_file() else None, max_pixels)
+    for path in images:  # every image before any output
+        check_image_header(path, max_pixels)
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     for path in images:
-        image, k = fit_to_camera(read_rgb(path, max_pixels), predictor.camera, intrinsics, fit)
+        image, k = fit_to_camera(decode_rgb(path, max_pixels), predictor.camera, intrinsics, fit)
         classes = predictor.bev_logits(image, k).argmax(0).astype(np.uint8)  # [R, C]
         array_path, picture_path = out / f"{path.stem}_bev.npy", out / f"{path.stem}_bev.png"
         np.save(array_path, classes)
