@@ -56,7 +56,6 @@ from letsmap.registry import Registry
 
 Mode = Literal["pretrain", "finetune"]
 LiftingGradient = Literal["semantic_only", "both_pathways"]
-PathwayNecks = Literal["per_pathway", "shared"]
 MODES: tuple[Mode, ...] = ("pretrain", "finetune")
 FINETUNE_HEADS = ("bev",)  # heads that train in finetuning; every other head trains in pretraining
 
@@ -270,7 +269,6 @@ class LetsMapModel(nn.Module):
         voxels = self.lift(images, intrinsics)
         return self.head("bev")(voxels)
 
-    @torch.no_grad()
     def predict_depth(self, batch: Batch) -> Tensor:
         """Rendered depth ``[B, H, W]`` of camera 0 at t0 (bin centres, deterministic; no autograd graph)."""
         return self.predict_depth_of(batch.images[:, 0, 0], batch.intrinsics[:, 0])

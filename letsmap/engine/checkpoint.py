@@ -26,7 +26,7 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 from torch import Tensor
 
-from letsmap.engine.run_folder import PARTIAL_WRITES, temporary_path
+from letsmap.engine.run_folder import remove_partial_writes, temporary_path
 from letsmap.errors import LetsMapError
 
 FORMAT = "letsmap-checkpoint/2"  # /1 had no checksum over its metadata
@@ -219,10 +219,7 @@ class CheckpointFolder:
 
     def remove_partial_writes(self) -> list[Path]:
         """Delete the temporary files of writes a killed process never finished; returns them."""
-        partial = sorted(self.root.glob(PARTIAL_WRITES)) if self.root.is_dir() else []
-        for path in partial:
-            path.unlink(missing_ok=True)
-        return partial
+        return remove_partial_writes(self.root)
 
     def latest_intact(self, device: torch.device | str) -> tuple[Checkpoint | None, dict[int, CheckpointError]]:
         """The newest step checkpoint that loads and verifies, and the steps newer than it that did not (why)."""

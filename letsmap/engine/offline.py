@@ -20,8 +20,9 @@ from letsmap.engine.evaluation import evaluate, field_depth_range, has_geometry
 from letsmap.engine.metrics import write_tables
 from letsmap.engine.pictures import write_evaluation_pictures
 from letsmap.engine.precision import MixedPrecision
+from letsmap.engine.preflight import check_label_extent
 from letsmap.engine.priors import fit_priors
-from letsmap.engine.runner import ModelBuilders, check_label_extent, letsmap_builders, load_model_keys, prefix_match
+from letsmap.engine.runner import ModelBuilders, letsmap_builders, load_model_keys, prefix_match
 from letsmap.plugins import LoadedPlugins
 
 BEV_HEAD = "heads.bev"  # the module prefix of the head ``predict_bev`` uses

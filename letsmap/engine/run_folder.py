@@ -51,6 +51,14 @@ def is_run_entry(name: str) -> bool:
 PARTIAL_WRITES = ".*.tmp-*"  # the names temporary_path gives
 
 
+def remove_partial_writes(folder: Path) -> list[Path]:
+    """Delete the temporary files (``PARTIAL_WRITES``) in ``folder`` of writes a killed process never finished."""
+    partial = sorted(folder.glob(PARTIAL_WRITES)) if folder.is_dir() else []
+    for path in partial:
+        path.unlink(missing_ok=True)
+    return partial
+
+
 def temporary_path(target: Path) -> Path:
     """Where ``target`` is written before it is renamed into place (hidden, named by the writing process)."""
     return target.with_name(f".{target.name}.tmp-{os.getpid()}")
@@ -138,8 +146,7 @@ class RunFolder:
         try:
             self._check(resolved_recipe, resume, overwrite)
             if resume:
-                for partial in self.root.glob(PARTIAL_WRITES):  # e.g. metrics.jsonl's, killed while replaced
-                    partial.unlink()
+                remove_partial_writes(self.root)  # e.g. metrics.jsonl's, killed while replaced
                 return lock
             for name in self._entries():  # all of them run entries (checked): what --overwrite deletes
                 entry = self.root / name

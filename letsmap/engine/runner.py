@@ -56,7 +56,6 @@ from letsmap.engine.precision import MixedPrecision
 from letsmap.engine.preflight import (
     ModelFactory,
     RecipeRunError,
-    check_label_extent,
     check_runnable,
     data_problems,
     prefix_match,
@@ -203,7 +202,6 @@ class Runner:
         seed_everything(recipe.seed)
         self.source = self.registry.build("dataset", recipe.data)
         self.model = builders.build_model(recipe.model, self.registry).to(ctx.device)
-        check_label_extent(self.source, getattr(self.model, "grid", None))
         self.log = RunLog([self.registry.build("logger", config) for config in recipe.runtime.loggers])
         self.camera: dict[str, Any] | None = None
         self._previous_bev: Any = None  # the last evaluation's picture BEV maps: the improvement map's baseline

@@ -11,6 +11,7 @@ import toy_engine
 from engine_fixtures import final_weights, max_difference, toy_plugins, toy_recipe
 
 from letsmap.engine.checkpoint import load_checkpoint
+from letsmap.engine.preflight import check_label_extent
 from letsmap.engine.priors import CONSTANT_DEPTH, MAJORITY_CLASS, ROW_DEPTH
 from letsmap.engine.run_folder import RunFolderError
 from letsmap.engine.runner import (
@@ -18,7 +19,6 @@ from letsmap.engine.runner import (
     RunControls,
     RunInterrupted,
     TrainingDiverged,
-    check_label_extent,
     run_recipe,
     selection_score,
 )

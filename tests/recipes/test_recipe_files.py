@@ -13,7 +13,7 @@ import jsonschema
 import pytest
 from recipe_files import PAPER, label, recipe_files, run_command, sweep_files
 
-from letsmap.engine.runner import check_label_extent
+from letsmap.engine.preflight import check_label_extent
 from letsmap.experiment import load_sweep, plan_runs
 from letsmap.model import grid_spec
 from letsmap.plugins import load_plugins
