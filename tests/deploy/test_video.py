@@ -6,10 +6,13 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from letsmap import cli
 from letsmap.commands.context import set_autoload
+from letsmap.data.formats.errors import DataFormatError
+from letsmap.data.formats.video import video_info
 from letsmap.deploy.video import video_frame_size
 from letsmap.palette import BEV_PALETTE
 
@@ -65,3 +68,10 @@ def test_a_folder_of_frames_is_a_clip_and_a_clip_needs_a_video_out(tiny_checkpoi
     inferred = runner.invoke(cli.app, ["infer", "--checkpoint", str(tiny_checkpoint), str(folder), "--out", str(drive)])
     assert inferred.exit_code == 0, inferred.output
     assert len(decoded_frames(drive)) == 3
+
+
+def test_a_file_opencv_reads_no_frames_from_is_a_message_naming_it(tmp_path: Path) -> None:
+    broken = tmp_path / "broken.mp4"
+    broken.write_bytes(b"not a video")
+    with pytest.raises(DataFormatError, match=r"broken\.mp4: OpenCV reads no frames from this video"):
+        video_info(broken)

@@ -35,7 +35,7 @@ def video_info(path: Path) -> VideoInfo:
     finally:
         capture.release()
     if info.frames <= 0:
-        raise DataFormatError(f"{path}: OpenCV reads no frames from this video")
+        raise DataFormatError(path, "OpenCV reads no frames from this video")
     return info
 
 
@@ -77,7 +77,7 @@ class VideoFile:
             fourcc = cv2.VideoWriter_fourcc(*FOURCC)
             self._writer = cv2.VideoWriter(str(self.path), fourcc, self.fps, (self.size[1], self.size[0]))
             if not self._writer.isOpened():
-                raise DataFormatError(f"{self.path}: OpenCV cannot write this video (codec {FOURCC})")
+                raise DataFormatError(self.path, f"OpenCV cannot write this video (codec {FOURCC})")
         if rgb.shape[:2] != self.size:
             raise ValueError(f"{self.path}: frame {self.frames} is {rgb.shape[:2]}, the video is {self.size}")
         self._writer.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
