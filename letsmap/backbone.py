@@ -23,7 +23,7 @@ experiments can build it in milliseconds.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -186,6 +186,13 @@ class Backbone(nn.Module):
         ``neck``: a copy of :meth:`trainable_neck` to use instead of the backbone's own (a pathway's
         own neck on the shared encoder); None uses the backbone's.
         """
+        return self.forward_necks(images, (neck,), mask)[0]
+
+    def forward_necks(
+        self, images: Tensor, necks: Sequence[nn.Module | None], mask: Tensor | None = None
+    ) -> list[list[Tensor]]:
+        """The three maps of ``images`` through each of ``necks`` (None: the backbone's own), from one encoder
+        pass: both pathways' features of an unmasked image without running a frozen ViT twice."""
         n, c, h, w = images.shape
         m = self.input_multiple
         if c != 3 or h % m or w % m:
@@ -195,12 +202,12 @@ class Backbone(nn.Module):
             raise ValueError(
                 f"mask must be bool [N, H/{g}, W/{g}] = {[n, h // g, w // g]}; got {mask.dtype} {list(mask.shape)}"
             )
-        if neck is not None and self.trainable_neck() is None:
+        if any(neck is not None for neck in necks) and self.trainable_neck() is None:
             raise ValueError(f"{type(self).__name__} has no neck of its own; a pathway's neck cannot replace it")
-        return self.encode((images - self.pixel_mean) / self.pixel_std, mask, neck)
+        return self.encode((images - self.pixel_mean) / self.pixel_std, mask, necks)
 
-    def encode(self, x: Tensor, mask: Tensor | None, neck: nn.Module | None) -> list[Tensor]:
-        """Normalised images ``[N, 3, H, W]`` (+ mask) -> the three feature maps (through ``neck`` if given)."""
+    def encode(self, x: Tensor, mask: Tensor | None, necks: Sequence[nn.Module | None]) -> list[list[Tensor]]:
+        """Normalised images ``[N, 3, H, W]`` (+ mask) -> the three feature maps through each of ``necks``."""
         raise NotImplementedError
 
     def trainable_neck(self) -> nn.Module | None:
@@ -250,8 +257,9 @@ class InputMaskedBackbone(Backbone):
         self.encoder = encoder
         self.set_frozen(frozen)
 
-    def encode(self, x: Tensor, mask: Tensor | None, neck: nn.Module | None) -> list[Tensor]:
+    def encode(self, x: Tensor, mask: Tensor | None, necks: Sequence[nn.Module | None]) -> list[list[Tensor]]:
         if mask is not None:
             x = x.masked_fill(mask_to_pixels(mask, self.mask_granularity), 0.0)
         with self.encoder_grad():
-            return self.encoder(x)
+            maps = self.encoder(x)
+        return [maps for _ in necks]  # no neck of its own: every entry is None (checked in forward_necks)

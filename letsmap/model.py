@@ -204,7 +204,12 @@ class LetsMapModel(nn.Module):
             raise ValueError("model.lift: masking is off in finetuning (set_mode('pretrain') for T-MAE)")
         grid = self._grid()
         image_size = (images.shape[-2], images.shape[-1])
-        features = self.encode(images)
+        own_neck = self.semantic.neck if self.semantic is not None else None
+        masked: list[Tensor] | None = None  # the semantic pathway's backbone maps
+        if mask is None and own_neck is not None:  # both necks from one encoder pass
+            features, masked = self.backbone.forward_necks(images, (None, own_neck))
+        else:
+            features = self.encode(images)
         density = None
         geometry = None
         if self.geometric is not None:
@@ -213,8 +218,8 @@ class LetsMapModel(nn.Module):
             if self.mode == "pretrain" and self.pretrain_lifting_gradient == "semantic_only":
                 density = density.detach()  # disjoint pathways: only the photometric loss shapes geometry
         if self.semantic is not None:
-            shared = mask is None and self.semantic.neck is None
-            masked = features if shared else self.encode(images, mask, semantic=True)
+            if masked is None:
+                masked = features if mask is None else self.encode(images, mask, semantic=True)
             semantics = self.semantic.adapter(masked, mask)
         elif mask is not None:
             raise ValueError("model.lift: a mask needs the semantic pathway (the recipe has semantic = None)")

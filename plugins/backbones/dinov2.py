@@ -10,6 +10,7 @@ and LetsMap safetensors.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Literal, get_args
 
@@ -93,12 +94,12 @@ class DinoV2Backbone(Backbone):
         self.neck = nn.ModuleList(TokenReassembly(arch.embed_dim, c) for c in self.channels)
         self.set_frozen(frozen)
 
-    def encode(self, x: Tensor, mask: Tensor | None, neck: nn.Module | None) -> list[Tensor]:
+    def encode(self, x: Tensor, mask: Tensor | None, necks: Sequence[nn.Module | None]) -> list[list[Tensor]]:
         with self.encoder_grad():
-            grids = self.encoder(x, mask, self.out_blocks)  # 3 x [N, D, H/14, W/14]
-        h, w = x.shape[-2:]
-        layers = self.neck if neck is None else neck
-        return [layer(grid, (h // s, w // s)) for layer, grid, s in zip(layers, grids, self.strides, strict=True)]
+            grids = self.encoder(x, mask, self.out_blocks)  # 3 x [N, D, H/14, W/14]: once for every neck
+        sizes = [(x.shape[-2] // s, x.shape[-1] // s) for s in self.strides]
+        layers = [self.neck if neck is None else neck for neck in necks]
+        return [[layer(grid, size) for layer, grid, size in zip(neck, grids, sizes, strict=True)] for neck in layers]
 
     def trainable_neck(self) -> nn.Module:
         return self.neck

@@ -44,7 +44,8 @@ class BevCrossEntropy(PretextTask):
     def __init__(self, config: BevCrossEntropyConfig) -> None:
         super().__init__()
         self.ohem = config.ohem
-        weights = None if config.weights() is None else torch.tensor(config.weights())
+        weights = config.weights()
+        weights = None if weights is None else torch.tensor(weights)
         self.register_buffer("class_weights", weights, persistent=False)
 
     def forward(self, model: LetsMapModel, batch: Batch) -> PretextOutput:

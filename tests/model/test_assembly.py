@@ -159,3 +159,14 @@ def test_each_pathway_trains_only_its_own_neck_on_a_frozen_encoder(registry: Reg
         photometric(model, batch).loss.backward()
         grads = _grads(model)
         assert _module_has_grad(grads, "backbone.neck") and not _module_has_grad(grads, "semantic.neck")
+
+
+def test_an_unmasked_lift_runs_the_frozen_encoder_once_for_both_necks(registry: Registry) -> None:
+    batch = street_batch(height=224, width=224, steps=1, cameras=1)
+    backbone = {"kind": "dinov2", "variant": "tiny"}
+    model = build_model(model_section(registry, backbone=backbone, pathway_necks="per_pathway"), registry)
+    model.set_mode("finetune")
+    calls = []
+    model.backbone.encoder.register_forward_hook(lambda *_: calls.append(1))
+    model.predict_bev(batch)
+    assert len(calls) == 1
