@@ -37,7 +37,7 @@ from letsmap.backbone import Backbone
 from letsmap.data.batch import Batch
 from letsmap.geometry.camera import pixel_grid
 from letsmap.geometry.chunking import map_chunks
-from letsmap.geometry.rays import distance_to_depth, ray_directions, ray_points, sample_along_rays
+from letsmap.geometry.rays import distance_to_depth, ray_directions, sample_along_rays
 from letsmap.geometry.rendering import expected_depth, opacity, render_weights
 from letsmap.geometry.voxels import VoxelGridSpec
 from letsmap.parts import (
@@ -182,8 +182,7 @@ class LetsMapModel(nn.Module):
                 stratified=stratified,
                 device=uv_chunk.device,
             )  # [B, r, S]
-            points = ray_points(directions, distances)  # [B, r, S, 3]
-            sigma = field(geometry, points.flatten(1, 2), intrinsics, image_size).reshape(distances.shape)
+            sigma = field.along_rays(geometry, directions, distances, intrinsics, image_size)  # [B, r, S]
             weights = render_weights(sigma, distances)  # [B, r, S]
             return distance_to_depth(expected_depth(weights, distances), directions), opacity(weights)
 

@@ -132,6 +132,22 @@ class DensityField(nn.Module, ABC):
     def forward(self, features: FeatureMap, points: Tensor, intrinsics: Tensor, image_size: tuple[int, int]) -> Tensor:
         """``points`` ``[B, N, 3]`` in the reference camera, ``intrinsics`` ``[B, 3, 3]`` -> sigma ``[B, N]``."""
 
+    def along_rays(
+        self,
+        features: FeatureMap,
+        directions: Tensor,
+        distances: Tensor,
+        intrinsics: Tensor,
+        image_size: tuple[int, int],
+    ) -> Tensor:
+        """sigma ``[B, R, S]`` at ``distances [B, R, S]`` along unit camera rays ``directions [B, R, 3]``.
+
+        The same as ``forward`` at the points; a field may override it to share work between the
+        samples of a ray (they all project to the same pixel).
+        """
+        points = directions[..., None, :] * distances[..., None]  # [B, R, S, 3]
+        return self(features, points.flatten(1, 2), intrinsics, image_size).reshape(distances.shape)
+
 
 class Lifting(nn.Module, ABC):
     """2D features (+ density) -> voxel features in the grid of the reference camera."""

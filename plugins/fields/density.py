@@ -17,7 +17,7 @@ import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import Tensor, nn
 
-from letsmap.geometry.camera import project
+from letsmap.geometry.camera import Projection, project
 from letsmap.geometry.chunking import map_chunks
 from letsmap.geometry.sampling import pixels_to_grid, sample_pixels
 from letsmap.hookspecs import hookimpl
@@ -56,7 +56,14 @@ def sinusoidal_encoding(x: Tensor, frequencies: int, base: float) -> Tensor:
 
 
 class ImageConditionedDensity(DensityField):
-    """sigma(x) = softplus(MLP([f(u_x), gamma(u_x, d_x)])), chunked over points."""
+    """sigma(x) = softplus(MLP([f(u_x), gamma(u_x, d_x)])), chunked over points (``mlp``: Linear, ReLU, Linear).
+
+    The first layer is evaluated in two sums that give the same value with far less work: its feature
+    half is applied to the feature map before sampling (bilinear sampling is linear: sample(W_f F) =
+    W_f sample(F), and the map has far fewer pixels than there are points), and its code half splits
+    into an image part (u, v) and a distance part (d). Along camera rays (``along_rays``) every sample
+    of a ray projects to the same pixel, so the image part is computed once per ray, not per sample.
+    """
 
     def __init__(self, config: DensityFieldConfig, in_channels: int) -> None:
         super().__init__()
@@ -64,6 +71,7 @@ class ImageConditionedDensity(DensityField):
         self.spacing, self.distance_code = config.spacing, config.distance_code
         self.frequencies, self.base_frequency = config.frequencies, config.base_frequency
         self.chunk_size = config.chunk_size
+        self.in_channels = in_channels
         code_width = 3 * (1 + 2 * config.frequencies)
         self.mlp = nn.Sequential(
             nn.Linear(in_channels + code_width, config.hidden), nn.ReLU(), nn.Linear(config.hidden, 1)
@@ -72,27 +80,67 @@ class ImageConditionedDensity(DensityField):
             self._start_at(config.initial_depth)
 
     def forward(self, features: FeatureMap, points: Tensor, intrinsics: Tensor, image_size: tuple[int, int]) -> Tensor:
-        def density(chunk: Tensor) -> Tensor:
-            return self._density(features, chunk, intrinsics, image_size)
+        def density(chunk: Tensor) -> Tensor:  # [B, n, 3] -> [B, n]
+            image, inside = self._image_part(features, project(chunk, intrinsics), image_size)
+            return self._sigma(image + self._distance_part(chunk.norm(dim=-1)), inside)
 
         return map_chunks(density, points, chunk_size=self.chunk_size, dim=1)  # [B, N]
 
-    def _density(self, features: FeatureMap, points: Tensor, intrinsics: Tensor, image_size: tuple[int, int]) -> Tensor:
-        height, width = image_size
-        projection = project(points, intrinsics)  # uv [B, N, 2], depth [B, N]
+    def along_rays(
+        self,
+        features: FeatureMap,
+        directions: Tensor,
+        distances: Tensor,
+        intrinsics: Tensor,
+        image_size: tuple[int, int],
+    ) -> Tensor:
+        samples = distances.shape[-1]
+
+        def density(rays: Tensor) -> Tensor:  # [B, r, 3 + S] -> [B, r, S]
+            image, inside = self._image_part(features, project(rays[..., :3], intrinsics), image_size)  # [B, r, hidden]
+            hidden = image[..., None, :] + self._distance_part(rays[..., 3:])  # [B, r, S, hidden]
+            return self._sigma(hidden, inside[..., None])
+
+        rays = torch.cat([directions, distances.to(directions.dtype)], dim=-1)  # [B, R, 3 + S]
+        return map_chunks(density, rays, chunk_size=max(1, self.chunk_size // samples), dim=1)  # [B, R, S]
+
+    def _image_part(
+        self, features: FeatureMap, projection: Projection, image_size: tuple[int, int]
+    ) -> tuple[Tensor, Tensor]:
+        """First-layer terms of f(u) and gamma(u, v) at projections ``[B, N]``: ``[B, N, hidden]``, inside ``[B, N]``.
+
+        Points behind the camera or projecting outside the image are not inside (sigma 0 there).
+        """
+        first = self.mlp[0]
+        weight = first.weight[:, : self.in_channels]  # [hidden, C]
+        projected = F.conv2d(features.features, weight[:, :, None, None])  # [B, hidden, h, w]
         uv_feature = (projection.uv + 0.5) / features.stride - 0.5  # same point in feature-map pixels
-        sampled = sample_pixels(features.features, uv_feature)  # values [B, C, N], valid [B, 1, N]
-        inside = sampled.valid[:, 0] & (projection.depth > 1e-3)  # [B, N]; the MLP runs on these only
-        uv_normalised = pixels_to_grid(projection.uv[inside], height, width)  # [M, 2] in [-1, 1]
-        distance = points[inside].norm(dim=-1).clamp(min=1e-3)  # [M]
-        code = sinusoidal_encoding(
-            torch.cat([uv_normalised, self._normalised_distance(distance)[:, None]], -1),
-            self.frequencies,
-            self.base_frequency,
-        )
-        sampled_inside = sampled.values.transpose(1, 2)[inside]  # [M, C]
-        sigma = F.softplus(self.mlp(torch.cat([sampled_inside, code], dim=-1)))[:, 0]  # [M]
-        return sigma.new_zeros(inside.shape).masked_scatter(inside, sigma)  # [B, N], 0 outside the view
+        sampled = sample_pixels(projected, uv_feature)  # values [B, hidden, N], valid [B, 1, N]
+        inside = sampled.valid[:, 0] & (projection.depth > 1e-3)
+        code = sinusoidal_encoding(pixels_to_grid(projection.uv, *image_size), self.frequencies, self.base_frequency)
+        image = sampled.values.transpose(1, 2) + F.linear(code, self._code_weight((0, 1)), first.bias)
+        return image, inside
+
+    def _distance_part(self, distance: Tensor) -> Tensor:
+        """The first layer's term of gamma(d) for distances ``[...]``: ``[..., hidden]``."""
+        normalised = self._normalised_distance(distance.clamp(min=1e-3))[..., None]
+        return F.linear(sinusoidal_encoding(normalised, self.frequencies, self.base_frequency), self._code_weight((2,)))
+
+    def _code_weight(self, dims: tuple[int, ...]) -> Tensor:
+        """The first layer's columns that read the code of the inputs ``dims`` of (u, v, d).
+
+        ``sinusoidal_encoding`` of (u, v, d) lays out [x_0..x_2, sin(x_j 2^k) j-major, cos(x_j 2^k) j-major].
+        """
+        frequencies = self.frequencies
+        columns = list(dims)
+        for offset in (3, 3 + 3 * frequencies):
+            columns += [offset + j * frequencies + k for j in dims for k in range(frequencies)]
+        return self.mlp[0].weight[:, [self.in_channels + c for c in columns]]
+
+    def _sigma(self, hidden: Tensor, inside: Tensor) -> Tensor:
+        """softplus of the last layer over the first layer's sum ``[..., hidden]``; 0 where not ``inside``."""
+        sigma = F.softplus(self.mlp[2](self.mlp[1](hidden)))[..., 0]
+        return torch.where(inside, sigma, torch.zeros_like(sigma))
 
     def _start_at(self, depth: float) -> None:
         """Initialise the output bias so sigma starts near 1 / ``depth``: rays first end around ``depth``.

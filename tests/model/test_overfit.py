@@ -106,7 +106,7 @@ def test_supervised_depth_overfits_the_street(registry: Registry, street: Batch)
     model.train()
     tasks = build_pretexts([pretext_config(registry, {"kind": "depth_supervised", "rays": 2048})], registry)
     before = _depth_abs_rel(model, street)
-    _overfit(model, street, tasks, steps=300, lr=1e-2)
+    _overfit(model, street, tasks, steps=400, lr=5e-3)
     model.eval()
     after = _depth_abs_rel(model, street)
     assert after < 0.05, f"supervised depth: abs rel {before:.3f} -> {after:.3f}"

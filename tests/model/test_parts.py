@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import pytest
 import torch
+import torch.nn.functional as F
 
-from letsmap.geometry.camera import intrinsics_matrix
+from letsmap.geometry.camera import intrinsics_matrix, project
+from letsmap.geometry.sampling import pixels_to_grid, sample_pixels
 from letsmap.geometry.voxels import VoxelGridSpec
 from letsmap.parts import FeatureMap, FeatureSpec, HeadInputs, VoxelFeatures
 from plugins.adapters.bifpn import BiFPNConfig, build_bifpn
 from plugins.adapters.masked_conv import MaskedConvConfig, build_masked_conv
-from plugins.fields.density import DensityFieldConfig, build_density_field
+from plugins.fields.density import DensityFieldConfig, build_density_field, sinusoidal_encoding
 from plugins.heads.bev import BevHeadConfig, build_bev_head
 from plugins.heads.rgb import RgbHeadConfig, build_rgb_head
 from plugins.lifting.depth_distribution import DepthDistributionConfig, bin_weights, build_depth_distribution
@@ -66,6 +68,27 @@ def test_field_is_zero_outside_the_view_and_chunking_does_not_change_it() -> Non
     sigma = whole(features, points, k, (32, 64))
     assert sigma.shape == (1, 4) and (sigma[0, :2] > 0).all() and (sigma[0, 2:] == 0).all()
     assert torch.allclose(chunked(features, points, k, (32, 64)), sigma)
+
+
+def test_field_is_the_mlp_of_sampled_features_and_code() -> None:
+    """Projecting the features before sampling (the field's shortcut) equals MLP([f(u_x), gamma(u_x, d_x)])."""
+    torch.manual_seed(0)
+    k = intrinsics_matrix(32.0, 32.0, 31.5, 15.5).expand(2, 3, 3)
+    features = FeatureMap(torch.randn(2, 8, 4, 8), stride=8)
+    points = torch.randn(2, 50, 3) * torch.tensor([4.0, 2.0, 6.0]) + torch.tensor([0.0, 0.0, 8.0])
+    field = build_density_field(DensityFieldConfig(hidden=16, near=1.0, far=40.0))(8)
+    projection = project(points, k)
+    sampled = sample_pixels(features.features, (projection.uv + 0.5) / 8 - 0.5)
+    inside = sampled.valid[:, 0] & (projection.depth > 1e-3)
+    code = sinusoidal_encoding(
+        torch.cat([pixels_to_grid(projection.uv, 32, 64),
+                   field._normalised_distance(points.norm(dim=-1))[..., None]], -1),
+        field.frequencies,
+        field.base_frequency,
+    )
+    expected = F.softplus(field.mlp(torch.cat([sampled.values.transpose(1, 2), code], -1)))[..., 0] * inside
+    assert 20 < inside.sum() < 100  # some points fall outside the view or behind the camera
+    torch.testing.assert_close(field(features, points, k, (32, 64)), expected, atol=1e-6, rtol=1e-5)
 
 
 def test_field_initial_depth_sets_the_starting_density_and_log_code_spans_the_range() -> None:
