@@ -7,6 +7,7 @@ from collections.abc import Iterator, Mapping
 from types import MappingProxyType
 from typing import Any
 
+from letsmap.capabilities import Provides, Requires
 from letsmap.errors import LetsMapError
 from letsmap.slots import SLOTS, PluginSpec, RegisteredPlugin, Slot
 
@@ -134,3 +135,9 @@ def check_spec(slot: Slot, spec: PluginSpec, provider: str) -> None:
         )
     if not callable(spec.factory):
         raise RegistryError(f"{where}: factory of kind '{spec.kind}' is not callable")
+    if not (isinstance(spec.requires, Requires) or callable(spec.requires)) or not isinstance(spec.provides, Provides):
+        raise RegistryError(
+            f"{where}: kind '{spec.kind}' needs requires = Requires(...) (or a function of the config returning "
+            f"one) and provides = Provides(...) from letsmap.api, got {type(spec.requires).__name__} and "
+            f"{type(spec.provides).__name__}"
+        )

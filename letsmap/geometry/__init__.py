@@ -29,8 +29,8 @@ warp:       inverse_warp, forward_warp (soft z-buffer splatting)
 rays:       ray_directions, distance_to_depth, sample_patches, sample_along_rays, ray_points
 rendering:  render_weights, expected_depth, expected_values, opacity
 bev:        BevSpec (cell_centres, kitti360_skyeye)
-voxels:     VoxelGridSpec (centres, normalise, bev_spec, kitti360_skyeye), lift_uniform, resample_grid,
-            collapse_perspective, collapse_bev, columns_in_view
+voxels:     VoxelGridSpec (centres, normalise, bev_spec, kitti360_skyeye), lift_uniform,
+            lift_feature_image, resample_grid, collapse_perspective, collapse_bev, columns_in_view
 chunking:   map_chunks
 """
 
@@ -61,6 +61,7 @@ from letsmap.geometry.voxels import (
     collapse_bev,
     collapse_perspective,
     columns_in_view,
+    lift_feature_image,
     lift_uniform,
     resample_grid,
 )
@@ -87,6 +88,7 @@ __all__ = [
     "invert_pose",
     "inverse_warp",
     "columns_in_view",
+    "lift_feature_image",
     "lift_uniform",
     "make_pose",
     "map_chunks",

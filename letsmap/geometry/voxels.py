@@ -15,7 +15,7 @@ import torch
 from torch import Tensor
 
 from letsmap.geometry.bev import BevSpec
-from letsmap.geometry.camera import backproject, pixel_grid, project
+from letsmap.geometry.camera import backproject, pixel_grid, project, resize_intrinsics
 from letsmap.geometry.chunking import map_chunks
 from letsmap.geometry.sampling import Masked, grid_sample_float32, in_image, sample_pixels
 from letsmap.geometry.se3 import transform_points
@@ -113,6 +113,26 @@ def lift_uniform(
         values=(sampled.values * valid).reshape(batch, -1, *spec.shape),
         valid=valid.reshape(batch, 1, *spec.shape),
     )
+
+
+def lift_feature_image(
+    features: Tensor, visible: Tensor | None, intrinsics: Tensor, image_size: tuple[int, int], spec: VoxelGridSpec
+) -> tuple[Tensor, Tensor, Tensor | None]:
+    """Lift a feature map of the reference camera into its own grid: the lifting step every lifting shares.
+
+    features ``[B, F, h, w]`` at any stride of an image of ``image_size`` ``(H, W)`` whose intrinsics
+    are ``[B, 3, 3]``; visible ``[B, 1, h, w]`` bool (False where the image was masked) or None.
+    Returns the volume ``[B, F, Y, Z, X]``, validity ``[B, 1, Y, Z, X]`` and each voxel's visible
+    share ``[B, 1, Y, Z, X]`` in [0, 1] (None without ``visible``): the visible map is lifted like
+    a feature channel, so a voxel projecting onto a mask border gets a fractional share.
+    """
+    maps = features if visible is None else torch.cat([features, visible.to(features.dtype)], dim=1)
+    feature_intrinsics = resize_intrinsics(intrinsics, image_size, (maps.shape[-2], maps.shape[-1]))
+    identity = torch.eye(4, dtype=torch.float64, device=maps.device).expand(maps.shape[0], 4, 4)
+    lifted = lift_uniform(maps, feature_intrinsics, identity, spec)  # values [B, F(+1), Y, Z, X]
+    if visible is None:
+        return lifted.values, lifted.valid, None
+    return lifted.values[:, :-1], lifted.valid, lifted.values[:, -1:]
 
 
 def columns_in_view(

@@ -15,11 +15,19 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import Tensor, nn
 
-from letsmap.geometry.voxels import VoxelGridSpec
-from letsmap.hookspecs import hookimpl
-from letsmap.parts import FeatureMap, Lifting, LiftingBuilder, VoxelFeatures
-from letsmap.slots import PluginSpec
-from plugins.lifting.uniform import lift_feature_map
+from letsmap.api import (
+    FeatureMap,
+    Lifting,
+    LiftingBuilder,
+    PluginSpec,
+    Provides,
+    Requires,
+    VoxelFeatures,
+    VoxelGridSpec,
+    hookimpl,
+    lift_feature_image,
+    spec,
+)
 
 
 class DepthDistributionConfig(BaseModel):
@@ -57,8 +65,9 @@ class DepthDistributionLifting(Lifting):
     ) -> VoxelFeatures:
         channels = features.features.shape[1]
         probabilities = self.depth_logits(features.features).softmax(dim=1)  # [B, bins, h, w]
-        joint = FeatureMap(torch.cat([features.features, probabilities], 1), features.stride, features.visible)
-        lifted, valid, visible = lift_feature_map(joint, intrinsics, image_size, grid)  # [B, F + bins, Y, Z, X]
+        joint = torch.cat([features.features, probabilities], 1)
+        lifted, valid, visible = lift_feature_image(joint, features.visible, intrinsics, image_size, grid)
+        # lifted [B, F + bins, Y, Z, X]
         weights = bin_weights(grid, self.bins, lifted.device).to(lifted.dtype)  # [bins, Z]
         depth_weight = torch.einsum("bnyzx,nz->byzx", lifted[:, channels:], weights)[:, None] * self.bins
         voxels = lifted[:, :channels] * depth_weight  # [B, F, Y, Z, X]
@@ -74,14 +83,19 @@ def build_depth_distribution(config: DepthDistributionConfig) -> LiftingBuilder:
     return partial(DepthDistributionLifting, config)
 
 
+def depth_distribution_requires(config: DepthDistributionConfig) -> Requires:
+    """The geometric pathway's density only where ``use_density`` multiplies it in."""
+    return Requires(pathways=("geometric",) if config.use_density else ())
+
+
 @hookimpl
 def letsmap_liftings() -> list[PluginSpec]:
     return [
-        PluginSpec(
-            kind="depth_distribution",
-            config=DepthDistributionConfig,
-            factory=build_depth_distribution,
-            capabilities={"uses_density": "optional", "visibility": True},
-            summary="LSS-style categorical depth distribution lifting",
+        spec(
+            DepthDistributionConfig,
+            build_depth_distribution,
+            "LSS-style categorical depth distribution lifting",
+            requires=depth_distribution_requires,
+            provides=Provides(visibility=True),
         )
     ]

@@ -9,39 +9,26 @@ from __future__ import annotations
 from functools import partial
 from typing import Literal
 
-import torch
 from pydantic import BaseModel, ConfigDict
 from torch import Tensor
 
-from letsmap.geometry.camera import resize_intrinsics
-from letsmap.geometry.voxels import VoxelGridSpec, lift_uniform
-from letsmap.hookspecs import hookimpl
-from letsmap.parts import FeatureMap, Lifting, LiftingBuilder, VoxelFeatures
-from letsmap.slots import PluginSpec
+from letsmap.api import (
+    FeatureMap,
+    Lifting,
+    LiftingBuilder,
+    PluginSpec,
+    Provides,
+    VoxelFeatures,
+    VoxelGridSpec,
+    hookimpl,
+    lift_feature_image,
+    spec,
+)
 
 
 class UniformLiftingConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     kind: Literal["uniform"] = "uniform"
-
-
-def lift_feature_map(
-    features: FeatureMap, intrinsics: Tensor, image_size: tuple[int, int], grid: VoxelGridSpec
-) -> tuple[Tensor, Tensor, Tensor | None]:
-    """Uniformly lifted features ``[B, F, Y, Z, X]``, validity ``[B, 1, Y, Z, X]`` and visible share (or None).
-
-    The visible map is lifted like a feature channel, so a voxel projecting onto a mask border
-    gets a fractional share.
-    """
-    maps = features.features
-    if features.visible is not None:
-        maps = torch.cat([maps, features.visible.to(maps.dtype)], dim=1)
-    feature_intrinsics = resize_intrinsics(intrinsics, image_size, tuple(maps.shape[-2:]))
-    identity = torch.eye(4, dtype=torch.float64, device=maps.device).expand(maps.shape[0], 4, 4)
-    lifted = lift_uniform(maps, feature_intrinsics, identity, grid)  # values [B, F(+1), Y, Z, X]
-    if features.visible is None:
-        return lifted.values, lifted.valid, None
-    return lifted.values[:, :-1], lifted.valid, lifted.values[:, -1:]
 
 
 class UniformLifting(Lifting):
@@ -59,7 +46,7 @@ class UniformLifting(Lifting):
         grid: VoxelGridSpec,
         density: Tensor | None,
     ) -> VoxelFeatures:
-        lifted, valid, visible = lift_feature_map(features, intrinsics, image_size, grid)
+        lifted, valid, visible = lift_feature_image(features.features, features.visible, intrinsics, image_size, grid)
         if density is not None:
             lifted = lifted * density
         return VoxelFeatures(features=lifted, valid=valid, density=density, visible=visible)
@@ -73,11 +60,10 @@ def build_uniform(config: UniformLiftingConfig) -> LiftingBuilder:
 @hookimpl
 def letsmap_liftings() -> list[PluginSpec]:
     return [
-        PluginSpec(
-            kind="uniform",
-            config=UniformLiftingConfig,
-            factory=build_uniform,
-            capabilities={"uses_density": True, "visibility": True},
-            summary="uniform lifting of 2D features into the voxel grid, weighted by the field's density",
+        spec(
+            UniformLiftingConfig,
+            build_uniform,
+            "uniform lifting of 2D features into the voxel grid, weighted by the field's density",
+            provides=Provides(visibility=True),
         )
     ]

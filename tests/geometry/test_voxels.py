@@ -9,6 +9,7 @@ from letsmap.geometry import (
     collapse_perspective,
     columns_in_view,
     intrinsics_matrix,
+    lift_feature_image,
     lift_uniform,
     make_pose,
     relative_pose,
@@ -85,6 +86,21 @@ def test_lift_uniform_marks_voxels_behind_a_moved_camera_invalid() -> None:
     behind = SPEC.centres()[..., 2] <= 3.0
     assert not lifted.valid[0, 0][behind].any()
     assert (lifted.values[0, :, behind] == 0).all()
+
+
+def test_lift_feature_image_scales_full_image_intrinsics_and_lifts_the_visible_share() -> None:
+    features = torch.arange(12.0).expand(1, 1, 8, 12).clone()  # value = column u of an 8 x 12 map (stride 2.67)
+    visible = torch.ones(1, 1, 8, 12, dtype=torch.bool)
+    visible[..., 6:] = False  # the right half of the image was masked
+    lifted, valid, share = lift_feature_image(features, visible, CAMERA, (24, 32), SPEC)
+    reference = lift_uniform(features, resize_intrinsics(CAMERA, (24, 32), (8, 12)), IDENTITY, SPEC)
+    torch.testing.assert_close(lifted, reference.values)
+    assert torch.equal(valid, reference.valid)
+    centres = SPEC.centres()
+    u = 6.0 * centres[..., 0] / centres[..., 2] + 5.5  # hand projection at the feature stride (fx = 6, cx = 5.5)
+    expected = (6.0 - u).clamp(0, 1) * valid[0, 0]  # 1 up to column 5, 0 from column 6, linear between
+    torch.testing.assert_close(share[0, 0], expected)
+    assert lift_feature_image(features, None, CAMERA, (24, 32), SPEC)[2] is None
 
 
 def test_resample_identity_is_identity() -> None:

@@ -1,0 +1,44 @@
+"""What a kind needs from the other slots of a recipe and what it offers them, as typed records.
+
+A plugin declares both in its spec (``requires`` may depend on the config: a callable taking the
+validated config). ``letsmap recipe validate`` matches them across slots before anything runs, and
+a mismatch names both recipe paths: a pretext that masks images needs ``model.semantic.adapter``
+to provide masking and ``model.lifting`` to provide visibility; a pretext reading a head needs
+``model.heads.<name>`` in that role; a loss against truth needs ``data`` to provide it.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict
+
+Pathway = Literal["geometric", "semantic"]  # model.geometric, model.semantic
+HeadRole = Literal["bev", "rgb"]  # VoxelFeatures -> BevPrediction; a feature image -> pixels
+Truth = Literal["bev", "depth"]  # BEV labels; ground-truth depth
+StageMode = Literal["pretrain", "finetune"]
+
+
+class _Record(BaseModel):
+    """Frozen, and a misspelled field or value is an error at plugin loading, naming the plugin."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class Requires(_Record):
+    """What a kind needs from its neighbours."""
+
+    pathways: tuple[Pathway, ...] = ()  # pathways the model must have
+    heads: dict[str, HeadRole] = {}  # model.heads.<name> it reads -> the role that head must play
+    stage: StageMode | None = None  # the stage mode it runs in (None: either)
+    masking: bool = False  # it masks images: a masking semantic adapter and a lifting reporting visibility
+    truth: tuple[Truth, ...] = ()  # ground truth the dataset must provide
+
+
+class Provides(_Record):
+    """What a kind offers its neighbours."""
+
+    masking: bool = False  # an adapter that accepts an image mask and writes a mask token there
+    visibility: bool = False  # a lifting that reports which share of each voxel was seen unmasked
+    head_role: HeadRole | None = None  # what a head computes
+    truth: tuple[Truth, ...] = ()  # ground truth a dataset's windows carry
