@@ -23,7 +23,7 @@ from letsmap.engine.run_folder import RunFolder, temporary_path
 from letsmap.errors import LetsMapError
 from letsmap.extras import extra_installed, install_command
 from letsmap.geometry.bev import BevSpec
-from letsmap.geometry.camera import backproject, pixel_grid, project, resize_intrinsics
+from letsmap.geometry.camera import Projection, backproject, pixel_grid, project, resize_intrinsics
 from letsmap.geometry.chunking import map_chunks
 from letsmap.geometry.rays import sample_patches
 from letsmap.geometry.sampling import pixels_to_grid, sample_pixels
@@ -95,6 +95,7 @@ __all__ = [
     # geometry (conventions: docs/geometry.md)
     "VoxelGridSpec",
     "BevSpec",
+    "Projection",
     "project",
     "backproject",
     "pixel_grid",

@@ -17,9 +17,7 @@ import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 from torch import Tensor, nn
 
-from letsmap.hookspecs import hookimpl
-from letsmap.parts import Adapter, AdapterBuilder, FeatureMap, FeatureSpec
-from letsmap.slots import PluginSpec
+from letsmap.api import Adapter, AdapterBuilder, FeatureMap, FeatureSpec, PluginSpec, hookimpl, spec
 
 
 class BiFPNConfig(BaseModel):
@@ -118,11 +116,10 @@ def build_bifpn(config: BiFPNConfig) -> AdapterBuilder:
 @hookimpl
 def letsmap_adapters() -> list[PluginSpec]:
     return [
-        PluginSpec(
-            kind="bifpn",
-            config=BiFPNConfig,
-            factory=build_bifpn,
-            capabilities={"output": "finest input stride", "masking": False},
-            summary="BiFPN (EfficientDet fast normalised fusion) for the geometric pathway",
+        spec(
+            BiFPNConfig,
+            build_bifpn,
+            "BiFPN (EfficientDet fast normalised fusion) for the geometric pathway",
+            capabilities={"output": "finest input stride"},
         )
     ]

@@ -18,9 +18,7 @@ import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 from torch import Tensor, nn
 
-from letsmap.hookspecs import hookimpl
-from letsmap.parts import Adapter, AdapterBuilder, FeatureMap, FeatureSpec
-from letsmap.slots import PluginSpec
+from letsmap.api import Adapter, AdapterBuilder, FeatureMap, FeatureSpec, PluginSpec, Provides, hookimpl, spec
 
 
 class MaskedConvConfig(BaseModel):
@@ -106,11 +104,11 @@ def build_masked_conv(config: MaskedConvConfig) -> AdapterBuilder:
 @hookimpl
 def letsmap_adapters() -> list[PluginSpec]:
     return [
-        PluginSpec(
-            kind="masked_conv",
-            config=MaskedConvConfig,
-            factory=build_masked_conv,
-            capabilities={"output": "finest input stride", "masking": True},
-            summary="SparK-style masked convolutions with a learnable mask token, for the semantic pathway",
+        spec(
+            MaskedConvConfig,
+            build_masked_conv,
+            "SparK-style masked convolutions with a learnable mask token, for the semantic pathway",
+            provides=Provides(masking=True),
+            capabilities={"output": "finest input stride"},
         )
     ]

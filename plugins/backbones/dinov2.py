@@ -17,9 +17,7 @@ from typing import Literal, get_args
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import Tensor, nn
 
-from letsmap.backbone import Backbone
-from letsmap.hookspecs import hookimpl
-from letsmap.slots import PluginSpec
+from letsmap.api import Backbone, PluginSpec, hookimpl, spec
 from plugins.backbones.dinov2_checkpoints import hf_to_official, is_hf_layout, is_official_layout, unchunk_blocks
 from plugins.backbones.reassembly import TokenReassembly, reassembly_channels
 from plugins.backbones.vit import PATCH_SIZE, VisionTransformer, VitArch
@@ -122,10 +120,10 @@ def build_dinov2(config: DinoV2Config) -> Backbone:
 @hookimpl
 def letsmap_backbones() -> list[PluginSpec]:
     return [
-        PluginSpec(
-            kind="dinov2",
-            config=DinoV2Config,
-            factory=build_dinov2,
+        spec(
+            DinoV2Config,
+            build_dinov2,
+            "DINOv2 ViT/14 (official/HF weights), DPT-style reassembly to strides 8/16/32",
             capabilities={
                 "strides": Backbone.strides,
                 "channels": reassembly_channels(arch_of(DinoV2Config().variant).embed_dim),
@@ -134,6 +132,5 @@ def letsmap_backbones() -> list[PluginSpec]:
                 "variants": (*VARIANTS, "custom"),
                 "frozen_by_default": True,
             },
-            summary="DINOv2 ViT/14 (official/HF weights), DPT-style reassembly to strides 8/16/32",
         )
     ]

@@ -18,9 +18,7 @@ from typing import Literal, get_args
 from pydantic import BaseModel, ConfigDict
 from torch import Tensor, nn
 
-from letsmap.backbone import Backbone, InputMaskedBackbone
-from letsmap.hookspecs import hookimpl
-from letsmap.slots import PluginSpec
+from letsmap.api import Backbone, InputMaskedBackbone, PluginSpec, hookimpl, spec
 
 EfficientNetVariant = Literal["tiny", "b0", "b1", "b2", "b3", "b4", "b5", "b6", "b7"]
 VARIANTS: tuple[str, ...] = get_args(EfficientNetVariant)
@@ -165,10 +163,10 @@ def build_efficientnet(config: EfficientNetConfig) -> Backbone:
 @hookimpl
 def letsmap_backbones() -> list[PluginSpec]:
     return [
-        PluginSpec(
-            kind="efficientnet",
-            config=EfficientNetConfig,
-            factory=build_efficientnet,
+        spec(
+            EfficientNetConfig,
+            build_efficientnet,
+            "EfficientNet-B0..B7 (MBConv + SE), stage 3/5/7 outputs at strides 8/16/32",
             capabilities={
                 "strides": Backbone.strides,
                 "channels": arch_of(EfficientNetConfig().variant).channels,
@@ -177,6 +175,5 @@ def letsmap_backbones() -> list[PluginSpec]:
                 "variants": VARIANTS,
                 "frozen_by_default": False,
             },
-            summary="EfficientNet-B0..B7 (MBConv + SE), stage 3/5/7 outputs at strides 8/16/32",
         )
     ]

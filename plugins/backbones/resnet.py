@@ -15,9 +15,7 @@ from typing import Literal, get_args
 from pydantic import BaseModel, ConfigDict
 from torch import Tensor, nn
 
-from letsmap.backbone import Backbone, InputMaskedBackbone
-from letsmap.hookspecs import hookimpl
-from letsmap.slots import PluginSpec
+from letsmap.api import Backbone, InputMaskedBackbone, PluginSpec, hookimpl, spec
 
 ResNetVariant = Literal["tiny", "resnet18", "resnet34", "resnet50", "resnet101"]
 VARIANTS: tuple[str, ...] = get_args(ResNetVariant)
@@ -149,10 +147,10 @@ def build_resnet(config: ResNetConfig) -> Backbone:
 @hookimpl
 def letsmap_backbones() -> list[PluginSpec]:
     return [
-        PluginSpec(
-            kind="resnet",
-            config=ResNetConfig,
-            factory=build_resnet,
+        spec(
+            ResNetConfig,
+            build_resnet,
+            "ResNet-18/34/50/101 (torchvision layout), C3-C5 at strides 8/16/32",
             capabilities={
                 "strides": Backbone.strides,
                 "channels": ARCHS[ResNetConfig().variant].channels,
@@ -161,6 +159,5 @@ def letsmap_backbones() -> list[PluginSpec]:
                 "variants": VARIANTS,
                 "frozen_by_default": False,
             },
-            summary="ResNet-18/34/50/101 (torchvision layout), C3-C5 at strides 8/16/32",
         )
     ]

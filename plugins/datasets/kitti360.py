@@ -30,8 +30,22 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from letsmap.data.augment import AugmentConfig
-from letsmap.data.batch import Sample
+from letsmap.api import (
+    AugmentConfig,
+    BevSpec,
+    DatasetSource,
+    FitMode,
+    ImageFit,
+    PluginSpec,
+    Provides,
+    Sample,
+    ValFrames,
+    WindowSplit,
+    check_camera_offsets,
+    hookimpl,
+    spec,
+    window_offsets,
+)
 from letsmap.data.formats import (
     VOID,
     BevRaster,
@@ -53,13 +67,6 @@ from letsmap.data.formats import (
 )
 from letsmap.data.formats.bev_release import metadata_path
 from letsmap.data.formats.errors import require_dir
-from letsmap.data.frame_split import ValFrames, WindowSplit
-from letsmap.data.image_fit import FitMode, ImageFit
-from letsmap.data.source import DatasetSource
-from letsmap.data.window_frames import check_camera_offsets, window_offsets
-from letsmap.geometry.bev import BevSpec
-from letsmap.hookspecs import hookimpl
-from letsmap.slots import PluginSpec
 from plugins.datasets.fisheye import resample, virtual_pinhole_maps, virtual_view_rotation
 
 log = logging.getLogger(__name__)
@@ -354,11 +361,11 @@ def build_kitti360(config: Kitti360Config) -> Kitti360Source:
 @hookimpl
 def letsmap_datasets() -> list[PluginSpec]:
     return [
-        PluginSpec(
-            kind="kitti360",
-            config=Kitti360Config,
-            factory=build_kitti360,
-            capabilities={"cameras": ["image_00", "image_01", "image_02", "image_03"], "bev_labels": True},
-            summary="KITTI-360 raw + KITTI-360-BEV labels: stereo and virtual-pinhole fisheye windows",
+        spec(
+            Kitti360Config,
+            build_kitti360,
+            "KITTI-360 raw + KITTI-360-BEV labels: stereo and virtual-pinhole fisheye windows",
+            provides=Provides(truth=("bev",)),
+            capabilities={"cameras": ["image_00", "image_01", "image_02", "image_03"]},
         )
     ]

@@ -29,16 +29,23 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from letsmap.data.batch import Sample
+from letsmap.api import (
+    DatasetSource,
+    FitMode,
+    ImageFit,
+    PluginSpec,
+    Provides,
+    Sample,
+    ValFrames,
+    WindowSplit,
+    check_camera_offsets,
+    hookimpl,
+    spec,
+    window_offsets,
+)
 from letsmap.data.formats import DataFormatError, MissingDataError, kitti360_layout, read_depth_png, read_rgb
 from letsmap.data.formats import kitti_odometry as odometry
 from letsmap.data.formats.errors import require_dir
-from letsmap.data.frame_split import ValFrames, WindowSplit
-from letsmap.data.image_fit import FitMode, ImageFit
-from letsmap.data.source import DatasetSource
-from letsmap.data.window_frames import check_camera_offsets, window_offsets
-from letsmap.hookspecs import hookimpl
-from letsmap.slots import PluginSpec
 
 log = logging.getLogger(__name__)
 
@@ -215,11 +222,11 @@ def build_kitti_odometry(config: KittiOdometryConfig) -> KittiOdometrySource:
 @hookimpl
 def letsmap_datasets() -> list[PluginSpec]:
     return [
-        PluginSpec(
-            kind="kitti_odometry",
-            config=KittiOdometryConfig,
-            factory=build_kitti_odometry,
-            capabilities={"cameras": list(odometry.CAMERAS), "bev_labels": False, "depth": True},
-            summary="KITTI odometry benchmark: rectified stereo windows with cam0 poses, SGBM stereo depth for eval",
+        spec(
+            KittiOdometryConfig,
+            build_kitti_odometry,
+            "KITTI odometry benchmark: rectified stereo windows with cam0 poses, SGBM stereo depth for eval",
+            provides=Provides(truth=("depth",)),
+            capabilities={"cameras": list(odometry.CAMERAS)},
         )
     ]

@@ -20,8 +20,20 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from letsmap.data.augment import AugmentConfig
-from letsmap.data.batch import Sample
+from letsmap.api import (
+    AugmentConfig,
+    BevSpec,
+    DatasetSource,
+    FitMode,
+    ImageFit,
+    PluginSpec,
+    Provides,
+    Sample,
+    check_camera_offsets,
+    hookimpl,
+    spec,
+    window_offsets,
+)
 from letsmap.data.formats import (
     VOID,
     BevRaster,
@@ -36,12 +48,6 @@ from letsmap.data.formats import split_path as release_split_path
 from letsmap.data.formats.bev_release import metadata_path
 from letsmap.data.formats.errors import DataFormatError
 from letsmap.data.formats.nuscenes_tables import check_pose_records, read_table
-from letsmap.data.image_fit import FitMode, ImageFit
-from letsmap.data.source import DatasetSource
-from letsmap.data.window_frames import check_camera_offsets, window_offsets
-from letsmap.geometry.bev import BevSpec
-from letsmap.hookspecs import hookimpl
-from letsmap.slots import PluginSpec
 
 log = logging.getLogger(__name__)
 
@@ -240,12 +246,12 @@ def build_nuscenes(config: NuScenesConfig) -> NuScenesSource:
 @hookimpl
 def letsmap_datasets() -> list[PluginSpec]:
     return [
-        PluginSpec(
-            kind="nuscenes",
-            config=NuScenesConfig,
-            factory=build_nuscenes,
+        spec(
+            NuScenesConfig,
+            build_nuscenes,
+            "nuScenes camera windows through prev/next with PanopticBEV-release BEV labels",
+            provides=Provides(truth=("bev",)),
             capabilities={"cameras": ["CAM_FRONT", "CAM_FRONT_LEFT", "CAM_FRONT_RIGHT", "CAM_BACK",
-                                      "CAM_BACK_LEFT", "CAM_BACK_RIGHT"], "bev_labels": True},
-            summary="nuScenes camera windows through prev/next with PanopticBEV-release BEV labels",
+                                      "CAM_BACK_LEFT", "CAM_BACK_RIGHT"]},
         )
     ]

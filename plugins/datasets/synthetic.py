@@ -20,11 +20,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from rich.console import Console
 from rich.progress import Progress
 
-from letsmap.data.augment import AugmentConfig
+from letsmap.api import AugmentConfig, FitMode, PluginSpec, Provides, hookimpl, spec
 from letsmap.data.formats import BevRaster
-from letsmap.data.image_fit import FitMode
-from letsmap.hookspecs import hookimpl
-from letsmap.slots import PluginSpec
 from letsmap.synthetic import SynthOptions, dataset_roots, generate_dataset
 from letsmap.synthetic.writer import GENERATOR_VERSION, validation_sequences
 from plugins.datasets.kitti360 import Kitti360Camera, Kitti360Config, Kitti360Source, build_kitti360
@@ -101,12 +98,11 @@ def build_synthetic(config: SyntheticConfig) -> Kitti360Source:
 @hookimpl
 def letsmap_datasets() -> list[PluginSpec]:
     return [
-        PluginSpec(
-            kind="synthetic",
-            config=SyntheticConfig,
-            factory=build_synthetic,
-            capabilities={"cameras": ["image_00", "image_01", "image_02", "image_03"], "bev_labels": True,
-                          "depth": True},
-            summary="procedural driving world, generated once into a cache, read as KITTI-360 + KITTI-360-BEV",
+        spec(
+            SyntheticConfig,
+            build_synthetic,
+            "procedural driving world, generated once into a cache, read as KITTI-360 + KITTI-360-BEV",
+            provides=Provides(truth=("bev", "depth")),
+            capabilities={"cameras": ["image_00", "image_01", "image_02", "image_03"]},
         )
     ]

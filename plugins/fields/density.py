@@ -17,12 +17,19 @@ import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import Tensor, nn
 
-from letsmap.geometry.camera import Projection, project
-from letsmap.geometry.chunking import map_chunks
-from letsmap.geometry.sampling import pixels_to_grid, sample_pixels
-from letsmap.hookspecs import hookimpl
-from letsmap.parts import DensityField, FeatureMap, FieldBuilder
-from letsmap.slots import PluginSpec
+from letsmap.api import (
+    DensityField,
+    FeatureMap,
+    FieldBuilder,
+    PluginSpec,
+    Projection,
+    hookimpl,
+    map_chunks,
+    pixels_to_grid,
+    project,
+    sample_pixels,
+    spec,
+)
 
 
 class DensityFieldConfig(BaseModel):
@@ -172,11 +179,10 @@ def build_density_field(config: DensityFieldConfig) -> FieldBuilder:
 @hookimpl
 def letsmap_fields() -> list[PluginSpec]:
     return [
-        PluginSpec(
-            kind="density",
-            config=DensityFieldConfig,
-            factory=build_density_field,
+        spec(
+            DensityFieldConfig,
+            build_density_field,
+            "image-conditioned density field: 2-layer MLP on sampled features + sinusoidal code",
             capabilities={"output": "sigma >= 0 (softplus)", "encoding": "sin/cos of (u, v, inverse distance)"},
-            summary="image-conditioned density field: 2-layer MLP on sampled features + sinusoidal code",
         )
     ]

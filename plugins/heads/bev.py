@@ -16,10 +16,17 @@ import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 from torch import Tensor, nn
 
-from letsmap.geometry.voxels import collapse_bev
-from letsmap.hookspecs import hookimpl
-from letsmap.parts import BevPrediction, HeadBuilder, HeadInputs, VoxelFeatures
-from letsmap.slots import PluginSpec
+from letsmap.api import (
+    BevPrediction,
+    HeadBuilder,
+    HeadInputs,
+    PluginSpec,
+    Provides,
+    VoxelFeatures,
+    collapse_bev,
+    hookimpl,
+    spec,
+)
 
 
 class BevHeadConfig(BaseModel):
@@ -75,11 +82,11 @@ def build_bev_head(config: BevHeadConfig) -> HeadBuilder:
 @hookimpl
 def letsmap_heads() -> list[PluginSpec]:
     return [
-        PluginSpec(
-            kind="bev",
-            config=BevHeadConfig,
-            factory=build_bev_head,
-            capabilities={"input": "VoxelFeatures", "output": "BevPrediction", "collapse": ["mean", "learned", "conv"]},
-            summary="semantic BEV head: height collapse (mean / learned / conv) + 2D convs",
+        spec(
+            BevHeadConfig,
+            build_bev_head,
+            "semantic BEV head: height collapse (mean / learned / conv) + 2D convs",
+            provides=Provides(head_role="bev"),
+            capabilities={"collapse": ["mean", "learned", "conv"]},
         )
     ]

@@ -18,9 +18,7 @@ import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 from torch import Tensor, nn
 
-from letsmap.hookspecs import hookimpl
-from letsmap.parts import HeadBuilder, HeadInputs
-from letsmap.slots import PluginSpec
+from letsmap.api import HeadBuilder, HeadInputs, PluginSpec, Provides, hookimpl, spec
 
 DILATION_PRESETS = {"two_conv": (1, 1), "few_patches": (1, 2, 4, 2, 1)}
 
@@ -70,11 +68,10 @@ def build_rgb_head(config: RgbHeadConfig) -> HeadBuilder:
 @hookimpl
 def letsmap_heads() -> list[PluginSpec]:
     return [
-        PluginSpec(
-            kind="rgb",
-            config=RgbHeadConfig,
-            factory=build_rgb_head,
-            capabilities={"input": "feature image [N, C, h, w]", "output": "pixels [N, 3, H, W]"},
-            summary="RGB reconstruction head (dilated conv stack + pixel shuffle) for T-MAE",
+        spec(
+            RgbHeadConfig,
+            build_rgb_head,
+            "RGB reconstruction head (dilated conv stack + pixel shuffle) for T-MAE",
+            provides=Provides(head_role="rgb"),
         )
     ]

@@ -13,10 +13,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict
 
-from letsmap.engine.loggers import LoggerBuilder, RunLogger
-from letsmap.engine.run_folder import RunFolder, temporary_path
-from letsmap.hookspecs import hookimpl
-from letsmap.slots import PluginSpec
+from letsmap.api import LoggerBuilder, PluginSpec, RunFolder, RunLogger, hookimpl, spec, temporary_path
 
 
 class JsonlLoggerConfig(BaseModel):
@@ -64,11 +61,10 @@ def build_jsonl(config: JsonlLoggerConfig) -> LoggerBuilder:
 @hookimpl
 def letsmap_loggers() -> list[PluginSpec]:
     return [
-        PluginSpec(
-            kind="jsonl",
-            config=JsonlLoggerConfig,
-            factory=build_jsonl,
+        spec(
+            JsonlLoggerConfig,
+            build_jsonl,
+            "every record as one JSON line in metrics.jsonl",
             capabilities={"writes": "metrics.jsonl", "pictures": False},
-            summary="every record as one JSON line in metrics.jsonl",
         )
     ]

@@ -16,10 +16,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, model_validator
 
-from letsmap.engine.loggers import LoggerBuilder, RunLogger
-from letsmap.extras import extra_installed, install_command
-from letsmap.hookspecs import hookimpl
-from letsmap.slots import PluginSpec
+from letsmap.api import LoggerBuilder, PluginSpec, RunLogger, extra_installed, hookimpl, install_command, spec
 
 EXTRA = "tensorboard"
 FOLDER = "tb"
@@ -72,11 +69,10 @@ def build_tensorboard(config: TensorBoardLoggerConfig) -> LoggerBuilder:
 @hookimpl
 def letsmap_loggers() -> list[PluginSpec]:
     return [
-        PluginSpec(
-            kind="tensorboard",
-            config=TensorBoardLoggerConfig,
-            factory=build_tensorboard,
+        spec(
+            TensorBoardLoggerConfig,
+            build_tensorboard,
+            "scalars and pictures as TensorBoard event files under tb/",
             capabilities={"writes": f"{FOLDER}/", "pictures": True, "extra": EXTRA},
-            summary="scalars and pictures as TensorBoard event files under tb/",
         )
     ]

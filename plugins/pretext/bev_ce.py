@@ -14,11 +14,7 @@ import torch
 import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 
-from letsmap.data.batch import Batch
-from letsmap.hookspecs import hookimpl
-from letsmap.model import LetsMapModel
-from letsmap.parts import PretextOutput, PretextTask
-from letsmap.slots import PluginSpec
+from letsmap.api import Batch, LetsMapModel, PluginSpec, PretextOutput, PretextTask, Requires, hookimpl, spec
 
 IGNORE = 255
 CLASS_WEIGHT_PRESETS = {  # SkyEye's kitti_defaults.ini, in the order road ... truck of BEV_CLASSES
@@ -82,11 +78,10 @@ def build_bev_ce(config: BevCrossEntropyConfig) -> BevCrossEntropy:
 @hookimpl
 def letsmap_pretexts() -> list[PluginSpec]:
     return [
-        PluginSpec(
-            kind="bev_ce",
-            config=BevCrossEntropyConfig,
-            factory=build_bev_ce,
-            capabilities={"needs": ["bev"], "heads": ["bev"], "stage": "finetune"},
-            summary="BEV cross-entropy with ignore 255, optional class weights and OHEM",
+        spec(
+            BevCrossEntropyConfig,
+            build_bev_ce,
+            "BEV cross-entropy with ignore 255, optional class weights and OHEM",
+            requires=Requires(heads={"bev": "bev"}, stage="finetune", truth=("bev",)),
         )
     ]

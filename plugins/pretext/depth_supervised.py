@@ -14,11 +14,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import Tensor
 
-from letsmap.data.batch import Batch
-from letsmap.hookspecs import hookimpl
-from letsmap.model import LetsMapModel
-from letsmap.parts import PretextOutput, PretextTask
-from letsmap.slots import PluginSpec
+from letsmap.api import Batch, LetsMapModel, PluginSpec, PretextOutput, PretextTask, Requires, hookimpl, spec
 
 
 class DepthSupervisedConfig(BaseModel):
@@ -91,11 +87,10 @@ def build_depth_supervised(config: DepthSupervisedConfig) -> DepthSupervised:
 @hookimpl
 def letsmap_pretexts() -> list[PluginSpec]:
     return [
-        PluginSpec(
-            kind="depth_supervised",
-            config=DepthSupervisedConfig,
-            factory=build_depth_supervised,
-            capabilities={"needs": ["geometric"], "stage": "pretrain", "truth": "depth"},
-            summary="L1 of rendered vs true depth (depth, inverse or log) at random pixels with truth",
+        spec(
+            DepthSupervisedConfig,
+            build_depth_supervised,
+            "L1 of rendered vs true depth (depth, inverse or log) at random pixels with truth",
+            requires=Requires(pathways=("geometric",), stage="pretrain", truth=("depth",)),
         )
     ]

@@ -37,16 +37,25 @@ import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import Tensor
 
-from letsmap.data.batch import Batch
-from letsmap.geometry.camera import backproject, pixel_grid, project
-from letsmap.geometry.rays import sample_patches
-from letsmap.geometry.sampling import sample_pixels
-from letsmap.geometry.se3 import relative_pose, transform_points
-from letsmap.geometry.warp import forward_warp, inverse_warp
-from letsmap.hookspecs import hookimpl
-from letsmap.model import LetsMapModel
-from letsmap.parts import PretextOutput, PretextTask
-from letsmap.slots import PluginSpec
+from letsmap.api import (
+    Batch,
+    LetsMapModel,
+    PluginSpec,
+    PretextOutput,
+    PretextTask,
+    Requires,
+    backproject,
+    forward_warp,
+    hookimpl,
+    inverse_warp,
+    pixel_grid,
+    project,
+    relative_pose,
+    sample_patches,
+    sample_pixels,
+    spec,
+    transform_points,
+)
 
 
 class PhotometricConfig(BaseModel):
@@ -260,11 +269,10 @@ def build_photometric(config: PhotometricConfig) -> PhotometricLoss:
 @hookimpl
 def letsmap_pretexts() -> list[PluginSpec]:
     return [
-        PluginSpec(
-            kind="photometric",
-            config=PhotometricConfig,
-            factory=build_photometric,
-            capabilities={"needs": ["geometric"], "stage": "pretrain"},
-            summary="photometric loss of inverse and forward warps with the rendered depth, min over views",
+        spec(
+            PhotometricConfig,
+            build_photometric,
+            "photometric loss of inverse and forward warps with the rendered depth, min over views",
+            requires=Requires(pathways=("geometric",), stage="pretrain"),
         )
     ]

@@ -32,15 +32,22 @@ import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 from torch import Tensor
 
-from letsmap.backbone import mask_to_pixels
-from letsmap.data.batch import Batch
-from letsmap.geometry.camera import resize_intrinsics
-from letsmap.geometry.se3 import relative_pose
-from letsmap.geometry.voxels import collapse_perspective
-from letsmap.hookspecs import hookimpl
-from letsmap.model import LetsMapModel
-from letsmap.parts import PretextOutput, PretextTask, Reconstruction, VoxelFeatures
-from letsmap.slots import PluginSpec
+from letsmap.api import (
+    Batch,
+    LetsMapModel,
+    PluginSpec,
+    PretextOutput,
+    PretextTask,
+    Reconstruction,
+    Requires,
+    VoxelFeatures,
+    collapse_perspective,
+    hookimpl,
+    mask_to_pixels,
+    relative_pose,
+    resize_intrinsics,
+    spec,
+)
 
 
 class TmaeConfig(BaseModel):
@@ -180,14 +187,18 @@ def build_tmae(config: TmaeConfig) -> TemporalMae:
     return TemporalMae(config)
 
 
+def tmae_requires(config: TmaeConfig) -> Requires:
+    """T-MAE masks I_0 in the semantic pathway and reconstructs it through the head it names."""
+    return Requires(pathways=("semantic",), heads={config.head: "rgb"}, stage="pretrain", masking=True)
+
+
 @hookimpl
 def letsmap_pretexts() -> list[PluginSpec]:
     return [
-        PluginSpec(
-            kind="tmae",
-            config=TmaeConfig,
-            factory=build_tmae,
-            capabilities={"needs": ["semantic"], "heads": ["rgb"], "stage": "pretrain", "masks": True},
-            summary="temporal masked autoencoding: masked I_0 -> voxel grid -> RGB of t0..t_n",
+        spec(
+            TmaeConfig,
+            build_tmae,
+            "temporal masked autoencoding: masked I_0 -> voxel grid -> RGB of t0..t_n",
+            requires=tmae_requires,
         )
     ]

@@ -162,7 +162,7 @@ def test_missing_calib_line_and_pose_count_name_the_file(tmp_path: Path) -> None
 def test_plugin_spec_registers_the_config_and_factory() -> None:
     (spec,) = letsmap_datasets()
     assert spec.kind == "kitti_odometry" and spec.config is KittiOdometryConfig
-    assert spec.factory is build_kitti_odometry and spec.capabilities["bev_labels"] is False
+    assert spec.factory is build_kitti_odometry and spec.provides.truth == ("depth",)
 
 
 def _stereo_pair(shift: int, size: tuple[int, int] = (48, 160)) -> tuple[np.ndarray, np.ndarray]:
