@@ -18,6 +18,7 @@ from torch import nn
 
 from letsmap.data.source import DatasetSource
 from letsmap.engine.batches import stage_source, stage_train_ids
+from letsmap.engine.capability_check import capability_problems
 from letsmap.engine.checkpoint import read_meta
 from letsmap.errors import LetsMapError
 from letsmap.geometry.voxels import VoxelGridSpec
@@ -82,37 +83,6 @@ def _init_from_problems(where: str, init_from: str, earlier: list[str], names: l
     return []
 
 
-def pretext_problems(recipe: Any, registry: Registry) -> list[str]:
-    """What each stage's pretext tasks declare they need (capabilities): pathways, heads, stage mode, masking."""
-    model = recipe.model
-    problems = []
-    for index, stage in enumerate(recipe.stages):
-        for position, pretext in enumerate(stage.pretext):
-            where = f"stages.{index}.pretext.{position} ('{pretext.kind}')"
-            caps = registry.spec("pretext", pretext.kind).capabilities
-            for pathway in ("geometric", "semantic"):
-                if pathway in caps.get("needs", []) and getattr(model, pathway) is None:
-                    problems.append(f"{where}: needs model.{pathway}")
-            heads = [pretext.head] if isinstance(getattr(pretext, "head", None), str) else caps.get("heads", [])
-            defined = ", ".join(model.heads) or "none"
-            missing = [head for head in heads if head not in model.heads]
-            problems += [f"{where}: needs model.heads.{head} (model.heads has: {defined})" for head in missing]
-            if caps.get("stage", stage.mode) != stage.mode:
-                problems.append(f"{where}: runs in {caps['stage']} stages, but stages.{index}.mode is '{stage.mode}'")
-            if caps.get("masks"):
-                problems += _masking_problems(where, model, registry)
-    return problems
-
-
-def _masking_problems(where: str, model: Any, registry: Registry) -> list[str]:
-    problems = []
-    if model.semantic is None or not registry.spec("adapter", model.semantic.adapter.kind).capabilities.get("masking"):
-        problems.append(f"{where}: masks images: model.semantic.adapter must be a masking adapter (e.g. masked_conv)")
-    if model.lifting is None or not registry.spec("lifting", model.lifting.kind).capabilities.get("visibility"):
-        problems.append(f"{where}: masks images: model.lifting must report voxel visibility (e.g. uniform)")
-    return problems
-
-
 def model_problems(recipe: Any, registry: Registry, build_model: ModelFactory) -> list[str]:
     """The voxel grid (whole voxels, memory within ``runtime.voxel_memory_gib``) and the model built on meta."""
     grid = None
@@ -161,7 +131,8 @@ def _task_problems(recipe: Any, registry: Registry, model: nn.Module) -> list[st
 
 def run_problems(recipe: Any, registry: Registry, build_model: ModelFactory) -> list[str]:
     """Every problem found without reading the data."""
-    return stage_problems(recipe) + pretext_problems(recipe, registry) + model_problems(recipe, registry, build_model)
+    problems = stage_problems(recipe) + capability_problems(recipe, registry)
+    return problems + model_problems(recipe, registry, build_model)
 
 
 def check_label_extent(source: DatasetSource, grid: VoxelGridSpec | None) -> None:

@@ -192,12 +192,17 @@ RECIPE_CASES = [
     Case(
         "bev-ce-without-bev-head",
         edited("r.toml", HEADS, 'heads = { rgb = { kind = "rgb", hidden = 32 } }'),
-        "needs model.heads.bev",
+        "stages.1.pretext.0 ('bev_ce') reads model.heads.bev (a 'bev' head), but model.heads has: rgb",
     ),
     Case(
         "tmae-without-rgb-head",
         edited("r.toml", HEADS, 'heads = { bev = { kind = "bev", hidden = 32 } }'),
-        "needs model.heads.rgb",
+        "reads model.heads.rgb (a 'rgb' head)",
+    ),
+    Case(
+        "tmae-reads-a-bev-head-as-rgb",
+        edited("r.toml", 'rgb = { kind = "rgb", hidden = 32 }', 'rgb = { kind = "bev", hidden = 32 }'),
+        "stages.0.pretext.1 ('tmae') reads model.heads.rgb as a 'rgb' head, but model.heads.rgb ('bev') is a 'bev'",
     ),
     Case(
         "tmae-without-masking-adapter",
@@ -206,7 +211,7 @@ RECIPE_CASES = [
             'adapter = { kind = "masked_conv", width = 16 }',
             'adapter = { kind = "bifpn", width = 16, repeats = 1 }',
         ),
-        "model.semantic.adapter must be a masking adapter",
+        "masks images, so model.semantic.adapter must provide masking: 'bifpn' does not (kinds that do: masked_conv)",
     ),
     Case(
         "tmae-patch-off-granularity",
