@@ -24,6 +24,10 @@ class _Record(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
+    def __str__(self) -> str:
+        """The fields it sets, as ``letsmap plugins`` shows them (empty when it declares nothing)."""
+        return ", ".join(f"{key}={value}" for key, value in self.model_dump(exclude_defaults=True).items())
+
 
 class Requires(_Record):
     """What a kind needs from its neighbours."""

@@ -8,6 +8,7 @@ from typing import Annotated, Literal
 
 import tomli_w
 import typer
+from pydantic import ValidationError
 from rich.console import Console
 from rich.table import Table
 
@@ -21,6 +22,7 @@ from letsmap.commands.error_report import ErrorReportingGroup
 from letsmap.engine.preflight import data_problems, run_problems
 from letsmap.model import build_model
 from letsmap.recipe import RecipeError, load_recipe, recipe_schema
+from letsmap.slots import PluginSpec
 
 app = typer.Typer(help="LetsMap: label-efficient semantic BEV mapping.", no_args_is_help=True, cls=ErrorReportingGroup)
 recipe_app = typer.Typer(help="Validate, show and run recipes.", no_args_is_help=True)
@@ -111,17 +113,29 @@ app.command("export")(deploy_commands.export_command)
 
 @app.command("plugins")
 def plugins_table() -> None:
-    """List every registered kind: slot, kind, providing distribution, capabilities."""
+    """List every registered kind: slot, kind, providing distribution, requires, provides, capabilities."""
     loaded = plugins_loaded()
     table = Table(title="LetsMap plugins")
-    for column in ("slot", "kind", "provider", "capabilities"):
+    for column in ("slot", "kind", "provider", "requires", "provides", "capabilities"):
         table.add_column(column)
     for entry in loaded.registry:
-        caps = ", ".join(f"{k}={v}" for k, v in entry.spec.capabilities.items())
-        table.add_row(entry.slot, entry.spec.kind, entry.provider, caps)
+        spec = entry.spec
+        caps = ", ".join(f"{k}={v}" for k, v in spec.capabilities.items())
+        table.add_row(entry.slot, spec.kind, entry.provider, _requires_text(spec), str(spec.provides), caps)
     Console(width=200).print(table)
     for message in loaded.skipped:
         typer.echo(message, err=True)
+
+
+def _requires_text(spec: PluginSpec) -> str:
+    """A kind's requirements; one that follows the config shows those of its defaults."""
+    if not callable(spec.requires):
+        return str(spec.requires)
+    try:
+        defaults = spec.config()
+    except ValidationError:  # a config with required fields
+        return "depends on the config"
+    return f"{spec.requirements(defaults) or 'nothing'} with the defaults (depends on the config)"
 
 
 @app.command("schema")

@@ -89,6 +89,8 @@ def test_plugins_table_lists_slots_kinds_and_providers() -> None:
     for slot, kind in [("backbone", "toy_backbone"), ("pretext", "toy_pretext"), ("dataset", "toy_dataset")]:
         row = next(line for line in result.output.splitlines() if f" {kind} " in line)
         assert slot in row and "toy_plugins" in row
+    rows = {kind: next(line for line in result.output.splitlines() if f" {kind} " in line) for kind in ("tmae", "rgb")}
+    assert "pathways=('semantic',)" in rows["tmae"] and "head_role=rgb" in rows["rgb"]  # typed requires/provides
 
 
 def test_schema_is_json_schema_of_the_recipe() -> None:
