@@ -57,7 +57,6 @@ from letsmap.registry import Registry
 Mode = Literal["pretrain", "finetune"]
 LiftingGradient = Literal["semantic_only", "both_pathways"]
 MODES: tuple[Mode, ...] = ("pretrain", "finetune")
-FINETUNE_HEADS = ("bev",)  # heads that train in finetuning; every other head trains in pretraining
 
 
 def grid_spec(config: Any) -> VoxelGridSpec:
@@ -107,6 +106,7 @@ class LetsMapModel(nn.Module):
         grid: VoxelGridSpec | None,
         ray_chunk: int = 8192,
         pretrain_lifting_gradient: LiftingGradient = "semantic_only",
+        finetune_heads: tuple[str, ...] = (),
     ) -> None:
         super().__init__()
         if geometric is None and semantic is None:
@@ -120,6 +120,7 @@ class LetsMapModel(nn.Module):
         self.grid = grid
         self.ray_chunk = ray_chunk
         self.pretrain_lifting_gradient = pretrain_lifting_gradient
+        self.finetune_heads = finetune_heads  # heads that train in finetuning; every other head trains in pretraining
         self.mode: Mode = "pretrain"
 
     # --- modes and what trains ---------------------------------------------------------------------
@@ -133,8 +134,9 @@ class LetsMapModel(nn.Module):
     def default_trainable(self, mode: Mode) -> list[str]:
         """Module prefixes that train by default: never a frozen backbone's encoder.
 
-        Both pathways and the lifting train in both modes; the ``bev`` head trains in finetuning,
-        every other head (e.g. ``rgb``) in pretraining. A stage's ``trainable`` overrides this.
+        Both pathways and the lifting train in both modes; the ``finetune_heads`` (recipe
+        ``model.finetune_heads``, default ``bev``) train in finetuning, every other head (e.g. ``rgb``)
+        in pretraining. A stage's ``trainable`` overrides this.
         """
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -148,7 +150,7 @@ class LetsMapModel(nn.Module):
             prefixes = ["backbone"]
         prefixes += [name for name in ("geometric", "semantic", "lifting") if getattr(self, name) is not None]
         finetune = mode == "finetune"
-        prefixes += [f"heads.{name}" for name in self.heads if (name in FINETUNE_HEADS) == finetune]
+        prefixes += [f"heads.{name}" for name in self.heads if (name in self.finetune_heads) == finetune]
         return prefixes
 
     # --- pathways ----------------------------------------------------------------------------------
@@ -309,7 +311,8 @@ def build_model(cfg: BaseModel, registry: Registry) -> LetsMapModel:
     head_inputs = HeadInputs(channels=lifting.out_channels, stride=lifted.out_stride, grid=grid)
     heads = {name: registry.build("head", head_cfg)(head_inputs) for name, head_cfg in cfg.heads.items()}
     return LetsMapModel(
-        backbone, geometric, semantic, lifting, heads, grid, pretrain_lifting_gradient=cfg.pretrain_lifting_gradient
+        backbone, geometric, semantic, lifting, heads, grid, pretrain_lifting_gradient=cfg.pretrain_lifting_gradient,
+        finetune_heads=tuple(cfg.finetune_heads),
     )
 
 

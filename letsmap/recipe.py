@@ -27,11 +27,14 @@ from pydantic import (
     ConfigDict,
     Field,
     ValidationError,
+    ValidationInfo,
     create_model,
+    field_validator,
     model_validator,
 )
 
 from letsmap.errors import LetsMapError
+from letsmap.palette import BEV_CLASSES
 from letsmap.registry import Registry, nearest_kind
 from letsmap.slots import SLOTS, Slot
 
@@ -88,6 +91,11 @@ class ModelRecipeBase(Strict):
         description="in pretraining, what the lifting's loss (T-MAE) trains: the semantic pathway only, sigma "
         "used as a constant weight (the paper's disjoint pathways), or the geometric pathway too",
     )
+    finetune_heads: tuple[str, ...] = Field(
+        ("bev",),
+        description="the heads (names in model.heads) that train in finetuning stages unless a stage's trainable "
+        "says otherwise; every other head trains in pretraining",
+    )
     pathway_necks: Literal["per_pathway", "shared"] = Field(
         "per_pathway",
         description="the backbone's trainable neck (e.g. DINOv2's reassembly): one copy per pathway on the shared "
@@ -108,6 +116,17 @@ class ModelRecipeBase(Strict):
                 )
         elif grid is None:
             self.voxel_grid = VoxelGridConfig()
+        return self
+
+    @model_validator(mode="after")
+    def _finetune_heads_are_heads(self) -> ModelRecipeBase:
+        heads = getattr(self, "heads", {})
+        unknown = [name for name in self.finetune_heads if name not in heads]
+        if "finetune_heads" in self.model_fields_set and unknown:  # the default names a head only some recipes have
+            raise ValueError(
+                f"model.finetune_heads: unknown head {unknown[0]!r}; valid head names (model.heads): "
+                f"{', '.join(heads) or 'none'}"
+            )
         return self
 
 
@@ -163,6 +182,15 @@ class ScheduleConfig(Strict):
         return self
 
 
+# What may pick a stage's best.safetensors, per stage mode (the first is the default); all higher is
+# better except the losses.
+BEST_METRICS: dict[str, tuple[str, ...]] = {
+    "finetune": ("miou", *(f"iou/{name}" for name in BEV_CLASSES)),
+    "pretrain": ("val/pretext_loss",),
+}
+LOWER_IS_BETTER = frozenset({"val/pretext_loss"})
+
+
 class StageRecipe(Strict):
     """One training stage: its losses, data, length, optimiser and what trains."""
 
@@ -184,8 +212,28 @@ class StageRecipe(Strict):
     init_keys: list[str] = Field(default_factory=list)  # key prefixes to take from init_from (all if empty)
     trainable: list[str] | None = None  # module prefixes that train (None: the model's default)
     eval_every: int | None = Field(None, ge=1)  # steps; None: at the end of the stage
+    best_metric: str | None = Field(
+        None,
+        validate_default=True,
+        description="the evaluation metric that picks best.safetensors: in finetuning 'miou' (default) or "
+        "'iou/<class>', in pretraining 'val/pretext_loss' (default, lower is better)",
+    )
     log_every: int = Field(10, ge=1)
     checkpoint_every: int | None = Field(None, ge=1)
+
+
+    @field_validator("best_metric")
+    @classmethod
+    def _known_metric(cls, metric: str | None, info: ValidationInfo) -> str | None:
+        mode = info.data.get("mode")
+        if mode not in BEST_METRICS:  # the mode itself is the error
+            return metric
+        valid = BEST_METRICS[mode]
+        if metric is None:
+            return valid[0]
+        if metric not in valid:
+            raise ValueError(f"{metric!r} is no {mode} metric; valid: {', '.join(valid)}")
+        return metric
 
 
 class RuntimeConfig(Strict):

@@ -6,8 +6,8 @@ model's default for its mode) on the sum of ``loss_weights[kind] * loss`` of its
 Rank 0 logs and writes; every rank computes. Failure behaviour: a non-finite loss stops with
 ``TrainingDiverged`` before it touches the weights (the last checkpoint stays good); a stop
 request (Ctrl-C) finishes the step, writes a checkpoint and raises ``RunInterrupted``.
-``best.safetensors`` follows ``selection_score``: mIoU in finetuning, the validation pretext loss in
-pretraining (never depth truth, which a real dataset does not have).
+``best.safetensors`` follows the stage's ``best_metric`` (``selection_score``): mIoU in finetuning, the
+validation pretext loss in pretraining by default (never depth truth, which a real dataset does not have).
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ from letsmap.engine.provenance import git_revision, plugin_versions
 from letsmap.engine.rng import capture_rng, restore_rng, seed_everything
 from letsmap.engine.run_folder import RunFolder, RunFolderError, RunLock
 from letsmap.plugins import LoadedPlugins
-from letsmap.recipe import StageRecipe
+from letsmap.recipe import LOWER_IS_BETTER, StageRecipe
 from letsmap.registry import Registry
 
 PretextFactory = Callable[[list[Any], Registry], list[nn.Module]]
@@ -534,7 +534,7 @@ class _StageState:
 
     def is_best(self, metrics: dict[str, float]) -> bool:
         """Whether ``metrics`` beat the stage's best so far (recorded when they do); see ``selection_score``."""
-        score = selection_score(self.stage.mode, metrics)
+        score = selection_score(self.stage.best_metric, metrics)
         if score is None:
             return False
         if self.best is not None and score <= self.best:
@@ -543,14 +543,13 @@ class _StageState:
         return True
 
 
-def selection_score(mode: str, metrics: dict[str, float]) -> float | None:
-    """What picks ``best.safetensors`` (higher is better): mIoU in finetuning, minus the validation
-    pretext loss in pretraining. Depth truth never decides anything in pretraining (it would be
-    supervision a real dataset does not have); None when the metric is missing (no validation)."""
-    if mode == "finetune":
-        return metrics.get("miou")
-    loss = metrics.get("val/pretext_loss")
-    return -loss if loss is not None else None
+def selection_score(metric: str, metrics: dict[str, float]) -> float | None:
+    """What picks ``best.safetensors`` (higher is better): the stage's ``best_metric``, negated for a loss
+    (``recipe.LOWER_IS_BETTER``); None when the metric is missing (no validation)."""
+    value = metrics.get(metric)
+    if value is None:
+        return None
+    return -value if metric in LOWER_IS_BETTER else value
 
 
 def run_recipe(

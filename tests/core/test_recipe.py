@@ -177,3 +177,24 @@ def test_deeply_nested_and_non_utf8_recipes_are_messages(tmp_path: Path, registr
     for path, message in ((deep, "nested too deeply"), (toml_deep, "nested too deeply"), (latin, "not UTF-8")):
         with pytest.raises(RecipeError, match=message):
             load_recipe(path, registry)
+
+
+def test_finetune_heads_and_best_metric_default_to_the_paper(registry) -> None:
+    data = toy_recipe()
+    data["stages"].append({"name": "finetune", "mode": "finetune", "pretext": [{"kind": "toy_pretext"}]})
+    recipe = validate_recipe(data, registry)
+    assert recipe.model.finetune_heads == ("bev",)
+    assert [stage.best_metric for stage in recipe.stages] == ["val/pretext_loss", "miou"]
+    data["model"]["heads"] = {}  # the default names a head only recipes with a BEV head have: not an error
+    assert validate_recipe(data, registry).model.finetune_heads == ("bev",)
+
+
+def test_an_unknown_finetune_head_or_best_metric_names_the_path_and_the_valid_values(registry) -> None:
+    data = toy_recipe()
+    data["model"]["finetune_heads"] = ["bevv"]
+    data["stages"][0]["best_metric"] = "miou"  # a finetuning metric in a pretraining stage
+    with pytest.raises(RecipeError) as info:
+        validate_recipe(data, registry)
+    message = str(info.value)
+    assert "model.finetune_heads: unknown head 'bevv'; valid head names (model.heads): bev" in message
+    assert "stages.0.best_metric: Value error, 'miou' is no pretrain metric; valid: val/pretext_loss" in message

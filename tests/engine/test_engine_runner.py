@@ -119,9 +119,10 @@ def test_tables_show_the_priors_beside_the_model_and_depth_within_the_field_rang
 
 
 def test_pretraining_picks_best_by_validation_pretext_loss_never_by_depth(tmp_path: Path) -> None:
-    assert selection_score("pretrain", {"depth/abs_rel": 0.1}) is None
-    assert selection_score("pretrain", {"depth/abs_rel": 0.1, "val/pretext_loss": 2.0}) == -2.0
-    assert selection_score("finetune", {"miou": 0.3, "val/pretext_loss": 2.0}) == 0.3
+    assert selection_score("val/pretext_loss", {"depth/abs_rel": 0.1}) is None
+    assert selection_score("val/pretext_loss", {"depth/abs_rel": 0.1, "val/pretext_loss": 2.0}) == -2.0
+    assert selection_score("miou", {"miou": 0.3, "val/pretext_loss": 2.0}) == 0.3
+    assert selection_score("iou/car", {"miou": 0.3, "iou/car": 0.5}) == 0.5
     out = tmp_path / "run"
     run(out, "stages.0.eval_every=2", "stages.0.checkpoint_every=2", "stages.0.steps=10")
     rows = json.loads((out / "eval" / "pretrain.json").read_text())

@@ -97,6 +97,12 @@ def _unused(name: str) -> bool:
     return name.startswith("heads.rgb.") or name == "semantic.adapter.mask_token"
 
 
+def test_the_recipe_names_the_heads_that_train_in_finetuning(registry: Registry) -> None:
+    model = build_model(model_section(registry, finetune_heads=["rgb", "bev"]), registry)
+    assert model.default_trainable("finetune")[-2:] == ["heads.rgb", "heads.bev"]
+    assert not any(prefix.startswith("heads.") for prefix in model.default_trainable("pretrain"))
+
+
 GEOMETRY_ONLY = {"semantic": None, "lifting": None, "voxel_grid": None, "heads": {}}
 
 
