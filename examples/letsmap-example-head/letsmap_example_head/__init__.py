@@ -1,9 +1,9 @@
 """An example third-party LetsMap plugin: a BEV semantic head made of per-cell MLP layers.
 
 It registers the head kind ``mlp_bev`` through the ``letsmap`` entry-point group of its own
-distribution, exactly like the built-in plugins do, and follows the head contract of
-``letsmap.parts``: the factory returns a builder that receives ``HeadInputs`` (voxel feature
-width, grid) and builds a module mapping ``VoxelFeatures`` to a ``BevPrediction``.
+distribution, exactly like the built-in plugins do, imports only ``letsmap.api`` and follows the
+head contract: the factory returns a builder that receives ``HeadInputs`` (voxel feature width,
+grid) and builds a module mapping ``VoxelFeatures`` to a ``BevPrediction`` (the ``bev`` head role).
 """
 
 from __future__ import annotations
@@ -14,10 +14,17 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from letsmap.geometry.voxels import collapse_bev
-from letsmap.hookspecs import hookimpl
-from letsmap.parts import BevPrediction, HeadBuilder, HeadInputs, VoxelFeatures
-from letsmap.slots import PluginSpec
+from letsmap.api import (
+    BevPrediction,
+    HeadBuilder,
+    HeadInputs,
+    PluginSpec,
+    Provides,
+    VoxelFeatures,
+    collapse_bev,
+    hookimpl,
+    spec,
+)
 
 
 class MlpBevHeadConfig(BaseModel):
@@ -50,12 +57,5 @@ def build_mlp_bev_head(config: MlpBevHeadConfig) -> HeadBuilder:
 
 @hookimpl
 def letsmap_heads() -> list[PluginSpec]:
-    return [
-        PluginSpec(
-            kind="mlp_bev",
-            config=MlpBevHeadConfig,
-            factory=build_mlp_bev_head,
-            capabilities={"input": "VoxelFeatures", "output": "BevPrediction"},
-            summary="per-cell MLP BEV head (example third-party plugin)",
-        )
-    ]
+    summary = "per-cell MLP BEV head (example third-party plugin)"
+    return [spec(MlpBevHeadConfig, build_mlp_bev_head, summary, provides=Provides(head_role="bev"))]
