@@ -19,9 +19,8 @@ import argparse
 from collections.abc import Callable
 
 import torch
+from letsmap.builtins.backbones.dinov2 import DinoV2Config, build_dinov2
 from timing import seconds
-
-from plugins.backbones.dinov2 import DinoV2Config, build_dinov2
 
 # The model section of a LetsMap recipe with the paper's pathways (plugin defaults otherwise).
 PAPER_MODEL = {
@@ -44,7 +43,7 @@ def full_inference(images: torch.Tensor) -> Callable[[], object]:
     """``predict_bev`` of the paper's model on ``images [1, 3, H, W]``; raises if a plugin is missing."""
     from letsmap.data.batch import Batch
     from letsmap.model import build_model
-    from letsmap.plugins import load_plugins
+    from letsmap.plugin_manager import load_plugins
     from letsmap.recipe import recipe_model
 
     registry = load_plugins(autoload=False).registry

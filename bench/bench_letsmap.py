@@ -39,7 +39,7 @@ def quickstart_steps(overrides: list[str], stage_index: int, steps: int) -> dict
     """Seconds per optimiser step and samples/s of one quickstart stage on its own data."""
     from letsmap.data import collate
     from letsmap.model import build_model, build_pretexts
-    from letsmap.plugins import load_plugins
+    from letsmap.plugin_manager import load_plugins
     from letsmap.recipe import load_recipe
 
     plugins = load_plugins(autoload=False)

@@ -27,7 +27,7 @@ from letsmap.data.batch import Batch
 from letsmap.geometry.camera import intrinsics_matrix
 from letsmap.geometry.se3 import make_pose
 from letsmap.model import LetsMapModel, build_model, build_pretexts
-from letsmap.plugins import load_plugins
+from letsmap.plugin_manager import load_plugins
 from letsmap.recipe import recipe_model
 from letsmap.registry import Registry
 

@@ -25,7 +25,7 @@ from letsmap.deploy.onnx_export import export_onnx
 from letsmap.deploy.onnx_runtime import OnnxPredictor
 from letsmap.deploy.predictor import torch_predictor
 from letsmap.deploy.video import open_clip
-from letsmap.plugins import load_plugins
+from letsmap.plugin_manager import load_plugins
 
 
 def frames(clip: Path | None, predictor: object, count: int) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -17,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from letsmap.synthetic import SynthOptions, generate_dataset
+from letsmap.builtins.datasets.synthetic_world import SynthOptions, generate_dataset
 
 TARGET_FRAMES, TARGET_SECONDS = 1000, 300.0
 

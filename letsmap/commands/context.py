@@ -7,7 +7,7 @@ from typing import Any
 
 import typer
 
-from letsmap.plugins import LoadedPlugins, load_plugins
+from letsmap.plugin_manager import LoadedPlugins, load_plugins
 from letsmap.recipe import LoadedRecipe, RecipeError, load_recipe
 
 _state: dict[str, Any] = {"autoload": None}

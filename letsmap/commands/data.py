@@ -9,14 +9,14 @@ from typing import Annotated
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+from letsmap.builtins.datasets.formats import kitti_odometry as odometry
+from letsmap.builtins.datasets.stereo_depth import LEFT, RIGHT, StereoParams, write_kitti_odometry_depth
+from letsmap.builtins.datasets.synthetic_world import SynthOptions, generate_dataset, write_preview
 from letsmap.commands.context import load_or_exit, plugins_loaded
 from letsmap.data.clip import write_split_clip
 from letsmap.data.formats import DataFormatError, MissingDataError
-from letsmap.data.formats import kitti_odometry as odometry
 from letsmap.data.formats.errors import require_dir
 from letsmap.data.formats.video import VIDEO_SUFFIXES
-from letsmap.data.stereo_depth import LEFT, RIGHT, StereoParams, write_kitti_odometry_depth
-from letsmap.synthetic import SynthOptions, generate_dataset, write_preview
 
 app = typer.Typer(help="Synthetic datasets and depth truth.", no_args_is_help=True)
 

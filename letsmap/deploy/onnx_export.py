@@ -41,7 +41,7 @@ from letsmap.deploy.predictor import BevLogits, TrainingCamera, restore_checkpoi
 from letsmap.engine.provenance import git_revision
 from letsmap.errors import LetsMapError
 from letsmap.extras import MissingExtraError, require_extra
-from letsmap.plugins import LoadedPlugins
+from letsmap.plugin_manager import LoadedPlugins
 from letsmap.registry import Registry
 from letsmap.slots import Slot
 

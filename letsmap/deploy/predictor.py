@@ -21,7 +21,7 @@ from letsmap.engine.evaluation import field_depth_range, has_geometry
 from letsmap.engine.metrics import DepthRange
 from letsmap.engine.offline import restore_model
 from letsmap.engine.runner import ModelBuilders, letsmap_builders
-from letsmap.plugins import LoadedPlugins
+from letsmap.plugin_manager import LoadedPlugins
 from letsmap.recipe import RecipeError, validate_recipe
 
 

@@ -23,7 +23,7 @@ from letsmap.engine.precision import MixedPrecision
 from letsmap.engine.preflight import check_label_extent
 from letsmap.engine.priors import fit_priors
 from letsmap.engine.runner import ModelBuilders, letsmap_builders, load_model_keys, prefix_match
-from letsmap.plugins import LoadedPlugins
+from letsmap.plugin_manager import LoadedPlugins
 
 BEV_HEAD = "heads.bev"  # the module prefix of the head ``predict_bev`` uses
 def restore_model(

@@ -66,7 +66,7 @@ from letsmap.engine.progress import StageProgress, evaluation_progress, notice
 from letsmap.engine.provenance import git_revision, plugin_versions
 from letsmap.engine.rng import capture_rng, restore_rng, seed_everything
 from letsmap.engine.run_folder import RunFolder, RunFolderError, RunLock
-from letsmap.plugins import LoadedPlugins
+from letsmap.plugin_manager import LoadedPlugins
 from letsmap.recipe import LOWER_IS_BETTER, StageRecipe
 from letsmap.registry import Registry
 

@@ -18,9 +18,10 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import Tensor, nn
 
 from letsmap.api import Backbone, PluginSpec, hookimpl, spec
-from plugins.backbones.dinov2_checkpoints import hf_to_official, is_hf_layout, is_official_layout, unchunk_blocks
-from plugins.backbones.reassembly import TokenReassembly, reassembly_channels
-from plugins.backbones.vit import PATCH_SIZE, VisionTransformer, VitArch
+
+from .dinov2_checkpoints import hf_to_official, is_hf_layout, is_official_layout, unchunk_blocks
+from .reassembly import TokenReassembly, reassembly_channels
+from .vit import PATCH_SIZE, VisionTransformer, VitArch
 
 DinoV2Variant = Literal[
     "tiny", "tiny_reg",

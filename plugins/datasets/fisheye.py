@@ -15,7 +15,7 @@ import math
 import cv2
 import numpy as np
 
-from letsmap.data.formats import MeiCalibration
+from .formats import MeiCalibration
 
 
 def virtual_view_rotation(yaw_deg: float, pitch_deg: float) -> np.ndarray:

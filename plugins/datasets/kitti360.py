@@ -46,7 +46,10 @@ from letsmap.api import (
     spec,
     window_offsets,
 )
-from letsmap.data.formats import (
+from letsmap.data.formats.errors import require_dir
+
+from .fisheye import resample, virtual_pinhole_maps, virtual_view_rotation
+from .formats import (
     VOID,
     BevRaster,
     DataFormatError,
@@ -65,9 +68,7 @@ from letsmap.data.formats import (
     read_split,
     split_path,
 )
-from letsmap.data.formats.bev_release import metadata_path
-from letsmap.data.formats.errors import require_dir
-from plugins.datasets.fisheye import resample, virtual_pinhole_maps, virtual_view_rotation
+from .formats.bev_release import metadata_path
 
 log = logging.getLogger(__name__)
 

@@ -1,6 +1,6 @@
 """KITTI odometry benchmark (rectified stereo images, calib.txt, cam0 poses) as temporal windows, no BEV labels.
 
-Files: ``letsmap.data.formats.kitti_odometry``. The ego frame is cam0 (image_0): ego poses are
+Files: ``formats.kitti_odometry``. The ego frame is cam0 (image_0): ego poses are
 the benchmark's cam0-to-world poses, and camera image_<i>'s camera-to-ego transform is the
 pure translation between the centres of P_i and P0 (rectified cameras share one rotation);
 intrinsics are ``P_i[:3, :3]`` fitted to ``image_size``. Grayscale images (image_0/1) are
@@ -43,9 +43,10 @@ from letsmap.api import (
     spec,
     window_offsets,
 )
-from letsmap.data.formats import DataFormatError, MissingDataError, kitti360_layout, read_depth_png, read_rgb
-from letsmap.data.formats import kitti_odometry as odometry
 from letsmap.data.formats.errors import require_dir
+
+from .formats import DataFormatError, MissingDataError, kitti360_layout, read_depth_png, read_rgb
+from .formats import kitti_odometry as odometry
 
 log = logging.getLogger(__name__)
 

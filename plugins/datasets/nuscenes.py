@@ -34,7 +34,9 @@ from letsmap.api import (
     spec,
     window_offsets,
 )
-from letsmap.data.formats import (
+from letsmap.data.formats.errors import DataFormatError
+
+from .formats import (
     VOID,
     BevRaster,
     LabelMetadata,
@@ -44,10 +46,9 @@ from letsmap.data.formats import (
     read_rgb,
     read_split,
 )
-from letsmap.data.formats import split_path as release_split_path
-from letsmap.data.formats.bev_release import metadata_path
-from letsmap.data.formats.errors import DataFormatError
-from letsmap.data.formats.nuscenes_tables import check_pose_records, read_table
+from .formats import split_path as release_split_path
+from .formats.bev_release import metadata_path
+from .formats.nuscenes_tables import check_pose_records, read_table
 
 log = logging.getLogger(__name__)
 

@@ -16,8 +16,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from letsmap.data.formats import DataFormatError, read_rgb, write_depth_png
-from letsmap.data.formats import kitti_odometry as odometry
+from .formats import DataFormatError, read_rgb, write_depth_png
+from .formats import kitti_odometry as odometry
 
 LEFT, RIGHT = "image_0", "image_1"
 

@@ -21,10 +21,11 @@ from rich.console import Console
 from rich.progress import Progress
 
 from letsmap.api import AugmentConfig, FitMode, PluginSpec, Provides, hookimpl, spec
-from letsmap.data.formats import BevRaster
-from letsmap.synthetic import SynthOptions, dataset_roots, generate_dataset
-from letsmap.synthetic.writer import GENERATOR_VERSION, validation_sequences
-from plugins.datasets.kitti360 import Kitti360Camera, Kitti360Config, Kitti360Source, build_kitti360
+
+from .formats import BevRaster
+from .kitti360 import Kitti360Camera, Kitti360Config, Kitti360Source, build_kitti360
+from .synthetic_world import SynthOptions, dataset_roots, generate_dataset
+from .synthetic_world.writer import GENERATOR_VERSION, validation_sequences
 
 _OPTIONS_FILE = "synth_options.json"
 

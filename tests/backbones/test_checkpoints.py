@@ -6,12 +6,12 @@ from pathlib import Path
 
 import pytest
 import torch
+from letsmap.builtins.backbones.dinov2 import DinoV2Config, build_dinov2
+from letsmap.builtins.backbones.resnet import ResNetConfig, build_resnet
 from typer.testing import CliRunner
 
 from letsmap.backbone import Backbone, CheckpointMismatchError
 from letsmap.cli import app
-from plugins.backbones.dinov2 import DinoV2Config, build_dinov2
-from plugins.backbones.resnet import ResNetConfig, build_resnet
 
 
 def tiny_dinov2(seed: int = 0) -> Backbone:

@@ -5,10 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 import torch.nn.functional as F
+from letsmap.builtins.backbones.dinov2 import DinoV2Config, arch_of, build_dinov2, default_out_blocks
+from letsmap.builtins.backbones.vit import VisionTransformer, interpolate_pos_embed
 from pydantic import ValidationError
-
-from plugins.backbones.dinov2 import DinoV2Config, arch_of, build_dinov2, default_out_blocks
-from plugins.backbones.vit import VisionTransformer, interpolate_pos_embed
 
 
 @pytest.mark.parametrize(

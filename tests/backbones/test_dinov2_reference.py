@@ -18,10 +18,9 @@ from pathlib import Path
 import pytest
 import torch
 import torch.nn.functional as F
-
-from plugins.backbones.dinov2 import DinoV2Backbone, arch_of
-from plugins.backbones.dinov2_checkpoints import hf_to_official
-from plugins.backbones.vit import VisionTransformer, VitArch
+from letsmap.builtins.backbones.dinov2 import DinoV2Backbone, arch_of
+from letsmap.builtins.backbones.dinov2_checkpoints import hf_to_official
+from letsmap.builtins.backbones.vit import VisionTransformer, VitArch
 
 transformers = pytest.importorskip("transformers")
 

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from letsmap.backbone import Backbone
-from letsmap.plugins import load_plugins
+from letsmap.plugin_manager import load_plugins
 
 REGISTRY = load_plugins(autoload=False).registry
 KINDS = REGISTRY.kinds("backbone")

@@ -7,7 +7,7 @@ from typing import Any
 
 import toy_plugins
 
-from letsmap.plugins import LoadedPlugins, load_plugins
+from letsmap.plugin_manager import LoadedPlugins, load_plugins
 
 TOY_RECIPE: dict[str, Any] = {
     "name": "toy",

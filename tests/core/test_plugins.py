@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import toy_plugins
 
-from letsmap.plugins import DISABLE_AUTOLOAD_ENV, PluginLoadWarning, load_plugins
+from letsmap.plugin_manager import DISABLE_AUTOLOAD_ENV, PluginLoadWarning, load_plugins
 from letsmap.recipe import RecipeError, load_recipe
 from letsmap.registry import RegistryError
 
@@ -134,7 +134,7 @@ def test_recipe_with_the_example_kind_validates_and_builds(installed_example: Pa
     assert _run_cli(installed_example, "recipe", "validate", str(recipe)).returncode == 0
     script = (
         "import sys, torch\n"
-        "from letsmap.plugins import load_plugins\n"
+        "from letsmap.plugin_manager import load_plugins\n"
         "from letsmap.recipe import load_recipe\n"
         "from letsmap.model import build_model\n"
         "from letsmap.data import collate\n"
@@ -210,7 +210,7 @@ def test_a_misspelled_hook_name_warns_with_the_nearest_hook(tmp_path: Path, monk
 def test_a_kind_shadowing_a_builtin_fails_only_recipes_using_it(tmp_path: Path, monkeypatch) -> None:
     source = (
         "from letsmap.hookspecs import hookimpl\n"
-        "from plugins.backbones.resnet import ResNetConfig, build_resnet\n"
+        "from letsmap.builtins.backbones.resnet import ResNetConfig, build_resnet\n"
         "from letsmap.slots import PluginSpec\n"
         "@hookimpl\n"
         "def letsmap_backbones():\n"

@@ -11,9 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-
-from letsmap.data import formats
-from letsmap.data.formats import kitti360_layout
+from letsmap.builtins.datasets import formats
+from letsmap.builtins.datasets.formats import kitti360_layout
 
 SEQUENCES = ("2013_05_28_drive_0000_sync", "2013_05_28_drive_0010_sync")
 

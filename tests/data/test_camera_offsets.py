@@ -14,16 +14,16 @@ import pytest
 import torch
 from kitti360_rig import SEQUENCE, street_depth, write_rig_tree
 from kitti360_tree import SEQUENCES, Kitti360Tree, write_tree
+from letsmap.builtins.datasets.formats import kitti360_layout, read_poses
+from letsmap.builtins.datasets.kitti360 import Kitti360Config, build_kitti360
 from pydantic import ValidationError
 
 from letsmap.data.batch import Sample
-from letsmap.data.formats import kitti360_layout, read_poses
 from letsmap.geometry.camera import backproject, pixel_grid, project
 from letsmap.geometry.sampling import in_image
 from letsmap.geometry.se3 import relative_pose, transform_points
-from letsmap.plugins import load_plugins
+from letsmap.plugin_manager import load_plugins
 from letsmap.recipe import load_recipe
-from plugins.datasets.kitti360 import Kitti360Config, build_kitti360
 
 PAPER_PRETRAIN = Path(__file__).resolve().parents[2] / "recipes" / "paper" / "kitti360" / "pretrain.toml"
 SIDE_CAMERAS = ("image_02", "image_03")

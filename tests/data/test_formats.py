@@ -7,9 +7,8 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
-
-from letsmap.data import formats
-from letsmap.data.formats import kitti360_layout
+from letsmap.builtins.datasets import formats
+from letsmap.builtins.datasets.formats import kitti360_layout
 
 OFFICIAL_PERSPECTIVE = """calib_time: 09-Jan-2012 13:57:47
 corner_dist: 9.950000e-02

@@ -10,10 +10,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
-from letsmap.data import formats
-from letsmap.data.formats import kitti360_layout
-from plugins.datasets.kitti360 import Kitti360Config, build_kitti360
+from letsmap.builtins.datasets import formats
+from letsmap.builtins.datasets.formats import kitti360_layout
+from letsmap.builtins.datasets.kitti360 import Kitti360Config, build_kitti360
 
 SEQUENCE = "2013_05_28_drive_0000_sync"
 HEIGHT, WIDTH, FRAMES = 12, 20, 5

@@ -6,13 +6,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from letsmap.builtins.datasets import formats
+from letsmap.builtins.datasets.formats import MissingDataError
+from letsmap.builtins.datasets.formats.nuscenes_tables import quaternion_to_matrix
+from letsmap.builtins.datasets.nuscenes import NuScenesConfig, build_nuscenes, letsmap_datasets
 from pydantic import ValidationError
 
-from letsmap.data import formats
-from letsmap.data.formats import MissingDataError
-from letsmap.data.formats.nuscenes_tables import quaternion_to_matrix
 from letsmap.data.splits import choose_one_per_group
-from plugins.datasets.nuscenes import NuScenesConfig, build_nuscenes, letsmap_datasets
 
 REAL = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "nuscenes-keyframe"
 REAL_SAMPLE = "ca9a282c9e77460f8360f564131a8af5"

@@ -6,10 +6,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
-from letsmap.data import formats
-from letsmap.data.formats import kitti_odometry
-from letsmap.data.formats.nuscenes_tables import check_pose_records
+from letsmap.builtins.datasets import formats
+from letsmap.builtins.datasets.formats import kitti_odometry
+from letsmap.builtins.datasets.formats.nuscenes_tables import check_pose_records
 
 IDENTITY_ROW = "1 0 0 0 0 1 0 0 0 0 1 0"
 PERSPECTIVE = (

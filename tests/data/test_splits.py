@@ -5,13 +5,13 @@ from __future__ import annotations
 import logging
 
 import pytest
+from letsmap.builtins.datasets.kitti_odometry import KittiOdometrySource
 
 from letsmap.data.batch import Sample
 from letsmap.data.source import DatasetSource, LabelledFrames
 from letsmap.data.splits import LabelSplit, choose_fixed, choose_percentage
 from letsmap.engine.batches import choose_stage_labels, stage_source, stage_train_ids
 from letsmap.recipe import LabelsConfig, StageRecipe
-from plugins.datasets.kitti_odometry import KittiOdometrySource
 
 POOL = [f"seq{s};{f:010d}" for s in range(3) for f in range(200)]  # 600 labelled frames
 

@@ -8,13 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
-from letsmap.data.formats import kitti360_layout
-from letsmap.synthetic.bev import bev_truth
-from letsmap.synthetic.options import BevOptions, SynthOptions
-from letsmap.synthetic.raycast import render_view
-from letsmap.synthetic.writer import build_sequence, dataset_roots, generate_dataset
-from plugins.datasets.kitti360 import Kitti360Config, build_kitti360
+from letsmap.builtins.datasets.formats import kitti360_layout
+from letsmap.builtins.datasets.kitti360 import Kitti360Config, build_kitti360
+from letsmap.builtins.datasets.synthetic_world.bev import bev_truth
+from letsmap.builtins.datasets.synthetic_world.options import BevOptions, SynthOptions
+from letsmap.builtins.datasets.synthetic_world.raycast import render_view
+from letsmap.builtins.datasets.synthetic_world.writer import build_sequence, dataset_roots, generate_dataset
 
 OPTIONS = SynthOptions(sequences=1, frames=5, height=16, width=32, blocks=2, val_sequences=0,
                        bev=BevOptions(rows=10, cols=12, resolution=1.0))

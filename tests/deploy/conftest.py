@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from letsmap.engine.runner import run_recipe
-from letsmap.plugins import load_plugins
+from letsmap.plugin_manager import load_plugins
 from letsmap.recipe import load_recipe
 
 sys.path.insert(0, str(Path(__file__).parent))

@@ -18,7 +18,7 @@ from letsmap.deploy.onnx_export import ExportError, export_onnx
 from letsmap.deploy.predictor import torch_predictor
 from letsmap.engine.checkpoint import load_checkpoint, save_checkpoint
 from letsmap.model import build_model
-from letsmap.plugins import load_plugins
+from letsmap.plugin_manager import load_plugins
 from letsmap.recipe import validate_recipe
 
 onnx = pytest.importorskip("onnx")

@@ -14,7 +14,7 @@ import torch
 import toy_engine
 
 from letsmap.engine.checkpoint import load_checkpoint
-from letsmap.plugins import LoadedPlugins, load_plugins
+from letsmap.plugin_manager import LoadedPlugins, load_plugins
 from letsmap.recipe import apply_overrides, validate_recipe
 
 

@@ -10,7 +10,7 @@ from pydantic import BaseModel, ConfigDict
 
 from letsmap.api import hookimpl, spec
 from letsmap.engine.capability_check import capability_problems
-from letsmap.plugins import load_plugins
+from letsmap.plugin_manager import load_plugins
 from letsmap.recipe import read_recipe_file, validate_recipe
 from letsmap.registry import Registry
 

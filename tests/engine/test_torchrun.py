@@ -14,7 +14,7 @@ from engine_fixtures import TINY_REAL, final_weights, max_difference
 
 from letsmap.engine.checkpoint import load_checkpoint
 from letsmap.engine.runner import run_recipe
-from letsmap.plugins import load_plugins
+from letsmap.plugin_manager import load_plugins
 from letsmap.recipe import load_recipe, read_recipe_file
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "letsmap-example-head"

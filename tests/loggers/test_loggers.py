@@ -16,7 +16,7 @@ from letsmap import cli
 from letsmap.commands.context import set_autoload
 from letsmap.engine.loggers import RunLog
 from letsmap.engine.runner import run_recipe
-from letsmap.plugins import load_plugins
+from letsmap.plugin_manager import load_plugins
 from letsmap.recipe import load_recipe
 
 TINY_RECIPE = Path(__file__).parents[1] / "engine" / "tiny_real.toml"

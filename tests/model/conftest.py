@@ -7,7 +7,7 @@ import torch
 from scene import street_batch
 
 from letsmap.data.batch import Batch
-from letsmap.plugins import load_plugins
+from letsmap.plugin_manager import load_plugins
 from letsmap.registry import Registry
 
 # Tiny tensors gain nothing from intra-op threads, and on a shared 2-core machine the thread pool's

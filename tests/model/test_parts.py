@@ -5,18 +5,18 @@ from __future__ import annotations
 import pytest
 import torch
 import torch.nn.functional as F
+from letsmap.builtins.adapters.bifpn import BiFPNConfig, build_bifpn
+from letsmap.builtins.adapters.masked_conv import MaskedConvConfig, build_masked_conv
+from letsmap.builtins.fields.density import DensityFieldConfig, build_density_field, sinusoidal_encoding
+from letsmap.builtins.heads.bev import BevHeadConfig, build_bev_head
+from letsmap.builtins.heads.rgb import RgbHeadConfig, build_rgb_head
+from letsmap.builtins.lifting.depth_distribution import DepthDistributionConfig, bin_weights, build_depth_distribution
+from letsmap.builtins.lifting.uniform import UniformLiftingConfig, build_uniform
 
 from letsmap.geometry.camera import intrinsics_matrix, project
 from letsmap.geometry.sampling import pixels_to_grid, sample_pixels
 from letsmap.geometry.voxels import VoxelGridSpec
 from letsmap.parts import FeatureMap, FeatureSpec, HeadInputs, VoxelFeatures
-from plugins.adapters.bifpn import BiFPNConfig, build_bifpn
-from plugins.adapters.masked_conv import MaskedConvConfig, build_masked_conv
-from plugins.fields.density import DensityFieldConfig, build_density_field, sinusoidal_encoding
-from plugins.heads.bev import BevHeadConfig, build_bev_head
-from plugins.heads.rgb import RgbHeadConfig, build_rgb_head
-from plugins.lifting.depth_distribution import DepthDistributionConfig, bin_weights, build_depth_distribution
-from plugins.lifting.uniform import UniformLiftingConfig, build_uniform
 
 SPEC = FeatureSpec(strides=(8, 16, 32), channels=(6, 10, 12))
 GRID = VoxelGridSpec(voxel_size=1.0, nx=8, ny=4, nz=6, x_min=-4.0, y_min=-2.0, z_min=0.0)

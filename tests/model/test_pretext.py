@@ -7,16 +7,16 @@ from types import SimpleNamespace
 
 import pytest
 import torch
+from letsmap.builtins.pretext.bev_ce import BevCrossEntropy, BevCrossEntropyConfig
+from letsmap.builtins.pretext.depth_supervised import draw_supervised_pixels
+from letsmap.builtins.pretext.photometric import edge_aware_smoothness, gaussian_blur, whole_windows
+from letsmap.builtins.pretext.tmae import patch_statistics, random_patch_mask
 from tiny import model_section, pretext_config
 
 from letsmap.data.batch import Batch
 from letsmap.model import build_model, build_pretexts
 from letsmap.parts import BevPrediction
 from letsmap.registry import Registry
-from plugins.pretext.bev_ce import BevCrossEntropy, BevCrossEntropyConfig
-from plugins.pretext.depth_supervised import draw_supervised_pixels
-from plugins.pretext.photometric import edge_aware_smoothness, gaussian_blur, whole_windows
-from plugins.pretext.tmae import patch_statistics, random_patch_mask
 
 
 def test_mask_hides_whole_patches_at_the_requested_ratio() -> None:

@@ -16,7 +16,7 @@ from tiny_scale import TINY_LABELS, FixtureRoots, write_fixture_trees
 
 from letsmap.data.image_fit import ImageFit
 from letsmap.engine.batches import stage_source, stage_train_ids, stage_val_ids
-from letsmap.plugins import load_plugins
+from letsmap.plugin_manager import load_plugins
 from letsmap.recipe import load_recipe
 from letsmap.registry import Registry
 

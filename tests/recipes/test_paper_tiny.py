@@ -21,7 +21,7 @@ from typer.testing import CliRunner
 from letsmap.cli import app
 from letsmap.data.batch import collate
 from letsmap.model import build_model, build_pretexts
-from letsmap.plugins import load_plugins
+from letsmap.plugin_manager import load_plugins
 from letsmap.recipe import load_raw, load_recipe
 from letsmap.registry import Registry
 

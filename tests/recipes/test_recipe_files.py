@@ -16,7 +16,7 @@ from recipe_files import PAPER, label, recipe_files, run_command, sweep_files
 from letsmap.engine.preflight import check_label_extent
 from letsmap.experiment import load_sweep, plan_runs
 from letsmap.model import grid_spec
-from letsmap.plugins import load_plugins
+from letsmap.plugin_manager import load_plugins
 from letsmap.recipe import load_raw, load_recipe, recipe_schema
 from letsmap.registry import Registry
 

@@ -18,14 +18,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from letsmap.builtins.datasets.formats import kitti_odometry
 from typer.testing import CliRunner
 
 from letsmap import cli
 from letsmap.commands import context
-from letsmap.data.formats import kitti_odometry
 from letsmap.engine.checkpoint import save_checkpoint
 from letsmap.model import build_model
-from letsmap.plugins import PluginLoadWarning, load_plugins
+from letsmap.plugin_manager import PluginLoadWarning, load_plugins
 from letsmap.recipe import load_recipe
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "data"))
@@ -590,7 +590,7 @@ INFER_CASES = [
 HOOK = "from letsmap.hookspecs import hookimpl\n@hookimpl\ndef {name}():\n    {body}\n"
 SHADOW = (
     "from letsmap.hookspecs import hookimpl\nfrom letsmap.slots import PluginSpec\n"
-    "from plugins.lifting.uniform import UniformLiftingConfig, build_uniform\n"
+    "from letsmap.builtins.lifting.uniform import UniformLiftingConfig, build_uniform\n"
     "@hookimpl\ndef letsmap_liftings():\n"
     "    return [PluginSpec(kind='uniform', config=UniformLiftingConfig, factory=build_uniform)]\n"
 )

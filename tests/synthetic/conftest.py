@@ -5,10 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from letsmap.builtins.datasets.synthetic_world.options import SynthOptions
+from letsmap.builtins.datasets.synthetic_world.writer import generate_dataset
 from tiny_world import tiny_options
-
-from letsmap.synthetic.options import SynthOptions
-from letsmap.synthetic.writer import generate_dataset
 
 
 @pytest.fixture(scope="session")

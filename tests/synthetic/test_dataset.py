@@ -5,13 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from photometric import cam_to_world, warp_error
-from tiny_world import tiny_options
-
-from letsmap.data.formats import (
+from letsmap.builtins.datasets.formats import (
     kitti360_layout as layout,
 )
-from letsmap.data.formats import (
+from letsmap.builtins.datasets.formats import (
     percentage_split_path,
     read_bev_label,
     read_depth_png,
@@ -24,9 +21,11 @@ from letsmap.data.formats import (
     split_path,
     write_poses,
 )
-from letsmap.synthetic import SynthOptions, write_preview
-from letsmap.synthetic.classes import BEV_ROAD, ROAD
-from letsmap.synthetic.writer import dataset_roots, generate_dataset, sequence_name
+from letsmap.builtins.datasets.synthetic_world import SynthOptions, write_preview
+from letsmap.builtins.datasets.synthetic_world.classes import BEV_ROAD, ROAD
+from letsmap.builtins.datasets.synthetic_world.writer import dataset_roots, generate_dataset, sequence_name
+from photometric import cam_to_world, warp_error
+from tiny_world import tiny_options
 
 SEQ = sequence_name(0)
 TinyDataset = tuple[Path, SynthOptions]  # the session fixture: (output folder, its options)

@@ -5,11 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
+from letsmap.builtins.datasets.formats import kitti360_layout as layout
+from letsmap.builtins.datasets.synthetic import SyntheticConfig, build_synthetic, letsmap_datasets, options_hash
+from letsmap.builtins.datasets.synthetic_world.writer import sequence_name
 from tiny_world import tiny_options
-
-from letsmap.data.formats import kitti360_layout as layout
-from letsmap.synthetic.writer import sequence_name
-from plugins.datasets.synthetic import SyntheticConfig, build_synthetic, letsmap_datasets, options_hash
 
 
 def test_factory_generates_once_and_returns_windows(tmp_path: Path) -> None:

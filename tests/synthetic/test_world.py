@@ -5,15 +5,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from letsmap.geometry.bev import BevSpec
-from letsmap.synthetic.bev import bev_truth
-from letsmap.synthetic.classes import BEV_CAR, BEV_ROAD, CAR, ROAD, SKY
-from letsmap.synthetic.noise import ValueNoise
-from letsmap.synthetic.options import BevOptions, RigOptions
-from letsmap.synthetic.raycast import _intersect, cast_rays, render_view
-from letsmap.synthetic.rig import build_rig
-from letsmap.synthetic.town import (
+from letsmap.builtins.datasets.synthetic_world.bev import bev_truth
+from letsmap.builtins.datasets.synthetic_world.classes import BEV_CAR, BEV_ROAD, CAR, ROAD, SKY
+from letsmap.builtins.datasets.synthetic_world.noise import ValueNoise
+from letsmap.builtins.datasets.synthetic_world.options import BevOptions, RigOptions
+from letsmap.builtins.datasets.synthetic_world.raycast import _intersect, cast_rays, render_view
+from letsmap.builtins.datasets.synthetic_world.rig import build_rig
+from letsmap.builtins.datasets.synthetic_world.town import (
     BOX,
     CYLINDER,
     GROUND_ROAD,
@@ -22,7 +20,9 @@ from letsmap.synthetic.town import (
     Town,
     generate_town,
 )
-from letsmap.synthetic.trajectory import ego_poses
+from letsmap.builtins.datasets.synthetic_world.trajectory import ego_poses
+
+from letsmap.geometry.bev import BevSpec
 
 HEIGHT, WIDTH, FOCAL, CAMERA_HEIGHT = 48, 160, 60.0, 1.55
 INTRINSICS = np.array([[FOCAL, 0, (WIDTH - 1) / 2], [0, FOCAL, (HEIGHT - 1) / 2], [0, 0, 1.0]])

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from letsmap.synthetic.options import BevOptions, SynthOptions
+from letsmap.builtins.datasets.synthetic_world.options import BevOptions, SynthOptions
 
 
 def tiny_options(**changes: object) -> SynthOptions:

@@ -45,7 +45,17 @@ nuScenes (``nuscenes_tables``): ``read_table`` / ``write_table`` of ``<root>/<ve
 indexed by token; ``pose_matrix`` for translation + (w, x, y, z) quaternion records.
 """
 
-from letsmap.data.formats.bev_release import (
+from letsmap.data.formats.errors import DataFormatError, MissingDataError
+from letsmap.data.formats.images import (
+    read_depth_png,
+    read_index_png,
+    read_rgb,
+    write_depth_png,
+    write_index_png,
+    write_rgb,
+)
+
+from .bev_release import (
     BEV_CLASSES,
     VOID,
     BevRaster,
@@ -70,16 +80,7 @@ from letsmap.data.formats.bev_release import (
     write_metadata,
     write_split,
 )
-from letsmap.data.formats.errors import DataFormatError, MissingDataError
-from letsmap.data.formats.images import (
-    read_depth_png,
-    read_index_png,
-    read_rgb,
-    write_depth_png,
-    write_index_png,
-    write_rgb,
-)
-from letsmap.data.formats.kitti360_calibration import (
+from .kitti360_calibration import (
     MeiCalibration,
     RectifiedCamera,
     pinhole_as_mei,
@@ -90,8 +91,8 @@ from letsmap.data.formats.kitti360_calibration import (
     write_mei_yaml,
     write_perspective,
 )
-from letsmap.data.formats.kitti360_poses import read_poses, write_poses
-from letsmap.data.formats.nuscenes_tables import pose_matrix, read_table, write_table
+from .kitti360_poses import read_poses, write_poses
+from .nuscenes_tables import pose_matrix, read_table, write_table
 
 __all__ = [
     "BEV_CLASSES",

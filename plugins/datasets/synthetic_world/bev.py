@@ -10,15 +10,15 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from letsmap.synthetic.classes import (
+from .classes import (
     BEV_ROAD,
     BEV_SIDEWALK,
     BEV_TERRAIN,
     VOID,
     fv_to_bev_lookup,
 )
-from letsmap.synthetic.options import BevOptions
-from letsmap.synthetic.town import (
+from .options import BevOptions
+from .town import (
     BOX,
     GROUND_MARKING,
     GROUND_RESOLUTION,

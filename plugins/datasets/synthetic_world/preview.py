@@ -7,11 +7,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from letsmap.data.formats import kitti360_layout as layout
-from letsmap.data.formats import read_bev_label, read_depth_png, read_metadata, read_rgb, write_rgb
 from letsmap.palette import colourise_bev
-from letsmap.synthetic.rig import CAMERA_NAMES
-from letsmap.synthetic.writer import dataset_roots, sequence_name
+
+from ..formats import kitti360_layout as layout
+from ..formats import read_bev_label, read_depth_png, read_metadata, read_rgb, write_rgb
+from .rig import CAMERA_NAMES
+from .writer import dataset_roots, sequence_name
 
 
 def colourise_depth(depth: np.ndarray, max_depth: float = 240.0) -> np.ndarray:

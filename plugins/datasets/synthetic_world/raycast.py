@@ -14,10 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from letsmap.synthetic.classes import SKY
-from letsmap.synthetic.portable_math import matmul
-from letsmap.synthetic.shading import Rays, shade_ground, shade_objects, shade_sky, to_uint8
-from letsmap.synthetic.town import BOX, GROUND_TO_FV, Primitives, Town
+from .classes import SKY
+from .portable_math import matmul
+from .shading import Rays, shade_ground, shade_objects, shade_sky, to_uint8
+from .town import BOX, GROUND_TO_FV, Primitives, Town
 
 _NEAR = 0.05  # m: hits closer than this (camera inside an object) are ignored
 MAX_DEPTH = 255.0  # m: KITTI depth PNGs hold at most 65535 / 256 m; farther hits are "no depth"

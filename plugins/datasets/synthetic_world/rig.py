@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from letsmap.synthetic.options import RigOptions
-from letsmap.synthetic.portable_math import matmul
+from .options import RigOptions
+from .portable_math import matmul
 
 CAMERA_NAMES = ("image_00", "image_01", "image_02", "image_03")
 

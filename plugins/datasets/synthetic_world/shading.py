@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from letsmap.synthetic.town import (
+from .town import (
     BOX,
     GROUND_MARKING,
     GROUND_ROAD,

@@ -14,9 +14,9 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from letsmap.synthetic import classes as C
-from letsmap.synthetic.noise import ValueNoise
-from letsmap.synthetic.portable_math import cos_sin, norm2
+from . import classes as C
+from .noise import ValueNoise
+from .portable_math import cos_sin, norm2
 
 ROAD_HALF_WIDTH = 6.0  # two 3.5 m lanes and a 2.5 m parking lane on each side
 SIDEWALK_WIDTH = 3.0

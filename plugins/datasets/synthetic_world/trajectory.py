@@ -11,8 +11,8 @@ import math
 
 import numpy as np
 
-from letsmap.synthetic.portable_math import arctan2, cos_sin, exp, fsum, norm2
-from letsmap.synthetic.town import LANE_OFFSET, Town
+from .portable_math import arctan2, cos_sin, exp, fsum, norm2
+from .town import LANE_OFFSET, Town
 
 _SAMPLE = 0.25  # m between route samples
 _CORNER_SIGMA = 4.0  # m, Gaussian rounding the corners

@@ -8,7 +8,7 @@ metadata_front.bin, img/front.json, split/{train,val,train_all}.txt, split/perce
 Deviation from the real release: image_02/03 are pinhole views (``data_rect``, calibrated
 by P_rect_02/03 in perspective.txt) instead of fisheyes (``data_rgb`` + MEI yaml); the
 kitti360 loader reads them with ``side_cameras="pinhole"``. Every file is written by
-``letsmap.data.formats``; all randomness comes from one SeedSequence of (seed, sequence).
+``letsmap.builtins.datasets.formats``; all randomness comes from one SeedSequence of (seed, sequence).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from letsmap.data.formats import (
+from ..formats import (
     LabelMetadata,
     RectifiedCamera,
     image_map_path,
@@ -38,14 +38,14 @@ from letsmap.data.formats import (
     write_rgb,
     write_split,
 )
-from letsmap.data.formats import kitti360_layout as layout
-from letsmap.synthetic.bev import bev_truth
-from letsmap.synthetic.options import SynthOptions
-from letsmap.synthetic.portable_math import matmul
-from letsmap.synthetic.raycast import render_view
-from letsmap.synthetic.rig import CAMERA_NAMES, Rig, build_rig
-from letsmap.synthetic.town import Town, generate_town
-from letsmap.synthetic.trajectory import ego_poses
+from ..formats import kitti360_layout as layout
+from .bev import bev_truth
+from .options import SynthOptions
+from .portable_math import matmul
+from .raycast import render_view
+from .rig import CAMERA_NAMES, Rig, build_rig
+from .town import Town, generate_town
+from .trajectory import ego_poses
 
 Progress = Callable[[int, int], None]  # (frames done, frames in total)
 # Bump whenever the files that one set of options produces change, so caches keyed by the
