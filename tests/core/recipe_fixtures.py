@@ -5,9 +5,8 @@ from __future__ import annotations
 import copy
 from typing import Any
 
-import toy_plugins
-
 from letsmap.plugin_manager import LoadedPlugins, load_plugins
+from tests.core import toy_plugins
 
 TOY_RECIPE: dict[str, Any] = {
     "name": "toy",

@@ -10,11 +10,11 @@ from pathlib import Path
 import pytest
 import tomli_w
 import torch
-from recipe_fixtures import toy_plugins_loaded, toy_recipe
 from typer.testing import CliRunner
 
 from letsmap import cli
 from letsmap.commands import context
+from tests.core.recipe_fixtures import toy_plugins_loaded, toy_recipe
 
 if sys.version_info >= (3, 11):
     import tomllib

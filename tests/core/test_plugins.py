@@ -8,11 +8,11 @@ import sys
 from pathlib import Path
 
 import pytest
-import toy_plugins
 
 from letsmap.plugin_manager import DISABLE_AUTOLOAD_ENV, PluginLoadWarning, load_plugins
 from letsmap.recipe import RecipeError, load_recipe
 from letsmap.registry import RegistryError
+from tests.core import toy_plugins
 
 EXAMPLE_PACKAGE = Path(__file__).resolve().parents[2] / "examples" / "letsmap-example-head"
 
@@ -31,7 +31,7 @@ def write_distribution(site: Path, name: str, entry_points: dict[str, str], modu
 def test_extra_module_kinds_are_registered_with_their_provider() -> None:
     loaded = load_plugins(autoload=False, extra_modules=[toy_plugins])
     entry = loaded.registry.get("backbone", "toy_backbone")
-    assert entry.provider == "toy_plugins"
+    assert entry.provider == "tests.core.toy_plugins"
 
 
 def test_broken_entry_point_warns_naming_distribution_and_error(tmp_path: Path, monkeypatch) -> None:

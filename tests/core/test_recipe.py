@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 import tomli_w
-from recipe_fixtures import toy_plugins_loaded, toy_recipe
 
 from letsmap.recipe import RecipeError, apply_overrides, deep_merge, load_recipe, recipe_schema, validate_recipe
+from tests.core.recipe_fixtures import toy_plugins_loaded, toy_recipe
 
 
 @pytest.fixture(scope="module")

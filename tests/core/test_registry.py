@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import pytest
-import toy_plugins
 
 from letsmap.registry import Registry, RegistryBuilder, RegistryError, UnknownKindError
 from letsmap.slots import PluginSpec
+from tests.core import toy_plugins
 
 
 def _spec(kind: str, config=toy_plugins.ToyHead) -> PluginSpec:

@@ -12,8 +12,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from kitti360_rig import SEQUENCE, street_depth, write_rig_tree
-from kitti360_tree import SEQUENCES, Kitti360Tree, write_tree
 from letsmap.builtins.datasets.formats import kitti360_layout, read_poses
 from letsmap.builtins.datasets.kitti360 import Kitti360Config, build_kitti360
 from pydantic import ValidationError
@@ -24,6 +22,8 @@ from letsmap.geometry.sampling import in_image
 from letsmap.geometry.se3 import relative_pose, transform_points
 from letsmap.plugin_manager import load_plugins
 from letsmap.recipe import load_recipe
+from tests.data.kitti360_rig import SEQUENCE, street_depth, write_rig_tree
+from tests.data.kitti360_tree import SEQUENCES, Kitti360Tree, write_tree
 
 PAPER_PRETRAIN = Path(__file__).resolve().parents[2] / "recipes" / "paper" / "kitti360" / "pretrain.toml"
 SIDE_CAMERAS = ("image_02", "image_03")

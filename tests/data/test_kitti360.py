@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from kitti360_tree import SEQUENCES, Kitti360Tree, write_tree
 from letsmap.builtins.datasets import formats
 from letsmap.builtins.datasets.fisheye import mei_project, virtual_view_rotation
 from letsmap.builtins.datasets.formats import DataFormatError, MeiCalibration, MissingDataError, kitti360_layout
@@ -18,6 +17,7 @@ from torch.utils.data import DataLoader
 
 from letsmap.data import collate
 from letsmap.data.source import WindowDataset
+from tests.data.kitti360_tree import SEQUENCES, Kitti360Tree, write_tree
 
 TRAIN, VAL = SEQUENCES
 

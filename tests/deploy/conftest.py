@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import pytest
@@ -12,7 +11,6 @@ from letsmap.engine.runner import run_recipe
 from letsmap.plugin_manager import load_plugins
 from letsmap.recipe import load_recipe
 
-sys.path.insert(0, str(Path(__file__).parent))
 TINY_RECIPE = Path(__file__).parents[1] / "engine" / "tiny_real.toml"
 torch.set_num_threads(1)
 

@@ -9,7 +9,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-import unexportable_heads
 from typer.testing import CliRunner
 
 from letsmap import cli
@@ -20,6 +19,7 @@ from letsmap.engine.checkpoint import load_checkpoint, save_checkpoint
 from letsmap.model import build_model
 from letsmap.plugin_manager import load_plugins
 from letsmap.recipe import validate_recipe
+from tests.deploy import unexportable_heads
 
 onnx = pytest.importorskip("onnx")
 onnxruntime = pytest.importorskip("onnxruntime")

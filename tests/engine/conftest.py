@@ -1,13 +1,10 @@
-"""The engine tests' toy model path importable (also in DDP workers), one tiny world, CLI state per test."""
+"""One tiny world for the engine tests and the CLI state kept per test."""
 
-import sys
 from pathlib import Path
 
 import pytest
 
 from letsmap.commands import context
-
-sys.path.insert(0, str(Path(__file__).parent))
 
 
 @pytest.fixture(autouse=True)

@@ -11,11 +11,11 @@ from pathlib import Path
 from typing import Any
 
 import torch
-import toy_engine
 
 from letsmap.engine.checkpoint import load_checkpoint
 from letsmap.plugin_manager import LoadedPlugins, load_plugins
 from letsmap.recipe import apply_overrides, validate_recipe
+from tests.engine import toy_engine
 
 
 def toy_plugins() -> LoadedPlugins:

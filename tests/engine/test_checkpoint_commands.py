@@ -6,13 +6,13 @@ from pathlib import Path
 
 import pytest
 import torch
-from engine_fixtures import TINY_REAL, tiny_real_run
 from safetensors.torch import load_file
 from typer.testing import CliRunner
 
 from letsmap import cli
 from letsmap.commands import context
 from letsmap.engine.checkpoint import load_checkpoint
+from tests.engine.engine_fixtures import TINY_REAL, tiny_real_run
 
 runner = CliRunner()
 

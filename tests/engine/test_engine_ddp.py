@@ -9,10 +9,10 @@ from pathlib import Path
 
 import torch
 import torch.multiprocessing as mp
-import toy_engine
-from engine_fixtures import final_weights, max_difference, toy_plugins, toy_recipe
 
 from letsmap.engine.runner import run_recipe
+from tests.engine import toy_engine
+from tests.engine.engine_fixtures import final_weights, max_difference, toy_plugins, toy_recipe
 
 DETERMINISTIC = ("stages.0.pretext.0.noise=0.0",)  # no per-rank randomness in the loss
 

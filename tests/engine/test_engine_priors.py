@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import pytest
 import torch
-import toy_engine
-from engine_fixtures import toy_plugins, toy_recipe
 
 from letsmap.engine.metrics import ConfusionMatrix, DepthMetrics
 from letsmap.engine.priors import (
@@ -17,6 +15,8 @@ from letsmap.engine.priors import (
     fit_priors,
     spread,
 )
+from tests.engine import toy_engine
+from tests.engine.engine_fixtures import toy_plugins, toy_recipe
 
 RANGE = (1.0, 10.0)
 # two training truth maps [2, 3]; 0 is invalid, 50 lies beyond far

@@ -7,8 +7,6 @@ from pathlib import Path
 
 import pytest
 import torch
-import toy_engine
-from engine_fixtures import final_weights, max_difference, toy_plugins, toy_recipe
 
 from letsmap.engine.checkpoint import load_checkpoint
 from letsmap.engine.preflight import check_label_extent
@@ -25,6 +23,8 @@ from letsmap.engine.runner import (
 from letsmap.geometry.bev import BevSpec
 from letsmap.geometry.voxels import VoxelGridSpec
 from letsmap.recipe import validate_recipe
+from tests.engine import toy_engine
+from tests.engine.engine_fixtures import final_weights, max_difference, toy_plugins, toy_recipe
 
 
 def run(out: Path, *overrides: str, **options) -> dict:

@@ -12,10 +12,10 @@ import os
 import signal
 from pathlib import Path
 
-from engine_fixtures import final_weights, letsmap_process, max_difference, tiny_real_run, wait_for
 from typer.testing import CliRunner
 
 from letsmap import cli
+from tests.engine.engine_fixtures import final_weights, letsmap_process, max_difference, tiny_real_run, wait_for
 
 RECIPE = ("--set=stages.0.steps=24", "--set=stages.0.checkpoint_every=3", "--set=stages.0.log_every=1")
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from engine_fixtures import tiny_real_run
 from typer.testing import CliRunner
 
 from letsmap import cli
+from tests.engine.engine_fixtures import tiny_real_run
 
 runner = CliRunner()
 

@@ -8,14 +8,14 @@ import subprocess
 import sys
 from pathlib import Path
 
-import plain_adapter
 import pytest
-from engine_fixtures import TINY_REAL, final_weights, max_difference
 
 from letsmap.engine.checkpoint import load_checkpoint
 from letsmap.engine.runner import run_recipe
 from letsmap.plugin_manager import load_plugins
 from letsmap.recipe import load_recipe, read_recipe_file
+from tests.engine import plain_adapter
+from tests.engine.engine_fixtures import TINY_REAL, final_weights, max_difference
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "letsmap-example-head"
 # float32 sums in another order (gloo adds the two processes' mean gradients, one process averages
@@ -29,7 +29,7 @@ def _installed(site: Path) -> None:
     info.mkdir(parents=True)
     (info / "METADATA").write_text("Metadata-Version: 2.1\nName: letsmap-torchrun-test\nVersion: 0\n")
     (info / "entry_points.txt").write_text(
-        "[letsmap]\nmlp-bev-head = letsmap_example_head\nplain-adapter = plain_adapter\n"
+        "[letsmap]\nmlp-bev-head = letsmap_example_head\nplain-adapter = tests.engine.plain_adapter\n"
     )
 
 
@@ -79,7 +79,7 @@ def test_nproc_2_through_torchrun_writes_one_run_folder_and_trains_like_one_proc
     work.mkdir()
     recipe = _recipe(tmp_path / "plain.json", tiny_cache)
     env = {k: v for k, v in os.environ.items() if k not in ("LETSMAP_DISABLE_PLUGIN_AUTOLOAD", "WORLD_SIZE")}
-    path = os.pathsep.join([str(site), str(EXAMPLE), str(Path(__file__).parent)])
+    path = os.pathsep.join([str(site), str(EXAMPLE), str(Path(__file__).resolve().parents[2])])
     env |= {"OMP_NUM_THREADS": "1", "PYTHONPATH": path}
     command = [sys.executable, "-m", "letsmap.cli", "recipe", "run", str(recipe), "--nproc", "2", "--out", "ddp"]
     launched = subprocess.run(command, cwd=work, env=env, capture_output=True, text=True, timeout=400)

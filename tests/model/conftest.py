@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import pytest
 import torch
-from scene import street_batch
 
 from letsmap.data.batch import Batch
 from letsmap.plugin_manager import load_plugins
 from letsmap.registry import Registry
+from tests.model.scene import street_batch
 
 # Tiny tensors gain nothing from intra-op threads, and on a shared 2-core machine the thread pool's
 # spinning made these tests ~50x slower; one thread keeps them fast and their timing stable.

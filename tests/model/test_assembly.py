@@ -7,13 +7,13 @@ from typing import Any
 
 import pytest
 import torch
-from scene import street_batch
-from tiny import model_section, pretext_config
 
 from letsmap.data.batch import Batch
 from letsmap.model import LetsMapModel, build_model, build_pretexts
 from letsmap.recipe import VoxelGridConfig
 from letsmap.registry import Registry
+from tests.model.scene import street_batch
+from tests.model.tiny import model_section, pretext_config
 
 PRETRAIN = [{"kind": "photometric", "num_patches": 8}, {"kind": "tmae", "mask_patch": 32}]
 FINETUNE = [{"kind": "bev_ce"}]

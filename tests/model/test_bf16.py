@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import pytest
 import torch
-from tiny import model_section, pretext_config
 
 from letsmap.data.batch import Batch
 from letsmap.engine.precision import MixedPrecision
 from letsmap.model import build_model, build_pretexts
 from letsmap.registry import Registry
+from tests.model.tiny import model_section, pretext_config
 
 PRETRAIN = [{"kind": "photometric", "num_patches": 4}, {"kind": "tmae", "mask_patch": 32}, {"kind": "depth_supervised"}]
 FINETUNE = [{"kind": "bev_ce"}]

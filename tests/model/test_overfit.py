@@ -4,14 +4,14 @@ the photometric loss separates the true depth from a depth 20 % off."""
 from __future__ import annotations
 
 import torch
-from scene import street_batch
-from tiny import model_section, pretext_config
 
 from letsmap.data.batch import Batch
 from letsmap.geometry.camera import pixel_grid
 from letsmap.model import LetsMapModel, build_model, build_pretexts
 from letsmap.parts import PretextTask
 from letsmap.registry import Registry
+from tests.model.scene import street_batch
+from tests.model.tiny import model_section, pretext_config
 
 # T-MAE reconstructs through the voxel grid: it needs a finer grid and more width than the shape tests.
 WIDER = {"semantic": {"adapter": {"kind": "masked_conv", "width": 32}}, "heads": {"rgb": {"kind": "rgb", "hidden": 64}}}

@@ -11,12 +11,12 @@ from letsmap.builtins.pretext.bev_ce import BevCrossEntropy, BevCrossEntropyConf
 from letsmap.builtins.pretext.depth_supervised import draw_supervised_pixels
 from letsmap.builtins.pretext.photometric import edge_aware_smoothness, gaussian_blur, whole_windows
 from letsmap.builtins.pretext.tmae import patch_statistics, random_patch_mask
-from tiny import model_section, pretext_config
 
 from letsmap.data.batch import Batch
 from letsmap.model import build_model, build_pretexts
 from letsmap.parts import BevPrediction
 from letsmap.registry import Registry
+from tests.model.tiny import model_section, pretext_config
 
 
 def test_mask_hides_whole_patches_at_the_requested_ratio() -> None:

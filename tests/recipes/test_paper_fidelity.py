@@ -11,14 +11,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from recipe_files import PAPER, label, recipe_files
-from tiny_scale import TINY_LABELS, FixtureRoots, write_fixture_trees
 
 from letsmap.data.image_fit import ImageFit
 from letsmap.engine.batches import stage_source, stage_train_ids, stage_val_ids
 from letsmap.plugin_manager import load_plugins
 from letsmap.recipe import load_recipe
 from letsmap.registry import Registry
+from tests.recipes.recipe_files import PAPER, label, recipe_files
+from tests.recipes.tiny_scale import TINY_LABELS, FixtureRoots, write_fixture_trees
 
 PAPER_RECIPES = recipe_files(PAPER)
 NATIVE_SIZE = {"kitti360": (376, 1408), "nuscenes": (900, 1600)}  # (H, W) of image_00 / CAM_FRONT

@@ -14,8 +14,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from recipe_files import PAPER, REPO, label, recipe_files
-from tiny_scale import FixtureRoots, one_step_overrides, tiny_overrides, write_fixture_trees
 from typer.testing import CliRunner
 
 from letsmap.cli import app
@@ -24,6 +22,8 @@ from letsmap.model import build_model, build_pretexts
 from letsmap.plugin_manager import load_plugins
 from letsmap.recipe import load_raw, load_recipe
 from letsmap.registry import Registry
+from tests.recipes.recipe_files import PAPER, REPO, label, recipe_files
+from tests.recipes.tiny_scale import FixtureRoots, one_step_overrides, tiny_overrides, write_fixture_trees
 
 PAPER_RECIPES = recipe_files(PAPER)
 

@@ -11,7 +11,6 @@ from types import SimpleNamespace
 
 import jsonschema
 import pytest
-from recipe_files import PAPER, label, recipe_files, run_command, sweep_files
 
 from letsmap.engine.preflight import check_label_extent
 from letsmap.experiment import load_sweep, plan_runs
@@ -19,6 +18,7 @@ from letsmap.model import grid_spec
 from letsmap.plugin_manager import load_plugins
 from letsmap.recipe import load_raw, load_recipe, recipe_schema
 from letsmap.registry import Registry
+from tests.recipes.recipe_files import PAPER, label, recipe_files, run_command, sweep_files
 
 RECIPES = recipe_files()
 SWEEPS = sweep_files()

@@ -11,14 +11,12 @@ recipe has them.
 from __future__ import annotations
 
 import json
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "data"))
-from kitti360_tree import write_tree  # noqa: E402
-from test_nuscenes import _write_fixture as write_nuscenes_tree  # noqa: E402
+from tests.data.kitti360_tree import write_tree
+from tests.data.test_nuscenes import _write_fixture as write_nuscenes_tree
 
 TINY_IMAGE = (224, 224)
 TINY_GRID = {"x_range": [-4.0, 4.0], "y_range": [-2.0, 2.0], "z_range": [0.0, 8.0], "voxel_size": 2.0}

@@ -27,9 +27,7 @@ from letsmap.engine.checkpoint import save_checkpoint
 from letsmap.model import build_model
 from letsmap.plugin_manager import PluginLoadWarning, load_plugins
 from letsmap.recipe import load_recipe
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "data"))
-from kitti360_tree import write_tree  # noqa: E402
+from tests.data.kitti360_tree import write_tree
 
 TINY = Path(__file__).resolve().parents[1] / "engine" / "tiny_real.toml"
 RUN = "run"  # the one folder a command may write into (its --out)

@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 from letsmap.builtins.datasets.synthetic_world.options import SynthOptions
 from letsmap.builtins.datasets.synthetic_world.writer import generate_dataset
-from tiny_world import tiny_options
+
+from tests.synthetic.tiny_world import tiny_options
 
 
 @pytest.fixture(scope="session")

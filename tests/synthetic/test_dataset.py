@@ -24,8 +24,9 @@ from letsmap.builtins.datasets.formats import (
 from letsmap.builtins.datasets.synthetic_world import SynthOptions, write_preview
 from letsmap.builtins.datasets.synthetic_world.classes import BEV_ROAD, ROAD
 from letsmap.builtins.datasets.synthetic_world.writer import dataset_roots, generate_dataset, sequence_name
-from photometric import cam_to_world, warp_error
-from tiny_world import tiny_options
+
+from tests.synthetic.photometric import cam_to_world, warp_error
+from tests.synthetic.tiny_world import tiny_options
 
 SEQ = sequence_name(0)
 TinyDataset = tuple[Path, SynthOptions]  # the session fixture: (output folder, its options)

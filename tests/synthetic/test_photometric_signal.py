@@ -10,10 +10,10 @@ import pytest
 import torch
 from letsmap.builtins.datasets.synthetic import SyntheticConfig, build_synthetic
 from letsmap.builtins.pretext.photometric import PhotometricConfig, PhotometricLoss
-from tiny_world import tiny_options
 
 from letsmap.data.batch import Batch, collate
 from letsmap.geometry.camera import pixel_grid
+from tests.synthetic.tiny_world import tiny_options
 
 FAR = 40.0
 INVERSE = PhotometricConfig()

@@ -8,7 +8,8 @@ import torch
 from letsmap.builtins.datasets.formats import kitti360_layout as layout
 from letsmap.builtins.datasets.synthetic import SyntheticConfig, build_synthetic, letsmap_datasets, options_hash
 from letsmap.builtins.datasets.synthetic_world.writer import sequence_name
-from tiny_world import tiny_options
+
+from tests.synthetic.tiny_world import tiny_options
 
 
 def test_factory_generates_once_and_returns_windows(tmp_path: Path) -> None:
