@@ -18,13 +18,13 @@ from letsmap.commands import engine as engine_commands
 from letsmap.commands import experiment as experiment_commands
 from letsmap.commands import weights as weights_commands
 from letsmap.commands.context import load_or_exit, plugins_loaded, set_autoload
-from letsmap.commands.error_report import ErrorReportingGroup
+from letsmap.commands.plugin_commands import PluginCommandsGroup
 from letsmap.engine.preflight import data_problems, run_problems
 from letsmap.model import build_model
 from letsmap.recipe import RecipeError, load_recipe, recipe_schema
 from letsmap.slots import PluginSpec
 
-app = typer.Typer(help="LetsMap: label-efficient semantic BEV mapping.", no_args_is_help=True, cls=ErrorReportingGroup)
+app = typer.Typer(help="LetsMap: label-efficient semantic BEV mapping.", no_args_is_help=True, cls=PluginCommandsGroup)
 recipe_app = typer.Typer(help="Validate, show and run recipes.", no_args_is_help=True)
 app.add_typer(recipe_app, name="recipe")
 app.add_typer(weights_commands.app, name="weights")
@@ -40,11 +40,15 @@ def main(
     no_plugins: Annotated[
         bool, typer.Option("--no-plugins", help="Do not autoload third-party plugins (built-ins still load).")
     ] = False,
+    disable: Annotated[
+        list[str],
+        typer.Option("--disable", metavar="NAME", help="Do not load this plugin (entry-point name or distribution)."),
+    ] = None,  # type: ignore[assignment]
     debug: Annotated[  # read by ErrorReportingGroup
         bool, typer.Option("--debug", help="Show an error's traceback instead of its one-line message.")
     ] = False,
 ) -> None:
-    set_autoload(False if no_plugins else None)
+    set_autoload(False if no_plugins else None, tuple(disable or ()))
 
 
 SetOption = Annotated[list[str], typer.Option("--set", help="Override: dotted.path=value (TOML value).")]
@@ -91,7 +95,6 @@ def recipe_show(
 
 @recipe_app.command("run")
 def recipe_run(
-    ctx: typer.Context,
     recipe: Path,
     set_: SetOption = None,  # type: ignore[assignment]
     out: Annotated[Path | None, typer.Option("--out", help="Output folder (default runs/<name>).")] = None,
@@ -102,8 +105,7 @@ def recipe_run(
     nproc: Annotated[int, typer.Option("--nproc", min=1, help="Processes (DDP through torchrun).")] = 1,
 ) -> None:
     """Run a recipe's stages: train, checkpoint, evaluate (exit 3: loss diverged, 130: stopped)."""
-    no_plugins = bool(ctx.find_root().params.get("no_plugins"))
-    engine_commands.run(recipe, set_ or [], out, resume, overwrite, nproc, no_plugins)
+    engine_commands.run(recipe, set_ or [], out, resume, overwrite, nproc)
 
 
 app.command("eval")(engine_commands.eval_command)

@@ -8,11 +8,14 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pluggy
 
 from letsmap.slots import PluginSpec
+
+if TYPE_CHECKING:
+    import typer
 
 PROJECT = "letsmap"
 hookspec = pluggy.HookspecMarker(PROJECT)
@@ -57,6 +60,13 @@ def letsmap_datasets() -> Sequence[PluginSpec]:
 @hookspec
 def letsmap_loggers() -> Sequence[PluginSpec]:
     """Run loggers (``letsmap.engine.loggers.RunLogger``): where metrics and pictures go. Called once."""
+
+
+@hookspec
+def letsmap_cli(app: typer.Typer) -> None:
+    """Add commands to the ``letsmap`` command line, as pytest's ``pytest_addoption`` adds options: register
+    commands or groups on ``app`` (``app.add_typer(group, name="data")``); a group named like a built-in one
+    joins its commands to it. Called once per process, when the command line first looks a command up."""
 
 
 @hookspec

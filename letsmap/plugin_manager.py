@@ -1,13 +1,15 @@
-"""The plugin manager: loads built-in and third-party plugins from the ``letsmap`` entry points.
+"""The plugin manager: pluggy loads the plugins of the ``letsmap`` entry points and their specs fill the registry.
 
-Built-ins (in ``plugins/``) are entry points of the ``letsmap`` distribution itself, exactly like a
-third-party package's. A plugin that fails to import warns once, naming its distribution and the
-error, and is skipped. Third-party autoloading is off when ``LETSMAP_DISABLE_PLUGIN_AUTOLOAD`` is
-set to a non-empty value other than ``0`` (or with the CLI flag ``--no-plugins``). A hook that raises or
-returns a malformed spec is skipped the same way. Plugin code that raises ``SystemExit`` or
+Built-ins (``letsmap.builtins``) are entry points of the ``letsmap`` distribution itself, exactly like a
+third-party package's; each plugin is registered under ``<distribution>:<entry point>``. A plugin that
+fails to import warns once, naming that plugin and the error, and is skipped; so is a plugin whose
+``@hookimpl`` names no LetsMap hook (a misspelling, found by pluggy's ``check_pending``) and a hook that
+raises or returns a malformed spec (only that hook's specs). Plugin code that raises ``SystemExit`` or
 ``KeyboardInterrupt`` is skipped too (only a Ctrl-C the user pressed while loading goes through).
-A kind two distributions provide, or one that shadows a built-in, warns and becomes an error only
-for recipes using it; a ``@hookimpl`` whose name is no LetsMap hook (a misspelling) warns.
+Third-party autoloading is off when ``LETSMAP_DISABLE_PLUGIN_AUTOLOAD`` is set to a non-empty value
+other than ``0`` (or with ``letsmap --no-plugins``); ``disabled`` names (``letsmap --disable NAME``:
+an entry-point name or a distribution) are blocked in pluggy and never imported. A kind two
+distributions provide, or one that shadows a built-in, warns and becomes an error only for recipes using it.
 """
 
 from __future__ import annotations
@@ -17,11 +19,13 @@ import os
 import signal
 import threading
 import warnings
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from functools import partial
 from importlib.metadata import EntryPoint, entry_points
 from types import ModuleType
+from typing import Any
 
 import pluggy
 
@@ -45,6 +49,8 @@ class LoadedPlugins:
     manager: pluggy.PluginManager
     registry: Registry
     skipped: tuple[str, ...]  # every warning of loading: skipped plugins, conflicting kinds, unknown hooks
+    providers: dict[str, str]  # plugin name in the manager -> the distribution (or module) that provides it
+
 
 
 def autoload_disabled() -> bool:
@@ -56,43 +62,81 @@ def _distribution(ep: EntryPoint) -> str:
     return ep.dist.name if ep.dist is not None else "<unknown distribution>"
 
 
-def load_plugins(autoload: bool | None = None, extra_modules: Iterable[ModuleType | object] = ()) -> LoadedPlugins:
+def load_plugins(
+    autoload: bool | None = None,
+    extra_modules: Iterable[ModuleType | object] = (),
+    disabled: Iterable[str] = (),
+) -> LoadedPlugins:
     """Load every plugin and freeze the registry.
 
     ``autoload=False`` skips third-party entry points (built-ins still load); ``None`` asks the
     environment. ``extra_modules`` are registered too (tests use this to add a plugin in-process).
+    ``disabled``: entry-point names or distributions not to load at all.
     """
     if autoload is None:
         autoload = not autoload_disabled()
     manager = pluggy.PluginManager(hookspecs.PROJECT)
     manager.add_hookspecs(hookspecs)
+    disabled = list(disabled)
+    for name in disabled:
+        manager.set_blocked(name)
     skipped: list[str] = []
-    sources: list[tuple[object, str]] = []
-    seen: set[tuple[str, str]] = set()
+    providers: dict[str, str] = {}
     with _user_interrupt() as pressed:
-        for ep in entry_points(group=ENTRY_POINT_GROUP):
-            dist = _distribution(ep)
-            if (dist, ep.name) in seen:  # the same distribution can be visible twice on sys.path
-                continue
-            seen.add((dist, ep.name))
-            if dist != BUILTIN_DISTRIBUTION and not autoload:
-                continue
-            try:
-                module = ep.load()
-                manager.register(module, name=f"{dist}:{ep.name}")
-            except BaseException as error:  # a broken plugin must not take the program down, nor exit it
-                _reraise_user_interrupt(error, pressed)
-                _skip(skipped, f"{dist}:{ep.name}", f"failed to load ({type(error).__name__}: {error})")
-                continue
-            sources.append((module, dist))
+        known = _load_entry_points(manager, autoload, providers, skipped, pressed)
         for module in extra_modules:
-            manager.register(module)
-            sources.append((module, getattr(module, "__name__", repr(module))))
-        registry = _collect(manager, sources, skipped, pressed)
+            name = manager.register(module)
+            if name is not None:
+                providers[name] = name
+            known.add(manager.get_canonical_name(module))
+        _skip_unknown_hooks(manager, skipped)
+        registry = _collect(manager, providers, skipped, pressed)
+    for name in disabled:
+        if name not in known:
+            _warn(skipped, f"letsmap --disable '{name}': no plugin has that entry-point name or distribution")
     for conflict in registry.conflicts():
         _warn(skipped, f"letsmap plugins: {conflict}")
-    _warn_unknown_hooks(manager, skipped)
-    return LoadedPlugins(manager=manager, registry=registry, skipped=tuple(skipped))
+    return LoadedPlugins(manager=manager, registry=registry, skipped=tuple(skipped), providers=providers)
+
+
+def _load_entry_points(
+    manager: pluggy.PluginManager,
+    autoload: bool,
+    providers: dict[str, str],
+    skipped: list[str],
+    pressed: threading.Event,
+) -> set[str]:
+    """pluggy's ``load_setuptools_entrypoints``, but one broken plugin warns instead of stopping the program,
+    plugins are named ``<distribution>:<entry point>`` and a distribution can be blocked as a whole.
+    Returns every name a plugin could be blocked by."""
+    known: set[str] = set()
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        dist = _distribution(ep)
+        name = f"{dist}:{ep.name}"
+        known |= {dist, ep.name, name}
+        if manager.has_plugin(name) or manager.is_blocked(name):  # a distribution can be visible twice on sys.path
+            continue
+        if (dist != BUILTIN_DISTRIBUTION and not autoload) or manager.is_blocked(dist) or manager.is_blocked(ep.name):
+            continue
+        try:
+            manager.register(ep.load(), name=name)
+        except BaseException as error:  # a broken plugin must not take the program down, nor exit it
+            _reraise_user_interrupt(error, pressed)
+            _skip(skipped, name, f"failed to load ({type(error).__name__}: {error})")
+            continue
+        providers[name] = dist
+    return known
+
+
+def hook_calls(manager: pluggy.PluginManager, hook_name: str, **kwargs: Any) -> list[tuple[str, Callable[[], list]]]:
+    """A hook as one pluggy call per implementing plugin, in registration order: ``(plugin name, call)``, so
+    every result (``[result]``, or ``[]`` for None) and every error belongs to one plugin."""
+    impls = getattr(manager.hook, hook_name).get_hookimpls()
+    calls = []
+    for impl in impls:
+        alone = manager.subset_hook_caller(hook_name, remove_plugins=[o.plugin for o in impls if o is not impl])
+        calls.append((impl.plugin_name, partial(alone, **kwargs)))
+    return calls
 
 
 @contextmanager
@@ -124,32 +168,35 @@ def _reraise_user_interrupt(error: BaseException, pressed: threading.Event) -> N
         raise error
 
 
-def _warn_unknown_hooks(manager: pluggy.PluginManager, skipped: list[str]) -> None:
-    """pluggy's check_pending as warnings: a ``@hookimpl`` named after no hook spec is never called."""
+def _skip_unknown_hooks(manager: pluggy.PluginManager, skipped: list[str]) -> None:
+    """pluggy's ``check_pending`` until it passes: each plugin it names (a ``@hookimpl`` named after no hook
+    spec, never called) warns with the nearest hook and is unregistered, like a plugin that fails to load."""
     specs = [name for name in vars(hookspecs) if name.startswith(f"{hookspecs.PROJECT}_")]
-    for name, caller in vars(manager.hook).items():
-        if name.startswith("_") or caller.has_spec():
-            continue
-        for impl in caller.get_hookimpls():
-            near = difflib.get_close_matches(name, specs, n=1)
-            hint = f"; did you mean '{near[0]}'?" if near else ""
-            why = f"hook '{name}' is not a LetsMap hook, so it is never called{hint}"
-            _warn(skipped, f"letsmap plugin '{impl.plugin_name}': {why}")
+    while True:
+        try:
+            manager.check_pending()
+            return
+        except pluggy.PluginValidationError as error:
+            name = manager.get_name(error.plugin) or repr(error.plugin)
+            for caller in manager.get_hookcallers(error.plugin) or []:
+                if not caller.has_spec():
+                    near = difflib.get_close_matches(caller.name, specs, n=1)
+                    hint = f"; did you mean '{near[0]}'?" if near else ""
+                    why = f"hook '{caller.name}' is not a LetsMap hook, so it is never called{hint}"
+                    _skip(skipped, name, f"{why} (a hook of another LetsMap version: @hookimpl(optionalhook=True))")
+            manager.unregister(error.plugin)
 
 
 def _collect(
-    manager: pluggy.PluginManager, sources: list[tuple[object, str]], skipped: list[str], pressed: threading.Event
+    manager: pluggy.PluginManager, providers: dict[str, str], skipped: list[str], pressed: threading.Event
 ) -> Registry:
     """Ask each plugin for its specs slot by slot, so every spec is attributed to its provider."""
     builder = RegistryBuilder()
-    for module, provider in sources:
-        name = manager.get_name(module) or provider
-        for slot, hook_name in SLOT_HOOKS.items():
-            impl = getattr(module, hook_name, None)
-            if impl is None:
-                continue
+    for slot, hook_name in SLOT_HOOKS.items():
+        for name, call in hook_calls(manager, hook_name):
+            provider = providers.get(name, name)
             try:
-                specs = list(impl() or [])
+                specs = [spec for result in call() for spec in result or []]
                 for spec in specs:
                     check_spec(slot, spec, provider)
             except BaseException as error:  # a raising hook or a malformed spec: skip this hook's specs, keep going

@@ -1,4 +1,4 @@
-"""Per-process CLI state shared by every command group: the loaded plugins, honouring --no-plugins."""
+"""Per-process CLI state shared by every command group: the loaded plugins, honouring --no-plugins and --disable."""
 
 from __future__ import annotations
 
@@ -10,20 +10,26 @@ import typer
 from letsmap.plugin_manager import LoadedPlugins, load_plugins
 from letsmap.recipe import LoadedRecipe, RecipeError, load_recipe
 
-_state: dict[str, Any] = {"autoload": None}
+_state: dict[str, Any] = {"autoload": None, "disabled": ()}
 
 
-def set_autoload(enabled: bool | None) -> None:
-    """``False`` for --no-plugins; ``None`` lets the environment decide."""
-    if _state["autoload"] != enabled:
-        _state["autoload"] = enabled
-        _state.pop("loaded", None)  # loaded under the other setting
+def set_autoload(enabled: bool | None, disabled: tuple[str, ...] = ()) -> None:
+    """``False`` for --no-plugins (``None`` lets the environment decide); ``disabled``: the --disable names."""
+    if (_state["autoload"], _state["disabled"]) != (enabled, disabled):
+        _state["autoload"], _state["disabled"] = enabled, disabled
+        _state.pop("loaded", None)  # loaded under other settings
+
+
+def plugin_arguments() -> list[str]:
+    """The root options that load the plugins as this process did, for the processes it starts."""
+    disabled = [f"--disable={name}" for name in _state["disabled"]]
+    return ["--no-plugins"] * (_state["autoload"] is False) + disabled
 
 
 def plugins_loaded() -> LoadedPlugins:
     """Load plugins once per process."""
     if "loaded" not in _state:
-        _state["loaded"] = load_plugins(autoload=_state["autoload"])
+        _state["loaded"] = load_plugins(autoload=_state["autoload"], disabled=_state["disabled"])
     return _state["loaded"]
 
 

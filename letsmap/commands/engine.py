@@ -12,7 +12,7 @@ from typing import Annotated
 
 import typer
 
-from letsmap.commands.context import load_or_exit, plugins_loaded
+from letsmap.commands.context import load_or_exit, plugin_arguments, plugins_loaded
 from letsmap.engine.distributed import launch_torchrun
 from letsmap.engine.metrics import markdown_table, table_notes
 from letsmap.engine.offline import evaluate_checkpoint
@@ -30,14 +30,13 @@ def run(
     resume: bool,
     overwrite: bool,
     nproc: int,
-    no_plugins: bool,
 ) -> None:
     """Validate, then train every stage of ``recipe`` into ``out`` (default ``runs/<name>``)."""
     loaded = load_or_exit(recipe, overrides)
     out = out or Path("runs") / loaded.recipe.name
     if nproc > 1 and "WORLD_SIZE" not in os.environ:
         check_runnable(loaded.recipe, plugins_loaded().registry, build_model)  # once here, not once per process
-        args = ["letsmap.cli", *(["--no-plugins"] if no_plugins else []), "recipe", "run", str(recipe)]
+        args = ["letsmap.cli", *plugin_arguments(), "recipe", "run", str(recipe)]
         args += [f"--set={o}" for o in overrides] + ["--out", str(out)]
         args += ["--resume"] * resume + ["--overwrite"] * overwrite
         raise typer.Exit(launch_torchrun(nproc, args))

@@ -1,4 +1,4 @@
-"""The plugin manager: entry points, broken plugins, autoload switch, a real third-party install."""
+"""The plugin manager: entry points, broken plugins, autoload switch, --disable, a real third-party install."""
 
 from __future__ import annotations
 
@@ -157,6 +157,14 @@ def test_recipe_with_the_example_kind_validates_and_builds(installed_example: Pa
     assert hidden.returncode == 1 and "unknown head kind 'mlp_bev'" in hidden.stderr
 
 
+def test_disable_flag_hides_the_example_package_and_its_commands_go_with_a_builtin(installed_example: Path) -> None:
+    result = _run_cli(installed_example, "--disable", "letsmap-example-head", "plugins")
+    assert result.returncode == 0, result.stderr
+    assert "mlp_bev" not in result.stdout and "bev " in result.stdout
+    synth = _run_cli(installed_example, "--disable=datasets-synthetic-commands", "data", "synth", "--help")
+    assert synth.returncode == 2 and "No such command 'synth'" in synth.stderr
+
+
 def test_no_plugins_flag_hides_the_example_package(installed_example: Path) -> None:
     result = _run_cli(installed_example, "--no-plugins", "plugins")
     assert result.returncode == 0, result.stderr
@@ -199,12 +207,51 @@ def test_a_real_ctrl_c_while_loading_still_stops_the_program(tmp_path: Path, mon
         load_plugins(autoload=True)
 
 
-def test_a_misspelled_hook_name_warns_with_the_nearest_hook(tmp_path: Path, monkeypatch) -> None:
-    source = "from letsmap.hookspecs import hookimpl\n@hookimpl\ndef letsmap_head():\n    return []\n"
-    write_distribution(tmp_path, "typo-plugin", {"t": "typo_plugin"}, {"typo_plugin": source})
+TYPO_PLUGIN = (
+    "from letsmap.hookspecs import hookimpl\n"
+    "from tests.core.toy_plugins import letsmap_backbones\n"
+    "@hookimpl\n"
+    "def letsmap_head():\n"
+    "    return []\n"
+)
+
+
+def test_a_misspelled_hook_name_warns_with_the_nearest_hook_and_skips_the_plugin(tmp_path: Path, monkeypatch) -> None:
+    """pluggy's check_pending finds it; the plugin goes as a whole, like one that fails to import."""
+    write_distribution(tmp_path, "typo-plugin", {"t": "typo_plugin"}, {"typo_plugin": TYPO_PLUGIN})
     monkeypatch.syspath_prepend(str(tmp_path))
-    with pytest.warns(PluginLoadWarning, match="'letsmap_head' is not a LetsMap hook.*did you mean 'letsmap_heads'"):
-        load_plugins(autoload=True)
+    with pytest.warns(PluginLoadWarning, match="'typo-plugin:t' skipped: hook 'letsmap_head' is not a LetsMap hook.*"
+                      "did you mean 'letsmap_heads'"):  # fmt: skip
+        loaded = load_plugins(autoload=True)
+    assert "toy_backbone" not in loaded.registry.kinds("backbone")
+    assert "resnet" in loaded.registry.kinds("backbone")
+
+
+def test_an_optional_hook_of_another_version_is_no_misspelling(tmp_path: Path, monkeypatch, recwarn) -> None:
+    source = TYPO_PLUGIN.replace("@hookimpl\n", "@hookimpl(optionalhook=True)\n")
+    write_distribution(tmp_path, "newer-plugin", {"n": "newer_plugin"}, {"newer_plugin": source})
+    monkeypatch.syspath_prepend(str(tmp_path))
+    loaded = load_plugins(autoload=True)
+    assert loaded.registry.get("backbone", "toy_backbone").provider == "newer-plugin"
+    assert not [w for w in recwarn if issubclass(w.category, PluginLoadWarning)]
+
+
+@pytest.mark.parametrize("name", ["dup-one", "a", "dup-one:a"])
+def test_disable_blocks_a_plugin_by_distribution_or_entry_point_name(tmp_path: Path, monkeypatch, name: str) -> None:
+    source = Path(toy_plugins.__file__).read_text()
+    write_distribution(tmp_path, "dup-one", {"a": "dup_one"}, {"dup_one": source})
+    write_distribution(tmp_path, "dup-two", {"b": "dup_two"}, {"dup_two": source})
+    monkeypatch.syspath_prepend(str(tmp_path))
+    loaded = load_plugins(autoload=True, disabled=[name])  # without it: a conflict (see above)
+    assert loaded.registry.get("backbone", "toy_backbone").provider == "dup-two"
+    assert loaded.skipped == ()
+    assert loaded.manager.is_blocked(name)
+
+
+def test_disable_blocks_a_builtin_and_names_a_name_that_matches_nothing() -> None:
+    with pytest.warns(PluginLoadWarning, match="--disable 'heads-rgbb': no plugin has that entry-point name"):
+        loaded = load_plugins(autoload=False, disabled=["heads-rgb", "heads-rgbb"])
+    assert "rgb" not in loaded.registry.kinds("head") and "bev" in loaded.registry.kinds("head")
 
 
 def test_a_kind_shadowing_a_builtin_fails_only_recipes_using_it(tmp_path: Path, monkeypatch) -> None:

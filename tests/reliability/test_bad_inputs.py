@@ -646,7 +646,7 @@ def install(site: Path, modules: dict[str, str]) -> None:
 def plugin_state(monkeypatch: pytest.MonkeyPatch):
     """Each case loads plugins afresh and leaves the process as it found it."""
     monkeypatch.delenv("LETSMAP_DISABLE_PLUGIN_AUTOLOAD", raising=False)
-    monkeypatch.setattr(context, "_state", {"autoload": None})
+    monkeypatch.setattr(context, "_state", {"autoload": None, "disabled": ()})
 
 
 def test_the_table_covers_every_area_with_at_least_sixty_inputs() -> None:
