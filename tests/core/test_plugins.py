@@ -165,6 +165,15 @@ def test_disable_flag_hides_the_example_package_and_its_commands_go_with_a_built
     assert synth.returncode == 2 and "No such command 'synth'" in synth.stderr
 
 
+def test_the_example_package_passes_the_conformance_suite(installed_example: Path, tmp_path: Path) -> None:
+    """Its own tests (LetsMap's letsmap.testing suite over its kinds) against the installed package, as its CI runs."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(installed_example), os.environ.get("PYTHONPATH", "")])}
+    command = [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", str(EXAMPLE_PACKAGE / "tests")]
+    result = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, env=env, timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "3 passed" in result.stdout and "skipped" not in result.stdout
+
+
 def test_no_plugins_flag_hides_the_example_package(installed_example: Path) -> None:
     result = _run_cli(installed_example, "--no-plugins", "plugins")
     assert result.returncode == 0, result.stderr

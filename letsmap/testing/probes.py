@@ -1,0 +1,119 @@
+"""One small run of a built part per slot, checked against its contract in ``letsmap.parts``: the shapes
+and types it must return for inputs a neighbour would give it. Each probe returns a scalar of the outputs,
+so the suite can check that gradients reach the part's parameters."""
+
+from __future__ import annotations
+
+import typing
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from letsmap.backbone import Backbone
+from letsmap.engine.loggers import RunLogger
+from letsmap.geometry.voxels import VoxelGridSpec
+from letsmap.parts import (
+    Adapter,
+    BevPrediction,
+    DensityField,
+    FeatureMap,
+    FeatureSpec,
+    HeadInputs,
+    Lifting,
+    PretextTask,
+    VoxelFeatures,
+)
+
+SIZE, BATCH, CHANNELS, STRIDE = 64, 2, 8, 8  # a 64 x 64 image, its stride-8 feature map of 8 channels
+GRID = VoxelGridSpec(voxel_size=1.0, nx=4, ny=2, nz=4, x_min=-2.0, y_min=-1.0, z_min=2.0)
+INTRINSICS = torch.tensor([[32.0, 0.0, 32.0], [0.0, 32.0, 32.0], [0.0, 0.0, 1.0]]).expand(BATCH, 3, 3)
+
+
+def feature_map(channels: int = CHANNELS, stride: int = STRIDE) -> FeatureMap:
+    """An adapter's output as a field, a lifting or an image head receives it."""
+    return FeatureMap(torch.randn(BATCH, channels, SIZE // stride, SIZE // stride), stride)
+
+
+Probed = tuple[nn.Module, Tensor]  # the part, and a scalar of its outputs
+
+
+def backbone(part: nn.Module) -> Probed:
+    assert isinstance(part, Backbone), f"a backbone factory returns a letsmap.backbone.Backbone, got {type(part)}"
+    m = part.input_multiple
+    images = torch.rand(BATCH, 3, m, 2 * m)
+    maps = part(images)
+    assert len(maps) == len(part.strides) == len(part.channels)
+    for features, channels, stride in zip(maps, part.channels, part.strides, strict=True):
+        assert tuple(features.shape) == (BATCH, channels, m // stride, 2 * m // stride)
+    return part, sum(features.float().mean() for features in maps)
+
+
+def adapter(builder: Callable[[FeatureSpec], Adapter]) -> Probed:
+    strides, channels = (8, 16, 32), (8, 16, 32)
+    part = builder(FeatureSpec(strides=strides, channels=channels))
+    assert isinstance(part, Adapter), f"an adapter builder returns a letsmap.parts.Adapter, got {type(part)}"
+    out = part([torch.randn(BATCH, c, SIZE // s, SIZE // s) for c, s in zip(channels, strides, strict=True)])
+    assert isinstance(out, FeatureMap) and out.stride == part.out_stride
+    side = SIZE // part.out_stride
+    assert tuple(out.features.shape) == (BATCH, part.out_channels, side, side)
+    return part, out.features.mean()
+
+
+def field(builder: Callable[[int], DensityField]) -> Probed:
+    part = builder(CHANNELS)
+    assert isinstance(part, DensityField), f"a field builder returns a letsmap.parts.DensityField, got {type(part)}"
+    span, low = torch.tensor([2.0, 2.0, part.far - part.near]), torch.tensor([-1.0, -1.0, part.near])
+    points = torch.rand(BATCH, 16, 3) * span + low  # in front of the camera, between near and far
+    sigma = part(feature_map(), points, INTRINSICS, (SIZE, SIZE))
+    assert tuple(sigma.shape) == (BATCH, 16) and bool((sigma >= 0).all()), "sigma [B, N] >= 0"
+    return part, sigma.mean()
+
+
+def lifting(builder: Callable[[int], Lifting]) -> Probed:
+    part = builder(CHANNELS)
+    assert isinstance(part, Lifting), f"a lifting builder returns a letsmap.parts.Lifting, got {type(part)}"
+    features = feature_map()
+    density = torch.rand(BATCH, 1, *GRID.shape) + 0.1
+    voxels = part(features, INTRINSICS, (SIZE, SIZE), GRID, density)
+    assert isinstance(voxels, VoxelFeatures)
+    assert tuple(voxels.features.shape) == (BATCH, part.out_channels, *GRID.shape)
+    assert tuple(voxels.valid.shape) == (BATCH, 1, *GRID.shape) and voxels.valid.dtype == torch.bool
+    return part, voxels.features.mean()
+
+
+def head(builder: Callable[[HeadInputs], nn.Module]) -> Probed:
+    """A head whose ``forward`` takes ``VoxelFeatures`` must give a ``BevPrediction``; one that takes a feature
+    image ``[N, C, h, w]`` and the image size gives pixels ``[N, 3, H, W]`` (the RGB heads)."""
+    part = builder(HeadInputs(channels=CHANNELS, stride=STRIDE, grid=GRID))
+    takes = next(iter(typing.get_type_hints(part.forward).values()))
+    if takes is VoxelFeatures:
+        voxels = VoxelFeatures(torch.randn(BATCH, CHANNELS, *GRID.shape), torch.ones(BATCH, 1, *GRID.shape, dtype=bool))
+        out = part(voxels)
+        assert isinstance(out, BevPrediction) and out.logits.dim() == 4 and out.logits.shape[0] == BATCH
+        return part, out.logits.mean()
+    pixels = part(feature_map().features, (SIZE, SIZE))
+    assert tuple(pixels.shape) == (BATCH, 3, SIZE, SIZE)
+    return part, pixels.mean()
+
+
+def pretext(task: nn.Module) -> None:
+    """A pretext task runs on a whole model (tests/model): here, only its type."""
+    assert isinstance(task, PretextTask), f"a pretext factory returns a letsmap.parts.PretextTask, got {type(task)}"
+
+
+def logger(builder: Callable[[Path], RunLogger], root: Path) -> None:
+    run_logger = builder(root)
+    assert isinstance(run_logger, RunLogger), f"a logger builder returns a RunLogger, got {type(run_logger)}"
+    run_logger.record({"stage": "pretrain", "step": 1, "loss": 0.5})
+    run_logger.close()
+
+
+# slot -> probe of what its factory returns (a part, or a part builder); datasets need files, see their tests
+PROBES: dict[str, Callable[..., Any]] = {
+    "backbone": backbone, "adapter": adapter, "field": field, "lifting": lifting, "head": head,
+    "pretext": pretext, "logger": logger,
+}  # fmt: skip
+TRAINED = ("backbone", "adapter", "field", "lifting", "head")
