@@ -19,8 +19,9 @@ import argparse
 from collections.abc import Callable
 
 import torch
-from letsmap.builtins.backbones.dinov2 import DinoV2Config, build_dinov2
 from timing import seconds
+
+from letsmap.builtins.backbones.dinov2 import DinoV2Config, build_dinov2
 
 # The model section of a LetsMap recipe with the paper's pathways (plugin defaults otherwise).
 PAPER_MODEL = {

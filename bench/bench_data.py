@@ -19,7 +19,6 @@ from torch.utils.data import DataLoader
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root: tests.data
 
 from letsmap.builtins.datasets.kitti360 import Kitti360Config, build_kitti360  # noqa: E402
-
 from letsmap.data import collate  # noqa: E402
 from letsmap.data.source import WindowDataset  # noqa: E402
 from tests.data.kitti360_tree import write_tree  # noqa: E402

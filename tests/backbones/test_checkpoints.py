@@ -6,11 +6,11 @@ from pathlib import Path
 
 import pytest
 import torch
-from letsmap.builtins.backbones.dinov2 import DinoV2Config, build_dinov2
-from letsmap.builtins.backbones.resnet import ResNetConfig, build_resnet
 from typer.testing import CliRunner
 
 from letsmap.backbone import Backbone, CheckpointMismatchError
+from letsmap.builtins.backbones.dinov2 import DinoV2Config, build_dinov2
+from letsmap.builtins.backbones.resnet import ResNetConfig, build_resnet
 from letsmap.cli import app
 
 

@@ -5,9 +5,10 @@ from __future__ import annotations
 import pytest
 import torch
 import torch.nn.functional as F
+from pydantic import ValidationError
+
 from letsmap.builtins.backbones.dinov2 import DinoV2Config, arch_of, build_dinov2, default_out_blocks
 from letsmap.builtins.backbones.vit import VisionTransformer, interpolate_pos_embed
-from pydantic import ValidationError
 
 
 @pytest.mark.parametrize(

@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 import torch
 import torch.nn.functional as F
+
 from letsmap.builtins.backbones.dinov2 import DinoV2Backbone, arch_of
 from letsmap.builtins.backbones.dinov2_checkpoints import hf_to_official
 from letsmap.builtins.backbones.vit import VisionTransformer, VitArch

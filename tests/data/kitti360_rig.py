@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
 from letsmap.builtins.datasets import formats
 from letsmap.builtins.datasets.formats import kitti360_layout
-
 from letsmap.geometry.camera import backproject, pixel_grid
 
 SEQUENCE = "2013_05_28_drive_0000_sync"

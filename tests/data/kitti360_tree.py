@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
 from letsmap.builtins.datasets import formats
 from letsmap.builtins.datasets.formats import kitti360_layout
 

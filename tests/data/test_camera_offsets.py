@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from letsmap.builtins.datasets.formats import kitti360_layout, read_poses
-from letsmap.builtins.datasets.kitti360 import Kitti360Config, build_kitti360
 from pydantic import ValidationError
 
+from letsmap.builtins.datasets.formats import kitti360_layout, read_poses
+from letsmap.builtins.datasets.kitti360 import Kitti360Config, build_kitti360
 from letsmap.data.batch import Sample
 from letsmap.geometry.camera import backproject, pixel_grid, project
 from letsmap.geometry.sampling import in_image

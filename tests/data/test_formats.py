@@ -7,6 +7,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
+
 from letsmap.builtins.datasets import formats
 from letsmap.builtins.datasets.formats import kitti360_layout
 

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
 from letsmap.builtins.datasets import formats
 from letsmap.builtins.datasets.formats import kitti360_layout
 from letsmap.builtins.datasets.kitti360 import Kitti360Config, build_kitti360

@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from torch.utils.data import DataLoader
+
 from letsmap.builtins.datasets import formats
 from letsmap.builtins.datasets.fisheye import mei_project, virtual_view_rotation
 from letsmap.builtins.datasets.formats import DataFormatError, MeiCalibration, MissingDataError, kitti360_layout
 from letsmap.builtins.datasets.kitti360 import Kitti360Config, build_kitti360, letsmap_datasets
-from torch.utils.data import DataLoader
-
 from letsmap.data import collate
 from letsmap.data.source import WindowDataset
 from tests.data.kitti360_tree import SEQUENCES, Kitti360Tree, write_tree

@@ -16,13 +16,13 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from pydantic import ValidationError
+from typer.testing import CliRunner
+
 from letsmap.builtins.datasets.formats import DataFormatError, MissingDataError, read_depth_png, write_rgb
 from letsmap.builtins.datasets.formats import kitti_odometry as odometry
 from letsmap.builtins.datasets.kitti_odometry import KittiOdometryConfig, build_kitti_odometry, letsmap_datasets
 from letsmap.builtins.datasets.stereo_depth import StereoParams, depth_from_disparity, sgbm_disparity
-from pydantic import ValidationError
-from typer.testing import CliRunner
-
 from letsmap.cli import app
 
 EXCERPT = Path(__file__).parents[2].parent / "shared" / "data" / "kitti-odometry-excerpt"

@@ -6,12 +6,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
+
 from letsmap.builtins.datasets import formats
 from letsmap.builtins.datasets.formats import MissingDataError
 from letsmap.builtins.datasets.formats.nuscenes_tables import quaternion_to_matrix
 from letsmap.builtins.datasets.nuscenes import NuScenesConfig, build_nuscenes, letsmap_datasets
-from pydantic import ValidationError
-
 from letsmap.data.splits import choose_one_per_group
 
 REAL = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "nuscenes-keyframe"

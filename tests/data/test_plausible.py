@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+
 from letsmap.builtins.datasets import formats
 from letsmap.builtins.datasets.formats import kitti_odometry
 from letsmap.builtins.datasets.formats.nuscenes_tables import check_pose_records

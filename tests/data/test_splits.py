@@ -5,8 +5,8 @@ from __future__ import annotations
 import logging
 
 import pytest
-from letsmap.builtins.datasets.kitti_odometry import KittiOdometrySource
 
+from letsmap.builtins.datasets.kitti_odometry import KittiOdometrySource
 from letsmap.data.batch import Sample
 from letsmap.data.source import DatasetSource, LabelledFrames
 from letsmap.data.splits import LabelSplit, choose_fixed, choose_percentage

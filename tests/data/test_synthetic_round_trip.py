@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+
 from letsmap.builtins.datasets.formats import kitti360_layout
 from letsmap.builtins.datasets.kitti360 import Kitti360Config, build_kitti360
 from letsmap.builtins.datasets.synthetic_world.bev import bev_truth

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 import torch.nn.functional as F
+
 from letsmap.builtins.adapters.bifpn import BiFPNConfig, build_bifpn
 from letsmap.builtins.adapters.masked_conv import MaskedConvConfig, build_masked_conv
 from letsmap.builtins.fields.density import DensityFieldConfig, build_density_field, sinusoidal_encoding
@@ -12,7 +13,6 @@ from letsmap.builtins.heads.bev import BevHeadConfig, build_bev_head
 from letsmap.builtins.heads.rgb import RgbHeadConfig, build_rgb_head
 from letsmap.builtins.lifting.depth_distribution import DepthDistributionConfig, bin_weights, build_depth_distribution
 from letsmap.builtins.lifting.uniform import UniformLiftingConfig, build_uniform
-
 from letsmap.geometry.camera import intrinsics_matrix, project
 from letsmap.geometry.sampling import pixels_to_grid, sample_pixels
 from letsmap.geometry.voxels import VoxelGridSpec

@@ -7,11 +7,11 @@ from types import SimpleNamespace
 
 import pytest
 import torch
+
 from letsmap.builtins.pretext.bev_ce import BevCrossEntropy, BevCrossEntropyConfig
 from letsmap.builtins.pretext.depth_supervised import draw_supervised_pixels
 from letsmap.builtins.pretext.photometric import edge_aware_smoothness, gaussian_blur, whole_windows
 from letsmap.builtins.pretext.tmae import patch_statistics, random_patch_mask
-
 from letsmap.data.batch import Batch
 from letsmap.model import build_model, build_pretexts
 from letsmap.parts import BevPrediction

@@ -18,10 +18,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from letsmap.builtins.datasets.formats import kitti_odometry
 from typer.testing import CliRunner
 
 from letsmap import cli
+from letsmap.builtins.datasets.formats import kitti_odometry
 from letsmap.commands import context
 from letsmap.engine.checkpoint import save_checkpoint
 from letsmap.model import build_model

@@ -5,9 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+
 from letsmap.builtins.datasets.synthetic_world.options import SynthOptions
 from letsmap.builtins.datasets.synthetic_world.writer import generate_dataset
-
 from tests.synthetic.tiny_world import tiny_options
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+
 from letsmap.builtins.datasets.formats import kitti360_layout as layout
 from letsmap.builtins.datasets.formats import read_cam_to_pose, read_depth_png, read_perspective, read_poses, read_rgb
 

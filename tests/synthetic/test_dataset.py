@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+
 from letsmap.builtins.datasets.formats import (
     kitti360_layout as layout,
 )
@@ -24,7 +25,6 @@ from letsmap.builtins.datasets.formats import (
 from letsmap.builtins.datasets.synthetic_world import SynthOptions, write_preview
 from letsmap.builtins.datasets.synthetic_world.classes import BEV_ROAD, ROAD
 from letsmap.builtins.datasets.synthetic_world.writer import dataset_roots, generate_dataset, sequence_name
-
 from tests.synthetic.photometric import cam_to_world, warp_error
 from tests.synthetic.tiny_world import tiny_options
 

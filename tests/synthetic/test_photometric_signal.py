@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 import torch
+
 from letsmap.builtins.datasets.synthetic import SyntheticConfig, build_synthetic
 from letsmap.builtins.pretext.photometric import PhotometricConfig, PhotometricLoss
-
 from letsmap.data.batch import Batch, collate
 from letsmap.geometry.camera import pixel_grid
 from tests.synthetic.tiny_world import tiny_options

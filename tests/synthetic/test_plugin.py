@@ -5,10 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
+
 from letsmap.builtins.datasets.formats import kitti360_layout as layout
 from letsmap.builtins.datasets.synthetic import SyntheticConfig, build_synthetic, letsmap_datasets, options_hash
 from letsmap.builtins.datasets.synthetic_world.writer import sequence_name
-
 from tests.synthetic.tiny_world import tiny_options
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from letsmap.builtins.datasets.synthetic_world.bev import bev_truth
 from letsmap.builtins.datasets.synthetic_world.classes import BEV_CAR, BEV_ROAD, CAR, ROAD, SKY
 from letsmap.builtins.datasets.synthetic_world.noise import ValueNoise
@@ -21,7 +22,6 @@ from letsmap.builtins.datasets.synthetic_world.town import (
     generate_town,
 )
 from letsmap.builtins.datasets.synthetic_world.trajectory import ego_poses
-
 from letsmap.geometry.bev import BevSpec
 
 HEIGHT, WIDTH, FOCAL, CAMERA_HEIGHT = 48, 160, 60.0, 1.55
