@@ -2,7 +2,7 @@
 
 It re-exports the slot contracts (the modules and named tensors parts exchange), the hook marker
 and the spec records a plugin registers, the typed requires/provides checked across slots, and
-the helpers the built-ins use (geometry, data windows, run folders). Anything else in ``letsmap``
+the helpers the built-ins use (geometry, data windows, dataset files, run folders). Anything else in ``letsmap``
 is internal and may change. Registration, with the kind written once in the config::
 
     @hookimpl
@@ -14,6 +14,16 @@ from letsmap.backbone import Backbone, InputMaskedBackbone, mask_to_pixels
 from letsmap.capabilities import HeadRole, Pathway, Provides, Requires, StageMode, Truth
 from letsmap.data.augment import AugmentConfig
 from letsmap.data.batch import Batch, Sample
+from letsmap.data.formats.errors import DataFormatError, MissingDataError, require_dir, require_file
+from letsmap.data.formats.images import (
+    read_depth_png,
+    read_index_png,
+    read_rgb,
+    write_depth_png,
+    write_index_png,
+    write_rgb,
+)
+from letsmap.data.formats.plausible import check_finite, check_intrinsics, check_pose, check_rotation
 from letsmap.data.frame_split import ValFrames, WindowSplit
 from letsmap.data.image_fit import FitMode, ImageFit
 from letsmap.data.source import DatasetSource
@@ -32,6 +42,7 @@ from letsmap.geometry.voxels import VoxelGridSpec, collapse_bev, collapse_perspe
 from letsmap.geometry.warp import forward_warp, inverse_warp
 from letsmap.hookspecs import hookimpl
 from letsmap.model import LetsMapModel  # what a pretext task reads until it consumes named outputs (issue 15)
+from letsmap.palette import colourise_bev
 from letsmap.parts import (
     Adapter,
     AdapterBuilder,
@@ -120,6 +131,23 @@ __all__ = [
     "WindowSplit",
     "check_camera_offsets",
     "window_offsets",
+    # files of a dataset: images, index masks and KITTI depth PNGs, and the checks and errors of reading them
+    "DataFormatError",
+    "MissingDataError",
+    "require_dir",
+    "require_file",
+    "check_finite",
+    "check_intrinsics",
+    "check_pose",
+    "check_rotation",
+    "read_rgb",
+    "write_rgb",
+    "read_depth_png",
+    "write_depth_png",
+    "read_index_png",
+    "write_index_png",
+    # pictures
+    "colourise_bev",
     # run folders and optional extras (loggers)
     "RunFolder",
     "temporary_path",

@@ -43,10 +43,10 @@ from letsmap.api import (
     WindowSplit,
     check_camera_offsets,
     hookimpl,
+    require_dir,
     spec,
     window_offsets,
 )
-from letsmap.data.formats.errors import require_dir
 
 from .fisheye import resample, virtual_pinhole_maps, virtual_view_rotation
 from .formats import (

@@ -40,10 +40,10 @@ from letsmap.api import (
     WindowSplit,
     check_camera_offsets,
     hookimpl,
+    require_dir,
     spec,
     window_offsets,
 )
-from letsmap.data.formats.errors import require_dir
 
 from .formats import DataFormatError, MissingDataError, kitti360_layout, read_depth_png, read_rgb
 from .formats import kitti_odometry as odometry

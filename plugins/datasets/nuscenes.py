@@ -23,6 +23,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from letsmap.api import (
     AugmentConfig,
     BevSpec,
+    DataFormatError,
     DatasetSource,
     FitMode,
     ImageFit,
@@ -34,7 +35,6 @@ from letsmap.api import (
     spec,
     window_offsets,
 )
-from letsmap.data.formats.errors import DataFormatError
 
 from .formats import (
     VOID,

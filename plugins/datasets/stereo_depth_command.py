@@ -7,9 +7,7 @@ from typing import Annotated
 
 import typer
 
-from letsmap.data.formats import DataFormatError, MissingDataError
-from letsmap.data.formats.errors import require_dir
-from letsmap.hookspecs import hookimpl
+from letsmap.api import DataFormatError, MissingDataError, hookimpl, require_dir
 
 from .data_progress import data_progress
 from .formats import kitti_odometry as odometry

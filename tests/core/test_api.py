@@ -13,9 +13,6 @@ import letsmap.api as api
 from letsmap.registry import RegistryBuilder, RegistryError
 
 PLUGINS = Path(__file__).parents[2] / "plugins"
-# Dataset-specific code still in the core; it moves next to the dataset plugins with issue 15 item 4,
-# and these exceptions go with it.
-MOVING_WITH_THE_DATASETS = ("letsmap.data.formats", "letsmap.synthetic")
 
 
 def core_imports(source: str) -> list[tuple[int, str]]:
@@ -28,10 +25,6 @@ def core_imports(source: str) -> list[tuple[int, str]]:
             modules = [f"letsmap.{a.name}" for a in node.names] if node.module == "letsmap" else [node.module]
             found += [(node.lineno, module) for module in modules]
     return [(line, m) for line, m in found if m == "letsmap" or m.startswith("letsmap.")]
-
-
-def _allowed(module: str) -> bool:
-    return module == "letsmap.api" or any(module == m or module.startswith(m + ".") for m in MOVING_WITH_THE_DATASETS)
 
 
 def test_the_walker_sees_every_form_of_core_import() -> None:
@@ -52,7 +45,7 @@ def test_every_builtin_imports_only_the_api_from_the_core() -> None:
         f"{path.relative_to(PLUGINS.parent)}:{line}: {module}"
         for path in modules
         for line, module in core_imports(path.read_text(encoding="utf-8"))
-        if not _allowed(module)
+        if module != "letsmap.api"
     ]
     assert not offending, "built-ins import only letsmap.api from the core:\n" + "\n".join(offending)
 

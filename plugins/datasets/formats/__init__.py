@@ -45,8 +45,9 @@ nuScenes (``nuscenes_tables``): ``read_table`` / ``write_table`` of ``<root>/<ve
 indexed by token; ``pose_matrix`` for translation + (w, x, y, z) quaternion records.
 """
 
-from letsmap.data.formats.errors import DataFormatError, MissingDataError
-from letsmap.data.formats.images import (
+from letsmap.api import (
+    DataFormatError,
+    MissingDataError,
     read_depth_png,
     read_index_png,
     read_rgb,

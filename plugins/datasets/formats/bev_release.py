@@ -38,9 +38,7 @@ import msgpack
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from letsmap.data.formats.errors import DataFormatError, require_file
-from letsmap.data.formats.images import read_index_png, write_index_png
-from letsmap.geometry.bev import BevSpec
+from letsmap.api import BevSpec, DataFormatError, read_index_png, require_file, write_index_png
 
 VOID = 255
 BEV_CLASSES = ("road", "sidewalk", "building", "terrain", "person", "2-wheeler", "car", "truck")

@@ -11,8 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from letsmap.data.formats.errors import DataFormatError, require_file
-from letsmap.data.formats.plausible import check_finite, check_intrinsics, check_pose, check_rotation
+from letsmap.api import DataFormatError, check_finite, check_intrinsics, check_pose, check_rotation, require_file
 
 
 def _format_values(values: np.ndarray) -> str:

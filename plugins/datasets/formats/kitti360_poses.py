@@ -10,8 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from letsmap.data.formats.errors import DataFormatError, require_file
-from letsmap.data.formats.plausible import check_pose
+from letsmap.api import DataFormatError, check_pose, require_file
 
 
 def read_poses(path: Path) -> dict[int, np.ndarray]:

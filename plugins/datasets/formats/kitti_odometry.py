@@ -20,8 +20,15 @@ from pathlib import Path
 
 import numpy as np
 
-from letsmap.data.formats.errors import DataFormatError, MissingDataError, require_dir, require_file
-from letsmap.data.formats.plausible import check_finite, check_intrinsics, check_pose
+from letsmap.api import (
+    DataFormatError,
+    MissingDataError,
+    check_finite,
+    check_intrinsics,
+    check_pose,
+    require_dir,
+    require_file,
+)
 
 CAMERAS = ("image_0", "image_1", "image_2", "image_3")
 

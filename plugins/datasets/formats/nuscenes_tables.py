@@ -12,8 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from letsmap.data.formats.errors import DataFormatError, require_dir, require_file
-from letsmap.data.formats.plausible import check_finite, check_intrinsics
+from letsmap.api import DataFormatError, check_finite, check_intrinsics, require_dir, require_file
 
 TABLES = ("scene", "sample", "sample_data", "calibrated_sensor", "ego_pose", "sensor")
 

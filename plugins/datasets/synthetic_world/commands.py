@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from letsmap.hookspecs import hookimpl
+from letsmap.api import hookimpl
 
 from ..data_progress import data_progress
 from . import SynthOptions, generate_dataset, write_preview

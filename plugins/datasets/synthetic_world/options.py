@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from letsmap.geometry.bev import BevSpec
+from letsmap.api import BevSpec
 
 
 class RigOptions(BaseModel):

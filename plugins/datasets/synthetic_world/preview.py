@@ -7,7 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from letsmap.palette import colourise_bev
+from letsmap.api import colourise_bev
 
 from ..formats import kitti360_layout as layout
 from ..formats import read_bev_label, read_depth_png, read_metadata, read_rgb, write_rgb
