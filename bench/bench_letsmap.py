@@ -39,6 +39,7 @@ def quickstart_steps(overrides: list[str], stage_index: int, steps: int) -> dict
     """Seconds per optimiser step and samples/s of one quickstart stage on its own data."""
     from letsmap.data import collate
     from letsmap.model import build_model, build_pretexts
+    from letsmap.parts import run_pretexts
     from letsmap.plugin_manager import load_plugins
     from letsmap.recipe import load_recipe
 
@@ -57,7 +58,7 @@ def quickstart_steps(overrides: list[str], stage_index: int, steps: int) -> dict
 
     def step(batch: object) -> None:
         optimiser.zero_grad()
-        sum(task(model, batch).loss for task in tasks).backward()
+        sum(out.loss for out in run_pretexts(model, tasks, batch)).backward()
         optimiser.step()
 
     step(batches[0])  # warm-up

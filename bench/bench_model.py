@@ -27,6 +27,7 @@ from letsmap.data.batch import Batch
 from letsmap.geometry.camera import intrinsics_matrix
 from letsmap.geometry.se3 import make_pose
 from letsmap.model import LetsMapModel, build_model, build_pretexts
+from letsmap.parts import run_pretexts
 from letsmap.plugin_manager import load_plugins
 from letsmap.recipe import recipe_model
 from letsmap.registry import Registry
@@ -95,7 +96,7 @@ def measure_paper(height: int, width: int, variant: str, window: int, repeats: i
     pretexts = build_pretexts([registry.spec("pretext", kind).config() for kind in kinds], registry)
 
     def step() -> None:
-        sum(task(model, batch).loss for task in pretexts).backward()
+        sum(out.loss for out in run_pretexts(model, pretexts, batch)).backward()
 
     step_s, _ = timed(step)
     grid = model.grid

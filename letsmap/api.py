@@ -41,7 +41,6 @@ from letsmap.geometry.se3 import relative_pose, transform_points
 from letsmap.geometry.voxels import VoxelGridSpec, collapse_bev, collapse_perspective, lift_feature_image
 from letsmap.geometry.warp import forward_warp, inverse_warp
 from letsmap.hookspecs import hookimpl
-from letsmap.model import LetsMapModel  # what a pretext task reads until it consumes named outputs (issue 15)
 from letsmap.palette import colourise_bev
 from letsmap.parts import (
     Adapter,
@@ -55,9 +54,13 @@ from letsmap.parts import (
     HeadInputs,
     Lifting,
     LiftingBuilder,
+    ModelOutput,
+    ModelOutputs,
+    PretextModel,
     PretextOutput,
     PretextTask,
     RayDepth,
+    RayRenderer,
     Reconstruction,
     VoxelFeatures,
 )
@@ -89,7 +92,10 @@ __all__ = [
     "HeadInputs",
     "PretextTask",
     "PretextOutput",
-    "LetsMapModel",
+    "PretextModel",
+    "ModelOutput",
+    "ModelOutputs",
+    "RayRenderer",
     "FeatureSpec",
     "FeatureMap",
     "RayDepth",

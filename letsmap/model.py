@@ -18,15 +18,23 @@ Data flow (paper Sec. 3), for camera 0 at t0 of each window:
   the photometric one, would otherwise reshape the density field (docs/results/depth_study.md);
 - heads: ``heads.<name>`` modules; the pretext tasks and ``predict_bev`` call them by name.
 
+``forward(batch, mask, wanted)`` is the one training forward: it computes the named outputs the
+step's pretext tasks declare (``letsmap.parts.ModelOutputs``: geometric features with the field
+bound to them as a ray renderer, voxels), each once, and the tasks consume them
+(``letsmap.parts.run_pretexts``). A pretraining step runs the backbone twice (unmasked for the
+geometric pathway, masked for the semantic one) and each adapter once; an unmasked forward runs
+the encoder once for both necks.
+
 ``mode`` ("pretrain" or "finetune", ``set_mode``) selects what trains by default
-(``default_trainable``) and whether masking is allowed: the T-MAE pretext passes a mask to
-``lift`` in pretraining; in finetuning masking is off (the paper) and a mask is an error.
-``predict_bev`` never masks.
+(``default_trainable``) and whether masking is allowed: T-MAE draws a mask in pretraining; in
+finetuning masking is off (the paper) and a mask is an error. ``predict_bev`` never masks.
 """
 
 from __future__ import annotations
 
 import copy
+from collections.abc import Collection
+from dataclasses import replace
 from typing import Any, Literal
 
 import torch
@@ -36,11 +44,9 @@ from torch import Tensor, nn
 from letsmap.backbone import Backbone
 from letsmap.data.batch import Batch
 from letsmap.geometry.camera import pixel_grid
-from letsmap.geometry.chunking import map_chunks
-from letsmap.geometry.rays import distance_to_depth, ray_directions, sample_along_rays
-from letsmap.geometry.rendering import expected_depth, opacity, render_weights
 from letsmap.geometry.voxels import VoxelGridSpec
 from letsmap.parts import (
+    MODEL_OUTPUTS,
     Adapter,
     BevPrediction,
     DensityField,
@@ -48,9 +54,12 @@ from letsmap.parts import (
     FeatureSpec,
     HeadInputs,
     Lifting,
+    ModelOutput,
+    ModelOutputs,
     PretextTask,
-    RayDepth,
+    RayRenderer,
     VoxelFeatures,
+    named_head,
 )
 from letsmap.registry import Registry
 
@@ -153,45 +162,82 @@ class LetsMapModel(nn.Module):
         prefixes += [f"heads.{name}" for name in self.heads if (name in self.finetune_heads) == finetune]
         return prefixes
 
-    # --- pathways ----------------------------------------------------------------------------------
+    # --- the forward ------------------------------------------------------------------------------
 
-    def encode(self, images: Tensor, mask: Tensor | None = None, semantic: bool = False) -> list[Tensor]:
-        """Backbone maps of ``images [N, 3, H, W]`` (``mask [N, H/g, W/g]``, True = masked).
+    @property
+    def mask_granularity(self) -> int:
+        """Image masks are ``[B, H/g, W/g]`` cells of the backbone's granularity g."""
+        return self.backbone.mask_granularity
 
-        ``semantic``: through the semantic pathway's own neck where it has one (else the shared one).
+    def forward(
+        self, batch: Batch, mask: Tensor | None = None, wanted: Collection[ModelOutput] = MODEL_OUTPUTS
+    ) -> ModelOutputs:
+        """The ``wanted`` outputs for camera 0 at t0 of ``batch``; ``mask`` hides patches of the semantic input."""
+        return self.forward_reference(batch.images[:, 0, 0], batch.intrinsics[:, 0], mask, wanted)
+
+    def forward_reference(
+        self,
+        images: Tensor,
+        intrinsics: Tensor,
+        mask: Tensor | None = None,
+        wanted: Collection[ModelOutput] = MODEL_OUTPUTS,
+    ) -> ModelOutputs:
+        """``forward`` on reference images ``[B, 3, H, W]`` with intrinsics ``[B, 3, 3]``.
+
+        The backbone runs at most twice (unmasked for the geometric pathway, masked for the semantic
+        one; once for both necks without a mask) and every adapter at most once.
         """
-        neck = self.semantic.neck if semantic and self.semantic is not None else None
-        return self.backbone(images, mask, neck)
+        if mask is not None and self.mode == "finetune":
+            raise ValueError("model: masking is off in finetuning (set_mode('pretrain') for T-MAE)")
+        lift = "voxels" in wanted
+        if lift:
+            self._grid()
+        if "geometry" in wanted:
+            self._geometric()
+        geometric = self.geometric if lift or "geometry" in wanted else None
+        semantic = self.semantic if lift else None
+        if semantic is None and lift and mask is not None:
+            raise ValueError("model: a mask needs the semantic pathway (the recipe has semantic = None)")
+        features = semantic_maps = None  # backbone maps of the geometric and of the semantic pathway
+        if geometric is not None and semantic is not None and mask is None:  # both from one encoder pass
+            necks = (None,) if semantic.neck is None else (None, semantic.neck)
+            maps = self.backbone.forward_necks(images, necks)
+            features, semantic_maps = maps[0], maps[-1]
+        else:
+            if geometric is not None:
+                features = self.backbone(images)
+            if semantic is not None:
+                semantic_maps = self.backbone(images, mask, semantic.neck)
+        image_size = (images.shape[-2], images.shape[-1])
+        outputs = ModelOutputs(mask=mask, grid=self.grid, heads=self.heads)
+        if geometric is not None:
+            outputs.geometry = geometric.adapter(features)
+            outputs.rays = RayRenderer(
+                geometric.field, outputs.geometry, intrinsics, image_size, self.training, chunk=self.ray_chunk
+            )
+        if lift:
+            semantics = semantic.adapter(semantic_maps, mask) if semantic is not None else outputs.geometry
+            outputs.voxels = self._lift(semantics, outputs.geometry, intrinsics, image_size, mask)
+        return outputs
 
-    def geometric_features(self, features: list[Tensor]) -> FeatureMap:
-        """The geometric adapter over unmasked backbone maps."""
-        return self._geometric().adapter(features)
+    def _lift(
+        self,
+        semantics: FeatureMap,
+        geometry: FeatureMap | None,
+        intrinsics: Tensor,
+        image_size: tuple[int, int],
+        mask: Tensor | None,
+    ) -> VoxelFeatures:
+        """V_0 from the lifted features times the geometric pathway's density at the voxel centres."""
+        density = None
+        if geometry is not None:
+            density = self._voxel_density(geometry, intrinsics, image_size)
+            if self.mode == "pretrain" and self.pretrain_lifting_gradient == "semantic_only":
+                density = density.detach()  # disjoint pathways: only the photometric loss shapes geometry
+        voxels = self.lifting(semantics, intrinsics, image_size, self.grid, density)
+        return voxels if mask is None else self._fill_masked(voxels)
 
-    def render_rays(
-        self, geometry: FeatureMap, intrinsics: Tensor, uv: Tensor, image_size: tuple[int, int], stratified: bool
-    ) -> RayDepth:
-        """Volume-render the field along the rays of pixels ``uv [B, R, 2]`` of the reference camera."""
-        field = self._geometric().field
-
-        def render(uv_chunk: Tensor) -> tuple[Tensor, Tensor]:
-            directions = ray_directions(uv_chunk, intrinsics)  # [B, r, 3]
-            distances = sample_along_rays(
-                field.near,
-                field.far,
-                field.samples_per_ray,
-                shape=uv_chunk.shape[:2],
-                spacing=field.spacing,
-                stratified=stratified,
-                device=uv_chunk.device,
-            )  # [B, r, S]
-            sigma = field.along_rays(geometry, directions, distances, intrinsics, image_size)  # [B, r, S]
-            weights = render_weights(sigma, distances)  # [B, r, S]
-            return distance_to_depth(expected_depth(weights, distances), directions), opacity(weights)
-
-        depth, alpha = map_chunks(render, uv, chunk_size=self.ray_chunk, dim=1)
-        return RayDepth(uv=uv, depth=depth, opacity=alpha)
-
-    def voxel_density(self, geometry: FeatureMap, intrinsics: Tensor, image_size: tuple[int, int]) -> Tensor:
+    def _voxel_density(self, geometry: FeatureMap, intrinsics: Tensor, image_size: tuple[int, int]) -> Tensor:
         """The field at every voxel centre of the grid: sigma ``[B, 1, Y, Z, X]``."""
         grid = self._grid()
         batch = intrinsics.shape[0]
@@ -199,44 +245,12 @@ class LetsMapModel(nn.Module):
         sigma = self._geometric().field(geometry, centres, intrinsics, image_size)  # [B, N]
         return sigma.reshape(batch, 1, *grid.shape)
 
-    def lift(self, images: Tensor, intrinsics: Tensor, mask: Tensor | None = None) -> VoxelFeatures:
-        """V_0 of reference images ``[B, 3, H, W]`` with intrinsics ``[B, 3, 3]``; ``mask`` hides patches."""
-        if mask is not None and self.mode == "finetune":
-            raise ValueError("model.lift: masking is off in finetuning (set_mode('pretrain') for T-MAE)")
-        grid = self._grid()
-        image_size = (images.shape[-2], images.shape[-1])
-        own_neck = self.semantic.neck if self.semantic is not None else None
-        masked: list[Tensor] | None = None  # the semantic pathway's backbone maps
-        if mask is None and own_neck is not None:  # both necks from one encoder pass
-            features, masked = self.backbone.forward_necks(images, (None, own_neck))
-        else:
-            features = self.encode(images)
-        density = None
-        geometry = None
-        if self.geometric is not None:
-            geometry = self.geometric_features(features)
-            density = self.voxel_density(geometry, intrinsics, image_size)
-            if self.mode == "pretrain" and self.pretrain_lifting_gradient == "semantic_only":
-                density = density.detach()  # disjoint pathways: only the photometric loss shapes geometry
-        if self.semantic is not None:
-            if masked is None:
-                masked = features if mask is None else self.encode(images, mask, semantic=True)
-            semantics = self.semantic.adapter(masked, mask)
-        elif mask is not None:
-            raise ValueError("model.lift: a mask needs the semantic pathway (the recipe has semantic = None)")
-        else:
-            semantics = geometry
-        voxels = self.lifting(semantics, intrinsics, image_size, grid, density)
-        if mask is None:
-            return voxels
-        return self._fill_masked(voxels)
-
     def _fill_masked(self, voxels: VoxelFeatures) -> VoxelFeatures:
         """Masked voxels (inside the view) take the mask token [M]: V = v * V + (1 - v) * [M]."""
         token = getattr(self.semantic.adapter, "mask_token", None)  # [1, F, 1, 1]
         if token is None or voxels.visible is None:
             raise ValueError(
-                "model.lift: masking needs a semantic adapter with a mask token and a lifting that "
+                "model: masking needs a semantic adapter with a mask token and a lifting that "
                 "reports voxel visibility"
             )
         visible = voxels.visible * voxels.valid
@@ -260,9 +274,7 @@ class LetsMapModel(nn.Module):
 
     def head(self, name: str) -> nn.Module:
         """``heads.<name>``, or an error listing the heads the recipe defines."""
-        if name not in self.heads:
-            raise KeyError(f"the recipe defines no head '{name}' (model.heads has: {', '.join(self.heads) or 'none'})")
-        return self.heads[name]
+        return named_head(self.heads, name)
 
     # --- inference -----------------------------------------------------------------------------------
 
@@ -272,7 +284,7 @@ class LetsMapModel(nn.Module):
 
     def predict_bev_of(self, images: Tensor, intrinsics: Tensor) -> BevPrediction:
         """BEV logits of reference images ``[B, 3, H, W]`` with intrinsics ``[B, 3, 3]`` (what ONNX exports)."""
-        voxels = self.lift(images, intrinsics)
+        voxels = self.forward_reference(images, intrinsics, wanted={"voxels"}).voxels
         return self.head("bev")(voxels)
 
     def predict_depth(self, batch: Batch) -> Tensor:
@@ -283,10 +295,9 @@ class LetsMapModel(nn.Module):
     def predict_depth_of(self, images: Tensor, intrinsics: Tensor) -> Tensor:
         """Rendered depth ``[B, H, W]`` of reference images ``[B, 3, H, W]`` with intrinsics ``[B, 3, 3]``."""
         batch_size, _, height, width = images.shape
-        geometry = self.geometric_features(self.encode(images))
+        rays = replace(self.forward_reference(images, intrinsics, wanted={"geometry"}).rays, stratified=False)
         uv = pixel_grid(height, width, device=images.device).reshape(1, -1, 2).expand(batch_size, -1, -1)
-        rays = self.render_rays(geometry, intrinsics, uv, (height, width), stratified=False)
-        return rays.depth.reshape(batch_size, height, width)
+        return rays.render(uv).depth.reshape(batch_size, height, width)
 
 def build_model(cfg: BaseModel, registry: Registry) -> LetsMapModel:
     """Assemble a model from the ``model`` section of a validated recipe."""

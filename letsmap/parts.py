@@ -4,23 +4,32 @@ A plugin factory in the ``adapter``, ``field``, ``lifting`` and ``head`` slots t
 and returns a *part builder*: a callable that receives what the part must know about its
 neighbours (input channels and strides, the voxel grid) and returns the ``nn.Module``. So a
 recipe never repeats a backbone's channel count, and ``build_model`` wires the parts in order.
-Pretext factories return a ``PretextTask`` directly: it reads everything from the model.
+
+Pretext factories return a ``PretextTask`` directly. A task never calls into the model: it
+declares the named outputs it reads (``reads``) and, if it masks, draws the step's image mask;
+``run_pretexts`` then runs the model once (``PretextModel``: backbone once unmasked and once
+masked, each adapter once) and hands every task the same ``ModelOutputs``. The outputs carry the
+modules a task must apply itself: the density field bound to the geometric features
+(``RayRenderer``, for the rays the task picks) and the heads (e.g. T-MAE's RGB head per timestep).
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal, Protocol
 
 from torch import Tensor, nn
 
+from letsmap.geometry.rendering import render_depth
 from letsmap.geometry.voxels import VoxelGridSpec
 
 if TYPE_CHECKING:
     from letsmap.data.batch import Batch
-    from letsmap.model import LetsMapModel
+
+ModelOutput = Literal["geometry", "voxels"]  # what a pretext task may ask of the model's forward
+MODEL_OUTPUTS: frozenset[ModelOutput] = frozenset({"geometry", "voxels"})
 
 
 # --- named tensors ------------------------------------------------------------------------------
@@ -76,6 +85,56 @@ class PretextOutput:
     loss: Tensor  # [] scalar
     logs: dict[str, float] = field(default_factory=dict)
     visuals: dict[str, Tensor] = field(default_factory=dict)  # e.g. "reconstruction" [B, 3, H, W] in [0, 1]
+
+
+@dataclass
+class RayRenderer:
+    """The density field on one forward's geometric features: depth along any rays of camera 0 at t0."""
+
+    field: DensityField
+    features: FeatureMap
+    intrinsics: Tensor  # [B, 3, 3] of the full image
+    image_size: tuple[int, int]
+    stratified: bool  # jittered sample distances (the model was training) or bin centres
+    chunk: int  # rays rendered at a time
+
+    def render(self, uv: Tensor) -> RayDepth:
+        """Volume-render the rays through pixels ``uv [B, R, 2]``."""
+        field = self.field
+
+        def density(directions: Tensor, distances: Tensor) -> Tensor:  # [B, r, 3], [B, r, S] -> [B, r, S]
+            return field.along_rays(self.features, directions, distances, self.intrinsics, self.image_size)
+
+        depth, alpha = render_depth(
+            density, uv, self.intrinsics, field.near, field.far, field.samples_per_ray, field.spacing,
+            stratified=self.stratified, chunk_size=self.chunk,
+        )
+        return RayDepth(uv=uv, depth=depth, opacity=alpha)
+
+
+@dataclass
+class ModelOutputs:
+    """One model forward over camera 0 at t0: the outputs the step's tasks asked for (``ModelOutput``).
+
+    What was not asked for, or what the model has no part for, is None.
+    """
+
+    geometry: FeatureMap | None = None  # the geometric adapter on the unmasked image
+    rays: RayRenderer | None = None  # the density field on ``geometry``
+    voxels: VoxelFeatures | None = None  # V_0; with ``mask``, from the masked image, masked voxels hold [M]
+    mask: Tensor | None = None  # [B, H/g, W/g] bool, True = masked
+    grid: VoxelGridSpec | None = None
+    heads: Mapping[str, nn.Module] = field(default_factory=dict)
+
+    def head(self, name: str) -> nn.Module:
+        return named_head(self.heads, name)
+
+
+def named_head(heads: Mapping[str, nn.Module], name: str) -> nn.Module:
+    """``heads[name]``, or an error listing the heads the recipe defines."""
+    if name not in heads:
+        raise KeyError(f"the recipe defines no head '{name}' (model.heads has: {', '.join(heads) or 'none'})")
+    return heads[name]
 
 
 # --- what part builders receive -------------------------------------------------------------------
@@ -166,18 +225,46 @@ class Lifting(nn.Module, ABC):
         """``intrinsics`` ``[B, 3, 3]`` of the full image; ``density`` ``[B, 1, Y, Z, X]`` or None."""
 
 
+class PretextModel(Protocol):
+    """What a pretext task sees of the model: one forward with named outputs, and its mask cell size."""
+
+    mask_granularity: int  # image masks are [B, H/g, W/g]
+
+    def __call__(
+        self, batch: Batch, mask: Tensor | None = None, wanted: Collection[ModelOutput] = MODEL_OUTPUTS
+    ) -> ModelOutputs: ...
+
+
 class PretextTask(nn.Module, ABC):
-    """A training objective over the whole model; the engine sums ``weight[kind] * loss``."""
+    """A training objective on the model's outputs; the engine sums ``weight[kind] * loss``."""
 
     kind: str
+    reads: frozenset[ModelOutput] = frozenset()  # the ModelOutputs fields it reads
+
+    def draw_mask(self, batch: Batch, granularity: int) -> Tensor | None:
+        """The image mask ``[B, H/g, W/g]`` of this step when the task masks (at most one task of a stage does)."""
+        return None
 
     @abstractmethod
-    def forward(self, model: LetsMapModel, batch: Batch) -> PretextOutput:
-        """Loss, logs and visuals of one batch."""
+    def forward(self, outputs: ModelOutputs, batch: Batch) -> PretextOutput:
+        """Loss, logs and visuals of one batch from the model's outputs on it."""
 
-    def problems(self, model: LetsMapModel) -> list[str]:
+    def problems(self, model: PretextModel) -> list[str]:
         """Why this task cannot run on ``model`` (asked before training, on the meta-device model); none here."""
         return []
+
+
+def run_pretexts(model: PretextModel, tasks: Sequence[PretextTask], batch: Batch) -> list[PretextOutput]:
+    """Every task's output on ``batch`` from one model forward: what the tasks need, with the mask one of them draws."""
+    if not tasks:
+        return []
+    drawn = [(task.kind, task.draw_mask(batch, model.mask_granularity)) for task in tasks]
+    masks = [(kind, mask) for kind, mask in drawn if mask is not None]
+    if len(masks) > 1:
+        raise ValueError(f"pretext tasks {[kind for kind, _ in masks]} each mask the image: a stage takes one of them")
+    wanted = frozenset().union(*(task.reads for task in tasks))
+    outputs = model(batch, masks[0][1] if masks else None, wanted)
+    return [task(outputs, batch) for task in tasks]
 
 
 AdapterBuilder = Callable[[FeatureSpec], Adapter]

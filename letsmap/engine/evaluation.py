@@ -27,6 +27,7 @@ from letsmap.engine.precision import MixedPrecision
 from letsmap.engine.priors import Priors
 from letsmap.geometry.voxels import VoxelGridSpec, columns_in_view
 from letsmap.palette import IGNORE_INDEX
+from letsmap.parts import run_pretexts
 
 EVAL_SEED = 0
 
@@ -133,7 +134,9 @@ def evaluate(
                 logits = model.predict_bev(batch).logits if semantic and batch.bev is not None else None
                 rendered = model.predict_depth(batch) if batch.depth is not None and has_geometry(model) else None
                 wanted = loss_weights is not None or (keep_pictures and pictures is None)
-                outputs = [(p.kind, p(model, batch)) for p in pretexts] if wanted else []
+                outputs = []
+                if wanted:
+                    outputs = list(zip([p.kind for p in pretexts], run_pretexts(model, pretexts, batch), strict=True))
             if logits is not None and logits.shape[-2:] != batch.bev.shape[-2:]:  # labels finer than the grid
                 logits = F.interpolate(logits.float(), size=batch.bev.shape[-2:], mode="bilinear", align_corners=False)
             prediction = logits.argmax(1) if logits is not None else None  # [B, R, C] at the labels' resolution

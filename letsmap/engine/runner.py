@@ -66,6 +66,7 @@ from letsmap.engine.progress import StageProgress, evaluation_progress, notice
 from letsmap.engine.provenance import git_revision, plugin_versions
 from letsmap.engine.rng import capture_rng, restore_rng, seed_everything
 from letsmap.engine.run_folder import RunFolder, RunFolderError, RunLock
+from letsmap.parts import run_pretexts
 from letsmap.plugin_manager import LoadedPlugins
 from letsmap.recipe import LOWER_IS_BETTER, StageRecipe
 from letsmap.registry import Registry
@@ -117,8 +118,7 @@ class Objective(nn.Module):
     def forward(self, batch: Any) -> tuple[Tensor, dict[str, float]]:
         total: Tensor | float = 0.0
         logs: dict[str, float] = {}
-        for pretext in self.pretexts:
-            out = pretext(self.model, batch)
+        for pretext, out in zip(self.pretexts, run_pretexts(self.model, self.pretexts, batch), strict=True):
             total = total + self.weights.get(pretext.kind, 1.0) * out.loss
             logs[f"loss/{pretext.kind}"] = float(out.loss.detach())
             logs.update({f"{pretext.kind}/{k}": float(v) for k, v in out.logs.items()})

@@ -27,7 +27,7 @@ camera:     Projection, intrinsics_matrix, resize_intrinsics, crop_intrinsics, p
 sampling:   Masked, pixels_to_grid, in_image, sample_pixels, grid_sample_float32
 warp:       inverse_warp, forward_warp (soft z-buffer splatting)
 rays:       ray_directions, distance_to_depth, sample_patches, sample_along_rays, ray_points
-rendering:  render_weights, expected_depth, expected_values, opacity
+rendering:  render_weights, expected_depth, expected_values, opacity, render_depth
 bev:        BevSpec (cell_centres, kitti360_skyeye)
 voxels:     VoxelGridSpec (centres, normalise, bev_spec, kitti360_skyeye), lift_uniform,
             lift_feature_image, resample_grid, collapse_perspective, collapse_bev, columns_in_view
@@ -46,7 +46,7 @@ from letsmap.geometry.camera import (
 )
 from letsmap.geometry.chunking import map_chunks
 from letsmap.geometry.rays import distance_to_depth, ray_directions, ray_points, sample_along_rays, sample_patches
-from letsmap.geometry.rendering import expected_depth, expected_values, opacity, render_weights
+from letsmap.geometry.rendering import expected_depth, expected_values, opacity, render_depth, render_weights
 from letsmap.geometry.sampling import Masked, grid_sample_float32, in_image, pixels_to_grid, sample_pixels
 from letsmap.geometry.se3 import (
     axis_angle_to_rotation,
@@ -99,6 +99,7 @@ __all__ = [
     "ray_directions",
     "ray_points",
     "relative_pose",
+    "render_depth",
     "render_weights",
     "resample_grid",
     "resize_intrinsics",

@@ -3,12 +3,19 @@
 alpha_i = 1 - exp(-sigma_i * delta_i), T_i = prod_{j<i} (1 - alpha_j) = exp(-sum_{j<i} sigma_j delta_j),
 w_i = T_i * alpha_i, with delta_i = d_{i+1} - d_i and a large last delta (the ray ends in a wall).
 The transmittance is computed from the summed optical depth, which is exact and stable.
+``render_depth`` renders a density field (any function of camera-frame points) along pixel rays.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Literal
+
 import torch
 from torch import Tensor
+
+from letsmap.geometry.chunking import map_chunks
+from letsmap.geometry.rays import distance_to_depth, ray_directions, sample_along_rays
 
 
 def render_weights(sigma: Tensor, distances: Tensor, last_delta: float = 1e10) -> Tensor:
@@ -33,3 +40,33 @@ def expected_values(weights: Tensor, values: Tensor) -> Tensor:
 def opacity(weights: Tensor) -> Tensor:
     """Accumulated opacity ``[...]`` in [0, 1]: 0 for an empty ray, 1 for one that hits a surface."""
     return weights.sum(dim=-1)
+
+
+def render_depth(
+    density: Callable[[Tensor, Tensor], Tensor],
+    uv: Tensor,
+    intrinsics: Tensor,
+    near: float,
+    far: float,
+    samples: int,
+    spacing: Literal["depth", "disparity", "log"],
+    stratified: bool,
+    chunk_size: int,
+) -> tuple[Tensor, Tensor]:
+    """Camera-frame depth and opacity ``[B, R]`` of the rays through pixels ``uv [B, R, 2]``.
+
+    ``density(directions [B, r, 3], distances [B, r, S])`` gives sigma ``[B, r, S]`` at the points
+    along unit camera rays; ``samples`` distances per ray in [near, far] (``sample_along_rays``),
+    ``chunk_size`` rays at a time to bound memory.
+    """
+
+    def render(uv_chunk: Tensor) -> tuple[Tensor, Tensor]:
+        directions = ray_directions(uv_chunk, intrinsics)  # [B, r, 3]
+        distances = sample_along_rays(
+            near, far, samples, shape=uv_chunk.shape[:2], spacing=spacing, stratified=stratified, device=uv.device
+        )  # [B, r, S]
+        sigma = density(directions, distances)
+        weights = render_weights(sigma, distances)  # [B, r, S]
+        return distance_to_depth(expected_depth(weights, distances), directions), opacity(weights)
+
+    return map_chunks(render, uv, chunk_size=chunk_size, dim=1)

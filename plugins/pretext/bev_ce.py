@@ -14,7 +14,7 @@ import torch
 import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 
-from letsmap.api import Batch, LetsMapModel, PluginSpec, PretextOutput, PretextTask, Requires, hookimpl, spec
+from letsmap.api import Batch, ModelOutputs, PluginSpec, PretextOutput, PretextTask, Requires, hookimpl, spec
 
 IGNORE = 255
 CLASS_WEIGHT_PRESETS = {  # SkyEye's kitti_defaults.ini, in the order road ... truck of BEV_CLASSES
@@ -35,7 +35,10 @@ class BevCrossEntropyConfig(BaseModel):
 
 
 class BevCrossEntropy(PretextTask):
+    """Applies the ``bev`` head to the forward's voxels."""
+
     kind = "bev_ce"
+    reads = frozenset({"voxels"})
 
     def __init__(self, config: BevCrossEntropyConfig) -> None:
         super().__init__()
@@ -44,10 +47,10 @@ class BevCrossEntropy(PretextTask):
         weights = None if weights is None else torch.tensor(weights)
         self.register_buffer("class_weights", weights, persistent=False)
 
-    def forward(self, model: LetsMapModel, batch: Batch) -> PretextOutput:
+    def forward(self, outputs: ModelOutputs, batch: Batch) -> PretextOutput:
         if batch.bev is None:
             raise ValueError(f"bev_ce: batch {batch.sample_ids[:3]}... has no BEV labels (batch.bev is None)")
-        logits = model.predict_bev(batch).logits  # [B, K, rows, cols]
+        logits = outputs.head("bev")(outputs.voxels).logits  # [B, K, rows, cols]
         target = batch.bev.long()  # [B, rows', cols']
         if logits.shape[-2:] != target.shape[-2:]:
             logits = F.interpolate(logits, size=target.shape[-2:], mode="bilinear", align_corners=False)

@@ -14,7 +14,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import Tensor
 
-from letsmap.api import Batch, LetsMapModel, PluginSpec, PretextOutput, PretextTask, Requires, hookimpl, spec
+from letsmap.api import Batch, ModelOutputs, PluginSpec, PretextOutput, PretextTask, Requires, hookimpl, spec
 
 
 class DepthSupervisedConfig(BaseModel):
@@ -50,25 +50,23 @@ def depth_error(depth: Tensor, truth: Tensor, target: str) -> Tensor:
 
 
 class DepthSupervised(PretextTask):
+    """Renders its rays with the forward's ``rays`` (the field on the geometric features)."""
+
     kind = "depth_supervised"
+    reads = frozenset({"geometry"})
 
     def __init__(self, config: DepthSupervisedConfig) -> None:
         super().__init__()
         self.config = config
 
-    def forward(self, model: LetsMapModel, batch: Batch) -> PretextOutput:
+    def forward(self, outputs: ModelOutputs, batch: Batch) -> PretextOutput:
         if batch.depth is None:
             raise ValueError("depth_supervised: the dataset gives no depth truth (data.depth = true, or a depth root)")
-        field = model.geometric.field if model.geometric is not None else None
-        if field is None:
-            raise ValueError("depth_supervised: the model has no geometric pathway (model.geometric)")
-        reference = batch.images[:, 0, 0]  # [B, 3, H, W]
+        field = outputs.rays.field
         truth_map = batch.depth[:, 0, 0]  # [B, H, W]
-        height, width = truth_map.shape[-2:]
+        width = truth_map.shape[-1]
         uv, valid = draw_supervised_pixels(truth_map, field.near, field.far, self.config.rays)
-        uv = uv.to(reference.device)
-        geometry = model.geometric_features(model.encode(reference))
-        rays = model.render_rays(geometry, batch.intrinsics[:, 0], uv, (height, width), stratified=model.training)
+        rays = outputs.rays.render(uv.to(truth_map.device))
         index = uv[..., 1].long() * width + uv[..., 0].long()  # [B, R]
         truth = truth_map.reshape(truth_map.shape[0], -1).gather(1, index)  # [B, R]
         error = depth_error(rays.depth.float(), truth.clamp(min=1e-3), self.config.target)

@@ -39,7 +39,7 @@ from torch import Tensor
 
 from letsmap.api import (
     Batch,
-    LetsMapModel,
+    ModelOutputs,
     PluginSpec,
     PretextOutput,
     PretextTask,
@@ -144,21 +144,22 @@ def min_over_views(errors: list[Tensor], valids: list[Tensor]) -> tuple[Tensor, 
 
 
 class PhotometricLoss(PretextTask):
+    """Renders the rays of its patches with the forward's ``rays`` (the field on the geometric features)."""
+
     kind = "photometric"
+    reads = frozenset({"geometry"})
 
     def __init__(self, config: PhotometricConfig) -> None:
         super().__init__()
         self.config = config
 
-    def forward(self, model: LetsMapModel, batch: Batch) -> PretextOutput:
+    def forward(self, outputs: ModelOutputs, batch: Batch) -> PretextOutput:
         batch_size, steps, cameras, height, width = batch.shape
         if steps * cameras < 2:
             raise ValueError("photometric: the window needs a second image (camera or timestep)")
         reference = batch.images[:, 0, 0]  # [B, 3, H, W]
-        geometry = model.geometric_features(model.encode(reference))
         uv = sample_patches(batch_size, height, width, self.config.num_patches, self.config.patch_size)
-        uv = uv.to(reference.device)  # [B, R, 2]
-        rays = model.render_rays(geometry, batch.intrinsics[:, 0], uv, (height, width), stratified=model.training)
+        rays = outputs.rays.render(uv.to(reference.device))  # uv [B, R, 2]
         output = self.loss_from_depth(batch, rays.uv, rays.depth)
         if self.config.smoothness_weight > 0:
             size = self.config.patch_size

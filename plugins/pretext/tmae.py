@@ -2,8 +2,9 @@
 
 1. A random mask hides ``mask_ratio`` of the non-overlapping ``mask_patch`` squares of I_0
    (camera 0, t0); the patch is a multiple of the backbone's mask granularity.
-2. ``model.lift`` builds V_0 from the masked image's semantic features times the density of the
-   unmasked image's geometric pathway; masked voxels hold the mask token [M].
+2. The model's forward (this task reads ``voxels`` and draws the mask) builds V_0 from the masked
+   image's semantic features times the density of the unmasked image's geometric pathway; masked
+   voxels hold the mask token [M].
 3. For each timestep i, V_0 is seen from camera 0 at t_i: the rays of that camera (at the RGB
    head's feature stride) are sampled at ``collapse_samples`` depths, mapped into the t0 grid by
    T_{i->0} = inv(pose_0) @ pose_i and averaged over the valid voxels of V_0. That is the paper's
@@ -34,8 +35,9 @@ from torch import Tensor
 
 from letsmap.api import (
     Batch,
-    LetsMapModel,
+    ModelOutputs,
     PluginSpec,
+    PretextModel,
     PretextOutput,
     PretextTask,
     Reconstruction,
@@ -92,23 +94,38 @@ def _repeat_cells(cells: Tensor, size: int) -> Tensor:
 
 
 class TemporalMae(PretextTask):
+    """Reads the forward's masked ``voxels``, the voxel grid and the RGB head."""
+
     kind = "tmae"
+    reads = frozenset({"voxels"})
 
     def __init__(self, config: TmaeConfig) -> None:
         super().__init__()
         self.config = config
 
-    def reconstruct(self, model: LetsMapModel, batch: Batch, mask: Tensor) -> Reconstruction:
-        """Predicted (normalised) images of camera 0 at t0..t_{n-1} from the masked I_0."""
+    def draw_mask(self, batch: Batch, granularity: int) -> Tensor:
+        config = self.config
+        batch_size, _, _, height, width = batch.shape
+        problems = self._patch_problems(granularity)
+        if problems:
+            raise ValueError(f"tmae: {problems[0]}")
+        if height % config.mask_patch or width % config.mask_patch:
+            raise ValueError(f"tmae: image size {height}x{width} must be a multiple of mask_patch {config.mask_patch}")
+        return random_patch_mask(
+            batch_size, height, width, config.mask_patch, config.mask_ratio, granularity, batch.images.device
+        )
+
+    def reconstruct(self, outputs: ModelOutputs, batch: Batch) -> Reconstruction:
+        """Predicted (normalised) images of camera 0 at t0..t_{n-1} from the masked I_0's voxels."""
         config = self.config
         _, steps, _, height, width = batch.shape
         steps = min(steps, config.timesteps or steps)
-        voxels = model.lift(batch.images[:, 0, 0], batch.intrinsics[:, 0], mask)
-        head = model.head(config.head)
+        voxels = outputs.voxels
+        head = outputs.head(config.head)
         stride = head.stride
         feature_size = (height // stride, width // stride)
         intrinsics = resize_intrinsics(batch.intrinsics[:, 0], (height, width), feature_size)
-        grid = model.grid
+        grid = outputs.grid
         samples = config.collapse_samples or 2 * grid.nz
         depths = torch.linspace(grid.voxel_size / 2, grid.z_max, samples, device=voxels.features.device)
         poses = batch.cam_to_world()[:, :, 0]  # [B, T, 4, 4] camera 0
@@ -139,26 +156,21 @@ class TemporalMae(PretextTask):
             return voxels.density
         return voxels.density * voxels.visible + (1 - voxels.visible)  # a mask-token voxel weighs 1
 
-    def problems(self, model: LetsMapModel) -> list[str]:
-        patch, granularity = self.config.mask_patch, model.backbone.mask_granularity
+    def problems(self, model: PretextModel) -> list[str]:
+        return self._patch_problems(model.mask_granularity)
+
+    def _patch_problems(self, granularity: int) -> list[str]:
+        patch = self.config.mask_patch
         if patch % granularity:
             return [f"mask_patch {patch} must be a multiple of the backbone's mask granularity {granularity}"]
         return []
 
-    def forward(self, model: LetsMapModel, batch: Batch) -> PretextOutput:
+    def forward(self, outputs: ModelOutputs, batch: Batch) -> PretextOutput:
         config = self.config
-        batch_size, _, _, height, width = batch.shape
-        granularity = model.backbone.mask_granularity
-        problems = self.problems(model)
-        if problems:
-            raise ValueError(f"tmae: {problems[0]}")
-        if height % config.mask_patch or width % config.mask_patch:
-            raise ValueError(f"tmae: image size {height}x{width} must be a multiple of mask_patch {config.mask_patch}")
-        mask = random_patch_mask(
-            batch_size, height, width, config.mask_patch, config.mask_ratio, granularity, batch.images.device
-        )
-        reconstruction = self.reconstruct(model, batch, mask)
-        masked_pixels = mask_to_pixels(mask, granularity)  # [B, 1, H, W]
+        if outputs.mask is None:
+            raise ValueError("tmae: the model's outputs are not of a masked image (run it through run_pretexts)")
+        reconstruction = self.reconstruct(outputs, batch)
+        masked_pixels = mask_to_pixels(outputs.mask, batch.shape[-1] // outputs.mask.shape[-1])  # [B, 1, H, W]
         terms, logs = [], {}
         for t in range(reconstruction.images.shape[1]):
             target = batch.images[:, t, 0]

@@ -8,6 +8,8 @@ the real ``LetsMapModel`` (backbone, geometric.adapter, geometric.field, lifting
 from __future__ import annotations
 
 import copy
+from collections.abc import Collection
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import torch
@@ -19,7 +21,7 @@ from letsmap.data.batch import Batch, Sample
 from letsmap.data.source import DatasetSource
 from letsmap.engine.runner import ModelBuilders
 from letsmap.hookspecs import hookimpl
-from letsmap.parts import BevPrediction, PretextOutput
+from letsmap.parts import MODEL_OUTPUTS, BevPrediction, PretextOutput, PretextTask
 from letsmap.registry import Registry
 from letsmap.slots import PluginSpec
 
@@ -117,8 +119,19 @@ class Geometric(nn.Module):
         self.adapter, self.field = adapter, field
 
 
+@dataclass
+class ToyOutputs:
+    """What the toy model's forward gives its pretext tasks (the toy's ModelOutputs)."""
+
+    reconstruction: Tensor | None = None  # [B, 3, H, W] in [0, 1]
+    depth: Tensor | None = None  # [B, H, W]
+    bev: BevPrediction | None = None
+
+
 class ToyModel(nn.Module):
     """The LetsMapModel interface on a few convolutions."""
+
+    mask_granularity = 1
 
     def __init__(self, backbone: nn.Module, geometric: Geometric, lifting: nn.Module, heads: nn.ModuleDict) -> None:
         super().__init__()
@@ -126,15 +139,23 @@ class ToyModel(nn.Module):
         self.semantic = None
         self.mode = "pretrain"
 
-    def features(self, batch: Batch) -> Tensor:
-        return torch.relu(self.backbone(batch.images[:, 0, 0]))  # [B, W, H, W]
+    def forward(self, batch: Batch, mask: Tensor | None = None, wanted: Collection[str] = MODEL_OUTPUTS) -> ToyOutputs:
+        features = torch.relu(self.backbone(batch.images[:, 0, 0]))  # [B, W, H, W]
+        outputs = ToyOutputs()
+        if "geometry" in wanted:
+            geometry = self.geometric.adapter(features)
+            outputs.reconstruction = torch.sigmoid(self.heads["rgb"](geometry))
+            outputs.depth = 1.0 + F.softplus(self.geometric.field(geometry))[:, 0]
+        if "voxels" in wanted:
+            pooled = F.adaptive_avg_pool2d(self.lifting(features), (ROWS, COLS))
+            outputs.bev = BevPrediction(logits=self.heads["bev"](pooled))  # [B, K, rows, cols]
+        return outputs
 
     def predict_bev(self, batch: Batch) -> BevPrediction:
-        pooled = F.adaptive_avg_pool2d(self.lifting(self.features(batch)), (ROWS, COLS))
-        return BevPrediction(logits=self.heads["bev"](pooled))  # [B, K, rows, cols]
+        return self(batch, wanted={"voxels"}).bev
 
     def predict_depth(self, batch: Batch) -> Tensor:
-        return 1.0 + F.softplus(self.geometric.field(self.geometric.adapter(self.features(batch))))[:, 0]
+        return self(batch, wanted={"geometry"}).depth
 
     def default_trainable(self, mode: str) -> list[str]:
         return ["geometric", "heads.rgb"] if mode == "pretrain" else ["lifting", "heads.bev"]
@@ -143,35 +164,35 @@ class ToyModel(nn.Module):
         self.mode = mode
 
 
-class ToyRecon(nn.Module):
-    """Reconstruct the (noised) input and regress depth: uses the backbone, adapter, field and rgb head."""
+class ToyRecon(PretextTask):
+    """Reconstruct the image under random noise and regress depth: uses the backbone, adapter, field and rgb head."""
+
+    reads = frozenset({"geometry"})
 
     def __init__(self, config: ToyReconConfig) -> None:
         super().__init__()
         self.kind, self.config, self.calls = config.kind, config, 0
 
-    def forward(self, model: ToyModel, batch: Batch) -> PretextOutput:
+    def forward(self, outputs: ToyOutputs, batch: Batch) -> PretextOutput:
         self.calls += 1
         image = batch.images[:, 0, 0]
         noisy = image + self.config.noise * torch.randn_like(image)
-        features = torch.relu(model.backbone(noisy))
-        reconstruction = torch.sigmoid(model.heads["rgb"](model.geometric.adapter(features)))
-        depth = model.predict_depth(batch)
-        loss = F.mse_loss(reconstruction, image) + 0.01 * depth.mean()
+        loss = F.mse_loss(outputs.reconstruction, noisy) + 0.01 * outputs.depth.mean()
         if self.config.nan_after is not None and self.calls > self.config.nan_after:
             loss = loss * float("nan")
-        visuals = {"masked_input": noisy.clamp(0, 1).detach(), "reconstruction": reconstruction.detach()}
+        visuals = {"masked_input": noisy.clamp(0, 1).detach(), "reconstruction": outputs.reconstruction.detach()}
         return PretextOutput(loss=loss, logs={"mse": float(loss.detach())}, visuals=visuals)
 
 
-class ToyBevCE(nn.Module):
+class ToyBevCE(PretextTask):
+    reads = frozenset({"voxels"})
+
     def __init__(self, config: ToyBevConfig) -> None:
         super().__init__()
         self.kind = config.kind
 
-    def forward(self, model: ToyModel, batch: Batch) -> PretextOutput:
-        logits = model.predict_bev(batch).logits
-        return PretextOutput(loss=F.cross_entropy(logits, batch.bev, ignore_index=255))
+    def forward(self, outputs: ToyOutputs, batch: Batch) -> PretextOutput:
+        return PretextOutput(loss=F.cross_entropy(outputs.bev.logits, batch.bev, ignore_index=255))
 
 
 def _conv(cin: int, cout: int) -> nn.Module:

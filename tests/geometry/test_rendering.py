@@ -4,7 +4,7 @@ import math
 
 import torch
 
-from letsmap.geometry import expected_depth, expected_values, opacity, render_weights, sample_along_rays
+from letsmap.geometry import expected_depth, expected_values, opacity, render_depth, render_weights, sample_along_rays
 
 
 def test_step_density_renders_its_depth_within_one_sample_interval() -> None:
@@ -45,3 +45,18 @@ def test_weights_match_the_cumulative_product_form() -> None:
     alpha = 1 - torch.exp(-sigma * deltas)
     transmittance = torch.cumprod(torch.cat([torch.ones(4, 3, 1), 1 - alpha[..., :-1]], dim=-1), dim=-1)
     torch.testing.assert_close(render_weights(sigma, distances), transmittance * alpha)
+
+
+def test_render_depth_finds_a_wall_at_the_sample_it_starts_on_through_every_pixel() -> None:
+    """A wall at camera-frame z >= 4.8 m, samples every 1 m of ray distance from 1 to 9 m (bin centres, chunks of 3):
+    the ray through the principal point stops at its first sample past the wall, distance 5 (depth 5); the
+    oblique ray along (3, 0, 4) / 5 at distance 6 (z = 4.8, depth 4.8)."""
+    intrinsics = torch.tensor([[[4.0, 0.0, 2.0], [0.0, 4.0, 2.0], [0.0, 0.0, 1.0]]])
+    uv = torch.tensor([[[2.0, 2.0], [5.0, 2.0], [2.0, 2.0], [5.0, 2.0]]])  # u = 5: x / z = 3 / 4, (3, 0, 4) / 5
+
+    def wall(directions: torch.Tensor, distances: torch.Tensor) -> torch.Tensor:
+        return torch.where(directions[..., None, 2] * distances >= 4.8 - 1e-4, 1e4, 0.0)
+
+    depth, alpha = render_depth(wall, uv, intrinsics, 0.5, 9.5, 9, "depth", stratified=False, chunk_size=3)
+    torch.testing.assert_close(depth, torch.tensor([[5.0, 4.8, 5.0, 4.8]]))
+    torch.testing.assert_close(alpha, torch.ones(1, 4))

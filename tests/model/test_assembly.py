@@ -10,6 +10,7 @@ import torch
 
 from letsmap.data.batch import Batch
 from letsmap.model import LetsMapModel, build_model, build_pretexts
+from letsmap.parts import run_pretexts
 from letsmap.recipe import VoxelGridConfig
 from letsmap.registry import Registry
 from tests.model.scene import street_batch
@@ -21,7 +22,7 @@ FINETUNE = [{"kind": "bev_ce"}]
 
 def _run(model: LetsMapModel, batch: Batch, registry: Registry, pretexts: list[dict[str, Any]]) -> torch.Tensor:
     tasks = build_pretexts([pretext_config(registry, p) for p in pretexts], registry)
-    loss = sum(task(model, batch).loss for task in tasks)
+    loss = sum(out.loss for out in run_pretexts(model, tasks, batch))
     loss.backward()
     return loss
 
@@ -140,7 +141,7 @@ def test_tmae_trains_the_density_field_only_when_the_pathways_share_gradients(
     model = build_model(model_section(registry, pretrain_lifting_gradient=routing), registry)
     model.set_mode("pretrain")
     (tmae,) = build_pretexts([pretext_config(registry, {"kind": "tmae", "mask_patch": 32})], registry)
-    tmae(model, street).loss.backward()
+    run_pretexts(model, [tmae], street)[0].loss.backward()
     field_grads = [p.grad for p in model.geometric.field.parameters()]
     assert any(g is not None and g.abs().sum() > 0 for g in field_grads) == reaches_field
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.semantic.parameters())
@@ -155,14 +156,14 @@ def test_each_pathway_trains_only_its_own_neck_on_a_frozen_encoder(registry: Reg
     assert (model.semantic.neck is not None) == (necks == "per_pathway")
     pretexts = ({"kind": "photometric", "num_patches": 4}, {"kind": "tmae", "mask_patch": 28})
     photometric, tmae = build_pretexts([pretext_config(registry, p) for p in pretexts], registry)
-    tmae(model, batch).loss.backward()
+    run_pretexts(model, [tmae], batch)[0].loss.backward()
     grads = _grads(model)
     assert _module_has_grad(grads, "semantic.adapter")
     assert _module_has_grad(grads, "backbone.neck") == (necks == "shared")  # T-MAE reaches the shared neck only
     if necks == "per_pathway":
         assert _module_has_grad(grads, "semantic.neck")
         model.zero_grad(set_to_none=True)
-        photometric(model, batch).loss.backward()
+        run_pretexts(model, [photometric], batch)[0].loss.backward()
         grads = _grads(model)
         assert _module_has_grad(grads, "backbone.neck") and not _module_has_grad(grads, "semantic.neck")
 
@@ -176,3 +177,21 @@ def test_an_unmasked_lift_runs_the_frozen_encoder_once_for_both_necks(registry: 
     model.backbone.encoder.register_forward_hook(lambda *_: calls.append(1))
     model.predict_bev(batch)
     assert len(calls) == 1
+
+
+@pytest.mark.parametrize("necks", ["per_pathway", "shared"])
+def test_a_pretraining_step_runs_the_backbone_twice_and_each_adapter_once(registry: Registry, necks: str) -> None:
+    """Photometric, supervised depth and T-MAE from one forward: the encoder unmasked and masked, one pass of each
+    adapter and of the lifting, however many tasks read the geometric features."""
+    batch = street_batch(height=224, width=224, steps=2, cameras=1)
+    backbone = {"kind": "dinov2", "variant": "tiny"}
+    model = build_model(model_section(registry, backbone=backbone, pathway_necks=necks), registry)
+    model.set_mode("pretrain")
+    calls: dict[str, int] = {}
+    for name in ("backbone.encoder", "geometric.adapter", "semantic.adapter", "lifting"):
+        calls[name] = 0
+        model.get_submodule(name).register_forward_hook(lambda *_, name=name: calls.__setitem__(name, calls[name] + 1))
+    pretexts = [{"kind": "photometric", "num_patches": 4}, {"kind": "depth_supervised"}]
+    loss = _run(model, batch, registry, [*pretexts, {"kind": "tmae", "mask_patch": 28}])
+    assert torch.isfinite(loss)
+    assert calls == {"backbone.encoder": 2, "geometric.adapter": 1, "semantic.adapter": 1, "lifting": 1}

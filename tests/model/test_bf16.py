@@ -8,6 +8,7 @@ import torch
 from letsmap.data.batch import Batch
 from letsmap.engine.precision import MixedPrecision
 from letsmap.model import build_model, build_pretexts
+from letsmap.parts import run_pretexts
 from letsmap.registry import Registry
 from tests.model.tiny import model_section, pretext_config
 
@@ -28,7 +29,7 @@ def test_one_bf16_training_step_on_cpu_updates_the_weights(registry: Registry, s
         before = [p.detach().clone() for p in params]
         optimizer = torch.optim.SGD(params, lr=1e-2)
         with precision.autocast():
-            loss = sum(task(model, street).loss for task in pretexts)
+            loss = sum(out.loss for out in run_pretexts(model, pretexts, street))
         assert torch.isfinite(loss), mode
         precision.backward(loss)
         precision.step(optimizer)

@@ -8,7 +8,7 @@ import torch
 from letsmap.data.batch import Batch
 from letsmap.geometry.camera import pixel_grid
 from letsmap.model import LetsMapModel, build_model, build_pretexts
-from letsmap.parts import PretextTask
+from letsmap.parts import PretextTask, run_pretexts
 from letsmap.registry import Registry
 from tests.model.scene import street_batch
 from tests.model.tiny import model_section, pretext_config
@@ -28,7 +28,7 @@ def _losses(model: LetsMapModel, batch: Batch, tasks: list[PretextTask]) -> list
     """Every task's loss on the first of the training draws (patches, jitter, mask): overfitting, not generalising."""
     torch.manual_seed(0)
     with torch.no_grad():
-        return [task(model, batch).loss.item() for task in tasks]
+        return [out.loss.item() for out in run_pretexts(model, tasks, batch)]
 
 
 def _overfit(model: LetsMapModel, batch: Batch, tasks: list[PretextTask], steps: int, lr: float) -> None:
@@ -36,7 +36,7 @@ def _overfit(model: LetsMapModel, batch: Batch, tasks: list[PretextTask], steps:
     optimiser = torch.optim.Adam(trainable, lr=lr)
     for step in range(steps):
         torch.manual_seed(step % 2)  # two fixed draws of patches and masks, cycled
-        loss = sum(task(model, batch).loss for task in tasks)
+        loss = sum(out.loss for out in run_pretexts(model, tasks, batch))
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()

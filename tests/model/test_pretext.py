@@ -14,7 +14,7 @@ from letsmap.builtins.pretext.photometric import edge_aware_smoothness, gaussian
 from letsmap.builtins.pretext.tmae import patch_statistics, random_patch_mask
 from letsmap.data.batch import Batch
 from letsmap.model import build_model, build_pretexts
-from letsmap.parts import BevPrediction
+from letsmap.parts import BevPrediction, ModelOutputs, run_pretexts
 from letsmap.registry import Registry
 from tests.model.tiny import model_section, pretext_config
 
@@ -40,11 +40,13 @@ def test_tmae_refuses_to_mask_in_finetuning_and_checks_the_patch(registry: Regis
     tmae = build_pretexts([pretext_config(registry, {"kind": "tmae", "mask_patch": 32})], registry)[0]
     model.set_mode("finetune")
     with pytest.raises(ValueError, match="masking is off in finetuning"):
-        tmae(model, street)
+        run_pretexts(model, [tmae], street)
     model.set_mode("pretrain")
     odd = build_pretexts([pretext_config(registry, {"kind": "tmae", "mask_patch": 28})], registry)[0]
     with pytest.raises(ValueError, match="multiple of the backbone's mask granularity 32"):
-        odd(model, street)
+        run_pretexts(model, [odd], street)
+    with pytest.raises(ValueError, match=r"\['tmae', 'tmae'\] each mask the image"):
+        run_pretexts(model, [tmae, tmae], street)
 
 
 def test_gaussian_blur_keeps_constants_and_mass_and_sigma_zero_is_identity() -> None:
@@ -86,12 +88,12 @@ def test_supervised_pixels_are_drawn_only_where_truth_is_in_range() -> None:
 
 def test_bev_ce_weights_each_pixel_by_its_class_and_ohem_keeps_the_hardest_share() -> None:
     """Uniform logits: every labelled pixel costs ln 2, times its class weight (1 or 3); 255 is ignored."""
-    model = SimpleNamespace(predict_bev=lambda batch: BevPrediction(logits=torch.zeros(1, 2, 1, 4)))
+    outputs = ModelOutputs(heads={"bev": lambda voxels: BevPrediction(logits=torch.zeros(1, 2, 1, 4))})
     batch = SimpleNamespace(bev=torch.tensor([[[0, 1, 255, 0]]]), sample_ids=["a"])
     weighted = BevCrossEntropy(BevCrossEntropyConfig(class_weights=[1.0, 3.0]))
-    assert math.isclose(weighted(model, batch).loss.item(), 5 * math.log(2) / 3, rel_tol=1e-6)
+    assert math.isclose(weighted(outputs, batch).loss.item(), 5 * math.log(2) / 3, rel_tol=1e-6)
     hardest = BevCrossEntropy(BevCrossEntropyConfig(class_weights=[1.0, 3.0], ohem=0.5))
-    assert math.isclose(hardest(model, batch).loss.item(), 3 * math.log(2), rel_tol=1e-6)  # top 1 of 3
+    assert math.isclose(hardest(outputs, batch).loss.item(), 3 * math.log(2), rel_tol=1e-6)  # top 1 of 3
 
 
 def test_bev_ce_skyeye_preset_is_skyeyes_eight_kitti360_weights() -> None:

@@ -19,6 +19,7 @@ from typer.testing import CliRunner
 from letsmap.cli import app
 from letsmap.data.batch import collate
 from letsmap.model import build_model, build_pretexts
+from letsmap.parts import run_pretexts
 from letsmap.plugin_manager import load_plugins
 from letsmap.recipe import load_raw, load_recipe
 from letsmap.registry import Registry
@@ -58,7 +59,7 @@ def test_paper_recipe_runs_one_forward_at_tiny_scale(path: Path, registry: Regis
     for stage in recipe.stages:
         model.set_mode(stage.mode)
         for pretext in build_pretexts(stage.pretext, registry):
-            loss = pretext(model, batch).loss
+            loss = run_pretexts(model, [pretext], batch)[0].loss
             assert loss.ndim == 0 and torch.isfinite(loss), f"{stage.name}/{pretext.kind}: loss {loss}"
             assert loss.requires_grad, f"{stage.name}/{pretext.kind}: the loss reaches no trainable weight"
 
