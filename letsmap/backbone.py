@@ -18,15 +18,21 @@ which ``load_checkpoint`` reads back; ``letsmap weights convert`` is these two c
 
 Every backbone kind offers a ``tiny`` variant so that the shared test matrix and CPU
 experiments can build it in milliseconds.
+
+A backbone is two steps: :meth:`Backbone.encoder_maps` (the pretrained encoder) and
+:meth:`Backbone.neck_maps` (the layers on top, once per neck). Inside :meth:`Backbone.cached` a
+frozen backbone's unmasked encoder passes go through an :class:`EncoderCache` (finetuning's
+feature cache, ``letsmap.engine.feature_cache``): the encoder runs once per image, not per epoch.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
-from contextlib import AbstractContextManager, nullcontext
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import torch
 from safetensors.torch import load_file, save_file
@@ -137,6 +143,14 @@ def load_matching(
     return report
 
 
+class EncoderCache(Protocol):
+    """Where a frozen encoder's maps of unmasked images are kept between passes."""
+
+    def maps(self, images: Tensor, compute: Callable[[Tensor], list[Tensor]]) -> list[Tensor]:
+        """The maps of normalised ``images [N, 3, H, W]``, calling ``compute`` on those not kept yet."""
+        ...
+
+
 def mask_to_pixels(mask: Tensor, granularity: int) -> Tensor:
     """Cell mask ``[N, H/g, W/g]`` (True = masked) -> pixel mask ``[N, 1, H, W]``."""
     return mask.repeat_interleave(granularity, 1).repeat_interleave(granularity, 2)[:, None]
@@ -145,8 +159,8 @@ def mask_to_pixels(mask: Tensor, granularity: int) -> Tensor:
 class Backbone(nn.Module):
     """Image encoder with three output scales; see the module docstring for the contract.
 
-    Subclasses set ``self.encoder`` (the pretrained part) and implement :meth:`encode`; they call
-    :meth:`set_frozen` once their modules exist.
+    Subclasses set ``self.encoder`` (the pretrained part) and implement :meth:`encoder_maps` (and
+    :meth:`neck_maps` when they have a neck); they call :meth:`set_frozen` once their modules exist.
     """
 
     strides: tuple[int, int, int] = (8, 16, 32)
@@ -156,6 +170,7 @@ class Backbone(nn.Module):
         self.channels = tuple(channels)
         self.mask_granularity = mask_granularity
         self.frozen = False
+        self.feature_cache: EncoderCache | None = None  # set by ``cached``
         self.register_buffer("pixel_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("pixel_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
@@ -179,6 +194,17 @@ class Backbone(nn.Module):
     def encoder_grad(self) -> AbstractContextManager[None]:
         """No autograd graph through a frozen encoder: saves its activations' memory."""
         return torch.no_grad() if self.frozen else nullcontext()
+
+    @contextmanager
+    def cached(self, cache: EncoderCache) -> Iterator[None]:
+        """Unmasked encoder passes read and fill ``cache`` inside this block; only a frozen encoder's maps keep."""
+        if not self.frozen:
+            raise ValueError(f"{type(self).__name__}: only a frozen encoder's features can be cached")
+        self.feature_cache = cache
+        try:
+            yield
+        finally:
+            self.feature_cache = None
 
     def forward(self, images: Tensor, mask: Tensor | None = None, neck: nn.Module | None = None) -> list[Tensor]:
         """``images [N, 3, H, W]`` in [0, 1], ``mask [N, H/g, W/g]`` bool -> ``[N, C_i, H/s_i, W/s_i]``.
@@ -204,11 +230,30 @@ class Backbone(nn.Module):
             )
         if any(neck is not None for neck in necks) and self.trainable_neck() is None:
             raise ValueError(f"{type(self).__name__} has no neck of its own; a pathway's neck cannot replace it")
-        return self.encode((images - self.pixel_mean) / self.pixel_std, mask, necks)
+        x = (images - self.pixel_mean) / self.pixel_std
+        if mask is None and self.feature_cache is not None:
+            maps = self.feature_cache.maps(x, self._encoder_pass)
+        else:
+            maps = self._encoder_pass(x, mask)
+        return self.neck_maps(maps, (h, w), necks)
 
-    def encode(self, x: Tensor, mask: Tensor | None, necks: Sequence[nn.Module | None]) -> list[list[Tensor]]:
-        """Normalised images ``[N, 3, H, W]`` (+ mask) -> the three feature maps through each of ``necks``."""
+    def _encoder_pass(self, x: Tensor, mask: Tensor | None = None) -> list[Tensor]:
+        """The encoder's maps, contiguous: the necks compute bit for bit the same on maps read from a cache."""
+        with self.encoder_grad():
+            return [m.contiguous() for m in self.encoder_maps(x, mask)]
+
+    def encoder_maps(self, x: Tensor, mask: Tensor | None) -> list[Tensor]:
+        """Normalised images ``[N, 3, H, W]`` (+ mask) -> the pretrained encoder's maps (what ``frozen`` fixes)."""
         raise NotImplementedError
+
+    def neck_maps(
+        self, maps: list[Tensor], image_size: tuple[int, int], necks: Sequence[nn.Module | None]
+    ) -> list[list[Tensor]]:
+        """The encoder's ``maps`` of ``image_size`` images -> the three feature maps through each of ``necks``.
+
+        Without a neck of its own (a CNN) the encoder's maps are the feature maps, for every entry (all None).
+        """
+        return [maps for _ in necks]
 
     def trainable_neck(self) -> nn.Module | None:
         """The layers on top of the encoder that map its output to the three maps, if it has any.
@@ -257,9 +302,7 @@ class InputMaskedBackbone(Backbone):
         self.encoder = encoder
         self.set_frozen(frozen)
 
-    def encode(self, x: Tensor, mask: Tensor | None, necks: Sequence[nn.Module | None]) -> list[list[Tensor]]:
+    def encoder_maps(self, x: Tensor, mask: Tensor | None) -> list[Tensor]:
         if mask is not None:
             x = x.masked_fill(mask_to_pixels(mask, self.mask_granularity), 0.0)
-        with self.encoder_grad():
-            maps = self.encoder(x)
-        return [maps for _ in necks]  # no neck of its own: every entry is None (checked in forward_necks)
+        return self.encoder(x)

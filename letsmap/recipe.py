@@ -220,6 +220,12 @@ class StageRecipe(Strict):
     )
     log_every: int = Field(10, ge=1)
     checkpoint_every: int | None = Field(None, ge=1)
+    feature_cache: bool = Field(
+        False,
+        description="keep the frozen encoder's maps of unmasked images on disk (<run>/feature_cache), so each image "
+        "is encoded once, not once per epoch; off in the paper; refused when the encoder trains or data.augment "
+        "changes pixels",
+    )
 
 
     @field_validator("best_metric")

@@ -102,6 +102,12 @@ def model_problems(recipe: Any, registry: Registry, build_model: ModelFactory) -
         problem = unmatched_trainable(model, stage.trainable) if stage.trainable is not None else None
         if problem is not None:
             problems.append(f"stages.{index}.trainable: {problem}")
+        if stage.feature_cache and not getattr(model.backbone, "frozen", False):
+            problems.append(
+                f"stages.{index}.feature_cache: the backbone's encoder trains (model.backbone.frozen is not true), so "
+                f"its features change every step: set model.backbone.frozen = true or stages.{index}.feature_cache = "
+                "false"
+            )
     lifting = getattr(model, "lifting", None)
     if grid is None or lifting is None:
         return problems
@@ -157,14 +163,22 @@ def check_label_extent(source: DatasetSource, grid: VoxelGridSpec | None) -> Non
 
 
 def data_problems(recipe: Any, source: DatasetSource) -> list[str]:
-    """The labels cover the voxel grid; each stage has a batch of training windows (labelled ones in finetuning)."""
+    """The labels cover the voxel grid; each stage has a batch of training windows (labelled ones in finetuning);
+    a feature cache sees unaugmented pixels."""
     problems = []
     try:
         check_label_extent(source, grid_spec(recipe.model.voxel_grid) if recipe.model.voxel_grid else None)
     except RecipeRunError as error:
         problems.append(str(error))
+    augmented = source.augmentation is not None and source.augmentation.active
     for index, stage in enumerate(recipe.stages):
         where = f"stages.{index} ('{stage.name}')"
+        if stage.feature_cache and augmented:
+            problems.append(
+                f"stages.{index}.feature_cache: data.augment changes the pixels of the training images (colour jitter "
+                "or horizontal flip), so no image is encoded twice the same: turn data.augment off or set "
+                f"stages.{index}.feature_cache = false"
+            )
         try:
             ids, _ = stage_train_ids(stage_source(source, stage), stage)
         except (LetsMapError, ValueError) as error:

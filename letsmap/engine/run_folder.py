@@ -14,6 +14,8 @@ Layout under ``--out`` (default ``runs/<recipe name>``)::
     eval/<stage>.json|md   every evaluation of the stage and the priors ("prior: ..." rows, see
                            letsmap.engine.priors), Markdown in the paper's table layout
     pictures/<stage>/step_<n>/   PNGs of each evaluation
+    feature_cache/         a frozen encoder's maps per image, for stages with ``feature_cache = true``
+                           (letsmap.engine.feature_cache)
     result.json            written by ``letsmap experiment run`` when the run is done
 
 ``--overwrite`` deletes only a marked folder whose top level holds nothing but these entries, and
@@ -36,7 +38,8 @@ from letsmap.errors import LetsMapError
 
 MARKER, LOCK = ".letsmap-run", ".letsmap-lock"
 RUN_ENTRIES = frozenset(
-    {MARKER, LOCK, "recipe.json", "labels", "checkpoints", "metrics.jsonl", "eval", "pictures", "result.json", "tb"}
+    {MARKER, LOCK, "recipe.json", "labels", "checkpoints", "metrics.jsonl", "eval", "pictures", "result.json", "tb",
+     "feature_cache"}  # fmt: skip
 )
 
 
@@ -127,6 +130,10 @@ class RunFolder:
 
     def pictures(self, stage: str, step: int) -> Path:
         return self.root / "pictures" / stage / f"step_{step:08d}"
+
+    @property
+    def feature_cache(self) -> Path:
+        return self.root / "feature_cache"
 
     @property
     def marker(self) -> Path:

@@ -18,7 +18,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -48,6 +48,7 @@ from letsmap.engine.checkpoint import (
 )
 from letsmap.engine.distributed import DistContext, all_reduce_sum, any_rank, barrier, init_distributed, shutdown
 from letsmap.engine.evaluation import EvalResult, evaluate, field_depth_range, has_geometry
+from letsmap.engine.feature_cache import FeatureCache
 from letsmap.engine.loggers import RunLog
 from letsmap.engine.metrics import write_tables
 from letsmap.engine.optim import build_optimizer, lr_factor, set_lr
@@ -275,7 +276,8 @@ class Runner:
         if checkpoint is not None:  # a resumed stage keeps its best score and the rows of its evaluation table
             state.best = checkpoint.meta.get("best_score")
             state.evaluations = self._earlier_evaluations(stage, start)
-        metrics = self._train(state, trained, batches, start)
+        with self._feature_cache(stage):
+            metrics = self._train(state, trained, batches, start)
         if self.ctx.is_main:
             self.hooks.letsmap_stage_end(stage=stage.name, metrics=metrics, out_dir=self.folder.root)
         return metrics
@@ -349,6 +351,14 @@ class Runner:
         return metrics
 
     # --- pieces ----------------------------------------------------------------------------------
+
+    def _feature_cache(self, stage: StageRecipe) -> AbstractContextManager[None]:
+        """With ``stage.feature_cache``, the frozen encoder's maps are kept in the run folder while the stage runs."""
+        if not stage.feature_cache:
+            return nullcontext()
+        backbone, section = self.model.backbone, self.resolved["model"]["backbone"]
+        root, precision = self.folder.feature_cache, self.recipe.runtime.precision
+        return backbone.cached(FeatureCache.for_encoder(root, section, backbone.encoder, precision))
 
     def _initial_weights(self, index: int, stage: StageRecipe) -> None:
         """Weights of the previous stage's end, then ``init_from`` (filtered by ``init_keys``) on top."""

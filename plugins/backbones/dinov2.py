@@ -93,12 +93,15 @@ class DinoV2Backbone(Backbone):
         self.neck = nn.ModuleList(TokenReassembly(arch.embed_dim, c) for c in self.channels)
         self.set_frozen(frozen)
 
-    def encode(self, x: Tensor, mask: Tensor | None, necks: Sequence[nn.Module | None]) -> list[list[Tensor]]:
-        with self.encoder_grad():
-            grids = self.encoder(x, mask, self.out_blocks)  # 3 x [N, D, H/14, W/14]: once for every neck
-        sizes = [(x.shape[-2] // s, x.shape[-1] // s) for s in self.strides]
+    def encoder_maps(self, x: Tensor, mask: Tensor | None) -> list[Tensor]:
+        return self.encoder(x, mask, self.out_blocks)  # 3 x [N, D, H/14, W/14]: once for every neck
+
+    def neck_maps(
+        self, maps: list[Tensor], image_size: tuple[int, int], necks: Sequence[nn.Module | None]
+    ) -> list[list[Tensor]]:
+        sizes = [(image_size[0] // s, image_size[1] // s) for s in self.strides]
         layers = [self.neck if neck is None else neck for neck in necks]
-        return [[layer(grid, size) for layer, grid, size in zip(neck, grids, sizes, strict=True)] for neck in layers]
+        return [[layer(grid, size) for layer, grid, size in zip(neck, maps, sizes, strict=True)] for neck in layers]
 
     def trainable_neck(self) -> nn.Module:
         return self.neck

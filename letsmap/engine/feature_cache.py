@@ -1,0 +1,92 @@
+"""An opt-in cache of a frozen encoder's maps on disk, so that finetuning runs the encoder once per image.
+
+A finetuning stage with ``feature_cache = true`` trains 100 epochs on the same labelled frames
+on top of a frozen encoder (the paper's DINOv2): only the layers after it change. With the
+cache, each unmasked encoder pass looks up every image of the batch in one safetensors shard
+per image, and computes (and writes) only the images it has not seen. The key is exact, never
+a guess: the folder is named by a digest of the backbone's recipe section, the encoder's weights
+(after the stage's initial weights are loaded) and the autocast precision; the shard by a digest
+of the image's pixels and size as the encoder receives them (so a changed file, crop or resize
+is another image). The recipe refuses the cache for an encoder that trains or for augmentations
+that change pixels (``letsmap.engine.preflight``): no image would be seen twice.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file, save_file
+from torch import Tensor, nn
+
+from letsmap.engine.run_folder import temporary_path
+
+SHARD_SUFFIX = ".safetensors"
+
+
+def state_digest(module: nn.Module) -> str:
+    """sha256 of a module's state: every tensor's name, dtype, shape and bytes."""
+    digest = hashlib.sha256()
+    for name, tensor in module.state_dict().items():
+        digest.update(f"{name}|{tensor.dtype}|{tuple(tensor.shape)}".encode())
+        digest.update(tensor.detach().cpu().contiguous().view(torch.uint8).numpy().tobytes())
+    return digest.hexdigest()
+
+
+def image_digest(image: Tensor) -> str:
+    """sha256 of one normalised image ``[3, H, W]``: its size, dtype and pixels."""
+    digest = hashlib.sha256(f"{image.dtype}|{tuple(image.shape)}".encode())
+    digest.update(image.detach().cpu().contiguous().view(torch.uint8).numpy().tobytes())
+    return digest.hexdigest()
+
+
+class FeatureCache:
+    """Encoder maps per image under ``folder``: ``<image digest>.safetensors`` with tensors "0", "1", ..."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.hits = self.misses = 0
+
+    @classmethod
+    def for_encoder(cls, root: Path, backbone: dict[str, Any], encoder: nn.Module, precision: str) -> FeatureCache:
+        """The cache folder under ``root`` of this encoder: its recipe section, weights and precision."""
+        identity = {"backbone": backbone, "weights": state_digest(encoder), "precision": precision}
+        return cls(Path(root) / hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:32])
+
+    def maps(self, images: Tensor, compute: Callable[[Tensor], list[Tensor]]) -> list[Tensor]:
+        """The encoder's maps ``[N, C_i, h_i, w_i]`` of normalised ``images [N, 3, H, W]``: read where cached,
+        ``compute``d (and written) for the images that are not."""
+        keys = [image_digest(image) for image in images]
+        found: list[list[Tensor] | None] = [self._read(key, images.device) for key in keys]
+        missing = [i for i, maps in enumerate(found) if maps is None]
+        self.hits += len(keys) - len(missing)
+        self.misses += len(missing)
+        if missing:
+            computed = compute(images[missing])  # each [M, C_i, h_i, w_i]
+            for row, i in enumerate(missing):
+                found[i] = [level[row] for level in computed]
+                self._write(keys[i], found[i])
+        return [torch.stack([maps[level] for maps in found]) for level in range(len(found[0]))]
+
+    def _path(self, key: str) -> Path:
+        return self.folder / f"{key}{SHARD_SUFFIX}"
+
+    def _read(self, key: str, device: torch.device) -> list[Tensor] | None:
+        path = self._path(key)
+        if not path.is_file():
+            return None
+        tensors = load_file(path, device=str(device))
+        return [tensors[str(level)] for level in range(len(tensors))]
+
+    def _write(self, key: str, maps: list[Tensor]) -> None:
+        """Atomically: a shard is whole or absent, whichever process wrote it."""
+        path = self._path(key)
+        partial = temporary_path(path)
+        save_file({str(level): m.detach().cpu().contiguous() for level, m in enumerate(maps)}, partial)
+        os.replace(partial, path)
