@@ -3,8 +3,10 @@
 Run: ``python bench/bench_letsmap.py [--threads 1] [--quick]``. Each case runs in a fresh
 subprocess, so its peak memory (max RSS) is its own, and the script prints one table:
 
-- paper: DINOv2 ViT-B/14 forward vs full BEV inference at 448x1344 (ratio), and one pretraining
-  step (photometric + T-MAE, batch 1, window 4, SkyEye's voxel grid): time and peak memory;
+- paper: DINOv2 ViT-B/14 forward vs full BEV inference at 448x1344 (ratio), one pretraining
+  step (photometric + T-MAE, batch 1, window 4, SkyEye's voxel grid): time, peak memory and its
+  ratio to the backbone forward; one finetuning epoch (2 labelled frames, batch 1) with the frozen
+  encoder's feature cache against one without (ratio);
 - quickstart: training throughput (samples/s) of ``recipes/quickstart.toml``'s pretraining and
   finetuning steps on its own synthetic data;
 - scaling: the quickstart pretraining step with windows of 1, 2 and 4 timesteps, and with its
@@ -112,6 +114,10 @@ def main() -> None:
           f"ratio {paper['bev_over_backbone']:.2f} (target <= 1.3)")  # fmt: skip
     print(f"paper: pretraining step {paper['pretrain_step_s']:.2f} s, peak memory {paper['peak_gib']:.2f} GiB "
           f"(target < 16), {paper['voxels']} voxels")  # fmt: skip
+    print(f"paper: pretraining step / backbone forward {paper['step_over_backbone']:.2f} (target <= 3.5)")
+    print(f"paper: finetuning epoch ({paper['finetune_frames']} frames) {paper['finetune_epoch_s']:.2f} s, with the "
+          f"feature cache {paper['finetune_epoch_cached_s']:.2f} s, ratio {paper['cached_over_uncached']:.2f} "
+          "(target <= 0.25)")  # fmt: skip
     print("| case | voxels | step (s) | samples/s | peak RSS (GiB) | step / window 1 |")
     print("|---|---|---|---|---|---|")
     unit = results["window 1"]["step_s"]

@@ -9,7 +9,10 @@ prints:
 - one pretraining step (photometric + T-MAE forward and backward, batch 1): seconds and the
   process's peak resident memory above what it held before (targets: < 16 GB);
 - one BEV inference (``predict_bev`` under no_grad) against the backbone's forward alone: the
-  ratio (target: <= 1.3).
+  ratio (target: <= 1.3); the pretraining step against it too (target: <= 3.5);
+- one finetuning epoch (BEV cross-entropy, batch 1, ``frames`` labelled frames) with the frozen
+  encoder's maps read from the feature cache (filled by a first epoch) against one without it
+  (target: <= 0.25).
 
 Peak memory is ``resource.getrusage`` max RSS, which only grows: inference runs first, so its
 peak is measured before the larger pretraining step.
@@ -19,11 +22,14 @@ from __future__ import annotations
 
 import argparse
 import resource
+import tempfile
 import time
+from pathlib import Path
 
 import torch
 
 from letsmap.data.batch import Batch
+from letsmap.engine.feature_cache import FeatureCache
 from letsmap.geometry.camera import intrinsics_matrix
 from letsmap.geometry.se3 import make_pose
 from letsmap.model import LetsMapModel, build_model, build_pretexts
@@ -54,8 +60,9 @@ def paper_model(registry: Registry, variant: str) -> LetsMapModel:
     return build_model(section, registry)
 
 
-def random_window(height: int, width: int, steps: int, cameras: int = 2) -> Batch:
-    """Random images, a KITTI-360-like pinhole (f ~ 0.41 W) and a rig driving 1 m per timestep."""
+def random_window(height: int, width: int, steps: int, cameras: int = 2, bev: tuple[int, int] | None = None) -> Batch:
+    """Random images, a KITTI-360-like pinhole (f ~ 0.41 W) and a rig driving 1 m per timestep; with ``bev``
+    (rows, cols), random labels of the 8 classes."""
     k = intrinsics_matrix(0.41 * width, 0.41 * width, (width - 1) / 2, (height - 1) / 2)
     eye = torch.eye(3, dtype=torch.float64)
     offsets = [make_pose(eye, torch.tensor([0.6 * c, 0.0, 0.0], dtype=torch.float64)) for c in range(cameras)]
@@ -66,6 +73,7 @@ def random_window(height: int, width: int, steps: int, cameras: int = 2) -> Batc
         cam_to_ego=torch.stack(offsets)[None].float(),
         ego_poses=torch.stack(poses)[None, :, None].expand(-1, -1, cameras, -1, -1).clone(),  # [1, T, C, 4, 4]
         sample_ids=["bench;0000000000"],
+        bev=torch.randint(0, 8, (1, *bev)) if bev is not None else None,
     )
 
 
@@ -75,8 +83,33 @@ def timed(fn: object) -> tuple[float, object]:
     return time.perf_counter() - start, result
 
 
-def measure_paper(height: int, width: int, variant: str, window: int, repeats: int) -> dict[str, float]:
-    """Time and peak memory of BEV inference vs the backbone alone, and of one pretraining step."""
+def finetuning_epochs(model: LetsMapModel, registry: Registry, frames: list[Batch], folder: Path) -> dict[str, float]:
+    """Seconds of one finetuning epoch over ``frames`` with the encoder's maps read from a feature cache
+    (filled by a first, untimed epoch) and of one without it."""
+    model.set_mode("finetune")
+    model.train()
+    pretexts = build_pretexts([registry.spec("pretext", "bev_ce").config()], registry)
+    optimiser = torch.optim.SGD([p for p in model.parameters() if p.requires_grad], lr=1e-3)
+
+    def epoch() -> None:
+        for batch in frames:
+            optimiser.zero_grad()
+            run_pretexts(model, pretexts, batch)[0].loss.backward()
+            optimiser.step()
+
+    with model.backbone.cached(FeatureCache.for_encoder(folder, {"bench": "paper"}, model.backbone.encoder, "fp32")):
+        epoch()
+        cached_s, _ = timed(epoch)
+    uncached_s, _ = timed(epoch)
+    return {"finetune_epoch_cached_s": cached_s, "finetune_epoch_s": uncached_s,
+            "cached_over_uncached": cached_s / uncached_s}  # fmt: skip
+
+
+def measure_paper(
+    height: int, width: int, variant: str, window: int, repeats: int, frames: int = 2
+) -> dict[str, float]:
+    """Time and peak memory of BEV inference vs the backbone alone, of one pretraining step, and the time of a
+    finetuning epoch over ``frames`` labelled frames with and without the feature cache."""
     torch.manual_seed(0)
     registry = load_plugins(autoload=False).registry
     model = paper_model(registry, variant)
@@ -99,7 +132,11 @@ def measure_paper(height: int, width: int, variant: str, window: int, repeats: i
         sum(out.loss for out in run_pretexts(model, pretexts, batch)).backward()
 
     step_s, _ = timed(step)
+    pretrain_peak = peak_rss_gib() - base
     grid = model.grid
+    labelled = [random_window(height, width, 1, cameras=1, bev=(grid.nz, grid.nx)) for _ in range(frames)]
+    with tempfile.TemporaryDirectory() as folder:
+        finetuning = finetuning_epochs(model, registry, labelled, Path(folder))
     return {
         "voxels": grid.nx * grid.ny * grid.nz,
         "backbone_s": backbone_s,
@@ -107,8 +144,11 @@ def measure_paper(height: int, width: int, variant: str, window: int, repeats: i
         "bev_over_backbone": bev_s / backbone_s,
         "inference_peak_gib": inference_peak,
         "pretrain_step_s": step_s,
-        "pretrain_peak_gib": peak_rss_gib() - base,
+        "step_over_backbone": step_s / backbone_s,
+        "pretrain_peak_gib": pretrain_peak,
         "process_peak_gib": peak_rss_gib(),
+        "finetune_frames": frames,
+        **finetuning,
     }
 
 
@@ -132,10 +172,15 @@ def main() -> None:
     print(f"backbone forward        {r['backbone_s']:8.2f} s")
     print(f"BEV inference           {r['bev_inference_s']:8.2f} s   ratio {r['bev_over_backbone']:.2f} (target <= 1.3)")
     print(f"inference peak RSS      {r['inference_peak_gib']:8.2f} GiB above start")
-    print(f"pretraining step        {r['pretrain_step_s']:8.2f} s")
+    print(f"pretraining step        {r['pretrain_step_s']:8.2f} s   ratio {r['step_over_backbone']:.2f} "
+          "(target <= 3.5)")  # fmt: skip
     print(
         f"pretraining peak RSS    {r['pretrain_peak_gib']:8.2f} GiB above start "
         f"({r['process_peak_gib']:.2f} GiB total) (target < 16)"
+    )
+    print(
+        f"finetuning epoch        {r['finetune_epoch_s']:8.2f} s, {r['finetune_epoch_cached_s']:.2f} s with the "
+        f"feature cache ({r['finetune_frames']} frames)   ratio {r['cached_over_uncached']:.2f} (target <= 0.25)"
     )
 
 
