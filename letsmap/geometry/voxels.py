@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 from letsmap.geometry.bev import BevSpec
@@ -92,6 +93,41 @@ def _sample_grid(volume: Tensor, spec: VoxelGridSpec, points: Tensor) -> Masked:
     sampled = grid_sample_float32(volume, coords[:, None, None])  # [B, F, 1, 1, N]
     inside = (coords.abs() <= 1).all(dim=-1)[:, None]  # [B, 1, N]
     return Masked(values=sampled[:, :, 0, 0], valid=inside)
+
+
+def _ray_sums(volume: Tensor, spec: VoxelGridSpec, points: Tensor) -> Tensor:
+    """Sums of the trilinear samples of ``volume [B, F, Y, Z, X]`` at grid-frame points ``[B, R, S, 3]`` along each
+    of the R rays -> ``[B, F, R]`` (zero outside the grid, as ``_sample_grid``).
+
+    Written as one weighted embedding bag of the 8 corner voxels of every sample: the same sums as
+    ``grid_sample`` and a sum, but its backward is an indexed add, where 3D ``grid_sample``'s CPU
+    backward took 40 % of a pretraining step at the paper's grid.
+    """
+    batch, channels = volume.shape[:2]
+    rays, samples = points.shape[1:3]
+    counts = (spec.nx, spec.nz, spec.ny)  # grid_sample's (W, H, D) order of the coordinates
+    size = torch.tensor(counts, dtype=torch.float32, device=volume.device)
+    position = ((spec.normalise(points.to(torch.float32)) + 1) * size - 1) / 2  # [B, R, S, 3] voxel indices (x, z, y)
+    low = position.floor()
+    above = position - low  # [B, R, S, 3]: weight of the upper corner along each axis
+    low = low.long()
+    axis_weights, axis_index = [], []  # per axis [B, R, S, 2]: lower and upper corner
+    for axis, count in enumerate(counts):
+        corners = torch.stack([low[..., axis], low[..., axis] + 1], dim=-1)
+        weights = torch.stack([1 - above[..., axis], above[..., axis]], dim=-1)
+        axis_weights.append(weights * ((corners >= 0) & (corners < count)))  # zero padding outside
+        axis_index.append(corners.clamp(0, count - 1))
+    (wx, wz, wy), (ix, iz, iy) = axis_weights, axis_index
+    weights = wy[..., :, None, None] * wz[..., None, :, None] * wx[..., None, None, :]  # [B, R, S, 2, 2, 2]
+    index = (iy[..., :, None, None] * spec.nz + iz[..., None, :, None]) * spec.nx + ix[..., None, None, :]
+    cells = spec.ny * spec.nz * spec.nx
+    index = index + torch.arange(batch, device=volume.device).view(batch, 1, 1, 1, 1, 1) * cells
+    table = volume.to(torch.promote_types(volume.dtype, torch.float32)).permute(0, 2, 3, 4, 1).reshape(-1, channels)
+    sums = F.embedding_bag(
+        index.reshape(batch * rays, -1), table, per_sample_weights=weights.reshape(batch * rays, -1).to(table.dtype),
+        mode="sum",
+    )  # [B * R, F]
+    return sums.reshape(batch, rays, channels).transpose(1, 2).to(volume.dtype)
 
 
 def lift_uniform(
@@ -204,8 +240,8 @@ def collapse_perspective(
 
     def ray_sums(ray_chunk: Tensor) -> Tensor:  # [B, R, 3] -> [B, R, F+1]
         points = (ray_chunk[:, :, None] * depths[:, None, :, None]).reshape(batch, -1, 3)  # [B, R*S, 3]
-        samples = _sample_grid(weighted, spec, transform_points(camera_to_grid, points)).values  # [B, F+1, R*S]
-        return samples.reshape(batch, weighted.shape[1], ray_chunk.shape[1], -1).sum(dim=-1).transpose(1, 2)
+        points = transform_points(camera_to_grid, points).reshape(batch, ray_chunk.shape[1], -1, 3)  # [B, R, S, 3]
+        return _ray_sums(weighted, spec, points).transpose(1, 2)
 
     per_ray = ray_sums(rays) if chunk_size is None else map_chunks(ray_sums, rays, chunk_size=chunk_size, dim=1)
     sums = per_ray.transpose(1, 2)  # [B, F+1, HW]

@@ -16,6 +16,7 @@ from letsmap.geometry import (
     resample_grid,
     resize_intrinsics,
 )
+from letsmap.geometry.voxels import _ray_sums, _sample_grid
 
 SPEC = VoxelGridSpec(voxel_size=0.5, nx=6, ny=3, nz=8, x_min=-1.5, y_min=-0.5, z_min=1.0)
 IDENTITY = torch.eye(4)[None]
@@ -175,3 +176,18 @@ def test_columns_in_view_is_the_union_of_the_cameras_frustums_in_bev_order() -> 
     assert not seen[0, -1, 0] and seen[0, 0, 0]  # near left column unseen, far left seen
     only_first = columns_in_view(SPEC, narrow[None, None], IDENTITY[None], (24, 32))
     assert torch.equal(only_first[0], (x.abs() <= z / 2).flip(0))
+
+
+def test_ray_sums_equal_trilinear_grid_samples_summed_along_each_ray_with_their_gradient() -> None:
+    """The embedding-bag collapse against grid_sample: points inside, on the border and outside the grid, batch 2."""
+    generator = torch.Generator().manual_seed(0)
+    volume = torch.randn(2, 3, SPEC.ny, SPEC.nz, SPEC.nx, generator=generator, requires_grad=True)
+    low = torch.tensor([SPEC.x_min, SPEC.y_min, SPEC.z_min]) - 1.0
+    high = torch.tensor([SPEC.x_max, SPEC.y_max, SPEC.z_max]) + 1.0
+    points = low + (high - low) * torch.rand(2, 5, 7, 3, generator=generator)  # 5 rays of 7 samples
+    sums = _ray_sums(volume, SPEC, points)
+    reference = _sample_grid(volume, SPEC, points.reshape(2, -1, 3)).values.reshape(2, 3, 5, 7).sum(-1)
+    torch.testing.assert_close(sums, reference, rtol=1e-5, atol=1e-6)
+    (grad,) = torch.autograd.grad((sums**2).sum(), volume)
+    (expected,) = torch.autograd.grad((reference**2).sum(), volume)
+    torch.testing.assert_close(grad, expected, rtol=1e-5, atol=1e-5)
