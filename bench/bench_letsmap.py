@@ -13,6 +13,7 @@ subprocess, so its peak memory (max RSS) is its own, and the script prints one t
   voxel grid at 1.0 m and at 0.5 m (8x the voxels), i.e. how the cost grows with the work.
 
 ``--quick`` shrinks the paper case to 224x448 with the tiny ViT (a smoke test of this script).
+The paper case's seconds are process CPU time (``bench_model.timed``), the others wall time.
 """
 
 from __future__ import annotations

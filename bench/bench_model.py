@@ -14,8 +14,9 @@ prints:
   encoder's maps read from the feature cache (filled by a first epoch) against one without it
   (target: <= 0.25).
 
-Peak memory is ``resource.getrusage`` max RSS, which only grows: inference runs first, so its
-peak is measured before the larger pretraining step.
+Times are CPU seconds of this process (``time.process_time``; run with one thread). Peak memory is
+``resource.getrusage`` max RSS, which only grows: inference runs first, so its peak is measured
+before the larger pretraining step.
 """
 
 from __future__ import annotations
@@ -78,9 +79,11 @@ def random_window(height: int, width: int, steps: int, cameras: int = 2, bev: tu
 
 
 def timed(fn: object) -> tuple[float, object]:
-    start = time.perf_counter()
+    """CPU seconds of this process running ``fn`` (with one torch thread, its compute: on shared cores the wall
+    clock also counts the other jobs, and swung a ratio of two back-to-back timings by 30 %)."""
+    start = time.process_time()
     result = fn()  # type: ignore[operator]
-    return time.perf_counter() - start, result
+    return time.process_time() - start, result
 
 
 def finetuning_epochs(model: LetsMapModel, registry: Registry, frames: list[Batch], folder: Path) -> dict[str, float]:
