@@ -151,6 +151,17 @@ class EncoderCache(Protocol):
         ...
 
 
+def is_channels_last(maps: Tensor) -> bool:
+    """Whether maps ``[N, C, h, w]`` lie channels last in memory (a ViT's token grid) rather than as NCHW."""
+    return maps.is_contiguous(memory_format=torch.channels_last) and not maps.is_contiguous()
+
+
+def dense_maps(maps: Tensor) -> Tensor:
+    """``maps`` with the standard strides of their layout (channels last or NCHW): the necks then compute bit for
+    bit the same on maps rebuilt in that layout (a feature cache's), and channels last stays fast for them."""
+    return maps.clone(memory_format=torch.channels_last) if is_channels_last(maps) else maps.contiguous()
+
+
 def mask_to_pixels(mask: Tensor, granularity: int) -> Tensor:
     """Cell mask ``[N, H/g, W/g]`` (True = masked) -> pixel mask ``[N, 1, H, W]``."""
     return mask.repeat_interleave(granularity, 1).repeat_interleave(granularity, 2)[:, None]
@@ -238,9 +249,8 @@ class Backbone(nn.Module):
         return self.neck_maps(maps, (h, w), necks)
 
     def _encoder_pass(self, x: Tensor, mask: Tensor | None = None) -> list[Tensor]:
-        """The encoder's maps, contiguous: the necks compute bit for bit the same on maps read from a cache."""
         with self.encoder_grad():
-            return [m.contiguous() for m in self.encoder_maps(x, mask)]
+            return [dense_maps(m) for m in self.encoder_maps(x, mask)]
 
     def encoder_maps(self, x: Tensor, mask: Tensor | None) -> list[Tensor]:
         """Normalised images ``[N, 3, H, W]`` (+ mask) -> the pretrained encoder's maps (what ``frozen`` fixes)."""

@@ -21,12 +21,15 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors import safe_open
+from safetensors.torch import save_file
 from torch import Tensor, nn
 
+from letsmap.backbone import is_channels_last
 from letsmap.engine.run_folder import temporary_path
 
 SHARD_SUFFIX = ".safetensors"
+CHANNELS_LAST, CONTIGUOUS = "channels_last", "contiguous"  # the memory layouts of the encoder's maps
 
 
 def state_digest(module: nn.Module) -> str:
@@ -51,7 +54,6 @@ class FeatureCache:
     def __init__(self, folder: Path) -> None:
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
-        self.hits = self.misses = 0
 
     @classmethod
     def for_encoder(cls, root: Path, backbone: dict[str, Any], encoder: nn.Module, precision: str) -> FeatureCache:
@@ -61,32 +63,42 @@ class FeatureCache:
 
     def maps(self, images: Tensor, compute: Callable[[Tensor], list[Tensor]]) -> list[Tensor]:
         """The encoder's maps ``[N, C_i, h_i, w_i]`` of normalised ``images [N, 3, H, W]``: read where cached,
-        ``compute``d (and written) for the images that are not."""
+        ``compute``d (and written) for the images that are not; in the memory layout ``compute`` gives them."""
         keys = [image_digest(image) for image in images]
-        found: list[list[Tensor] | None] = [self._read(key, images.device) for key in keys]
-        missing = [i for i, maps in enumerate(found) if maps is None]
-        self.hits += len(keys) - len(missing)
-        self.misses += len(missing)
+        found = [self._read(key, images.device) for key in keys]
+        missing = [i for i, entry in enumerate(found) if entry is None]
         if missing:
             computed = compute(images[missing])  # each [M, C_i, h_i, w_i]
+            layouts = [CHANNELS_LAST if is_channels_last(level) else CONTIGUOUS for level in computed]
             for row, i in enumerate(missing):
-                found[i] = [level[row] for level in computed]
-                self._write(keys[i], found[i])
-        return [torch.stack([maps[level] for maps in found]) for level in range(len(found[0]))]
+                found[i] = ([level[row] for level in computed], layouts)
+                self._write(keys[i], *found[i])
+        layouts = found[0][1]
+        return [
+            _in_layout(torch.stack([maps[level] for maps, _ in found]), layout) for level, layout in enumerate(layouts)
+        ]
 
     def _path(self, key: str) -> Path:
         return self.folder / f"{key}{SHARD_SUFFIX}"
 
-    def _read(self, key: str, device: torch.device) -> list[Tensor] | None:
+    def _read(self, key: str, device: torch.device) -> tuple[list[Tensor], list[str]] | None:
+        """One image's maps ``[C_i, h_i, w_i]`` and their layouts, or None when not cached."""
         path = self._path(key)
         if not path.is_file():
             return None
-        tensors = load_file(path, device=str(device))
-        return [tensors[str(level)] for level in range(len(tensors))]
+        with safe_open(path, framework="pt", device=str(device)) as shard:
+            layouts = json.loads(shard.metadata()["layouts"])
+            return [shard.get_tensor(str(level)) for level in range(len(layouts))], layouts
 
-    def _write(self, key: str, maps: list[Tensor]) -> None:
+    def _write(self, key: str, maps: list[Tensor], layouts: list[str]) -> None:
         """Atomically: a shard is whole or absent, whichever process wrote it."""
         path = self._path(key)
         partial = temporary_path(path)
-        save_file({str(level): m.detach().cpu().contiguous() for level, m in enumerate(maps)}, partial)
+        tensors = {str(level): m.detach().cpu().contiguous() for level, m in enumerate(maps)}
+        save_file(tensors, partial, metadata={"layouts": json.dumps(layouts)})
         os.replace(partial, path)
+
+
+def _in_layout(maps: Tensor, layout: str) -> Tensor:
+    """Stacked NCHW ``maps`` in the layout the encoder gave them, with its standard strides (``dense_maps``)."""
+    return maps.contiguous(memory_format=torch.channels_last) if layout == CHANNELS_LAST else maps

@@ -7,6 +7,7 @@ import torch
 import torch.nn.functional as F
 from pydantic import ValidationError
 
+from letsmap.backbone import dense_maps
 from letsmap.builtins.backbones.dinov2 import DinoV2Config, arch_of, build_dinov2, default_out_blocks
 from letsmap.builtins.backbones.vit import VisionTransformer, interpolate_pos_embed
 
@@ -96,7 +97,7 @@ def test_features_come_from_the_configured_blocks() -> None:
     with torch.no_grad():
         grids = backbone.encoder((images - backbone.pixel_mean) / backbone.pixel_std, None, blocks=[0, 1])
         features = backbone(images)
-    expected = [backbone.neck[i](grids[b], features[i].shape[-2:]) for i, b in enumerate((1, 0, 1))]
+    expected = [backbone.neck[i](dense_maps(grids[b]), features[i].shape[-2:]) for i, b in enumerate((1, 0, 1))]
     assert all(torch.equal(f, e) for f, e in zip(features, expected, strict=True))
 
 
