@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Literal, Protocol
 
 from torch import Tensor, nn
 
+from letsmap.geometry.rays import ray_points
 from letsmap.geometry.rendering import render_depth
 from letsmap.geometry.voxels import VoxelGridSpec
 
@@ -204,7 +205,7 @@ class DensityField(nn.Module, ABC):
         The same as ``forward`` at the points; a field may override it to share work between the
         samples of a ray (they all project to the same pixel).
         """
-        points = directions[..., None, :] * distances[..., None]  # [B, R, S, 3]
+        points = ray_points(directions, distances)  # [B, R, S, 3]
         return self(features, points.flatten(1, 2), intrinsics, image_size).reshape(distances.shape)
 
 

@@ -87,8 +87,10 @@ class ImageConditionedDensity(DensityField):
             self._start_at(config.initial_depth)
 
     def forward(self, features: FeatureMap, points: Tensor, intrinsics: Tensor, image_size: tuple[int, int]) -> Tensor:
+        projected = self._projected_features(features)
+
         def density(chunk: Tensor) -> Tensor:  # [B, n, 3] -> [B, n]
-            image, inside = self._image_part(features, project(chunk, intrinsics), image_size)
+            image, inside = self._image_part(projected, project(chunk, intrinsics), image_size)
             return self._sigma(image + self._distance_part(chunk.norm(dim=-1)), inside)
 
         return map_chunks(density, points, chunk_size=self.chunk_size, dim=1)  # [B, N]
@@ -102,30 +104,34 @@ class ImageConditionedDensity(DensityField):
         image_size: tuple[int, int],
     ) -> Tensor:
         samples = distances.shape[-1]
+        projected = self._projected_features(features)
 
         def density(rays: Tensor) -> Tensor:  # [B, r, 3 + S] -> [B, r, S]
-            image, inside = self._image_part(features, project(rays[..., :3], intrinsics), image_size)  # [B, r, hidden]
+            image, inside = self._image_part(projected, project(rays[..., :3], intrinsics), image_size)
             hidden = image[..., None, :] + self._distance_part(rays[..., 3:])  # [B, r, S, hidden]
             return self._sigma(hidden, inside[..., None])
 
         rays = torch.cat([directions, distances.to(directions.dtype)], dim=-1)  # [B, R, 3 + S]
         return map_chunks(density, rays, chunk_size=max(1, self.chunk_size // samples), dim=1)  # [B, R, S]
 
+    def _projected_features(self, features: FeatureMap) -> FeatureMap:
+        """The first layer's feature half applied to the map once per call: ``[B, hidden, h, w]``, same stride."""
+        weight = self.mlp[0].weight[:, : self.in_channels]  # [hidden, C]
+        return FeatureMap(F.conv2d(features.features, weight[:, :, None, None]), stride=features.stride)
+
     def _image_part(
-        self, features: FeatureMap, projection: Projection, image_size: tuple[int, int]
+        self, projected: FeatureMap, projection: Projection, image_size: tuple[int, int]
     ) -> tuple[Tensor, Tensor]:
         """First-layer terms of f(u) and gamma(u, v) at projections ``[B, N]``: ``[B, N, hidden]``, inside ``[B, N]``.
 
-        Points behind the camera or projecting outside the image are not inside (sigma 0 there).
+        ``projected``: ``_projected_features`` of the adapter's map. Points behind the camera or projecting
+        outside the image are not inside (sigma 0 there).
         """
-        first = self.mlp[0]
-        weight = first.weight[:, : self.in_channels]  # [hidden, C]
-        projected = F.conv2d(features.features, weight[:, :, None, None])  # [B, hidden, h, w]
-        uv_feature = (projection.uv + 0.5) / features.stride - 0.5  # same point in feature-map pixels
-        sampled = sample_pixels(projected, uv_feature)  # values [B, hidden, N], valid [B, 1, N]
+        uv_feature = (projection.uv + 0.5) / projected.stride - 0.5  # same point in feature-map pixels
+        sampled = sample_pixels(projected.features, uv_feature)  # values [B, hidden, N], valid [B, 1, N]
         inside = sampled.valid[:, 0] & (projection.depth > 1e-3)
         code = sinusoidal_encoding(pixels_to_grid(projection.uv, *image_size), self.frequencies, self.base_frequency)
-        image = sampled.values.transpose(1, 2) + F.linear(code, self._code_weight((0, 1)), first.bias)
+        image = sampled.values.transpose(1, 2) + F.linear(code, self._code_weight((0, 1)), self.mlp[0].bias)
         return image, inside
 
     def _distance_part(self, distance: Tensor) -> Tensor:
