@@ -50,10 +50,11 @@ class Checkpoint:
     rng: dict[str, Tensor] = field(default_factory=dict)
 
 
-def _tensor_digest(tensors: Mapping[str, Tensor]) -> str:
+def tensor_digest(tensors: Mapping[str, Tensor]) -> str:
+    """sha256 of named tensors: every name, dtype, shape and byte, in name order (on any device)."""
     digest = hashlib.sha256()
     for key in sorted(tensors):
-        t = tensors[key].contiguous()
+        t = tensors[key].detach().cpu().contiguous()
         digest.update(key.encode())
         digest.update(str(t.dtype).encode() + str(tuple(t.shape)).encode())
         digest.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
@@ -111,7 +112,7 @@ def save_checkpoint(
         tensors.update(optim_tensors)
     tensors.update({f"{RNG_PREFIX}{k}": v for k, v in (rng or {}).items()})
     tensors = _own_storage(tensors)
-    full_meta["sha256"] = _tensor_digest(tensors)
+    full_meta["sha256"] = tensor_digest(tensors)
     text = json.dumps(full_meta)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = temporary_path(path)
@@ -179,7 +180,7 @@ def load_checkpoint(path: Path | str, device: torch.device | str = "cpu") -> Che
             tensors = {key: handle.get_tensor(key) for key in handle.keys()}  # noqa: SIM118
     except (SafetensorError, OSError, ValueError, RuntimeError) as error:
         raise CheckpointError(f"{path}: cannot read tensors ({error}); the file is truncated or corrupted") from None
-    if _tensor_digest(tensors) != meta.get("sha256"):
+    if tensor_digest(tensors) != meta.get("sha256"):
         raise CheckpointError(f"{path}: tensor data does not match its checksum; the file is corrupted")
     parts: dict[str, dict[str, Tensor]] = {MODEL_PREFIX: {}, OPTIM_PREFIX: {}, RNG_PREFIX: {}}
     for key, value in tensors.items():

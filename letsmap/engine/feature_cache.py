@@ -26,26 +26,11 @@ from safetensors.torch import save_file
 from torch import Tensor, nn
 
 from letsmap.backbone import is_channels_last
+from letsmap.engine.checkpoint import tensor_digest
 from letsmap.engine.run_folder import temporary_path
 
 SHARD_SUFFIX = ".safetensors"
 CHANNELS_LAST, CONTIGUOUS = "channels_last", "contiguous"  # the memory layouts of the encoder's maps
-
-
-def state_digest(module: nn.Module) -> str:
-    """sha256 of a module's state: every tensor's name, dtype, shape and bytes."""
-    digest = hashlib.sha256()
-    for name, tensor in module.state_dict().items():
-        digest.update(f"{name}|{tensor.dtype}|{tuple(tensor.shape)}".encode())
-        digest.update(tensor.detach().cpu().contiguous().view(torch.uint8).numpy().tobytes())
-    return digest.hexdigest()
-
-
-def image_digest(image: Tensor) -> str:
-    """sha256 of one normalised image ``[3, H, W]``: its size, dtype and pixels."""
-    digest = hashlib.sha256(f"{image.dtype}|{tuple(image.shape)}".encode())
-    digest.update(image.detach().cpu().contiguous().view(torch.uint8).numpy().tobytes())
-    return digest.hexdigest()
 
 
 class FeatureCache:
@@ -58,13 +43,13 @@ class FeatureCache:
     @classmethod
     def for_encoder(cls, root: Path, backbone: dict[str, Any], encoder: nn.Module, precision: str) -> FeatureCache:
         """The cache folder under ``root`` of this encoder: its recipe section, weights and precision."""
-        identity = {"backbone": backbone, "weights": state_digest(encoder), "precision": precision}
+        identity = {"backbone": backbone, "weights": tensor_digest(encoder.state_dict()), "precision": precision}
         return cls(Path(root) / hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:32])
 
     def maps(self, images: Tensor, compute: Callable[[Tensor], list[Tensor]]) -> list[Tensor]:
         """The encoder's maps ``[N, C_i, h_i, w_i]`` of normalised ``images [N, 3, H, W]``: read where cached,
         ``compute``d (and written) for the images that are not; in the memory layout ``compute`` gives them."""
-        keys = [image_digest(image) for image in images]
+        keys = [tensor_digest({"image": image}) for image in images]  # its size, dtype and pixels
         found = [self._read(key, images.device) for key in keys]
         missing = [i for i, entry in enumerate(found) if entry is None]
         if missing:
