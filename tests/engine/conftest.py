@@ -3,8 +3,14 @@
 from pathlib import Path
 
 import pytest
+import torch
 
 from letsmap.commands import context
+
+# In-process runs use one thread, as the runs these tests start in processes of their own do
+# (engine_fixtures.letsmap_process): with two, float sums reduce in another order and a killed-and-resumed
+# run no longer matches the straight one bit for bit when this folder runs alone.
+torch.set_num_threads(1)
 
 
 @pytest.fixture(autouse=True)
