@@ -181,6 +181,7 @@ class Backbone(nn.Module):
         self.channels = tuple(channels)
         self.mask_granularity = mask_granularity
         self.frozen = False
+        self.held = False  # set by ``held_encoder``
         self.feature_cache: EncoderCache | None = None  # set by ``cached``
         self.register_buffer("pixel_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("pixel_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
@@ -203,8 +204,26 @@ class Backbone(nn.Module):
         return self
 
     def encoder_grad(self) -> AbstractContextManager[None]:
-        """No autograd graph through a frozen encoder: saves its activations' memory."""
-        return torch.no_grad() if self.frozen else nullcontext()
+        """No autograd graph through a frozen (or held) encoder: saves its activations' memory."""
+        return torch.no_grad() if self.frozen or self.held else nullcontext()
+
+    @contextmanager
+    def held_encoder(self) -> Iterator[None]:
+        """Encoder passes inside this block see it as a frozen one: no autograd graph and eval mode; necks train.
+
+        A trainable encoder shared by both pathways then learns from one of them only, as a frozen one
+        learns from neither (``model.pretrain_encoder_gradient``). Eval mode keeps the held pass (e.g. of a
+        masked image, 75 % zeros) out of the encoder's BatchNorm statistics, which the other pathway's
+        images alone then set, as they are at evaluation.
+        """
+        was_training = self.encoder.training
+        self.held = True
+        self.encoder.eval()
+        try:
+            yield
+        finally:
+            self.held = False
+            self.encoder.train(was_training)
 
     @contextmanager
     def cached(self, cache: EncoderCache) -> Iterator[None]:

@@ -16,6 +16,8 @@ Data flow (paper Sec. 3), for camera 0 at t0 of each window:
   pretraining sigma is a constant weight of the lifting by default (``pretrain_lifting_gradient =
   "semantic_only"``, the paper's disjoint pathways): T-MAE's loss, orders of magnitude larger than
   the photometric one, would otherwise reshape the density field (docs/results/depth_study.md);
+  likewise a trainable encoder (no pretrained DINOv2) can learn from the geometric pathway only
+  (``pretrain_encoder_gradient = "geometric_only"``), as the paper's frozen one learns from neither;
 - heads: ``heads.<name>`` modules; the pretext tasks and ``predict_bev`` call them by name.
 
 ``forward(batch, mask, wanted)`` is the one training forward: it computes the named outputs the
@@ -34,6 +36,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Collection
+from contextlib import nullcontext
 from dataclasses import replace
 from typing import Any, Literal
 
@@ -65,6 +68,7 @@ from letsmap.registry import Registry
 
 Mode = Literal["pretrain", "finetune"]
 LiftingGradient = Literal["semantic_only", "both_pathways"]
+EncoderGradient = Literal["both_pathways", "geometric_only"]
 MODES: tuple[Mode, ...] = ("pretrain", "finetune")
 
 
@@ -116,6 +120,7 @@ class LetsMapModel(nn.Module):
         ray_chunk: int = 8192,
         pretrain_lifting_gradient: LiftingGradient = "semantic_only",
         finetune_heads: tuple[str, ...] = (),
+        pretrain_encoder_gradient: EncoderGradient = "both_pathways",
     ) -> None:
         super().__init__()
         if geometric is None and semantic is None:
@@ -129,6 +134,7 @@ class LetsMapModel(nn.Module):
         self.grid = grid
         self.ray_chunk = ray_chunk
         self.pretrain_lifting_gradient = pretrain_lifting_gradient
+        self.pretrain_encoder_gradient = pretrain_encoder_gradient
         self.finetune_heads = finetune_heads  # heads that train in finetuning; every other head trains in pretraining
         self.mode: Mode = "pretrain"
 
@@ -198,8 +204,10 @@ class LetsMapModel(nn.Module):
         semantic = self.semantic if lift else None
         if semantic is None and lift and mask is not None:
             raise ValueError("model: a mask needs the semantic pathway (the recipe has semantic = None)")
+        # a trainable encoder learns from the geometric pathway only: the semantic pass builds no graph through it
+        hold = geometric is not None and self.mode == "pretrain" and self.pretrain_encoder_gradient == "geometric_only"
         features = semantic_maps = None  # backbone maps of the geometric and of the semantic pathway
-        if geometric is not None and semantic is not None and mask is None:  # both from one encoder pass
+        if geometric is not None and semantic is not None and mask is None and not hold:  # one encoder pass
             necks = (None,) if semantic.neck is None else (None, semantic.neck)
             maps = self.backbone.forward_necks(images, necks)
             features, semantic_maps = maps[0], maps[-1]
@@ -207,7 +215,8 @@ class LetsMapModel(nn.Module):
             if geometric is not None:
                 features = self.backbone(images)
             if semantic is not None:
-                semantic_maps = self.backbone(images, mask, semantic.neck)
+                with self.backbone.held_encoder() if hold else nullcontext():
+                    semantic_maps = self.backbone(images, mask, semantic.neck)
         image_size = (images.shape[-2], images.shape[-1])
         outputs = ModelOutputs(mask=mask, grid=self.grid, heads=self.heads)
         if geometric is not None:
@@ -323,7 +332,7 @@ def build_model(cfg: BaseModel, registry: Registry) -> LetsMapModel:
     heads = {name: registry.build("head", head_cfg)(head_inputs) for name, head_cfg in cfg.heads.items()}
     return LetsMapModel(
         backbone, geometric, semantic, lifting, heads, grid, pretrain_lifting_gradient=cfg.pretrain_lifting_gradient,
-        finetune_heads=tuple(cfg.finetune_heads),
+        finetune_heads=tuple(cfg.finetune_heads), pretrain_encoder_gradient=cfg.pretrain_encoder_gradient,
     )
 
 

@@ -91,6 +91,13 @@ class ModelRecipeBase(Strict):
         description="in pretraining, what the lifting's loss (T-MAE) trains: the semantic pathway only, sigma "
         "used as a constant weight (the paper's disjoint pathways), or the geometric pathway too",
     )
+    pretrain_encoder_gradient: Literal["both_pathways", "geometric_only"] = Field(
+        "both_pathways",
+        description="in pretraining, which pathways' losses train a trainable backbone encoder: both, or the "
+        "geometric pathway only (the semantic pathway's masked pass builds no graph through it), which keeps "
+        "T-MAE from reshaping the features the geometry reads, as the paper's frozen DINOv2 does; a frozen "
+        "encoder learns from neither",
+    )
     finetune_heads: tuple[str, ...] = Field(
         ("bev",),
         description="the heads (names in model.heads) that train in finetuning stages unless a stage's trainable "

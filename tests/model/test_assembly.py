@@ -147,8 +147,44 @@ def test_tmae_trains_the_density_field_only_when_the_pathways_share_gradients(
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.semantic.parameters())
 
 
+@pytest.mark.parametrize(("routing", "tmae_reaches_encoder"), [("both_pathways", True), ("geometric_only", False)])
+def test_a_trainable_encoder_learns_from_tmae_only_when_both_pathways_train_it(
+    registry: Registry, street: Batch, routing: str, tmae_reaches_encoder: bool
+) -> None:
+    backbone = {"kind": "resnet", "variant": "tiny", "frozen": False}
+    model = build_model(model_section(registry, backbone=backbone, pretrain_encoder_gradient=routing), registry)
+    model.set_mode("pretrain")
+    photometric, tmae = build_pretexts([pretext_config(registry, p) for p in PRETRAIN], registry)
+    run_pretexts(model, [tmae], street)[0].loss.backward()
+    grads = _grads(model)
+    assert _module_has_grad(grads, "backbone.encoder") == tmae_reaches_encoder
+    assert _module_has_grad(grads, "semantic.adapter")  # T-MAE still trains its own pathway
+    assert not model.backbone.held and model.backbone.encoder.training
+    model.zero_grad(set_to_none=True)
+    run_pretexts(model, [photometric, tmae], street)[0].loss.backward()
+    assert _module_has_grad(_grads(model), "backbone.encoder")  # the geometric pathway trains it either way
+
+
+def test_a_held_encoder_pass_builds_no_graph_and_leaves_batchnorm_statistics_alone(
+    registry: Registry, street: Batch
+) -> None:
+    backbone = registry.build("backbone", registry.spec("backbone", "resnet").config(variant="tiny", frozen=False))
+    images = street.images[:, 0, 0]
+    mask = torch.arange(2 * 6).reshape(1, 2, 6).expand(images.shape[0], -1, -1) % 4 != 0  # 3 of 4 cells masked
+    statistics = {n: b.clone() for n, b in backbone.encoder.named_buffers()}
+    with backbone.held_encoder():
+        maps = backbone(images, mask)
+    assert all(m.grad_fn is None for m in maps)
+    assert all(torch.equal(b, statistics[n]) for n, b in backbone.encoder.named_buffers())
+    assert backbone.encoder.training and not backbone.held
+    maps = backbone(images, mask)  # outside the block: a trainable encoder's ordinary pass
+    assert all(m.grad_fn is not None for m in maps)
+    assert any(not torch.equal(b, statistics[n]) for n, b in backbone.encoder.named_buffers())
+
+
 @pytest.mark.parametrize("necks", ["per_pathway", "shared"])
 def test_each_pathway_trains_only_its_own_neck_on_a_frozen_encoder(registry: Registry, necks: str) -> None:
+    torch.manual_seed(0)  # 4 random patches can all miss the next frame (about 1 draw in 12): no gradient at all
     batch = street_batch(height=224, width=224, steps=2, cameras=1)
     backbone = {"kind": "dinov2", "variant": "tiny"}
     model = build_model(model_section(registry, backbone=backbone, pathway_necks=necks), registry)
