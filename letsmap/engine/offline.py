@@ -93,6 +93,8 @@ def evaluate_checkpoint(
             "--allow-untrained-head"
         )
     model = restore_model(recipe, checkpoint, plugins, builders, device)
+    if hasattr(model, "set_mode"):
+        model.set_mode(stage.mode)  # a pretraining stage's pretexts (T-MAE) mask, as in training
     source = stage_source(plugins.registry.build("dataset", recipe.data), stage)
     check_label_extent(source, getattr(model, "grid", None))
     val_ids = stage_val_ids(source, stage)

@@ -40,6 +40,18 @@ def test_eval_refuses_the_miou_of_a_pretraining_checkpoint_unless_asked(
     assert allowed.exit_code == 0, allowed.output
 
 
+def test_eval_of_a_pretraining_stage_scores_its_masked_pretext_and_depth(
+    tiny_run: Path, tiny_cache: Path, tmp_path: Path
+) -> None:
+    """The pretraining stage's T-MAE masks the image: the model is evaluated in that stage's mode."""
+    pretrained = tiny_run / "checkpoints" / "pretrain" / "final.safetensors"
+    command = ["--no-plugins", "eval", str(TINY_REAL), f'--set=data.cache="{tiny_cache}"', f"--checkpoint={pretrained}"]
+    result = runner.invoke(cli.app, [*command, "--stage", "pretrain", "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    table = (tmp_path / "eval_pretrain.md").read_text()
+    assert "Val. pretext loss" in table and "prior: per-row median depth" in table
+
+
 def test_weights_convert_takes_the_backbone_of_a_run_checkpoint(tiny_run: Path, tmp_path: Path) -> None:
     final = tiny_run / "checkpoints" / "finetune" / "final.safetensors"
     target = tmp_path / "backbone.safetensors"
