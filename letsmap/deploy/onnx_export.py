@@ -49,6 +49,7 @@ ONNX_UNSUPPORTED = "onnx_unsupported"  # capability key: why a plugin's part can
 MAX_ABS_DIFFERENCE = 1e-4
 MIN_ARGMAX_AGREEMENT = 0.999
 OPSET = 18
+FOLD_SIZE_LIMIT = 1 << 20  # elements: constants up to 4 MiB (float32) are computed at export and stored
 RECIPE_KEY, PROVENANCE_KEY, PARITY_KEY = "letsmap.recipe", "letsmap.provenance", "letsmap.parity"
 
 
@@ -181,12 +182,36 @@ def trace_to_onnx(module: nn.Module, image: np.ndarray, intrinsics: np.ndarray, 
             onnx_program = torch.onnx.export(  # optimize=False: onnxscript's optimizer (0.7) drops the output of
                 program, args, dynamo=True, external_data=False, opset_version=OPSET, verbose=False,  # a clamp of
                 input_names=[IMAGE_INPUT, INTRINSICS_INPUT], output_names=[LOGITS_OUTPUT],  # a floor that gather_sample
-                optimize=False,  # uses; ONNX Runtime optimises the graph itself when it loads it
+                optimize=False,  # uses (its rewrite rules); fold_constants runs the passes that are needed
             )  # fmt: skip
         except Exception as error:
             first_line = (str(error).strip() or type(error).__name__).splitlines()[0]
             raise ExportError(f"the captured graph cannot be translated to ONNX opset {OPSET}: {first_line}") from None
+    fold_constants(onnx_program.model)
     return onnx_program.model_proto
+
+
+def fold_constants(model: Any) -> None:
+    """Compute the parts of an exported graph (an ``onnx_ir`` model, in place) that do not depend on the inputs.
+
+    ONNX Runtime folds constants itself, but not through the exporter's ``CastLike`` nodes, whose target type
+    comes from a runtime tensor (so a convolution's zero bias stayed an expression and blocked the
+    Conv + BatchNorm fusion), and it folds each copy of a constant separately. Here every constant up to
+    ``FOLD_SIZE_LIMIT`` elements is computed (the voxel centres, the field's distance code), equal constants
+    are merged, and then equal expressions: the density field and the lifting project the same voxel centres
+    with the same intrinsics, so their projections, gather indices and bilinear weights are computed once.
+    """
+    import onnx_ir as ir
+    from onnx_ir.passes import common
+    from onnxscript import optimizer
+
+    optimizer.fold_constants(model, input_size_limit=FOLD_SIZE_LIMIT, output_size_limit=FOLD_SIZE_LIMIT)
+    ir.passes.Sequential(
+        common.RemoveUnusedNodesPass(),
+        common.DeduplicateInitializersPass(size_limit=FOLD_SIZE_LIMIT),
+        common.CommonSubexpressionEliminationPass(),
+        common.RemoveUnusedNodesPass(),
+    )(model)
 
 
 def parity_inputs(camera: TrainingCamera, sample: Path | None) -> list[tuple[np.ndarray, np.ndarray]]:

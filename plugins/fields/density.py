@@ -27,6 +27,7 @@ from letsmap.api import (
     map_chunks,
     pixels_to_grid,
     project,
+    resize_intrinsics,
     sample_pixels,
     spec,
 )
@@ -70,6 +71,9 @@ class ImageConditionedDensity(DensityField):
     W_f sample(F), and the map has far fewer pixels than there are points), and its code half splits
     into an image part (u, v) and a distance part (d). Along camera rays (``along_rays``) every sample
     of a ray projects to the same pixel, so the image part is computed once per ray, not per sample.
+    Points are projected with the intrinsics resized to the feature map, as the lifting projects them: at
+    the voxel centres both sample the same pixels, and an ONNX export computes their gather indices and
+    bilinear weights once (``letsmap.deploy.onnx_export.fold_constants``).
     """
 
     def __init__(self, config: DensityFieldConfig, in_channels: int) -> None:
@@ -88,9 +92,10 @@ class ImageConditionedDensity(DensityField):
 
     def forward(self, features: FeatureMap, points: Tensor, intrinsics: Tensor, image_size: tuple[int, int]) -> Tensor:
         projected = self._projected_features(features)
+        feature_intrinsics = resize_intrinsics(intrinsics, image_size, projected.features.shape[-2:])
 
         def density(chunk: Tensor) -> Tensor:  # [B, n, 3] -> [B, n]
-            image, inside = self._image_part(projected, project(chunk, intrinsics), image_size)
+            image, inside = self._image_part(projected, project(chunk, feature_intrinsics))
             return self._sigma(image + self._distance_part(chunk.norm(dim=-1)), inside)
 
         return map_chunks(density, points, chunk_size=self.chunk_size, dim=1)  # [B, N]
@@ -105,9 +110,10 @@ class ImageConditionedDensity(DensityField):
     ) -> Tensor:
         samples = distances.shape[-1]
         projected = self._projected_features(features)
+        feature_intrinsics = resize_intrinsics(intrinsics, image_size, projected.features.shape[-2:])
 
         def density(rays: Tensor) -> Tensor:  # [B, r, 3 + S] -> [B, r, S]
-            image, inside = self._image_part(projected, project(rays[..., :3], intrinsics), image_size)
+            image, inside = self._image_part(projected, project(rays[..., :3], feature_intrinsics))
             hidden = image[..., None, :] + self._distance_part(rays[..., 3:])  # [B, r, S, hidden]
             return self._sigma(hidden, inside[..., None])
 
@@ -119,18 +125,17 @@ class ImageConditionedDensity(DensityField):
         weight = self.mlp[0].weight[:, : self.in_channels]  # [hidden, C]
         return FeatureMap(F.conv2d(features.features, weight[:, :, None, None]), stride=features.stride)
 
-    def _image_part(
-        self, projected: FeatureMap, projection: Projection, image_size: tuple[int, int]
-    ) -> tuple[Tensor, Tensor]:
-        """First-layer terms of f(u) and gamma(u, v) at projections ``[B, N]``: ``[B, N, hidden]``, inside ``[B, N]``.
+    def _image_part(self, projected: FeatureMap, projection: Projection) -> tuple[Tensor, Tensor]:
+        """First-layer terms of f(u) and gamma(u, v) at projections ``[B, N]`` in pixels of the feature map:
+        ``[B, N, hidden]``, inside ``[B, N]``.
 
         ``projected``: ``_projected_features`` of the adapter's map. Points behind the camera or projecting
         outside the image are not inside (sigma 0 there).
         """
-        uv_feature = (projection.uv + 0.5) / projected.stride - 0.5  # same point in feature-map pixels
-        sampled = sample_pixels(projected.features, uv_feature)  # values [B, hidden, N], valid [B, 1, N]
+        sampled = sample_pixels(projected.features, projection.uv)  # values [B, hidden, N], valid [B, 1, N]
         inside = sampled.valid[:, 0] & (projection.depth > 1e-3)
-        code = sinusoidal_encoding(pixels_to_grid(projection.uv, *image_size), self.frequencies, self.base_frequency)
+        grid = pixels_to_grid(projection.uv, *projected.features.shape[-2:])
+        code = sinusoidal_encoding(grid, self.frequencies, self.base_frequency)
         image = sampled.values.transpose(1, 2) + F.linear(code, self._code_weight((0, 1)), self.mlp[0].bias)
         return image, inside
 

@@ -51,6 +51,20 @@ def test_onnx_runtime_logits_match_pytorch_on_a_new_input(exported: Path, tiny_c
     assert np.abs(expected - predictor.bev_logits(image, predictor.camera.intrinsics)).max() > 1e-4
 
 
+def test_the_export_folds_constants_and_gathers_both_maps_with_one_set_of_indices(exported: Path) -> None:
+    """The density field and the lifting sample at the same voxel-centre projections: after folding, the graph
+    computes the corner indices once for the 4 corner gathers of each of the two maps."""
+    model = onnx.load(str(exported))
+    constants = {tensor.name for tensor in model.graph.initializer}
+    convolutions = [node for node in model.graph.node if node.op_type == "Conv"]
+    assert all(name in constants for node in convolutions for name in node.input[1:])  # ORT fuses Conv + BN
+    gathers = [node for node in model.graph.node if node.op_type == "Gather" and any(
+        entry.key == "namespace" and entry.value.endswith("aten.index_select.default") for entry in node.metadata_props
+    )]  # fmt: skip
+    assert len(gathers) == 8
+    assert len({node.input[1] for node in gathers}) == 4
+
+
 def test_metadata_records_recipe_provenance_camera_and_parity(exported: Path, tiny_checkpoint: Path) -> None:
     model = onnx.load(str(exported))
     assert "GridSample" not in {node.op_type for node in model.graph.node}  # sampled by gathers (faster in ORT)
