@@ -101,31 +101,39 @@ def _ray_sums(volume: Tensor, spec: VoxelGridSpec, points: Tensor) -> Tensor:
 
     Written as one weighted embedding bag of the 8 corner voxels of every sample: the same sums as
     ``grid_sample`` and a sum, but its backward is an indexed add, where 3D ``grid_sample``'s CPU
-    backward took 40 % of a pretraining step at the paper's grid.
+    backward took 40 % of a pretraining step at the paper's grid. Samples with no corner inside the
+    grid add zero and are left out of the bags (at the paper's grid 40 % of them: rays leave the grid
+    sideways and below); the table is one contiguous row per voxel (a strided view of a batch of one
+    would take the embedding bag's slow path, 40x slower).
     """
     batch, channels = volume.shape[:2]
     rays, samples = points.shape[1:3]
     counts = (spec.nx, spec.nz, spec.ny)  # grid_sample's (W, H, D) order of the coordinates
     size = torch.tensor(counts, dtype=torch.float32, device=volume.device)
     position = ((spec.normalise(points.to(torch.float32)) + 1) * size - 1) / 2  # [B, R, S, 3] voxel indices (x, z, y)
+    near = ((position > -1) & (position < size)).all(dim=-1).reshape(-1)  # [B * R * S]: some corner in the grid
+    kept = near.nonzero()[:, 0]  # [M] samples in ray order
+    position = position.reshape(-1, 3).index_select(0, kept)  # [M, 3]
     low = position.floor()
-    above = position - low  # [B, R, S, 3]: weight of the upper corner along each axis
+    above = position - low  # [M, 3]: weight of the upper corner along each axis
     low = low.long()
-    axis_weights, axis_index = [], []  # per axis [B, R, S, 2]: lower and upper corner
+    axis_weights, axis_index = [], []  # per axis [M, 2]: lower and upper corner
     for axis, count in enumerate(counts):
-        corners = torch.stack([low[..., axis], low[..., axis] + 1], dim=-1)
-        weights = torch.stack([1 - above[..., axis], above[..., axis]], dim=-1)
+        corners = torch.stack([low[:, axis], low[:, axis] + 1], dim=-1)
+        weights = torch.stack([1 - above[:, axis], above[:, axis]], dim=-1)
         axis_weights.append(weights * ((corners >= 0) & (corners < count)))  # zero padding outside
         axis_index.append(corners.clamp(0, count - 1))
     (wx, wz, wy), (ix, iz, iy) = axis_weights, axis_index
-    weights = wy[..., :, None, None] * wz[..., None, :, None] * wx[..., None, None, :]  # [B, R, S, 2, 2, 2]
-    index = (iy[..., :, None, None] * spec.nz + iz[..., None, :, None]) * spec.nx + ix[..., None, None, :]
+    weights = wy[:, :, None, None] * wz[:, None, :, None] * wx[:, None, None, :]  # [M, 2, 2, 2]
+    index = (iy[:, :, None, None] * spec.nz + iz[:, None, :, None]) * spec.nx + ix[:, None, None, :]
     cells = spec.ny * spec.nz * spec.nx
-    index = index + torch.arange(batch, device=volume.device).view(batch, 1, 1, 1, 1, 1) * cells
-    table = volume.to(torch.promote_types(volume.dtype, torch.float32)).permute(0, 2, 3, 4, 1).reshape(-1, channels)
+    index = index + (kept // (rays * samples) * cells).view(-1, 1, 1, 1)  # rows of the sample's batch item
+    per_ray = near.reshape(batch * rays, samples).sum(dim=1) * 8  # [B * R] corners in each bag
+    offsets = per_ray.cumsum(0) - per_ray
+    table = volume.to(torch.promote_types(volume.dtype, torch.float32)).permute(0, 2, 3, 4, 1)
     sums = F.embedding_bag(
-        index.reshape(batch * rays, -1), table, per_sample_weights=weights.reshape(batch * rays, -1).to(table.dtype),
-        mode="sum",
+        index.reshape(-1), table.reshape(-1, channels).contiguous(), offsets,
+        per_sample_weights=weights.reshape(-1).to(table.dtype), mode="sum",
     )  # [B * R, F]
     return sums.reshape(batch, rays, channels).transpose(1, 2).to(volume.dtype)
 

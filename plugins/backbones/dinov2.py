@@ -30,6 +30,7 @@ DinoV2Variant = Literal[
 ]  # fmt: skip
 VARIANTS: tuple[str, ...] = get_args(DinoV2Variant)
 REGISTER_TOKENS = 4
+MaskedPatches = Literal["dropped", "mask_token"]
 
 _ARCHS: dict[str, VitArch] = {
     "tiny": VitArch(embed_dim=32, depth=2, heads=2, pos_grid=4),
@@ -66,6 +67,12 @@ class DinoV2Config(BaseModel):
     strict: bool = True  # refuse a checkpoint whose keys or shapes do not all match
     frozen: bool = True  # ViT frozen (paper); the reassembly layers always train
     out_blocks: tuple[int, int, int] | None = None  # 0-based blocks for strides 8/16/32
+    masked_patches: MaskedPatches = Field(
+        "dropped",
+        description="a masked image (T-MAE): 'dropped' runs the ViT on its visible patches only, masked ones "
+        "zero in the maps (the paper, Sec. 3, as MAE); 'mask_token' runs every patch, masked ones replaced by "
+        "the mask token (DINOv2's own masking)",
+    )
 
     @model_validator(mode="after")
     def _arch_and_blocks_exist(self) -> DinoV2Config:
@@ -86,15 +93,18 @@ class DinoV2Config(BaseModel):
 class DinoV2Backbone(Backbone):
     """DINOv2 encoder (``self.encoder``) + one :class:`TokenReassembly` per output stride."""
 
-    def __init__(self, arch: VitArch, out_blocks: tuple[int, int, int], frozen: bool) -> None:
+    def __init__(
+        self, arch: VitArch, out_blocks: tuple[int, int, int], frozen: bool, masked_patches: MaskedPatches = "dropped"
+    ) -> None:
         super().__init__(channels=reassembly_channels(arch.embed_dim), mask_granularity=PATCH_SIZE)
-        self.out_blocks = out_blocks
+        self.out_blocks, self.masked_patches = out_blocks, masked_patches
         self.encoder = VisionTransformer(arch)
         self.neck = nn.ModuleList(TokenReassembly(arch.embed_dim, c) for c in self.channels)
         self.set_frozen(frozen)
 
     def encoder_maps(self, x: Tensor, mask: Tensor | None) -> list[Tensor]:
-        return self.encoder(x, mask, self.out_blocks)  # 3 x [N, D, H/14, W/14]: once for every neck
+        drop = self.masked_patches == "dropped"
+        return self.encoder(x, mask, self.out_blocks, drop_masked=drop)  # 3 x [N, D, H/14, W/14]: once for every neck
 
     def neck_maps(
         self, maps: list[Tensor], image_size: tuple[int, int], necks: Sequence[nn.Module | None]
@@ -117,7 +127,7 @@ class DinoV2Backbone(Backbone):
 
 
 def build_dinov2(config: DinoV2Config) -> Backbone:
-    backbone = DinoV2Backbone(config.architecture(), config.blocks(), config.frozen)
+    backbone = DinoV2Backbone(config.architecture(), config.blocks(), config.frozen, config.masked_patches)
     return backbone.with_weights(config.weights, config.strict)
 
 

@@ -24,7 +24,10 @@ class TokenReassembly(nn.Module):
         self.refine = nn.Conv2d(channels, channels, kernel_size=3, padding=1)
 
     def forward(self, grid: Tensor, size: tuple[int, int]) -> Tensor:
-        x = self.project(grid)  # project first: resampling C < D channels is cheaper
+        # project first: resampling C < D channels is cheaper; then NCHW, whatever the grid's layout (a ViT's
+        # token grid lies channels last): the CPU backward of the 3x3 conv and of the adapters behind it is
+        # 2-2.5x slower on channels-last maps
+        x = self.project(grid).contiguous()
         shrink = size[0] < x.shape[-2]
         # antialiased resampling has no bf16 kernel on CPU: resample in float32, keep the autocast dtype
         x = F.interpolate(x.float(), size=size, mode="bilinear", align_corners=False, antialias=shrink).to(x.dtype)

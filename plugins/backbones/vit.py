@@ -4,6 +4,12 @@ Pre-norm blocks with LayerScale, qkv bias, LayerNorm eps 1e-6, an MLP (or SwiGLU
 with ratio 4, optional register tokens (token order: cls, registers, patches; no positional
 embedding on registers), and a ``[1, D]`` mask token that replaces masked patch tokens before the
 positional embedding is added. Attention goes through ``F.scaled_dot_product_attention``.
+
+A masked image runs in one of two ways (``VisionTransformer.forward``'s ``drop_masked``): every
+patch, masked ones replaced by the mask token (DINOv2's iBOT masking, HF's ``bool_masked_pos``), or,
+as MAE does, the visible patches only (with the cls and register tokens and their own positions),
+their outputs put back in the grid and the masked patches zero there: attention over a quarter of
+the tokens at a mask ratio of 0.75.
 """
 
 from __future__ import annotations
@@ -87,11 +93,12 @@ class Attention(nn.Module):
         self.qkv = nn.Linear(dim, 3 * dim)
         self.proj = nn.Linear(dim, dim)
 
-    def forward(self, x: Tensor) -> Tensor:
+    def forward(self, x: Tensor, keys: Tensor | None = None) -> Tensor:
+        """Tokens ``[N, T, D]``; ``keys [N, 1, 1, T]`` bool: which tokens are attended to (None: all)."""
         n, t, d = x.shape
         # dense [3, N, heads, T, D/heads]: SDPA's CPU kernels run a few % faster than on strided views
         q, k, v = self.qkv(x).view(n, t, 3, self.heads, d // self.heads).permute(2, 0, 3, 1, 4).contiguous()
-        out = F.scaled_dot_product_attention(q, k, v)  # [N, heads, T, D/heads]
+        out = F.scaled_dot_product_attention(q, k, v, attn_mask=keys)  # [N, heads, T, D/heads]
         return self.proj(out.transpose(1, 2).reshape(n, t, d))
 
 
@@ -139,8 +146,8 @@ class Block(nn.Module):
         self.mlp = ffn(arch.embed_dim, 4 * arch.embed_dim)
         self.ls2 = LayerScale(arch.embed_dim, arch.layer_scale_init)
 
-    def forward(self, x: Tensor) -> Tensor:
-        x = x + self.ls1(self.attn(self.norm1(x)))
+    def forward(self, x: Tensor, keys: Tensor | None = None) -> Tensor:
+        x = x + self.ls1(self.attn(self.norm1(x), keys))
         return x + self.ls2(self.mlp(self.norm2(x)))
 
 
@@ -188,18 +195,44 @@ class VisionTransformer(nn.Module):
             tokens = torch.cat([tokens[:, :1], registers, tokens[:, 1:]], dim=1)
         return tokens
 
-    def forward(self, x: Tensor, mask: Tensor | None, blocks: Sequence[int]) -> list[Tensor]:
+    def forward(
+        self, x: Tensor, mask: Tensor | None, blocks: Sequence[int], drop_masked: bool = False
+    ) -> list[Tensor]:
         """Final-normed patch tokens after each of ``blocks`` (0-based), as ``[N, D, H/14, W/14]``.
 
-        Blocks after the last requested one are not run.
+        With ``drop_masked`` the blocks see the visible patches of ``mask`` only and the masked ones are
+        zero in the grids; otherwise masked patches are the mask token. Blocks after the last requested
+        one are not run.
         """
         n, _, height, width = x.shape
         h, w = height // PATCH_SIZE, width // PATCH_SIZE
-        tokens = self.embed(x, mask)
+        prefix = 1 + self.arch.registers  # cls and register tokens
+        dropped = drop_masked and mask is not None
+        tokens = self.embed(x, None if dropped else mask)
+        keys = patches = real = None
+        if dropped:
+            patches, real = visible_patches(mask)
+            patches = patches[..., None].expand(-1, -1, tokens.shape[-1])  # [N, V, D]
+            tokens = torch.cat([tokens[:, :prefix], tokens[:, prefix:].gather(1, patches)], dim=1)  # [N, prefix + V, D]
+            if not bool(real.all()):  # images with fewer visible patches: their padding is never attended to
+                keys = F.pad(real, (prefix, 0), value=True)[:, None, None]  # [N, 1, 1, prefix + V]
         wanted, grids = set(blocks), {}
         for index, block in enumerate(self.blocks[: max(blocks) + 1]):
-            tokens = block(tokens)
+            tokens = block(tokens, keys)
             if index in wanted:
-                patch_tokens = self.norm(tokens[:, 1 + self.arch.registers :])  # [N, h*w, D]
+                patch_tokens = self.norm(tokens[:, prefix:])  # [N, h*w, D], or [N, V, D] visible ones
+                if dropped:
+                    visible = patch_tokens.masked_fill(~real[..., None], 0.0)  # padding -> masked patches: zero
+                    patch_tokens = patch_tokens.new_zeros(n, h * w, patch_tokens.shape[-1]).scatter(1, patches, visible)
                 grids[index] = patch_tokens.transpose(1, 2).reshape(n, -1, h, w)
         return [grids[index] for index in blocks]
+
+
+def visible_patches(mask: Tensor) -> tuple[Tensor, Tensor]:
+    """The visible patches of a mask ``[N, h, w]`` (True = masked), in raster order: indices ``[N, V]`` into the
+    ``h * w`` patches and whether each is visible ``[N, V]`` bool, V the most any image has (an image with fewer
+    is padded with masked patches, marked False)."""
+    hidden = mask.flatten(1)  # [N, h*w]
+    counts = (~hidden).sum(dim=1)  # [N]
+    order = torch.argsort(hidden.to(torch.uint8), dim=1, stable=True)[:, : int(counts.max())]  # visible first
+    return order, torch.arange(order.shape[1], device=mask.device) < counts[:, None]

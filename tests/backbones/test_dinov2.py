@@ -60,6 +60,60 @@ def test_fully_masked_images_give_the_same_features() -> None:
     assert torch.equal(a, b)
 
 
+def by_hand_on_visible_tokens(encoder: VisionTransformer, images: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Each image's grid of its last block from the cls, register and visible patch tokens alone (batch of one,
+    plain loop over the blocks), masked patches zero: ``[N, D, h, w]``."""
+    prefix = 1 + encoder.arch.registers
+    grids = []
+    for image, hidden in zip(images, mask.flatten(1), strict=True):
+        tokens = encoder.embed(image[None], None)
+        visible = (~hidden).nonzero()[:, 0]
+        x = torch.cat([tokens[:, :prefix], tokens[:, prefix + visible]], dim=1)
+        for block in encoder.blocks:
+            x = block(x)
+        dense = torch.zeros(hidden.numel(), x.shape[-1])
+        dense[visible] = encoder.norm(x[0, prefix:])
+        grids.append(dense.T.reshape(-1, *mask.shape[1:]))
+    return torch.stack(grids)
+
+
+@pytest.mark.parametrize("variant", ["tiny", "tiny_reg"])
+@pytest.mark.parametrize("equal_counts", [True, False])
+def test_dropping_masked_patches_equals_the_vit_on_the_visible_tokens_alone(variant: str, equal_counts: bool) -> None:
+    """The MAE-style pass: equal visible counts per image (T-MAE's masks) and unequal ones (padded, never attended)."""
+    encoder = tiny_encoder(variant)
+    images = torch.randn(2, 3, 42, 70)
+    generator = torch.Generator().manual_seed(5)
+    if equal_counts:
+        mask = torch.stack([torch.randperm(15, generator=generator) < 11 for _ in range(2)]).reshape(2, 3, 5)
+    else:
+        mask = torch.rand(2, 3, 5, generator=generator) < torch.tensor([0.3, 0.7])[:, None, None]
+        assert mask[0].sum() != mask[1].sum()
+    with torch.no_grad():
+        dropped = encoder(images, mask, blocks=[1], drop_masked=True)[0]
+        expected = by_hand_on_visible_tokens(encoder, images, mask)
+    torch.testing.assert_close(dropped, expected, rtol=1e-5, atol=1e-5)
+    assert torch.equal(dropped.abs().sum(1) == 0, mask)  # masked patches and only they are zero
+
+
+def test_dropping_no_patch_is_the_unmasked_pass_and_the_backbone_field_selects_the_mode() -> None:
+    encoder = tiny_encoder("tiny_reg")
+    images = torch.randn(2, 3, 42, 70)
+    mask = torch.rand(2, 3, 5, generator=torch.Generator().manual_seed(6)) < 0.5
+    with torch.no_grad():
+        plain = encoder(images, None, blocks=[1])[0]
+        assert torch.equal(encoder(images, torch.zeros_like(mask), blocks=[1], drop_masked=True)[0], plain)
+        tokens = encoder(images, mask, blocks=[1])[0]
+        dropped = encoder(images, mask, blocks=[1], drop_masked=True)[0]
+    assert DinoV2Config().masked_patches == "dropped"  # the paper
+    for mode, expected in (("dropped", dropped), ("mask_token", tokens)):
+        backbone = build_dinov2(DinoV2Config(variant="tiny_reg", masked_patches=mode)).eval()
+        backbone.encoder.load_state_dict(encoder.state_dict())
+        with torch.no_grad():
+            grids = backbone.encoder_maps(images, mask)
+        assert torch.equal(grids[-1], expected)
+
+
 def test_pos_embed_square_native_grid_is_unchanged_and_offset_is_applied() -> None:
     pos_embed = torch.randn(1, 1 + 16, 8)
     assert interpolate_pos_embed(pos_embed, (4, 4), 0.1, False) is pos_embed

@@ -55,7 +55,11 @@ def test_every_parameter_gets_a_gradient_when_unfrozen(kind: str) -> None:
     backbone = build(kind, frozen=False).train()
     images, mask = inputs(backbone)
     sum(f.square().mean() for f in backbone(images, mask)).backward()
+    # a ViT that drops the masked patches (dinov2's default) never reads its mask token (kept for checkpoints)
+    unused = {"encoder.mask_token"} if getattr(backbone, "masked_patches", None) == "dropped" else set()
     for name, param in backbone.named_parameters():
+        if name in unused:
+            continue
         assert param.grad is not None, name
         assert torch.isfinite(param.grad).all() and param.grad.abs().sum() > 0, name
 

@@ -1,5 +1,6 @@
 """Voxel grids: centres and layout, uniform lifting, resampling, perspective and BEV collapse."""
 
+import pytest
 import torch
 
 from letsmap.geometry import (
@@ -178,15 +179,19 @@ def test_columns_in_view_is_the_union_of_the_cameras_frustums_in_bev_order() -> 
     assert torch.equal(only_first[0], (x.abs() <= z / 2).flip(0))
 
 
-def test_ray_sums_equal_trilinear_grid_samples_summed_along_each_ray_with_their_gradient() -> None:
-    """The embedding-bag collapse against grid_sample: points inside, on the border and outside the grid, batch 2."""
+@pytest.mark.parametrize("batch", [1, 2])
+def test_ray_sums_equal_trilinear_grid_samples_summed_along_each_ray_with_their_gradient(batch: int) -> None:
+    """The embedding-bag collapse against grid_sample: points inside, on the border and outside the grid, and a
+    ray that never meets it (its samples are left out of the bags); batch 1 too (its table is a strided view)."""
     generator = torch.Generator().manual_seed(0)
-    volume = torch.randn(2, 3, SPEC.ny, SPEC.nz, SPEC.nx, generator=generator, requires_grad=True)
+    volume = torch.randn(batch, 3, SPEC.ny, SPEC.nz, SPEC.nx, generator=generator, requires_grad=True)
     low = torch.tensor([SPEC.x_min, SPEC.y_min, SPEC.z_min]) - 1.0
     high = torch.tensor([SPEC.x_max, SPEC.y_max, SPEC.z_max]) + 1.0
-    points = low + (high - low) * torch.rand(2, 5, 7, 3, generator=generator)  # 5 rays of 7 samples
+    points = low + (high - low) * torch.rand(batch, 5, 7, 3, generator=generator)  # 5 rays of 7 samples
+    points[:, 1, :, 2] = SPEC.z_max + 0.5  # every sample of ray 1 beyond the grid
     sums = _ray_sums(volume, SPEC, points)
-    reference = _sample_grid(volume, SPEC, points.reshape(2, -1, 3)).values.reshape(2, 3, 5, 7).sum(-1)
+    reference = _sample_grid(volume, SPEC, points.reshape(batch, -1, 3)).values.reshape(batch, 3, 5, 7).sum(-1)
+    assert torch.equal(sums[:, :, 1], torch.zeros(batch, 3))
     torch.testing.assert_close(sums, reference, rtol=1e-5, atol=1e-6)
     (grad,) = torch.autograd.grad((sums**2).sum(), volume)
     (expected,) = torch.autograd.grad((reference**2).sum(), volume)
