@@ -27,9 +27,15 @@ from letsmap.plugin_manager import LoadedPlugins
 
 BEV_HEAD = "heads.bev"  # the module prefix of the head ``predict_bev`` uses
 def restore_model(
-    recipe: Any, checkpoint: Checkpoint, plugins: LoadedPlugins, builders: ModelBuilders, device: torch.device
+    recipe: Any,
+    checkpoint: Checkpoint,
+    plugins: LoadedPlugins,
+    builders: ModelBuilders,
+    device: torch.device,
+    mode: str = "finetune",
 ) -> nn.Module:
-    """Build the recipe's model and load every model key of the checkpoint into it (eval mode).
+    """Build the recipe's model and load every model key of the checkpoint into it (eval mode, in ``mode``:
+    finetuning for BEV inference, a pretraining stage's mode to score its pretexts, e.g. T-MAE's masking).
 
     The checkpoint must cover the whole model: a key it lacks would stay randomly initialised.
     """
@@ -41,7 +47,7 @@ def restore_model(
             "was it written by a run of another recipe?"
         )
     if hasattr(model, "set_mode"):
-        model.set_mode("finetune")
+        model.set_mode(mode)
     return model.eval()
 
 
@@ -92,9 +98,7 @@ def evaluate_checkpoint(
             "was never trained and its mIoU would score a random head; evaluate a finetuned checkpoint, or pass "
             "--allow-untrained-head"
         )
-    model = restore_model(recipe, checkpoint, plugins, builders, device)
-    if hasattr(model, "set_mode"):
-        model.set_mode(stage.mode)  # a pretraining stage's pretexts (T-MAE) mask, as in training
+    model = restore_model(recipe, checkpoint, plugins, builders, device, stage.mode)
     source = stage_source(plugins.registry.build("dataset", recipe.data), stage)
     check_label_extent(source, getattr(model, "grid", None))
     val_ids = stage_val_ids(source, stage)
