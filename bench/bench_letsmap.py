@@ -10,9 +10,12 @@ subprocess, so its peak memory (max RSS) is its own, and the script prints one t
 - quickstart: training throughput (samples/s) of ``recipes/quickstart.toml``'s pretraining and
   finetuning steps on its own synthetic data;
 - scaling: the quickstart pretraining step with windows of 1, 2 and 4 timesteps, and with its
-  voxel grid at 1.0 m and at 0.5 m (8x the voxels), i.e. how the cost grows with the work.
+  voxel grid at 1.0 m and at 0.5 m (8x the voxels), i.e. how the cost grows with the work;
+- allocator: the quickstart pretraining step with ``runtime.host_allocator = "system"`` against the
+  default "keep_freed" (``letsmap.engine.host_memory``), as a ratio.
 
-``--quick`` shrinks the paper case to 224x448 with the tiny ViT (a smoke test of this script).
+``--quick`` shrinks the paper case to 224x448 with the tiny ViT (a smoke test of this script);
+``--no-paper`` leaves the paper case out (the quickstart cases only, a few minutes).
 The paper case's seconds are process CPU time (``bench_model.timed``), the others wall time.
 """
 
@@ -35,12 +38,14 @@ SCALING = {
     "window 4": ["data.timesteps=[0, 1, 2, 3]"],
     "voxels 1.0 m": ["data.timesteps=[0, 1, 2]", "model.voxel_grid.voxel_size=1.0"],
     "voxels 0.5 m": ["data.timesteps=[0, 1, 2]", "model.voxel_grid.voxel_size=0.5"],
+    "quickstart pretrain, system allocator": ['runtime.host_allocator="system"'],
 }
 
 
 def quickstart_steps(overrides: list[str], stage_index: int, steps: int) -> dict[str, float]:
     """Seconds per optimiser step and samples/s of one quickstart stage on its own data."""
     from letsmap.data import collate
+    from letsmap.engine.host_memory import configure_host_allocator
     from letsmap.model import build_model, build_pretexts
     from letsmap.parts import run_pretexts
     from letsmap.plugin_manager import load_plugins
@@ -48,6 +53,7 @@ def quickstart_steps(overrides: list[str], stage_index: int, steps: int) -> dict
 
     plugins = load_plugins(autoload=False)
     recipe = load_recipe(QUICKSTART, plugins.registry, overrides).recipe
+    configure_host_allocator(recipe.runtime.host_allocator)  # as the runner does
     stage = recipe.stages[stage_index]
     source = plugins.registry.build("dataset", recipe.data)
     model = build_model(recipe.model, plugins.registry)
@@ -85,6 +91,8 @@ def run_case(name: str, quick: bool) -> dict[str, float]:
         result = measure_paper(*size, variant, window=4, repeats=2)
     elif name in ("quickstart pretrain", "quickstart finetune"):
         result = quickstart_steps([], 0 if name.endswith("pretrain") else 1, steps=3 if quick else 10)
+    elif name.endswith("allocator"):
+        result = quickstart_steps(SCALING[name], 0, steps=3 if quick else 10)
     else:
         result = quickstart_steps(SCALING[name], 0, steps=2 if quick else 5)
     return result | {"peak_gib": getrusage(RUSAGE_SELF).ru_maxrss / 2**20}
@@ -94,13 +102,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, default=1, help="torch threads in every case (1: least noise)")
     parser.add_argument("--quick", action="store_true", help="shrink the paper case (smoke test)")
+    parser.add_argument("--no-paper", action="store_true", help="leave the paper case out")
     parser.add_argument("--case", help=argparse.SUPPRESS)  # internal: run one case, print JSON
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     if args.case:
         print(json.dumps(run_case(args.case, args.quick)))
         return
-    cases = ["paper", "quickstart pretrain", "quickstart finetune", *SCALING]
+    cases = ["paper"] * (not args.no_paper) + ["quickstart pretrain", "quickstart finetune", *SCALING]
     results = {}
     for name in cases:
         command = [sys.executable, __file__, "--case", name, "--threads", str(args.threads)] + ["--quick"] * args.quick
@@ -109,8 +118,22 @@ def main() -> None:
             raise SystemExit(f"case '{name}' failed:\n{done.stderr}")
         results[name] = json.loads(done.stdout.strip().splitlines()[-1])
         print(f"{name}: {results[name]}", file=sys.stderr)
-    paper = results["paper"]
     print(f"threads {args.threads}, torch {torch.__version__}, {'quick' if args.quick else 'full'} run")
+    if "paper" in results:
+        print_paper(results["paper"])
+    print("| case | voxels | step (s) | samples/s | peak RSS (GiB) | step / window 1 |")
+    print("|---|---|---|---|---|---|")
+    unit = results["window 1"]["step_s"]
+    for name in [case for case in cases if case != "paper"]:
+        r = results[name]
+        print(f"| {name} | {r['voxels']} | {r['step_s']:.3f} | {r['samples_per_s']:.2f} | {r['peak_gib']:.2f} | "
+              f"{r['step_s'] / unit:.2f} |")  # fmt: skip
+    system = results["quickstart pretrain, system allocator"]["step_s"] / results["quickstart pretrain"]["step_s"]
+    print(f"quickstart: pretraining step with the system allocator / with keep_freed {system:.2f}")
+
+
+def print_paper(paper: dict[str, float]) -> None:
+    """The paper case's lines: the ratios of issue 15's targets."""
     print(f"paper: backbone forward {paper['backbone_s']:.2f} s, BEV inference {paper['bev_inference_s']:.2f} s, "
           f"ratio {paper['bev_over_backbone']:.2f} (target <= 1.3)")  # fmt: skip
     print(f"paper: pretraining step {paper['pretrain_step_s']:.2f} s, peak memory {paper['peak_gib']:.2f} GiB "
@@ -119,13 +142,6 @@ def main() -> None:
     print(f"paper: finetuning epoch ({paper['finetune_frames']} frames) {paper['finetune_epoch_s']:.2f} s, with the "
           f"feature cache {paper['finetune_epoch_cached_s']:.2f} s, ratio {paper['cached_over_uncached']:.2f} "
           "(target <= 0.25)")  # fmt: skip
-    print("| case | voxels | step (s) | samples/s | peak RSS (GiB) | step / window 1 |")
-    print("|---|---|---|---|---|---|")
-    unit = results["window 1"]["step_s"]
-    for name in cases[1:]:
-        r = results[name]
-        print(f"| {name} | {r['voxels']} | {r['step_s']:.3f} | {r['samples_per_s']:.2f} | {r['peak_gib']:.2f} | "
-              f"{r['step_s'] / unit:.2f} |")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -259,6 +259,10 @@ class RuntimeConfig(Strict):
     voxel_memory_gib: float = Field(
         8.0, gt=0, description="the most one batch's voxel features may take (refused before the run otherwise)"
     )
+    host_allocator: Literal["keep_freed", "system"] = Field(
+        "keep_freed",
+        description="keep_freed: glibc malloc keeps freed CPU memory for the next step (letsmap.engine.host_memory)",
+    )
 
 
 # --- assembling the plugin unions ---------------------------------------------------------------

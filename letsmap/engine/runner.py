@@ -49,6 +49,7 @@ from letsmap.engine.checkpoint import (
 from letsmap.engine.distributed import DistContext, all_reduce_sum, any_rank, barrier, init_distributed, shutdown
 from letsmap.engine.evaluation import EvalResult, evaluate, field_depth_range, has_geometry
 from letsmap.engine.feature_cache import FeatureCache
+from letsmap.engine.host_memory import configure_host_allocator
 from letsmap.engine.loggers import RunLog
 from letsmap.engine.metrics import write_tables
 from letsmap.engine.optim import build_optimizer, lr_factor, set_lr
@@ -200,6 +201,7 @@ class Runner:
         }
         if recipe.runtime.deterministic:
             torch.use_deterministic_algorithms(True)
+        configure_host_allocator(recipe.runtime.host_allocator)
         seed_everything(recipe.seed)
         self.source = self.registry.build("dataset", recipe.data)
         self.model = builders.build_model(recipe.model, self.registry).to(ctx.device)

@@ -71,6 +71,8 @@ class ImageConditionedDensity(DensityField):
     W_f sample(F), and the map has far fewer pixels than there are points), and its code half splits
     into an image part (u, v) and a distance part (d). Along camera rays (``along_rays``) every sample
     of a ray projects to the same pixel, so the image part is computed once per ray, not per sample.
+    The per-sample sum and its ReLU are written in place (neither backward needs the values they
+    overwrite): the ``[B, r, S, hidden]`` passes are the field's largest cost on a CPU.
     Points are projected with the intrinsics resized to the feature map, as the lifting projects them: at
     the voxel centres both sample the same pixels, and an ONNX export computes their gather indices and
     bilinear weights once (``letsmap.deploy.onnx_export.fold_constants``).
@@ -85,7 +87,7 @@ class ImageConditionedDensity(DensityField):
         self.in_channels = in_channels
         code_width = 3 * (1 + 2 * config.frequencies)
         self.mlp = nn.Sequential(
-            nn.Linear(in_channels + code_width, config.hidden), nn.ReLU(), nn.Linear(config.hidden, 1)
+            nn.Linear(in_channels + code_width, config.hidden), nn.ReLU(inplace=True), nn.Linear(config.hidden, 1)
         )
         if config.initial_depth is not None:
             self._start_at(config.initial_depth)
@@ -96,7 +98,7 @@ class ImageConditionedDensity(DensityField):
 
         def density(chunk: Tensor) -> Tensor:  # [B, n, 3] -> [B, n]
             image, inside = self._image_part(projected, project(chunk, feature_intrinsics))
-            return self._sigma(image + self._distance_part(chunk.norm(dim=-1)), inside)
+            return self._sigma(self._distance_part(chunk.norm(dim=-1)).add_(image), inside)
 
         return map_chunks(density, points, chunk_size=self.chunk_size, dim=1)  # [B, N]
 
@@ -114,7 +116,7 @@ class ImageConditionedDensity(DensityField):
 
         def density(rays: Tensor) -> Tensor:  # [B, r, 3 + S] -> [B, r, S]
             image, inside = self._image_part(projected, project(rays[..., :3], feature_intrinsics))
-            hidden = image[..., None, :] + self._distance_part(rays[..., 3:])  # [B, r, S, hidden]
+            hidden = self._distance_part(rays[..., 3:]).add_(image[..., None, :])  # [B, r, S, hidden]
             return self._sigma(hidden, inside[..., None])
 
         rays = torch.cat([directions, distances.to(directions.dtype)], dim=-1)  # [B, R, 3 + S]
