@@ -16,13 +16,17 @@ from letsmap.recipe import OptimizerConfig, ScheduleConfig
 
 
 def build_optimizer(params: Iterable[nn.Parameter], cfg: OptimizerConfig) -> torch.optim.Optimizer:
-    """SGD with momentum and weight decay (paper: 0.9, 1e-4) or AdamW."""
+    """SGD with momentum and weight decay (paper: 0.9, 1e-4) or AdamW.
+
+    Both update all tensors at once (``foreach``), on a CPU too, where torch's default is one tensor at a
+    time: the same arithmetic per element, half the optimiser time on the quickstart's 120 tensors.
+    """
     params = list(params)
     if not params:
         raise ValueError("no parameter is trainable in this stage: check the stage's 'trainable' prefixes")
     if cfg.name == "sgd":
-        return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
-    return torch.optim.AdamW(params, lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay)
+        return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay, foreach=True)
+    return torch.optim.AdamW(params, lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay, foreach=True)
 
 
 def lr_factor(step: int, cfg: ScheduleConfig, steps_per_epoch: int, total_steps: int) -> float:

@@ -158,8 +158,13 @@ class ImageConditionedDensity(DensityField):
         return self.mlp[0].weight[:, [self.in_channels + c for c in columns]]
 
     def _sigma(self, hidden: Tensor, inside: Tensor) -> Tensor:
-        """softplus of the last layer over the first layer's sum ``[..., hidden]``; 0 where not ``inside``."""
-        sigma = F.softplus(self.mlp[2](self.mlp[1](hidden)))[..., 0]
+        """softplus of the last layer over the first layer's sum ``[..., hidden]``; 0 where not ``inside``.
+
+        The last layer (hidden -> 1) runs as a matrix-vector product: its backward is then an outer
+        product, where a Linear's is a matrix product of inner size 1, several times slower on a CPU.
+        """
+        last = self.mlp[2]
+        sigma = F.softplus(torch.matmul(self.mlp[1](hidden), last.weight[0]) + last.bias[0])
         return torch.where(inside, sigma, torch.zeros_like(sigma))
 
     def _start_at(self, depth: float) -> None:
