@@ -12,7 +12,9 @@ subprocess, so its peak memory (max RSS) is its own, and the script prints one t
 - scaling: the quickstart pretraining step with windows of 1, 2 and 4 timesteps, and with its
   voxel grid at 1.0 m and at 0.5 m (8x the voxels), i.e. how the cost grows with the work;
 - allocator: the quickstart pretraining step with ``runtime.host_allocator = "system"`` against the
-  default "keep_freed" (``letsmap.engine.host_memory``), as a ratio.
+  default "keep_freed" (``letsmap.engine.host_memory``), each batch read in the loop as the runner reads
+  it, three alternating pairs of processes of 20 steps: the ratio of each pair and the minor page faults
+  per step.
 
 ``--quick`` shrinks the paper case to 224x448 with the tiny ViT (a smoke test of this script);
 ``--no-paper`` leaves the paper case out (the quickstart cases only, a few minutes).
@@ -38,12 +40,18 @@ SCALING = {
     "window 4": ["data.timesteps=[0, 1, 2, 3]"],
     "voxels 1.0 m": ["data.timesteps=[0, 1, 2]", "model.voxel_grid.voxel_size=1.0"],
     "voxels 0.5 m": ["data.timesteps=[0, 1, 2]", "model.voxel_grid.voxel_size=0.5"],
-    "quickstart pretrain, system allocator": ['runtime.host_allocator="system"'],
 }
+ALLOCATORS = {"keep_freed": [], "system": ['runtime.host_allocator="system"']}
+ALLOCATOR_PAIRS = 3
 
 
-def quickstart_steps(overrides: list[str], stage_index: int, steps: int) -> dict[str, float]:
-    """Seconds per optimiser step and samples/s of one quickstart stage on its own data."""
+def quickstart_steps(
+    overrides: list[str], stage_index: int, steps: int, read_in_loop: bool = False
+) -> dict[str, float]:
+    """Seconds per optimiser step, samples/s and minor page faults per step of one quickstart stage on its own
+    data; the batches are read before the timed steps, or in the loop (``read_in_loop``, as the runner does)."""
+    from resource import RUSAGE_SELF, getrusage
+
     from letsmap.data import collate
     from letsmap.engine.host_memory import configure_host_allocator
     from letsmap.model import build_model, build_pretexts
@@ -62,21 +70,27 @@ def quickstart_steps(overrides: list[str], stage_index: int, steps: int) -> dict
     tasks = build_pretexts(stage.pretext, plugins.registry)
     optimiser = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-3)
     ids = source.labelled_ids("train") if stage.mode == "finetune" else source.ids("train")
-    batches = [collate([source.window(ids[(i * stage.batch_size + j) % len(ids)]) for j in range(stage.batch_size)])
-               for i in range(steps + 1)]  # fmt: skip
 
-    def step(batch: object) -> None:
+    def batch(i: int) -> object:
+        return collate([source.window(ids[(i * stage.batch_size + j) % len(ids)]) for j in range(stage.batch_size)])
+
+    read = [batch] * (steps + 1) if read_in_loop else [batch(i) for i in range(steps + 1)]
+
+    def step(i: int) -> None:
         optimiser.zero_grad()
-        sum(out.loss for out in run_pretexts(model, tasks, batch)).backward()
+        loaded = read[i](i) if read_in_loop else read[i]
+        sum(out.loss for out in run_pretexts(model, tasks, loaded)).backward()
         optimiser.step()
 
-    step(batches[0])  # warm-up
-    start = time.perf_counter()
-    for batch in batches[1:]:
-        step(batch)
+    step(0)  # warm-up
+    start, faults = time.perf_counter(), getrusage(RUSAGE_SELF).ru_minflt
+    for i in range(1, steps + 1):
+        step(i)
     seconds = (time.perf_counter() - start) / steps
     voxels = model.grid.nx * model.grid.ny * model.grid.nz
-    return {"step_s": seconds, "samples_per_s": stage.batch_size / seconds, "voxels": voxels}
+    faults_per_step = (getrusage(RUSAGE_SELF).ru_minflt - faults) / steps
+    return {"step_s": seconds, "samples_per_s": stage.batch_size / seconds, "voxels": voxels,
+            "faults_per_step": faults_per_step}  # fmt: skip
 
 
 def run_case(name: str, quick: bool) -> dict[str, float]:
@@ -91,8 +105,8 @@ def run_case(name: str, quick: bool) -> dict[str, float]:
         result = measure_paper(*size, variant, window=4, repeats=2)
     elif name in ("quickstart pretrain", "quickstart finetune"):
         result = quickstart_steps([], 0 if name.endswith("pretrain") else 1, steps=3 if quick else 10)
-    elif name.endswith("allocator"):
-        result = quickstart_steps(SCALING[name], 0, steps=3 if quick else 10)
+    elif name.startswith("allocator"):
+        result = quickstart_steps(ALLOCATORS[name.split()[1]], 0, steps=3 if quick else 20, read_in_loop=True)
     else:
         result = quickstart_steps(SCALING[name], 0, steps=2 if quick else 5)
     return result | {"peak_gib": getrusage(RUSAGE_SELF).ru_maxrss / 2**20}
@@ -109,7 +123,8 @@ def main() -> None:
     if args.case:
         print(json.dumps(run_case(args.case, args.quick)))
         return
-    cases = ["paper"] * (not args.no_paper) + ["quickstart pretrain", "quickstart finetune", *SCALING]
+    pairs = [f"allocator {name} {k}" for k in range(1, ALLOCATOR_PAIRS + 1) for name in ALLOCATORS]
+    cases = ["paper"] * (not args.no_paper) + ["quickstart pretrain", "quickstart finetune", *SCALING, *pairs]
     results = {}
     for name in cases:
         command = [sys.executable, __file__, "--case", name, "--threads", str(args.threads)] + ["--quick"] * args.quick
@@ -124,12 +139,24 @@ def main() -> None:
     print("| case | voxels | step (s) | samples/s | peak RSS (GiB) | step / window 1 |")
     print("|---|---|---|---|---|---|")
     unit = results["window 1"]["step_s"]
-    for name in [case for case in cases if case != "paper"]:
+    for name in [case for case in cases if case != "paper" and case not in pairs]:
         r = results[name]
         print(f"| {name} | {r['voxels']} | {r['step_s']:.3f} | {r['samples_per_s']:.2f} | {r['peak_gib']:.2f} | "
               f"{r['step_s'] / unit:.2f} |")  # fmt: skip
-    system = results["quickstart pretrain, system allocator"]["step_s"] / results["quickstart pretrain"]["step_s"]
-    print(f"quickstart: pretraining step with the system allocator / with keep_freed {system:.2f}")
+    print_allocator_pairs(results)
+
+
+def print_allocator_pairs(results: dict[str, dict[str, float]]) -> None:
+    """The allocator case: step time and page faults of each pair, and the ratios system / keep_freed."""
+    ratios = []
+    for k in range(1, ALLOCATOR_PAIRS + 1):
+        kept, system = results[f"allocator keep_freed {k}"], results[f"allocator system {k}"]
+        ratios.append(system["step_s"] / kept["step_s"])
+        print(f"allocator pair {k}: keep_freed {kept['step_s']:.3f} s/step ({kept['faults_per_step']:.0f} page faults "
+              f"per step), system {system['step_s']:.3f} s/step ({system['faults_per_step']:.0f}), "
+              f"ratio {ratios[-1]:.2f}")  # fmt: skip
+    print(f"quickstart: pretraining step with the system allocator / with keep_freed, median of "
+          f"{ALLOCATOR_PAIRS} pairs: {sorted(ratios)[len(ratios) // 2]:.2f}")  # fmt: skip
 
 
 def print_paper(paper: dict[str, float]) -> None:

@@ -3,10 +3,10 @@
 Every training step frees and allocates the same large CPU tensors again. glibc's malloc gives blocks
 above its mmap threshold back to the kernel when they are freed, and trims the top of its heap, so the
 next step faults every page of them in again (zero-filled by the kernel). On the quickstart that was
-~20,000 page faults per step and ~18 % of a 2-core CPU step (``bench/bench_letsmap.py``, case
-"quickstart pretrain, system allocator"). Raising both thresholds lets malloc hand the freed blocks out
-again; peak memory stays the same, since each step asks for the same blocks. Other allocators
-(jemalloc or tcmalloc through ``LD_PRELOAD``) and a user's own ``MALLOC_*`` settings are left alone.
+~22,000 page faults per step and a step 1.22x as long (``bench/bench_letsmap.py``, the allocator pairs).
+Raising both thresholds lets malloc hand the freed blocks out again; peak memory stays the same, since
+each step asks for the same blocks. Other allocators (jemalloc or tcmalloc through ``LD_PRELOAD``) and
+a user's own ``MALLOC_*`` settings are left alone.
 """
 
 from __future__ import annotations
