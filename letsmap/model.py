@@ -303,10 +303,21 @@ class LetsMapModel(nn.Module):
     @torch.no_grad()
     def predict_depth_of(self, images: Tensor, intrinsics: Tensor) -> Tensor:
         """Rendered depth ``[B, H, W]`` of reference images ``[B, 3, H, W]`` with intrinsics ``[B, 3, 3]``."""
-        batch_size, _, height, width = images.shape
-        rays = replace(self.forward_reference(images, intrinsics, wanted={"geometry"}).rays, stratified=False)
-        uv = pixel_grid(height, width, device=images.device).reshape(1, -1, 2).expand(batch_size, -1, -1)
-        return rays.render(uv).depth.reshape(batch_size, height, width)
+        return self._render_depth(self.forward_reference(images, intrinsics, wanted={"geometry"}).rays, images.shape)
+
+    @torch.no_grad()
+    def predict_bev_and_depth_of(self, images: Tensor, intrinsics: Tensor) -> tuple[BevPrediction, Tensor]:
+        """``predict_bev_of`` and ``predict_depth_of`` of the same images from one pass of the encoder and
+        the adapters (the lifting needs the geometric pathway's features anyway)."""
+        outputs = self.forward_reference(images, intrinsics, wanted={"voxels", "geometry"})
+        return self.head("bev")(outputs.voxels), self._render_depth(outputs.rays, images.shape)
+
+    @staticmethod
+    def _render_depth(rays: RayRenderer, image_shape: torch.Size) -> Tensor:
+        """Depth ``[B, H, W]`` at every pixel of images ``image_shape [B, 3, H, W]``, at the bin centres."""
+        batch_size, _, height, width = image_shape
+        uv = pixel_grid(height, width, device=rays.intrinsics.device).reshape(1, -1, 2).expand(batch_size, -1, -1)
+        return replace(rays, stratified=False).render(uv).depth.reshape(batch_size, height, width)
 
 def build_model(cfg: BaseModel, registry: Registry) -> LetsMapModel:
     """Assemble a model from the ``model`` section of a validated recipe."""

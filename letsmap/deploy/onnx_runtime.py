@@ -50,5 +50,5 @@ class OnnxPredictor:
         feeds = {IMAGE_INPUT: image[None].astype(np.float32), INTRINSICS_INPUT: intrinsics[None].astype(np.float32)}
         return self.session.run([LOGITS_OUTPUT], feeds)[0][0]
 
-    def depth(self, image: np.ndarray, intrinsics: np.ndarray) -> np.ndarray | None:
-        return None
+    def bev_and_depth(self, image: np.ndarray, intrinsics: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        return self.bev_logits(image, intrinsics), None

@@ -52,8 +52,9 @@ class BevPredictor(Protocol):
         """``image [3, H, W]`` float32 in [0, 1] at the camera's size, ``intrinsics [3, 3]`` -> ``[K, R, C]``."""
         ...
 
-    def depth(self, image: np.ndarray, intrinsics: np.ndarray) -> np.ndarray | None:
-        """Depth ``[H, W]`` in metres of the same image, or None when the runtime has no depth."""
+    def bev_and_depth(self, image: np.ndarray, intrinsics: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """``bev_logits`` and the depth ``[H, W]`` in metres of the same image (None when the runtime has no
+        depth), from one pass of the model where the runtime can."""
         ...
 
 
@@ -89,10 +90,11 @@ class TorchPredictor:
         return self.model.predict_bev_of(*self._inputs(image, intrinsics)).logits[0].float().cpu().numpy()
 
     @torch.no_grad()
-    def depth(self, image: np.ndarray, intrinsics: np.ndarray) -> np.ndarray | None:
+    def bev_and_depth(self, image: np.ndarray, intrinsics: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         if self.depth_range is None:
-            return None
-        return self.model.predict_depth_of(*self._inputs(image, intrinsics))[0].float().cpu().numpy()
+            return self.bev_logits(image, intrinsics), None
+        bev, depth = self.model.predict_bev_and_depth_of(*self._inputs(image, intrinsics))
+        return bev.logits[0].float().cpu().numpy(), depth[0].float().cpu().numpy()
 
 
 @dataclass(frozen=True)

@@ -150,8 +150,8 @@ def write_bev_video(
         task = progress.add_task(f"BEV video {out.name}", total=clip.count)
         for rgb in clip.frames():
             image, k = fit_to_camera(rgb, predictor.camera, intrinsics, fit)
-            classes = predictor.bev_logits(image, k).argmax(0)  # [R, C]
+            logits, depth = predictor.bev_and_depth(image, k)
             fitted = (image.transpose(1, 2, 0) * 255.0 + 0.5).astype(np.uint8)  # [H, W, 3]
-            video.write(compose_frame(fitted, predictor.depth(image, k), predictor.depth_range, classes))
+            video.write(compose_frame(fitted, depth, predictor.depth_range, logits.argmax(0)))
             progress.advance(task)
     return VideoReport(out, video.frames, video.size or (0, 0))

@@ -10,9 +10,10 @@ import pytest
 from typer.testing import CliRunner
 
 from letsmap import cli
-from letsmap.commands.context import set_autoload
+from letsmap.commands.context import plugins_loaded, set_autoload
 from letsmap.data.formats.errors import DataFormatError
 from letsmap.data.formats.video import video_info
+from letsmap.deploy.predictor import torch_predictor
 from letsmap.deploy.video import video_frame_size
 from letsmap.palette import BEV_PALETTE
 
@@ -75,3 +76,21 @@ def test_a_file_opencv_reads_no_frames_from_is_a_message_naming_it(tmp_path: Pat
     broken.write_bytes(b"not a video")
     with pytest.raises(DataFormatError, match=r"broken\.mp4: OpenCV reads no frames from this video"):
         video_info(broken)
+
+
+def test_a_video_frame_runs_the_encoder_once_for_both_panels(
+    tiny_checkpoint: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    predictor = torch_predictor(tiny_checkpoint, plugins_loaded())
+    camera = predictor.camera
+    image = np.random.default_rng(0).random((3, camera.height, camera.width), dtype=np.float32)
+    backbone, passes = predictor.model.backbone, []
+    encoder_maps = backbone.encoder_maps
+    monkeypatch.setattr(backbone, "encoder_maps", lambda *args: passes.append(1) or encoder_maps(*args))
+    logits, depth = predictor.bev_and_depth(image, camera.intrinsics)
+    assert len(passes) == 1
+    monkeypatch.undo()
+    assert np.allclose(logits, predictor.bev_logits(image, camera.intrinsics), atol=1e-6)
+    alone = predictor.model.predict_depth_of(*predictor._inputs(image, camera.intrinsics))[0].numpy()
+    assert depth is not None and depth.shape == (camera.height, camera.width)
+    assert np.allclose(depth, alone, atol=1e-5)
