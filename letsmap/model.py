@@ -300,6 +300,10 @@ class LetsMapModel(nn.Module):
         """Rendered depth ``[B, H, W]`` of camera 0 at t0 (bin centres, deterministic; no autograd graph)."""
         return self.predict_depth_of(batch.images[:, 0, 0], batch.intrinsics[:, 0])
 
+    def predict_bev_and_depth(self, batch: Batch) -> tuple[BevPrediction, Tensor]:
+        """``predict_bev`` and ``predict_depth`` of camera 0 at t0 from one pass of the encoder and adapters."""
+        return self.predict_bev_and_depth_of(batch.images[:, 0, 0], batch.intrinsics[:, 0])
+
     @torch.no_grad()
     def predict_depth_of(self, images: Tensor, intrinsics: Tensor) -> Tensor:
         """Rendered depth ``[B, H, W]`` of reference images ``[B, 3, H, W]`` with intrinsics ``[B, 3, 3]``."""
@@ -318,6 +322,7 @@ class LetsMapModel(nn.Module):
         batch_size, _, height, width = image_shape
         uv = pixel_grid(height, width, device=rays.intrinsics.device).reshape(1, -1, 2).expand(batch_size, -1, -1)
         return replace(rays, stratified=False).render(uv).depth.reshape(batch_size, height, width)
+
 
 def build_model(cfg: BaseModel, registry: Registry) -> LetsMapModel:
     """Assemble a model from the ``model`` section of a validated recipe."""

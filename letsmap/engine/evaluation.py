@@ -131,8 +131,7 @@ def evaluate(
         for batch in batches:
             batch = batch.to(device)
             with precision.autocast():
-                logits = model.predict_bev(batch).logits if semantic and batch.bev is not None else None
-                rendered = model.predict_depth(batch) if batch.depth is not None and has_geometry(model) else None
+                logits, rendered = _predictions(model, batch, semantic)
                 wanted = loss_weights is not None or (keep_pictures and pictures is None)
                 outputs = []
                 if wanted:
@@ -184,6 +183,16 @@ def unseen_labelled_cells(grid: VoxelGridSpec, batch: Batch) -> Tensor:
     seen = F.interpolate(seen[:, None].float(), size=batch.bev.shape[-2:], mode="nearest")[:, 0] > 0.5  # [B, R, C]
     labelled = batch.bev != IGNORE_INDEX
     return torch.stack([(labelled & ~seen).sum(), labelled.sum()]).to(torch.float64)
+
+
+def _predictions(model: nn.Module, batch: Batch, semantic: bool) -> tuple[Tensor | None, Tensor | None]:
+    """BEV logits ``[B, K, R, C]`` where the batch has BEV labels (and ``semantic``), rendered depth ``[B, H, W]``
+    where it has depth truth and the model geometry; both from one encoder pass when both are wanted."""
+    bev, depth = semantic and batch.bev is not None, batch.depth is not None and has_geometry(model)
+    if bev and depth:
+        prediction, rendered = model.predict_bev_and_depth(batch)
+        return prediction.logits, rendered
+    return model.predict_bev(batch).logits if bev else None, model.predict_depth(batch) if depth else None
 
 
 def _to_cpu(visual: Tensor) -> Tensor:

@@ -157,6 +157,10 @@ class ToyModel(nn.Module):
     def predict_depth(self, batch: Batch) -> Tensor:
         return self(batch, wanted={"geometry"}).depth
 
+    def predict_bev_and_depth(self, batch: Batch) -> tuple[BevPrediction, Tensor]:
+        outputs = self(batch, wanted={"voxels", "geometry"})
+        return outputs.bev, outputs.depth
+
     def default_trainable(self, mode: str) -> list[str]:
         return ["geometric", "heads.rgb"] if mode == "pretrain" else ["lifting", "heads.bev"]
 
