@@ -54,6 +54,7 @@ def quickstart_steps(
 
     from letsmap.data import collate
     from letsmap.engine.host_memory import configure_host_allocator
+    from letsmap.engine.optim import build_optimizer
     from letsmap.model import build_model, build_pretexts
     from letsmap.parts import run_pretexts
     from letsmap.plugin_manager import load_plugins
@@ -68,17 +69,17 @@ def quickstart_steps(
     model.set_mode(stage.mode)
     model.train()
     tasks = build_pretexts(stage.pretext, plugins.registry)
-    optimiser = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-3)
+    optimiser = build_optimizer([p for p in model.parameters() if p.requires_grad], stage.optimizer)  # the runner's
     ids = source.labelled_ids("train") if stage.mode == "finetune" else source.ids("train")
 
     def batch(i: int) -> object:
         return collate([source.window(ids[(i * stage.batch_size + j) % len(ids)]) for j in range(stage.batch_size)])
 
-    read = [batch] * (steps + 1) if read_in_loop else [batch(i) for i in range(steps + 1)]
+    read_before = None if read_in_loop else [batch(i) for i in range(steps + 1)]
 
     def step(i: int) -> None:
         optimiser.zero_grad()
-        loaded = read[i](i) if read_in_loop else read[i]
+        loaded = batch(i) if read_before is None else read_before[i]
         sum(out.loss for out in run_pretexts(model, tasks, loaded)).backward()
         optimiser.step()
 
