@@ -168,16 +168,22 @@ def mask_to_pixels(mask: Tensor, granularity: int) -> Tensor:
 
 
 class Backbone(nn.Module):
-    """Image encoder with three output scales; see the module docstring for the contract.
+    """Image encoder with output scales at ``strides`` (default 8, 16, 32); see the module docstring for the contract.
 
     Subclasses set ``self.encoder`` (the pretrained part) and implement :meth:`encoder_maps` (and
     :meth:`neck_maps` when they have a neck); they call :meth:`set_frozen` once their modules exist.
     """
 
-    strides: tuple[int, int, int] = (8, 16, 32)
+    strides: tuple[int, ...] = (8, 16, 32)  # the default; a backbone with other scales sets its own
 
-    def __init__(self, channels: tuple[int, int, int], mask_granularity: int) -> None:
+    def __init__(
+        self, channels: tuple[int, ...], mask_granularity: int, strides: tuple[int, ...] | None = None
+    ) -> None:
         super().__init__()
+        if strides is not None:
+            self.strides = tuple(strides)
+        if len(channels) != len(self.strides):
+            raise ValueError(f"backbone: {len(channels)} channel counts for {len(self.strides)} strides {self.strides}")
         self.channels = tuple(channels)
         self.mask_granularity = mask_granularity
         self.frozen = False
@@ -326,8 +332,11 @@ class InputMaskedBackbone(Backbone):
     Masking zeroes the masked pixels of the normalised input (SparK's convention for CNNs).
     """
 
-    def __init__(self, encoder: nn.Module, channels: tuple[int, int, int], mask_granularity: int, frozen: bool) -> None:
-        super().__init__(channels=channels, mask_granularity=mask_granularity)
+    def __init__(
+        self, encoder: nn.Module, channels: tuple[int, ...], mask_granularity: int, frozen: bool,
+        strides: tuple[int, ...] | None = None,
+    ) -> None:
+        super().__init__(channels=channels, mask_granularity=mask_granularity, strides=strides)
         self.encoder = encoder
         self.set_frozen(frozen)
 

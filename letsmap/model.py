@@ -168,6 +168,20 @@ class LetsMapModel(nn.Module):
         prefixes += [f"heads.{name}" for name in self.heads if (name in self.finetune_heads) == finetune]
         return prefixes
 
+    def train(self, mode: bool = True) -> LetsMapModel:
+        """Train mode, except for BatchNorm layers whose parameters are all frozen: a stage that freezes a
+        module (its ``trainable`` leaves it out) keeps that module's statistics too, so a frozen geometric
+        pathway renders the same depth after finetuning."""
+        super().train(mode)
+        if mode:
+            for module in self.modules():
+                params = list(module.parameters(recurse=False))
+                if isinstance(module, nn.modules.batchnorm._BatchNorm) and params and not any(
+                    p.requires_grad for p in params
+                ):
+                    module.eval()
+        return self
+
     # --- the forward ------------------------------------------------------------------------------
 
     @property
@@ -281,11 +295,29 @@ class LetsMapModel(nn.Module):
             )
         return self.grid
 
+    @property
+    def lifted_stride(self) -> int | None:
+        """The stride of the feature map the lifting reads (the semantic adapter's, else the geometric one's)."""
+        if self.lifting is None:
+            return None
+        lifted = self.semantic.adapter if self.semantic is not None else self._geometric().adapter
+        return int(lifted.out_stride)
+
     def head(self, name: str) -> nn.Module:
         """``heads.<name>``, or an error listing the heads the recipe defines."""
         return named_head(self.heads, name)
 
     # --- inference -----------------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def pathway_features(self, images: Tensor) -> dict[str, Tensor]:
+        """Each pathway's adapter features ``[B, C, h, w]`` of unmasked images ``[B, 3, H, W]`` (what a probe reads)."""
+        out = {}
+        if self.geometric is not None:
+            out["geometric"] = self.geometric.adapter(self.backbone(images)).features
+        if self.semantic is not None:
+            out["semantic"] = self.semantic.adapter(self.backbone(images, None, self.semantic.neck), None).features
+        return out
 
     def predict_bev(self, batch: Batch) -> BevPrediction:
         """Semantic BEV logits of camera 0 at t0, no masking."""

@@ -101,4 +101,5 @@ def flip_horizontally(sample: Sample) -> Sample:
         bev=None if sample.bev is None else sample.bev.flip(-1),  # [rows, cols]: columns are lateral
         depth=None if sample.depth is None else sample.depth.flip(-1),
         fv_semantics=None if sample.fv_semantics is None else sample.fv_semantics.flip(-1),
+        bev_visibility=None if sample.bev_visibility is None else sample.bev_visibility.flip(-1),
     )

@@ -29,6 +29,7 @@ class Sample:
     bev: Tensor | None = None  # [rows, cols] int64 classes at t0 (row 0 farthest, cols lateral), 255 = ignore
     depth: Tensor | None = None  # [T, C, H, W] float32 metres, 0 = invalid (evaluation only)
     fv_semantics: Tensor | None = None  # [C, H, W] int64 FV classes at t0, 255 = ignore
+    bev_visibility: Tensor | None = None  # [rows, cols] int64 0 visible, 1 occluded, 2 outside camera 0's frustum
 
     def cam_to_world(self) -> Tensor:
         """Camera-to-world poses ``[T, C, 4, 4]`` (float64)."""
@@ -47,6 +48,7 @@ class Batch:
     bev: Tensor | None = None  # [B, rows, cols]
     depth: Tensor | None = None  # [B, T, C, H, W]
     fv_semantics: Tensor | None = None  # [B, C, H, W]
+    bev_visibility: Tensor | None = None  # [B, rows, cols]
 
     @property
     def shape(self) -> tuple[int, int, int, int, int]:
@@ -100,4 +102,5 @@ def collate(samples: list[Sample]) -> Batch:
         bev=_stack_optional(samples, "bev"),
         depth=_stack_optional(samples, "depth"),
         fv_semantics=_stack_optional(samples, "fv_semantics"),
+        bev_visibility=_stack_optional(samples, "bev_visibility"),
     )

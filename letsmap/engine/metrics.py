@@ -70,6 +70,37 @@ class ConfusionMatrix:
         return out
 
 
+VISIBLE_CELL = 0  # a visibility layer's value for a cell camera 0 sees (1 occluded, 2 outside its frustum)
+
+
+class BevScores:
+    """The BEV metrics of one row: mIoU over every scored cell (the headline), over the visible cells alone
+    (where the batch has a visibility layer) and the number of classes present in the truth."""
+
+    def __init__(self, device: torch.device | str = "cpu") -> None:
+        self.all = ConfusionMatrix(device=device)
+        self.visible = ConfusionMatrix(device=device)
+        self.has_visibility = False
+
+    def update(self, prediction: Tensor, truth: Tensor, visibility: Tensor | None) -> None:
+        """Add a batch of class maps ``[B, R, C]``; ``visibility [B, R, C]`` (or None) selects the visible cells."""
+        self.all.update(prediction, truth)
+        if visibility is not None:
+            self.has_visibility = True
+            self.visible.update(prediction, torch.where(visibility == VISIBLE_CELL, truth, IGNORE_INDEX))
+
+    def reduce(self, reduce: Reduce) -> None:
+        self.all.reduce(reduce)
+        self.visible.reduce(reduce)
+
+    def summary(self) -> dict[str, float]:
+        """``iou/<class>``, ``miou``, ``bev/classes`` (present in truth) and, with visibility, ``bev/visible_miou``."""
+        out = {**self.all.summary(), "bev/classes": float((self.all.matrix.sum(1) + self.all.missed > 0).sum())}
+        if self.has_visibility:
+            out["bev/visible_miou"] = self.visible.miou()
+        return out
+
+
 DepthRange = tuple[float, float]  # (near, far) in metres
 
 
@@ -131,11 +162,14 @@ class DepthMetrics:
 
 
 SCALAR_COLUMNS = (
+    ("bev/visible_miou", "mIoU visible", ".2f", 100.0),
+    ("bev/classes", "Classes", ".0f", 1.0),
     ("bev/unseen", "Unseen labels", ".2f", 100.0),
     ("depth/abs_rel", "AbsRel", ".3f", 1.0),
     ("depth/rmse", "RMSE [m]", ".3f", 1.0),
     ("depth/delta1", "δ<1.25", ".2f", 100.0),
     ("val/pretext_loss", "Val. pretext loss", ".4f", 1.0),
+    ("probe/fv_miou", "FV probe mIoU", ".2f", 100.0),
 )
 
 
@@ -169,6 +203,9 @@ def table_notes(rows: Mapping[str, Mapping[str, float]]) -> str:
     notes = []
     if any("miou" in r for r in rows.values()):
         notes.append("IoU per class and mIoU in %.")
+    if any("bev/visible_miou" in r for r in rows.values()):
+        notes.append("mIoU visible: over the cells camera 0 sees (occluded ones left out); cells outside its "
+                     "frustum are unlabelled. Classes: classes present in the truth (mIoU averages all 8).")
     if any("bev/unseen" in r for r in rows.values()):
         notes.append("Unseen labels: % of the labelled BEV cells outside the view of camera 0 at t0 (no valid voxel).")
     depth = [r for r in rows.values() if "depth/abs_rel" in r]
@@ -180,6 +217,9 @@ def table_notes(rows: Mapping[str, Mapping[str, float]]) -> str:
             else f"truth within [{ranged['depth/near']:g}, {ranged['depth/far']:g}] m"
         )
         notes.append(f"Depth over {where} (camera 0 at t0); δ<1.25 in %.")
+    if any("probe/fv_miou" in r for r in rows.values()):
+        notes.append("FV probe mIoU: a linear probe of camera 0's FV classes (8 BEV classes) on a pathway's frozen "
+                     "features, fitted on training windows, scored on the validation windows (letsmap.engine.probe).")
     if any("val/pretext_loss" in r for r in rows.values()):
         notes.append("Val. pretext loss: the stage's weighted pretext losses on the validation windows (picks best).")
     return " ".join(notes)

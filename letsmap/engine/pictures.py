@@ -6,6 +6,9 @@ colour bar in metres, the truth (where there is any) under the prediction on the
 pixels without a value (a sparse visual's unrendered pixels, truth 0) show the input in grey.
 The improvement/error map follows the paper's Fig. 4: green where the model is right and the
 baseline wrong, blue where the baseline is right and the model wrong, red where both are wrong.
+``<i>_bev_panels.png`` puts truth, prediction, the majority prior, the geometric ceiling and the
+improvement map side by side (ignored cells grey, the ego position and camera 0's frustum drawn)
+with a legend of the class names and colours.
 """
 
 from __future__ import annotations
@@ -17,9 +20,11 @@ import cv2
 import numpy as np
 from torch import Tensor
 
+from letsmap.engine.ceilings import GEOMETRIC_CEILING
 from letsmap.engine.evaluation import PictureMaterial
 from letsmap.engine.metrics import DepthRange
-from letsmap.palette import IGNORE_INDEX, colourise_bev
+from letsmap.engine.priors import MAJORITY_CLASS
+from letsmap.palette import BEV_CLASSES, BEV_PALETTE, IGNORE_INDEX, colourise_bev
 
 GREEN, BLUE, RED = (0, 166, 79), (40, 90, 230), (237, 27, 35)
 BOTH_RIGHT, VOID = (96, 96, 96), (0, 0, 0)
@@ -29,7 +34,11 @@ FONT, TEXT = cv2.FONT_HERSHEY_SIMPLEX, (255, 255, 255)
 BAR_WIDTH, LABEL_WIDTH, TITLE_HEIGHT = 14, 56, 18
 DARKEST = 24  # the colour map starts here, so depth at far stays distinguishable from black
 DEPTH_TITLES = {"depth": "predicted depth", "depth_patches": "rendered patches"}
-OWN_PICTURES = ("input", "bev_prediction", "bev_truth", "improvement")  # names no pretext visual overwrites
+IGNORED_GREY, FRUSTUM_COLOUR, EGO_COLOUR = (128, 128, 128), (255, 255, 0), (255, 255, 255)
+LEGEND_WIDTH = 110
+REFERENCE_TITLES = {MAJORITY_CLASS: "majority prior", GEOMETRIC_CEILING: "geometric ceiling"}
+# names no pretext visual overwrites
+OWN_PICTURES = ("input", "bev_prediction", "bev_truth", "improvement", "bev_panels")
 
 
 def image_rgb(image: Tensor) -> np.ndarray:
@@ -191,7 +200,61 @@ def draw_evaluation_pictures(material: PictureMaterial, baseline: np.ndarray | N
             base = baseline[i] if baseline is not None else None
             improvement = improvement_map(material.bev_prediction[i], material.bev_truth[i], base)
             drawn[f"{i}_improvement"] = enlarge(improvement)
+            drawn[f"{i}_bev_panels"] = bev_panels(material, i, improvement)
     return drawn
+
+
+def _bev_panel(classes: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """A class map in the palette, enlarged, with the cells the truth ignores in grey."""
+    rgb = colourise_bev(classes)
+    rgb[truth == IGNORE_INDEX] = IGNORED_GREY
+    return enlarge(rgb)
+
+
+def _draw_ego_and_frustum(rgb: np.ndarray, material: PictureMaterial) -> np.ndarray:
+    """The ego position (camera 0, a triangle at the raster's near edge) and the frustum's edges."""
+    if material.bev_extent is None or material.frustum is None:
+        return rgb
+    x_min, x_max, z_min, z_max = material.bev_extent
+    height, width = rgb.shape[:2]
+
+    def pixel(x: float, z: float) -> tuple[int, int]:
+        return round((x - x_min) / (x_max - x_min) * width), round((z_max - z) / (z_max - z_min) * height)
+
+    out = rgb.copy()
+    for slope in material.frustum:
+        cv2.line(out, pixel(0.0, 0.0), pixel(slope * z_max, z_max), FRUSTUM_COLOUR, 1, cv2.LINE_AA)
+    ego_x, ego_y = pixel(0.0, z_min)
+    triangle = np.array([[ego_x, ego_y - 10], [ego_x - 6, ego_y - 1], [ego_x + 6, ego_y - 1]], dtype=np.int32)
+    cv2.fillPoly(out, [triangle], EGO_COLOUR)
+    return out
+
+
+def legend(height: int) -> np.ndarray:
+    """Class names beside their colours, then the grey of ignored cells."""
+    out = np.zeros((height, LEGEND_WIDTH, 3), dtype=np.uint8)
+    colours = [tuple(int(c) for c in colour) for colour in BEV_PALETTE]
+    entries = [*zip(BEV_CLASSES, colours, strict=True), ("ignored", IGNORED_GREY)]
+    for row, (name, colour) in enumerate(entries):
+        top = 6 + row * 18
+        cv2.rectangle(out, (6, top), (20, top + 12), colour, thickness=-1)
+        cv2.putText(out, name, (26, top + 11), FONT, 0.4, TEXT, 1, cv2.LINE_AA)
+    return out
+
+
+def bev_panels(material: PictureMaterial, index: int, improvement: np.ndarray) -> np.ndarray:
+    """Truth | prediction | prior | geometric ceiling | improvement map | legend, one row of titled panels."""
+    truth = material.bev_truth[index]
+    panels = [("truth", _bev_panel(truth, truth)), ("prediction", _bev_panel(material.bev_prediction[index], truth))]
+    for label, title in REFERENCE_TITLES.items():
+        if label in material.bev_references:
+            panels.append((title, _bev_panel(material.bev_references[label][index], truth)))
+    panels.append(("improvement / error", enlarge(improvement)))
+    drawn = [titled(_draw_ego_and_frustum(rgb, material), title) for title, rgb in panels]
+    height = drawn[0].shape[0]
+    gap = np.zeros((height, 4, 3), dtype=np.uint8)
+    row = [piece for panel in drawn for piece in (panel, gap)]
+    return np.concatenate([*row, legend(height)], axis=1)
 
 
 def write_pictures(directory: Path, pictures: dict[str, np.ndarray]) -> list[Path]:

@@ -38,6 +38,7 @@ from letsmap.engine.batches import (
     stage_val_ids,
     train_batches,
 )
+from letsmap.engine.ceilings import CEILING_PREFIX
 from letsmap.engine.checkpoint import (
     Checkpoint,
     CheckpointError,
@@ -63,7 +64,8 @@ from letsmap.engine.preflight import (
     prefix_match,
     unmatched_trainable,
 )
-from letsmap.engine.priors import PRIOR_PREFIX, Priors, fit_priors
+from letsmap.engine.priors import PRIOR_PREFIX, Priors, fit_priors, spread
+from letsmap.engine.probe import PROBE_PREFIX, probe_rows
 from letsmap.engine.progress import StageProgress, evaluation_progress, notice
 from letsmap.engine.provenance import git_revision, plugin_versions
 from letsmap.engine.rng import capture_rng, restore_rng, seed_everything
@@ -74,6 +76,7 @@ from letsmap.recipe import LOWER_IS_BETTER, StageRecipe
 from letsmap.registry import Registry
 
 PretextFactory = Callable[[list[Any], Registry], list[nn.Module]]
+MAX_PROBE_WINDOWS = 200  # training windows the linear FV probe is fitted on (evenly spaced)
 
 
 class TrainingDiverged(RuntimeError):
@@ -399,8 +402,9 @@ class Runner:
         if not (self.ctx.is_main and table.is_file()):
             return {}
         rows = json.loads(table.read_text(encoding="utf-8"))  # keys "<stage> @ step <n>" (see _report), sorted as text
-        # the priors' rows are refitted, not kept
-        steps = {label: int(label.rsplit(" ", 1)[-1]) for label in rows if not label.startswith(PRIOR_PREFIX)}
+        # the priors' and ceilings' rows are scored again, not kept
+        references = (PRIOR_PREFIX, CEILING_PREFIX, PROBE_PREFIX)
+        steps = {label: int(label.rsplit(" ", 1)[-1]) for label in rows if not label.startswith(references)}
         return {label: rows[label] for label in sorted(steps, key=steps.get) if steps[label] <= step}
 
     def _resume_point(self, stage: StageRecipe, folder: CheckpointFolder) -> Checkpoint | None:
@@ -507,18 +511,41 @@ class Runner:
             depth_range=depth_range,
             priors=state.priors,
             loss_weights=dict(stage.loss_weights) if stage.mode == "pretrain" else None,
+            ceilings=not state.ceilings,
         )
+        if not state.ceilings:  # the same windows and grid every time: scored once per stage
+            state.ceilings = {k: v for k, v in result.priors.items() if k.startswith(CEILING_PREFIX)}
         if self.ctx.is_main:
+            if stage.mode == "pretrain" and step == state.total:
+                state.probes = self._probe(state)
             self._report(state, step, result)
             self.hooks.letsmap_evaluated(stage=stage.name, step=step, metrics=result.metrics)
         return result.metrics
+
+    def _probe(self, state: _StageState) -> dict[str, dict[str, float]]:
+        """The linear FV probe's rows (``letsmap.engine.probe``) after pretraining, where the data has FV
+        classes and the model a pathway to probe; this model against an untrained one of the same seed."""
+        stage, source = state.stage, state.source
+        if not hasattr(self.model, "pathway_features") or source.window(state.val_ids[0]).fv_semantics is None:
+            return {}
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.recipe.seed)
+            untrained = self.builders.build_model(self.recipe.model, self.registry).to(self.ctx.device)
+        train_ids = spread(source.ids(stage.train_split), MAX_PROBE_WINDOWS)
+
+        def batches(ids: list[str]) -> Callable[[], Any]:
+            return lambda: eval_batches(source, ids, stage.batch_size, 1, 0, stage.num_workers)
+
+        models = {"this model": self.model, "untrained": untrained}
+        return probe_rows(models, batches(train_ids), batches(state.val_ids), self.ctx.device)
 
     def _report(self, state: _StageState, step: int, result: EvalResult) -> None:
         stage = state.stage
         self.log.write({"stage": stage.name, "step": step, "event": "eval", **result.metrics})
         state.evaluations[f"{stage.name} @ step {step}"] = result.metrics
         notes = state.priors.note() if state.priors is not None else ""
-        write_tables(self.folder.eval_dir, stage.name, {**state.evaluations, **result.priors}, notes)
+        rows = {**state.evaluations, **result.priors, **state.ceilings, **state.probes}
+        write_tables(self.folder.eval_dir, stage.name, rows, notes)
         if result.pictures is not None:
             pictures = draw_evaluation_pictures(result.pictures, self._previous_bev)
             write_pictures(self.folder.pictures(stage.name, step), pictures)
@@ -543,6 +570,8 @@ class _StageState:
     evaluations: dict[str, dict[str, float]] = field(default_factory=dict)
     best: float | None = None
     priors: Priors | None = None
+    probes: dict[str, dict[str, float]] = field(default_factory=dict)  # the FV probe's rows after pretraining
+    ceilings: dict[str, dict[str, float]] = field(default_factory=dict)  # the first evaluation's ceiling rows
 
     def is_best(self, metrics: dict[str, float]) -> bool:
         """Whether ``metrics`` beat the stage's best so far (recorded when they do); see ``selection_score``."""

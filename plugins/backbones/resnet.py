@@ -1,4 +1,8 @@
-"""The ``resnet`` backbone: ResNet-18/34/50/101 giving C3, C4, C5 (strides 8, 16, 32).
+"""The ``resnet`` backbone: ResNet-18/34/50/101 giving C3, C4, C5 (strides 8, 16, 32), or C2-C5 (4-32).
+
+``finest_stride = 4`` adds layer1's output (C2, stride 4), so the adapters and the lifting work on
+twice finer maps: a small image's far ground spans few rows, and at stride 8 one feature row holds
+more than half the BEV map (bench/lifting_ceiling.py measures what each stride can carry).
 
 Module names follow torchvision's ResNet (``conv1``, ``bn1``, ``layerK.M.convJ``,
 ``downsample``; stride on the 3x3 conv of a bottleneck), so a torchvision ImageNet state dict
@@ -28,11 +32,11 @@ class ResNetArch:
     blocks: tuple[int, int, int, int]
     width: int = 64  # channels of the stem and of layer1's 3x3 convs
 
-    @property
-    def channels(self) -> tuple[int, int, int]:
-        """Output channels of layer2..4 (C3..C5)."""
+    def channels(self, finest_stride: int = 8) -> tuple[int, ...]:
+        """Output channels of layer1..4 (C2..C5) from the one at ``finest_stride`` on."""
         expansion = 4 if self.bottleneck else 1
-        return tuple(self.width * 2**k * expansion for k in (1, 2, 3))  # type: ignore[return-value]
+        first = 0 if finest_stride == 4 else 1
+        return tuple(self.width * 2**k * expansion for k in range(first, 4))
 
 
 ARCHS: dict[str, ResNetArch] = {
@@ -88,10 +92,12 @@ def shortcut(c_in: int, c_out: int, stride: int) -> nn.Sequential | None:
 
 
 class ResNet(nn.Module):
-    """Stem (stride 4) + four stages; returns the outputs of stages 2-4 (strides 8, 16, 32)."""
+    """Stem (stride 4) + four stages; returns the outputs of stages 2-4 (strides 8, 16, 32), with
+    ``finest_stride = 4`` also stage 1's (stride 4) first."""
 
-    def __init__(self, arch: ResNetArch) -> None:
+    def __init__(self, arch: ResNetArch, finest_stride: int = 8) -> None:
         super().__init__()
+        self.finest_stride = finest_stride
         block = Bottleneck if arch.bottleneck else BasicBlock
         self.conv1 = nn.Conv2d(3, arch.width, 7, 2, padding=3, bias=False)
         self.bn1 = nn.BatchNorm2d(arch.width)
@@ -110,10 +116,11 @@ class ResNet(nn.Module):
                 nn.init.kaiming_normal_(module.weight, mode="fan_out", nonlinearity="relu")
 
     def forward(self, x: Tensor) -> list[Tensor]:
-        x = self.layer1(self.maxpool(self.relu(self.bn1(self.conv1(x)))))  # [N, C, H/4, W/4]
-        c3 = self.layer2(x)  # [N, C3, H/8, W/8]
+        c2 = self.layer1(self.maxpool(self.relu(self.bn1(self.conv1(x)))))  # [N, C2, H/4, W/4]
+        c3 = self.layer2(c2)  # [N, C3, H/8, W/8]
         c4 = self.layer3(c3)  # [N, C4, H/16, W/16]
-        return [c3, c4, self.layer4(c4)]  # + [N, C5, H/32, W/32]
+        maps = [c3, c4, self.layer4(c4)]  # + [N, C5, H/32, W/32]
+        return [c2, *maps] if self.finest_stride == 4 else maps
 
 
 class ResNetConfig(BaseModel):
@@ -125,13 +132,15 @@ class ResNetConfig(BaseModel):
     weights: Path | None = None  # torchvision ImageNet .pth or LetsMap .safetensors
     strict: bool = True
     frozen: bool = False  # baselines fine-tune their native encoder; set True for the paper's protocol
+    finest_stride: Literal[4, 8] = 8  # 4: also return C2, so the adapters (and the lifting) work at stride 4
 
 
 class ResNetBackbone(InputMaskedBackbone):
     """A ResNet that also reads torchvision state dicts."""
 
-    def __init__(self, arch: ResNetArch, frozen: bool) -> None:
-        super().__init__(ResNet(arch), arch.channels, MASK_GRANULARITY, frozen)
+    def __init__(self, arch: ResNetArch, frozen: bool, finest_stride: int = 8) -> None:
+        strides = (4, 8, 16, 32) if finest_stride == 4 else (8, 16, 32)
+        super().__init__(ResNet(arch, finest_stride), arch.channels(finest_stride), MASK_GRANULARITY, frozen, strides)
 
     def adapt_checkpoint(self, state: dict[str, Tensor]) -> tuple[nn.Module, dict[str, Tensor], str]:
         """A torchvision state dict (``conv1.weight`` at top level) loads into the encoder."""
@@ -141,7 +150,8 @@ class ResNetBackbone(InputMaskedBackbone):
 
 
 def build_resnet(config: ResNetConfig) -> Backbone:
-    return ResNetBackbone(ARCHS[config.variant], config.frozen).with_weights(config.weights, config.strict)
+    backbone = ResNetBackbone(ARCHS[config.variant], config.frozen, config.finest_stride)
+    return backbone.with_weights(config.weights, config.strict)
 
 
 @hookimpl
@@ -150,11 +160,12 @@ def letsmap_backbones() -> list[PluginSpec]:
         spec(
             ResNetConfig,
             build_resnet,
-            "ResNet-18/34/50/101 (torchvision layout), C3-C5 at strides 8/16/32",
+            "ResNet-18/34/50/101 (torchvision layout), C3-C5 at strides 8/16/32 (finest_stride = 4: C2-C5)",
             capabilities={
                 "strides": Backbone.strides,
-                "channels": ARCHS[ResNetConfig().variant].channels,
-                "channels_by_variant": {v: ARCHS[v].channels for v in VARIANTS},
+                "finest_strides": [4, 8],
+                "channels": ARCHS[ResNetConfig().variant].channels(),
+                "channels_by_variant": {v: ARCHS[v].channels() for v in VARIANTS},
                 "mask_granularity": MASK_GRANULARITY,
                 "variants": VARIANTS,
                 "frozen_by_default": False,

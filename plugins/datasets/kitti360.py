@@ -54,6 +54,7 @@ from .formats import (
     BevRaster,
     DataFormatError,
     LabelMetadata,
+    bev_lookup_of_categories,
     kitti360_layout,
     percentage_split_path,
     read_bev_label,
@@ -66,6 +67,7 @@ from .formats import (
     read_poses,
     read_rgb,
     read_split,
+    read_visibility,
     split_path,
 )
 from .formats.bev_release import metadata_path
@@ -108,6 +110,12 @@ class Kitti360Config(BaseModel):
         "fisheye", description="image_02/03 as MEI fisheyes (data_rgb + yaml) or pinhole views (data_rect + P_rect)"
     )
     fv_masks: bool = Field(False, description="also return front_msk_seam FV masks (void where absent)")
+    fv_classes: Literal["stored", "bev"] = Field(
+        "stored", description="FV masks as stored (their 'cat' values) or mapped to the 8 BEV classes through "
+        "metadata_front's category names (what the evaluation's ceilings read)",
+    )
+    visibility: bool = Field(False, description="also return bev_msk/visibility/ (0 visible, 1 occluded, 2 outside "
+                             "camera 0's frustum; written by the synthetic world, not part of the release)")
     depth: bool = Field(False, description="also return data_depth/ KITTI depth PNGs (synthetic world only); "
                         "cameras other than camera 0 without a depth folder get 0 (invalid)")
     augment: AugmentConfig = Field(default_factory=AugmentConfig, description="training-window augmentations")
@@ -248,6 +256,7 @@ class Kitti360Source(DatasetSource):
         self.bev_shape = self.config.bev.shape(tuple(first["size"]), metadata_path(bev_root, "ortho"))
         if self.config.fv_masks:
             self.front = read_metadata(bev_root, "front")
+            self.fv_lookup = bev_lookup_of_categories(list(self.front.meta.get("categories", [])))
         unusable = len(set(self.ortho.images) - self.window_ids)
         if unusable:
             log.info("kitti360: %d of %d BEV labels have no complete window here (not used)",
@@ -314,6 +323,9 @@ class Kitti360Source(DatasetSource):
             sample.bev = torch.from_numpy(self._bev(sample_id))
         if self.config.fv_masks:
             sample.fv_semantics = torch.from_numpy(self._fv(sample_id, len(cameras)))
+        if self.config.visibility:
+            visibility = read_visibility(self.config.bev_root, sample_id, self.config.bev.crop)
+            sample.bev_visibility = torch.from_numpy(visibility)
         if self.config.depth:
             sample.depth = torch.from_numpy(np.stack([
                 np.stack([self._depth(c, sequence, f) for c, f in zip(cameras, row, strict=True)])
@@ -350,7 +362,10 @@ class Kitti360Source(DatasetSource):
         masks = np.full((cameras, height, width), VOID, dtype=np.int64)
         record = self.front.images.get(sample_id)
         if record is not None and self.cameras[0].name == "image_00":
-            masks[0] = self.cameras[0].fit.nearest(read_front_label(self.config.bev_root, record))
+            classes = read_front_label(self.config.bev_root, record)
+            if self.config.fv_classes == "bev":
+                classes = self.fv_lookup[classes.clip(0, 255).astype(np.uint8)].astype(np.int64)
+            masks[0] = self.cameras[0].fit.nearest(classes)
         return masks
 
 

@@ -48,7 +48,9 @@ class SyntheticConfig(BaseModel):
     )
     image_size: tuple[int, int] | None = Field(None, description="(H, W) fed to the model; None: as generated")
     fit: FitMode = "cover_crop"
-    fv_masks: bool = False
+    fv_masks: bool = Field(True, description="also return camera 0's FV classes (as 8 BEV classes when fv_classes "
+                           "= 'bev'): the BEV evaluation's ceilings need them and depth")
+    fv_classes: Literal["stored", "bev"] = Field("bev", description="FV masks as the 19 train ids or as BEV classes")
     depth: bool = Field(True, description="return the exact ground-truth depth (for evaluation)")
     augment: AugmentConfig = Field(default_factory=AugmentConfig, description="training-window augmentations")
 
@@ -91,7 +93,8 @@ def build_synthetic(config: SyntheticConfig) -> Kitti360Source:
         camera_frame_offsets=config.camera_frame_offsets,
         image_size=config.image_size or (world.height, world.width), fit=config.fit,
         val_sequences=validation_sequences(world),
-        side_cameras="pinhole", fv_masks=config.fv_masks, depth=config.depth, augment=config.augment,
+        side_cameras="pinhole", fv_masks=config.fv_masks, fv_classes=config.fv_classes, visibility=True,
+        depth=config.depth, augment=config.augment,
         bev=BevRaster(resolution=world.bev.resolution, z_min=world.bev.z_min),
     ))  # fmt: skip
 

@@ -1,5 +1,6 @@
 """Done-means 1: the synthetic world's KITTI-360-layout output, read by the kitti360 plugin,
-gives back the generator's images, intrinsics, poses and BEV labels exactly."""
+gives back the generator's images, intrinsics, poses, BEV labels and visibility exactly (cells
+outside the front camera's frustum are ignored, as in the paper's labels)."""
 
 from __future__ import annotations
 
@@ -9,11 +10,12 @@ import numpy as np
 import pytest
 import torch
 
-from letsmap.builtins.datasets.formats import kitti360_layout
+from letsmap.builtins.datasets.formats import OUTSIDE, VOID, kitti360_layout
 from letsmap.builtins.datasets.kitti360 import Kitti360Config, build_kitti360
 from letsmap.builtins.datasets.synthetic_world.bev import bev_truth
 from letsmap.builtins.datasets.synthetic_world.options import BevOptions, SynthOptions
 from letsmap.builtins.datasets.synthetic_world.raycast import render_view
+from letsmap.builtins.datasets.synthetic_world.visibility import bev_visibility
 from letsmap.builtins.datasets.synthetic_world.writer import build_sequence, dataset_roots, generate_dataset
 
 OPTIONS = SynthOptions(sequences=1, frames=5, height=16, width=32, blocks=2, val_sequences=0,
@@ -32,7 +34,7 @@ def test_kitti360_plugin_reads_back_the_generated_world_exactly(generated: Path)
     source = build_kitti360(Kitti360Config(
         root=root, bev_root=bev_root, cameras=list(kitti360_layout.CAMERAS), timesteps=[0, 1, 2],
         image_size=(OPTIONS.height, OPTIONS.width), fit="stretch", val_sequences=[], side_cameras="pinhole",
-        depth=True,
+        depth=True, visibility=True,
     ))
     world = build_sequence(OPTIONS, 0)
     assert source.ids("train") == [kitti360_layout.sample_id_of(world.name, f) for f in (0, 1, 2)]
@@ -57,6 +59,12 @@ def test_kitti360_plugin_reads_back_the_generated_world_exactly(generated: Path)
             valid = (view.depth > 0) & (view.depth < 255)
             np.testing.assert_allclose(sample.depth[t, c].numpy()[valid], view.depth[valid], atol=1 / 512)
         if t == 0:
+            front = render_view(world.town, prims, candidates, pose @ world.rig.cam_to_ego[0],
+                                world.rig.intrinsics[0], OPTIONS.height, OPTIONS.width)
+            visibility = bev_visibility(front.depth, world.rig.intrinsics[0], OPTIONS.bev, OPTIONS.rig.height)
             truth = bev_truth(world.town, prims, candidates, pose @ world.rig.cam_to_ego[0], OPTIONS.bev)
-            assert (truth != 255).any()  # a real map, not an all-void one
+            truth[visibility == OUTSIDE] = VOID
+            assert (truth != VOID).any()  # a real map, not an all-void one
+            assert (visibility == OUTSIDE).any() and (visibility != OUTSIDE).any()
             np.testing.assert_array_equal(sample.bev.numpy(), truth)
+            np.testing.assert_array_equal(sample.bev_visibility.numpy(), visibility)

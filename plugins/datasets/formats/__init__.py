@@ -29,6 +29,10 @@ KITTI-360-BEV / PanopticBEV label root (``bev_release``; layout in its docstring
     metadata_ortho.bin / metadata_front.bin   write_metadata / read_metadata (LabelMetadata)
     bev_msk/bev_ortho/<id>.png                write_bev_label / read_bev_label
     front_msk_seam/front/<id>.png             write_front_label / read_front_label
+    bev_msk/visibility/<id>.png               write_visibility / read_visibility (synthetic world only)
+
+KITTI-360 2D semantics (``kitti360_semantics``): ``data_2d_semantics/train/<seq>/image_00/semantic/``
+label-id PNGs (write_semantic_png / read_semantic_png, train ids in memory), the 19 train-id classes.
     split/<name>.txt, split/percentages/...   write_split / read_split (+ split_path, ...)
     img/front.json                            write_image_map / read_image_map
 
@@ -58,6 +62,9 @@ from letsmap.api import (
 
 from .bev_release import (
     BEV_CLASSES,
+    OCCLUDED,
+    OUTSIDE,
+    VISIBLE,
     VOID,
     BevRaster,
     LabelMetadata,
@@ -73,13 +80,16 @@ from .bev_release import (
     read_image_map,
     read_metadata,
     read_split,
+    read_visibility,
     split_path,
     stored_from_bev,
+    visibility_path,
     write_bev_label,
     write_front_label,
     write_image_map,
     write_metadata,
     write_split,
+    write_visibility,
 )
 from .kitti360_calibration import (
     MeiCalibration,
@@ -93,9 +103,29 @@ from .kitti360_calibration import (
     write_perspective,
 )
 from .kitti360_poses import read_poses, write_poses
+from .kitti360_semantics import (
+    TRAIN_CLASSES,
+    bev_lookup_of_categories,
+    front_meta,
+    read_semantic_png,
+    semantic_path,
+    write_semantic_png,
+)
 from .nuscenes_tables import pose_matrix, read_table, write_table
 
 __all__ = [
+    "OCCLUDED",
+    "OUTSIDE",
+    "TRAIN_CLASSES",
+    "VISIBLE",
+    "bev_lookup_of_categories",
+    "front_meta",
+    "read_semantic_png",
+    "read_visibility",
+    "semantic_path",
+    "visibility_path",
+    "write_semantic_png",
+    "write_visibility",
     "BEV_CLASSES",
     "VOID",
     "BevRaster",

@@ -5,7 +5,10 @@ Layout under ``bev_root``::
     metadata_ortho.bin           msgpack {"meta": {...}, "images": [{"id", "cat", "iscrowd", "size"}]}
     metadata_front.bin           same, images also carry "cam_intrinsic" [3x3] and "ego_pose" [4x4]
     bev_msk/bev_ortho/<id>.png   BEV segment indices; class = cat[index]; stored rotated
-    front_msk_seam/front/<id>.png  FV segment indices; class = metadata_front cat[index]
+    front_msk_seam/front/<id>.png  FV segment indices; class = metadata_front cat[index], which indexes
+                                   metadata_front's own categories (the synthetic world: the 19 train ids)
+    bev_msk/visibility/<id>.png  (synthetic world only, not in the release) per BEV cell 0 visible from
+                                 camera 0, 1 occluded, 2 outside its frustum; stored rotated like bev_ortho
     split/<name>.txt             one sample id per line (train, val, train_all, ...)
     split/percentages/train_<p>.txt  fixed label subsets (train_0.1.txt, train_1.txt, ...)
     img/front.json               [{"<id>.png": "<path under the raw root>"}, ...]
@@ -55,6 +58,10 @@ def metadata_path(bev_root: Path, kind: MetadataKind) -> Path:
 
 def bev_mask_path(bev_root: Path, sample_id: str) -> Path:
     return bev_root / "bev_msk" / "bev_ortho" / f"{sample_id}.png"
+
+
+def visibility_path(bev_root: Path, sample_id: str) -> Path:
+    return bev_root / "bev_msk" / "visibility" / f"{sample_id}.png"
 
 
 def front_mask_path(bev_root: Path, sample_id: str) -> Path:
@@ -200,6 +207,25 @@ def read_bev_label(bev_root: Path, record: dict[str, Any], crop: tuple[int, int]
     if crop is not None:
         stored = stored[: crop[0], : crop[1]]
     return bev_from_stored(stored)
+
+
+VISIBLE, OCCLUDED, OUTSIDE = 0, 1, 2  # the visibility layer's values
+
+
+def write_visibility(bev_root: Path, sample_id: str, visibility: np.ndarray) -> None:
+    """Write ``bev_msk/visibility/<id>.png`` from in-memory ``[rows, cols]`` VISIBLE / OCCLUDED / OUTSIDE."""
+    write_index_png(visibility_path(bev_root, sample_id), stored_from_bev(visibility.astype(np.uint8)))
+
+
+def read_visibility(bev_root: Path, sample_id: str, crop: tuple[int, int] | None = None) -> np.ndarray:
+    """In-memory visibility int64 ``[rows, cols]`` (see write_visibility); ``crop`` as read_bev_label."""
+    path = visibility_path(bev_root, sample_id)
+    stored = read_index_png(path, f"BEV visibility PNG of {sample_id} (0 visible, 1 occluded, 2 outside)")
+    if stored.max(initial=0) > OUTSIDE:
+        raise DataFormatError(path, f"visibility values are 0, 1 or 2; found {int(stored.max())}")
+    if crop is not None:
+        stored = stored[: crop[0], : crop[1]]
+    return bev_from_stored(stored.astype(np.int64))
 
 
 def write_front_label(

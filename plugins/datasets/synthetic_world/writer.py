@@ -2,8 +2,11 @@
 
 ``<out>/kitti360/``: data_2d_raw/<seq>/image_0X/data_rect/, data_depth/<seq>/image_0X/,
 data_poses/<seq>/poses.txt, calibration/perspective.txt + calib_cam_to_pose.txt.
-``<out>/kitti360_bev/``: bev_msk/bev_ortho/, front_msk_seam/front/, metadata_ortho.bin,
-metadata_front.bin, img/front.json, split/{train,val,train_all}.txt, split/percentages/.
+data_2d_semantics/train/<seq>/image_00/semantic/ (label ids).
+``<out>/kitti360_bev/``: bev_msk/bev_ortho/, bev_msk/visibility/, front_msk_seam/front/ (train ids,
+metadata_front.bin lists them), metadata_ortho.bin, metadata_front.bin, img/front.json,
+split/{train,val,train_all}.txt, split/percentages/. BEV cells outside image_00's frustum are void
+(the paper's labels); occluded ones keep their class and are 1 in the visibility layer.
 
 Deviation from the real release: image_02/03 are pinhole views (``data_rect``, calibrated
 by P_rect_02/03 in perspective.txt) instead of fisheyes (``data_rgb`` + MEI yaml); the
@@ -22,10 +25,14 @@ from typing import Any
 import numpy as np
 
 from ..formats import (
+    OUTSIDE,
+    VOID,
     LabelMetadata,
     RectifiedCamera,
+    front_meta,
     image_map_path,
     percentage_split_path,
+    semantic_path,
     split_path,
     write_bev_label,
     write_cam_to_pose,
@@ -36,7 +43,9 @@ from ..formats import (
     write_perspective,
     write_poses,
     write_rgb,
+    write_semantic_png,
     write_split,
+    write_visibility,
 )
 from ..formats import kitti360_layout as layout
 from .bev import bev_truth
@@ -46,11 +55,12 @@ from .raycast import render_view
 from .rig import CAMERA_NAMES, Rig, build_rig
 from .town import Town, generate_town
 from .trajectory import ego_poses
+from .visibility import bev_visibility
 
 Progress = Callable[[int, int], None]  # (frames done, frames in total)
 # Bump whenever the files that one set of options produces change, so caches keyed by the
 # options (plugins/datasets/synthetic.py) do not serve data of an older generator.
-GENERATOR_VERSION = 2
+GENERATOR_VERSION = 3
 
 
 def dataset_roots(out: Path) -> tuple[Path, Path]:
@@ -116,6 +126,7 @@ def _render_frame(frame: int) -> tuple[dict[str, Any], dict[str, Any]]:
     candidates = town.primitives_near(pose[0, 3], pose[1, 3], options.view_distance)
     sample_id = layout.sample_id_of(world.name, frame)
     front_record: dict[str, Any] = {}
+    visibility = None
     for i, name in enumerate(CAMERA_NAMES):
         view = render_view(town, prims, candidates, matmul(pose, rig.cam_to_ego[i]), rig.intrinsics[i],
                            options.height, options.width)
@@ -123,7 +134,11 @@ def _render_frame(frame: int) -> tuple[dict[str, Any], dict[str, Any]]:
         write_depth_png(layout.depth_path(root, world.name, name, frame), view.depth)
         if i == 0:
             front_record = write_front_label(bev_root, sample_id, view.fv_class, rig.intrinsics[0], pose)
+            write_semantic_png(semantic_path(root, world.name, name, frame), view.fv_class)
+            visibility = bev_visibility(view.depth, rig.intrinsics[0], options.bev, options.rig.height)
     bev = bev_truth(town, prims, candidates, matmul(pose, rig.cam_to_ego[0]), options.bev)
+    bev[visibility == OUTSIDE] = VOID
+    write_visibility(bev_root, sample_id, visibility)
     return write_bev_label(bev_root, sample_id, bev), front_record
 
 
@@ -156,7 +171,7 @@ def _write_splits(bev_root: Path, ids_per_sequence: list[list[str]], options: Sy
 def generate_dataset(out: Path, options: SynthOptions, progress: Progress | None = None) -> None:
     """Generate ``options.sequences`` sequences into ``out`` (see the module docstring for the layout)."""
     root, bev_root = dataset_roots(out)
-    ortho, front = LabelMetadata(), LabelMetadata()
+    ortho, front = LabelMetadata(), LabelMetadata(meta=front_meta())
     ids_per_sequence, image_map = [], {}
     total, done = options.sequences * options.frames, 0
     for index in range(options.sequences):
