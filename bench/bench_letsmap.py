@@ -46,10 +46,11 @@ ALLOCATOR_PAIRS = 3
 
 
 def quickstart_steps(
-    overrides: list[str], stage_index: int, steps: int, read_in_loop: bool = False
+    overrides: list[str], stage_index: int, steps: int, read_in_loop: bool = False, recipe_path: Path = QUICKSTART
 ) -> dict[str, float]:
-    """Seconds per optimiser step, samples/s and minor page faults per step of one quickstart stage on its own
-    data; the batches are read before the timed steps, or in the loop (``read_in_loop``, as the runner does)."""
+    """Seconds per optimiser step, samples/s and minor page faults per step of one stage of a recipe (the
+    quickstart's) on its own data; the batches are read before the timed steps, or in the loop
+    (``read_in_loop``, as the runner does)."""
     from resource import RUSAGE_SELF, getrusage
 
     from letsmap.data import collate
@@ -61,7 +62,7 @@ def quickstart_steps(
     from letsmap.recipe import load_recipe
 
     plugins = load_plugins(autoload=False)
-    recipe = load_recipe(QUICKSTART, plugins.registry, overrides).recipe
+    recipe = load_recipe(recipe_path, plugins.registry, overrides).recipe
     configure_host_allocator(recipe.runtime.host_allocator)  # as the runner does
     stage = recipe.stages[stage_index]
     source = plugins.registry.build("dataset", recipe.data)

@@ -90,20 +90,47 @@ def grid_spec(config: Any) -> VoxelGridSpec:
     )
 
 
-class GeometricPathway(nn.Module):
+class Pathway(nn.Module):
+    """A pathway's adapter reads the backbone maps at ``levels`` (indices, None: every map)."""
+
+    def __init__(self, adapter: Adapter, levels: tuple[int, ...] | None = None) -> None:
+        super().__init__()
+        self.adapter, self.levels = adapter, levels
+
+    def read(self, maps: list[Tensor]) -> list[Tensor]:
+        """The backbone maps this pathway's adapter reads, finest first as the backbone gives them."""
+        return maps if self.levels is None else [maps[i] for i in self.levels]
+
+
+class GeometricPathway(Pathway):
     """Adapter + density field: ``geometric.adapter``, ``geometric.field``."""
 
-    def __init__(self, adapter: Adapter, field: DensityField) -> None:
-        super().__init__()
-        self.adapter, self.field = adapter, field
+    def __init__(self, adapter: Adapter, field: DensityField, levels: tuple[int, ...] | None = None) -> None:
+        super().__init__(adapter, levels)
+        self.field = field
 
 
-class SemanticPathway(nn.Module):
+class SemanticPathway(Pathway):
     """The masked adapter ``semantic.adapter`` and, optionally, its own backbone neck ``semantic.neck``."""
 
-    def __init__(self, adapter: Adapter, neck: nn.Module | None = None) -> None:
-        super().__init__()
-        self.adapter, self.neck = adapter, neck
+    def __init__(self, adapter: Adapter, neck: nn.Module | None = None, levels: tuple[int, ...] | None = None) -> None:
+        super().__init__(adapter, levels)
+        self.neck = neck
+
+
+def pathway_inputs(
+    backbone: Backbone, strides: list[int] | None, where: str
+) -> tuple[FeatureSpec, tuple[int, ...] | None]:
+    """The adapter inputs of a pathway that reads the backbone maps at ``strides`` (None: all of them)."""
+    every = FeatureSpec(strides=tuple(backbone.strides), channels=tuple(backbone.channels))
+    if strides is None:
+        return every, None
+    missing = sorted(set(strides) - set(every.strides))
+    if missing or not strides:
+        raise ValueError(f"{where}: the backbone gives maps at strides {list(every.strides)}, not {missing or strides}")
+    levels = tuple(i for i, stride in enumerate(every.strides) if stride in strides)
+    return FeatureSpec(strides=tuple(every.strides[i] for i in levels),
+                       channels=tuple(every.channels[i] for i in levels)), levels
 
 
 class LetsMapModel(nn.Module):
@@ -234,12 +261,14 @@ class LetsMapModel(nn.Module):
         image_size = (images.shape[-2], images.shape[-1])
         outputs = ModelOutputs(mask=mask, grid=self.grid, heads=self.heads)
         if geometric is not None:
-            outputs.geometry = geometric.adapter(features)
+            outputs.geometry = geometric.adapter(geometric.read(features))
             outputs.rays = RayRenderer(
                 geometric.field, outputs.geometry, intrinsics, image_size, self.training, chunk=self.ray_chunk
             )
         if lift:
-            semantics = semantic.adapter(semantic_maps, mask) if semantic is not None else outputs.geometry
+            semantics = (
+                semantic.adapter(semantic.read(semantic_maps), mask) if semantic is not None else outputs.geometry
+            )
             outputs.voxels = self._lift(semantics, outputs.geometry, intrinsics, image_size, mask)
         return outputs
 
@@ -314,9 +343,10 @@ class LetsMapModel(nn.Module):
         """Each pathway's adapter features ``[B, C, h, w]`` of unmasked images ``[B, 3, H, W]`` (what a probe reads)."""
         out = {}
         if self.geometric is not None:
-            out["geometric"] = self.geometric.adapter(self.backbone(images)).features
+            out["geometric"] = self.geometric.adapter(self.geometric.read(self.backbone(images))).features
         if self.semantic is not None:
-            out["semantic"] = self.semantic.adapter(self.backbone(images, None, self.semantic.neck), None).features
+            maps = self.semantic.read(self.backbone(images, None, self.semantic.neck))
+            out["semantic"] = self.semantic.adapter(maps, None).features
         return out
 
     def predict_bev(self, batch: Batch) -> BevPrediction:
@@ -361,16 +391,18 @@ def build_model(cfg: BaseModel, registry: Registry) -> LetsMapModel:
     if cfg.geometric is None and cfg.semantic is None:  # checked first: the lifting's input comes from one of them
         raise ValueError("model: at least one of model.geometric and model.semantic is needed")
     backbone = registry.build("backbone", cfg.backbone)
-    inputs = FeatureSpec(strides=tuple(backbone.strides), channels=tuple(backbone.channels))
     geometric = semantic = None
     if cfg.geometric is not None:
+        inputs, levels = pathway_inputs(backbone, cfg.geometric.strides, "model.geometric.strides")
         adapter = registry.build("adapter", cfg.geometric.adapter)(inputs)
-        geometric = GeometricPathway(adapter, registry.build("field", cfg.geometric.field)(adapter.out_channels))
+        field = registry.build("field", cfg.geometric.field)(adapter.out_channels)
+        geometric = GeometricPathway(adapter, field, levels)
     if cfg.semantic is not None:
         shared_neck = backbone.trainable_neck()
         own_neck = cfg.pathway_necks == "per_pathway" and geometric is not None and shared_neck is not None
         neck = copy.deepcopy(shared_neck) if own_neck else None
-        semantic = SemanticPathway(registry.build("adapter", cfg.semantic.adapter)(inputs), neck)
+        inputs, levels = pathway_inputs(backbone, cfg.semantic.strides, "model.semantic.strides")
+        semantic = SemanticPathway(registry.build("adapter", cfg.semantic.adapter)(inputs), neck, levels)
     if cfg.lifting is None:  # geometry only: the recipe model has checked there is nothing to lift for
         return LetsMapModel(backbone, geometric, semantic, None, {}, None)
     lifted = semantic.adapter if semantic is not None else geometric.adapter

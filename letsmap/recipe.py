@@ -283,6 +283,12 @@ def kind_shorthand(value: Any) -> Any:
     return {"kind": value} if isinstance(value, str) else value
 
 
+PATHWAY_STRIDES = (
+    "the strides of the backbone maps this pathway's adapter reads (e.g. [2, 4, 8, 16, 32] for a semantic "
+    "pathway at stride 2 beside a geometric one at [4, 8, 16, 32]); every map if unset"
+)
+
+
 def recipe_model(registry: Registry) -> type[BaseModel]:
     """The Recipe model for this registry (memoised per registry object)."""
     cached = _RECIPE_MODELS.get(id(registry))
@@ -291,10 +297,11 @@ def recipe_model(registry: Registry) -> type[BaseModel]:
     strict = ConfigDict(extra="forbid")
     u = {slot: slot_union(registry, slot) for slot in SLOTS}
     head_union, pretext_union = u["head"], u["pretext"]
+    levels = (list[int] | None, Field(None, description=PATHWAY_STRIDES))
     geometric = create_model(
-        "GeometricPathway", __config__=strict, adapter=(u["adapter"], ...), field=(u["field"], ...)
+        "GeometricPathway", __config__=strict, adapter=(u["adapter"], ...), field=(u["field"], ...), strides=levels
     )
-    semantic = create_model("SemanticPathway", __config__=strict, adapter=(u["adapter"], ...))
+    semantic = create_model("SemanticPathway", __config__=strict, adapter=(u["adapter"], ...), strides=levels)
     model = create_model(
         "ModelRecipe",
         __base__=ModelRecipeBase,

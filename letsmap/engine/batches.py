@@ -109,10 +109,16 @@ def train_batches(
 def eval_batches(
     source: DatasetSource, ids: list[str], batch_size: int, world_size: int, rank: int, num_workers: int
 ) -> DataLoader:
-    """This rank's share of the evaluation windows (every window exactly once over all ranks)."""
+    """This rank's share of the evaluation windows (every window exactly once over all ranks).
+
+    Each batch takes windows spread over the share (with two validation towns, one of each), so the
+    first batch, which the pictures show, is not two neighbouring frames of one street.
+    """
     mine = ids[rank::world_size]
     per_rank = max(1, batch_size // world_size)
-    batches = [list(range(i, min(i + per_rank, len(mine)))) for i in range(0, len(mine), per_rank)]
+    step = max(1, len(mine) // per_rank)
+    order = [j for i in range(step) for j in range(i, len(mine), step)]  # 0, step, 2 step, ..., 1, step + 1, ...
+    batches = [order[i : i + per_rank] for i in range(0, len(order), per_rank)]
     return DataLoader(
         WindowDataset(source, mine),
         batch_sampler=batches,

@@ -24,7 +24,7 @@ from letsmap.engine.ceilings import GEOMETRIC_CEILING
 from letsmap.engine.evaluation import PictureMaterial
 from letsmap.engine.metrics import DepthRange
 from letsmap.engine.priors import MAJORITY_CLASS
-from letsmap.palette import BEV_CLASSES, BEV_PALETTE, IGNORE_INDEX, colourise_bev
+from letsmap.palette import BEV_CLASSES, BEV_PALETTE, IGNORE_INDEX, VOID_COLOUR, colourise_bev
 
 GREEN, BLUE, RED = (0, 166, 79), (40, 90, 230), (237, 27, 35)
 BOTH_RIGHT, VOID = (96, 96, 96), (0, 0, 0)
@@ -35,7 +35,7 @@ BAR_WIDTH, LABEL_WIDTH, TITLE_HEIGHT = 14, 56, 18
 DARKEST = 24  # the colour map starts here, so depth at far stays distinguishable from black
 DEPTH_TITLES = {"depth": "predicted depth", "depth_patches": "rendered patches"}
 IGNORED_GREY, FRUSTUM_COLOUR, EGO_COLOUR = (128, 128, 128), (255, 255, 0), (255, 255, 255)
-LEGEND_WIDTH = 110
+LEGEND_WIDTH = 160
 REFERENCE_TITLES = {MAJORITY_CLASS: "majority prior", GEOMETRIC_CEILING: "geometric ceiling"}
 # names no pretext visual overwrites
 OWN_PICTURES = ("input", "bev_prediction", "bev_truth", "improvement", "bev_panels")
@@ -231,10 +231,11 @@ def _draw_ego_and_frustum(rgb: np.ndarray, material: PictureMaterial) -> np.ndar
 
 
 def legend(height: int) -> np.ndarray:
-    """Class names beside their colours, then the grey of ignored cells."""
+    """Class names beside their colours, the grey of ignored cells, the colour of cells given no class."""
     out = np.zeros((height, LEGEND_WIDTH, 3), dtype=np.uint8)
     colours = [tuple(int(c) for c in colour) for colour in BEV_PALETTE]
-    entries = [*zip(BEV_CLASSES, colours, strict=True), ("ignored", IGNORED_GREY)]
+    void = tuple(int(c) for c in VOID_COLOUR)
+    entries = [*zip(BEV_CLASSES, colours, strict=True), ("ignored", IGNORED_GREY), ("no class (no point)", void)]
     for row, (name, colour) in enumerate(entries):
         top = 6 + row * 18
         cv2.rectangle(out, (6, top), (20, top + 12), colour, thickness=-1)

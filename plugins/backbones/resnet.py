@@ -1,8 +1,10 @@
-"""The ``resnet`` backbone: ResNet-18/34/50/101 giving C3, C4, C5 (strides 8, 16, 32), or C2-C5 (4-32).
+"""The ``resnet`` backbone: ResNet-18/34/50/101 giving C3, C4, C5 (strides 8, 16, 32), or from C2 or C1 on.
 
-``finest_stride = 4`` adds layer1's output (C2, stride 4), so the adapters and the lifting work on
-twice finer maps: a small image's far ground spans few rows, and at stride 8 one feature row holds
-more than half the BEV map (bench/lifting_ceiling.py measures what each stride can carry).
+``finest_stride = 4`` adds layer1's output (C2, stride 4), ``finest_stride = 2`` also the stem's
+(C1, stride 2, before the max pool), so the adapters and the lifting can work on finer maps: a small
+image's far ground spans few rows, and at stride 8 one feature row holds more than half the BEV map
+(bench/lifting_ceiling.py measures what each stride can carry). An adapter's ``strides`` picks the
+levels it reads.
 
 Module names follow torchvision's ResNet (``conv1``, ``bn1``, ``layerK.M.convJ``,
 ``downsample``; stride on the 3x3 conv of a bottleneck), so a torchvision ImageNet state dict
@@ -33,11 +35,13 @@ class ResNetArch:
     width: int = 64  # channels of the stem and of layer1's 3x3 convs
 
     def channels(self, finest_stride: int = 8) -> tuple[int, ...]:
-        """Output channels of layer1..4 (C2..C5) from the one at ``finest_stride`` on."""
+        """Output channels of the stem and layer1..4 (C1..C5, strides 2..32) from ``finest_stride`` on."""
         expansion = 4 if self.bottleneck else 1
-        first = 0 if finest_stride == 4 else 1
-        return tuple(self.width * 2**k * expansion for k in range(first, 4))
+        every = (self.width, *(self.width * 2**k * expansion for k in range(4)))
+        return every[LEVEL_STRIDES.index(finest_stride):]
 
+
+LEVEL_STRIDES = (2, 4, 8, 16, 32)  # C1 (the stem) .. C5
 
 ARCHS: dict[str, ResNetArch] = {
     "tiny": ResNetArch(bottleneck=False, blocks=(1, 1, 1, 1), width=8),
@@ -92,8 +96,8 @@ def shortcut(c_in: int, c_out: int, stride: int) -> nn.Sequential | None:
 
 
 class ResNet(nn.Module):
-    """Stem (stride 4) + four stages; returns the outputs of stages 2-4 (strides 8, 16, 32), with
-    ``finest_stride = 4`` also stage 1's (stride 4) first."""
+    """Stem (stride 2, then a max pool) + four stages; returns the outputs of stages 2-4 (strides 8,
+    16, 32), with ``finest_stride = 4`` also stage 1's (stride 4) first, with 2 also the stem's."""
 
     def __init__(self, arch: ResNetArch, finest_stride: int = 8) -> None:
         super().__init__()
@@ -116,11 +120,12 @@ class ResNet(nn.Module):
                 nn.init.kaiming_normal_(module.weight, mode="fan_out", nonlinearity="relu")
 
     def forward(self, x: Tensor) -> list[Tensor]:
-        c2 = self.layer1(self.maxpool(self.relu(self.bn1(self.conv1(x)))))  # [N, C2, H/4, W/4]
+        c1 = self.relu(self.bn1(self.conv1(x)))  # [N, C1, H/2, W/2]
+        c2 = self.layer1(self.maxpool(c1))  # [N, C2, H/4, W/4]
         c3 = self.layer2(c2)  # [N, C3, H/8, W/8]
         c4 = self.layer3(c3)  # [N, C4, H/16, W/16]
-        maps = [c3, c4, self.layer4(c4)]  # + [N, C5, H/32, W/32]
-        return [c2, *maps] if self.finest_stride == 4 else maps
+        maps = [c1, c2, c3, c4, self.layer4(c4)]  # + [N, C5, H/32, W/32]
+        return maps[LEVEL_STRIDES.index(self.finest_stride):]
 
 
 class ResNetConfig(BaseModel):
@@ -132,14 +137,14 @@ class ResNetConfig(BaseModel):
     weights: Path | None = None  # torchvision ImageNet .pth or LetsMap .safetensors
     strict: bool = True
     frozen: bool = False  # baselines fine-tune their native encoder; set True for the paper's protocol
-    finest_stride: Literal[4, 8] = 8  # 4: also return C2, so the adapters (and the lifting) work at stride 4
+    finest_stride: Literal[2, 4, 8] = 8  # 4: also return C2, 2: also C1, for adapters (and a lifting) at that stride
 
 
 class ResNetBackbone(InputMaskedBackbone):
     """A ResNet that also reads torchvision state dicts."""
 
     def __init__(self, arch: ResNetArch, frozen: bool, finest_stride: int = 8) -> None:
-        strides = (4, 8, 16, 32) if finest_stride == 4 else (8, 16, 32)
+        strides = LEVEL_STRIDES[LEVEL_STRIDES.index(finest_stride):]
         super().__init__(ResNet(arch, finest_stride), arch.channels(finest_stride), MASK_GRANULARITY, frozen, strides)
 
     def adapt_checkpoint(self, state: dict[str, Tensor]) -> tuple[nn.Module, dict[str, Tensor], str]:
@@ -160,10 +165,10 @@ def letsmap_backbones() -> list[PluginSpec]:
         spec(
             ResNetConfig,
             build_resnet,
-            "ResNet-18/34/50/101 (torchvision layout), C3-C5 at strides 8/16/32 (finest_stride = 4: C2-C5)",
+            "ResNet-18/34/50/101 (torchvision layout), C3-C5 at strides 8/16/32 (finest_stride 4 or 2: from C2 or C1)",
             capabilities={
                 "strides": Backbone.strides,
-                "finest_strides": [4, 8],
+                "finest_strides": [2, 4, 8],
                 "channels": ARCHS[ResNetConfig().variant].channels(),
                 "channels_by_variant": {v: ARCHS[v].channels() for v in VARIANTS},
                 "mask_granularity": MASK_GRANULARITY,

@@ -1,10 +1,11 @@
 """RGB reconstruction head of T-MAE: a feature image collapsed from the voxel grid -> pixels.
 
 A stack of 3x3 conv layers (one per entry of ``dilations``, each with that dilation), then a 1x1
-conv to ``3 * s * s`` channels and a pixel shuffle back to the image resolution (s = the feature
-stride). The receptive field is ``1 + 2 * sum(dilations)`` feature cells: the ``two_conv`` preset
-(two plain convs) sees 5 cells, 40 px at stride 8, less than two 28 px mask patches, so a masked
-patch at t0 holds little but the mask token; ``few_patches`` (dilations 1, 2, 4, 2, 1) sees 21
+conv to ``3 * s * s`` channels and a pixel shuffle back to the image resolution (s = the head's
+``stride``, by default the lifted features' stride; T-MAE collapses the voxel grid along rays at it,
+so a coarser one renders fewer rays from the same grid). The receptive field is
+``1 + 2 * sum(dilations)`` feature cells: the ``two_conv`` preset (two plain convs) sees 5 cells,
+40 px at stride 8, less than two 28 px mask patches, so a masked patch at t0 holds little but the mask token; ``few_patches`` (dilations 1, 2, 4, 2, 1) sees 21
 cells, 168 px, six patches, so it can fill a masked patch from its visible neighbours. The
 output is unbounded: T-MAE trains it against per-patch normalised pixels (MAE's norm_pix).
 """
@@ -30,6 +31,9 @@ class RgbHeadConfig(BaseModel):
     dilations: list[Annotated[int, Field(ge=1)]] | Literal["two_conv", "few_patches"] = Field(
         "two_conv", min_length=1, description="one 3x3 conv per entry, with that dilation; or a preset name"
     )
+    stride: int | None = Field(
+        None, ge=1, description="pixels per feature cell of the image it renders; None: the lifted features' stride"
+    )
 
     def dilation_stack(self) -> tuple[int, ...]:
         return DILATION_PRESETS[self.dilations] if isinstance(self.dilations, str) else tuple(self.dilations)
@@ -44,13 +48,13 @@ class RgbHead(nn.Module):
 
     def __init__(self, config: RgbHeadConfig, inputs: HeadInputs) -> None:
         super().__init__()
-        self.stride = inputs.stride
+        self.stride = config.stride or inputs.stride
         layers: list[nn.Module] = []
         width = inputs.channels
         for dilation in config.dilation_stack():
             layers += [nn.Conv2d(width, config.hidden, 3, padding=dilation, dilation=dilation), nn.ReLU()]
             width = config.hidden
-        layers += [nn.Conv2d(width, 3 * inputs.stride**2, 1), nn.PixelShuffle(inputs.stride)]
+        layers += [nn.Conv2d(width, 3 * self.stride**2, 1), nn.PixelShuffle(self.stride)]
         self.layers = nn.Sequential(*layers)
 
     def forward(self, features: Tensor, image_size: tuple[int, int]) -> Tensor:
