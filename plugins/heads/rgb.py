@@ -5,9 +5,10 @@ conv to ``3 * s * s`` channels and a pixel shuffle back to the image resolution 
 ``stride``, by default the lifted features' stride; T-MAE collapses the voxel grid along rays at it,
 so a coarser one renders fewer rays from the same grid). The receptive field is
 ``1 + 2 * sum(dilations)`` feature cells: the ``two_conv`` preset (two plain convs) sees 5 cells,
-40 px at stride 8, less than two 28 px mask patches, so a masked patch at t0 holds little but the mask token; ``few_patches`` (dilations 1, 2, 4, 2, 1) sees 21
-cells, 168 px, six patches, so it can fill a masked patch from its visible neighbours. The
-output is unbounded: T-MAE trains it against per-patch normalised pixels (MAE's norm_pix).
+40 px at stride 8, less than two 28 px mask patches, so a masked patch at t0 holds little but the
+mask token; ``few_patches`` (dilations 1, 2, 4, 2, 1) sees 21 cells, 168 px, six patches, so it can
+fill a masked patch from its visible neighbours. The output is unbounded: T-MAE trains it against
+per-patch normalised pixels (MAE's norm_pix).
 """
 
 from __future__ import annotations
