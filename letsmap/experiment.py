@@ -16,9 +16,13 @@ A sweep file (TOML or JSON)::
 A ``linked`` key is set in every arm to the entry at the index of its axis' value, so one axis can
 carry several settings (Tab. 3's epochs per label fraction); arm names show the axis only.
 
-Each run writes into ``OUT/<arm>/seed<k>/``; a run whose ``result.json`` exists is skipped, so an
-interrupted sweep resumes where it stopped. ``{seed}`` in a ``set`` entry is replaced by the run's
-seed, so each seed can start from its own earlier run (``stages.0.init_from=runs/pre/seed{seed}/...``).
+Each run writes into ``OUT/<arm>/seed<k>/``; a run whose ``result.json`` exists with the same resolved
+overrides is skipped, so an interrupted sweep resumes where it stopped; one made with other overrides
+(another sweep into the same folder) is refused before anything runs, naming the folder. Duplicate
+seeds or grid values and empty grid lists are refused when the sweep is read. A run that fails (for
+instance a diverged loss) is recorded in ``failed.json`` beside it and in the table; the other runs go
+on, and ``letsmap experiment run`` exits 1. ``{seed}`` in a ``set`` entry is replaced by the run's seed,
+so each seed can start from its own earlier run (``stages.0.init_from=runs/pre/seed{seed}/...``).
 The results are collected into ``OUT/results.md`` and ``OUT/results.csv``: one row per arm, mean
 and standard deviation over seeds per metric.
 """
@@ -59,6 +63,17 @@ class SweepConfig(BaseModel):
     columns: list[str] | None = None  # metrics shown, in order (default: every metric of the first run)
 
     @model_validator(mode="after")
+    def _no_duplicates(self) -> SweepConfig:
+        problems = [f"seeds: {seed} is listed twice" for seed in _repeated(self.seeds)]
+        for key, values in self.grid.items():
+            if not values:
+                problems.append(f"grid.{key}: no values (give at least one, or leave the key out)")
+            problems += [f"grid.{key}: {value} is listed twice" for value in _repeated(values)]
+        if problems:
+            raise ValueError("; ".join(problems))
+        return self
+
+    @model_validator(mode="after")
     def _linked_follow_grid_axes(self) -> SweepConfig:
         for axis, keys in self.linked.items():
             if axis not in self.grid:
@@ -80,6 +95,15 @@ class SweepRun:
     seed: int
     overrides: tuple[str, ...]
     out: Path
+
+
+def _repeated(values: Sequence[Any]) -> list[str]:
+    """The values (as JSON) that occur more than once."""
+    seen: dict[str, int] = {}
+    for value in values:
+        key = json.dumps(value, sort_keys=True)
+        seen[key] = seen.get(key, 0) + 1
+    return [key for key, count in seen.items() if count > 1]
 
 
 def load_sweep(path: Path) -> SweepConfig:
@@ -138,8 +162,10 @@ def run_sweep(
     sweep = load_sweep(sweep_path)
     base = (sweep_path.parent / sweep.base).resolve()
     runs = plan_runs(sweep, out)
+    problems = [problem for item in runs if (problem := _foreign_result(item)) is not None]
+    if problems:
+        raise RecipeError(sweep_path, problems)
     pending = [item for item in runs if not (item.out / "result.json").is_file()]
-    problems = []
     for item in pending if check is not None else []:
         try:
             check(base, list(item.overrides))
@@ -153,13 +179,49 @@ def run_sweep(
             log(f"[{i}/{len(runs)}] {item.arm} seed {item.seed}: done before, skipped")
             continue
         log(f"[{i}/{len(runs)}] {item.arm} seed {item.seed}: running")
-        metrics = dict(run(base, list(item.overrides), item.out))
-        record = {"arm": item.arm, "seed": item.seed, "overrides": list(item.overrides), "metrics": metrics}
-        item.out.mkdir(parents=True, exist_ok=True)
-        temporary = temporary_path(result_file)
-        temporary.write_text(json.dumps(record, indent=2))
-        temporary.replace(result_file)
+        record: dict[str, Any] = {"arm": item.arm, "seed": item.seed, "overrides": list(item.overrides)}
+        failed_file = item.out / FAILED
+        try:
+            record["metrics"] = dict(run(base, list(item.overrides), item.out))
+        except Exception as error:  # noqa: BLE001 - one failed run is recorded; the sweep goes on
+            log(f"[{i}/{len(runs)}] {item.arm} seed {item.seed}: failed: {error}")
+            _write_json(failed_file, {**record, "error": f"{type(error).__name__}: {error}"})
+            continue
+        failed_file.unlink(missing_ok=True)
+        _write_json(result_file, record)
     return write_table(sweep, runs, out)
+
+
+FAILED = "failed.json"
+
+
+def failed_runs(sweep_path: Path, out: Path) -> list[str]:
+    """``"<arm> seed K"`` for every planned run of the sweep whose last attempt failed."""
+    return [f"{item.arm} seed {item.seed}" for item in plan_runs(load_sweep(sweep_path), out)
+            if (item.out / FAILED).is_file() and not (item.out / "result.json").is_file()]
+
+
+def _write_json(path: Path, record: Mapping[str, Any]) -> None:
+    """Write through a temporary file beside ``path``, so a half-written record never stays behind."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = temporary_path(path)
+    temporary.write_text(json.dumps(record, indent=2))
+    temporary.replace(path)
+
+
+def _foreign_result(item: SweepRun) -> str | None:
+    """A problem if the run's folder holds a result made with other overrides than this sweep's."""
+    result_file = item.out / "result.json"
+    if not result_file.is_file():
+        return None
+    try:
+        kept = json.loads(result_file.read_text()).get("overrides")
+    except (json.JSONDecodeError, AttributeError, OSError) as error:
+        return f"{result_file}: not a sweep result ({error}); delete it or use another --out"
+    if kept != list(item.overrides):
+        return (f"{item.out}: holds a run with other overrides ({kept}) than this sweep's {list(item.overrides)}; "
+                "use another --out or delete that folder")
+    return None
 
 
 @dataclass(frozen=True)
@@ -169,39 +231,51 @@ class ArmSummary:
     n: int
     mean: dict[str, float]
     std: dict[str, float]
+    failed: tuple[str, ...] = ()  # "seed K: error" for each seed whose run failed
 
 
 def summarise(runs: Sequence[SweepRun]) -> list[ArmSummary]:
-    """Mean and (sample) standard deviation over seeds of every metric, per arm."""
+    """Mean and (sample) standard deviation over the finished seeds of every metric, per arm; the seeds
+    whose run failed are listed with their errors."""
     by_arm: dict[str, list[dict[str, float]]] = {}
+    failed: dict[str, list[str]] = {}
     overrides: dict[str, tuple[str, ...]] = {}
     for item in runs:
-        record = json.loads((item.out / "result.json").read_text())
-        by_arm.setdefault(item.arm, []).append(record["metrics"])
+        by_arm.setdefault(item.arm, [])
+        failed.setdefault(item.arm, [])
         overrides[item.arm] = item.arm_overrides
+        if (item.out / "result.json").is_file():
+            by_arm[item.arm].append(json.loads((item.out / "result.json").read_text())["metrics"])
+        elif (item.out / FAILED).is_file():
+            failed[item.arm].append(f"seed {item.seed}: {json.loads((item.out / FAILED).read_text())['error']}")
     summaries = []
     for arm, results in by_arm.items():
+        if not results:
+            summaries.append(ArmSummary(arm, overrides[arm], 0, {}, {}, tuple(failed[arm])))
+            continue
         names = list(results[0])
         mean = {k: statistics.fmean(r[k] for r in results) for k in names}
         std = {k: statistics.stdev([r[k] for r in results]) if len(results) > 1 else 0.0 for k in names}
-        summaries.append(ArmSummary(arm, overrides[arm], len(results), mean, std))
+        summaries.append(ArmSummary(arm, overrides[arm], len(results), mean, std, tuple(failed[arm])))
     return summaries
 
 
 def write_table(sweep: SweepConfig, runs: Sequence[SweepRun], out: Path) -> Path:
     """Markdown and CSV tables: one row per arm, ``mean ± std`` per metric (values in %, as the paper)."""
     summaries = summarise(runs)
-    columns = sweep.columns or [sweep.metric, *[k for k in summaries[0].mean if k != sweep.metric]]
-    header = ["arm", "seeds", *columns]
+    first = next((s.mean for s in summaries if s.mean), {})
+    columns = sweep.columns or [sweep.metric, *[k for k in first if k != sweep.metric]]
+    header = ["arm", "seeds", *columns, "failed"]
     lines = [f"# {sweep.name}", "", f"Mean ± std over seeds {sweep.seeds}; values ×100.", ""]
     lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     rows = []
     for s in summaries:
         cells = [f"{100 * s.mean[c]:.2f} ± {100 * s.std[c]:.2f}" if c in s.mean else "n/a" for c in columns]
-        lines.append("| " + " | ".join([s.arm, str(s.n), *cells]) + " |")
+        failures = "; ".join(s.failed).replace("|", "/").replace("\n", " ") or "-"
+        lines.append("| " + " | ".join([s.arm, str(s.n), *cells, failures]) + " |")
         rows.append(
             {"arm": s.arm, "seeds": s.n, **{f"{c}_mean": s.mean.get(c, math.nan) for c in columns},
-             **{f"{c}_std": s.std.get(c, math.nan) for c in columns}}
+             **{f"{c}_std": s.std.get(c, math.nan) for c in columns}, "failed": len(s.failed)}
         )  # fmt: skip
     markdown = out / "results.md"
     out.mkdir(parents=True, exist_ok=True)

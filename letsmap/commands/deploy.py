@@ -1,7 +1,8 @@
 """Deployment commands: ``letsmap infer`` (images or a clip, PyTorch or ONNX Runtime) and ``letsmap export``.
 
-Exit codes: 0 done, 1 a checkpoint / input / export problem (named in one message), nothing half-written
-by export.
+Exit codes: 0 done, 1 a checkpoint / input / export problem (named in one message). Neither command
+writes over one of its inputs nor over a file it did not write (``--overwrite`` allows the latter), and
+neither leaves half a file behind (``letsmap.deploy.outputs``).
 """
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ import typer
 from letsmap.commands.context import plugins_loaded
 from letsmap.data.formats.video import VIDEO_SUFFIXES
 from letsmap.deploy.bev_images import DEFAULT_MAX_PIXELS, Intrinsics, check_intrinsics, infer_images
-from letsmap.deploy.onnx_export import export_onnx
+from letsmap.deploy.onnx_export import export_onnx, is_letsmap_model
+from letsmap.deploy.outputs import check_output
 from letsmap.deploy.predictor import BevPredictor
 from letsmap.deploy.video import write_bev_video
 
@@ -70,6 +72,7 @@ def infer_command(
     max_pixels: Annotated[
         int, typer.Option(min=1, help="Refuse larger images (checked from the file header before decoding).")
     ] = DEFAULT_MAX_PIXELS,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing video at --out.")] = False,
 ) -> None:
     """Predict BEV maps: per image a palette PNG and a uint8 class array, or for a clip a side-by-side video
     (input | depth | BEV map with a legend) when --out is a video file."""
@@ -84,6 +87,8 @@ def infer_command(
         raise _fail(f"--out {out}: a video is written from one clip (a video file or a folder of frames)")
     if clip_like and not video:
         raise _fail(f"{clip_like[0]}: a clip writes a video: give --out a video file ({', '.join(VIDEO_SUFFIXES)})")
+    if video:  # an existing video cannot be told apart from the user's own: --overwrite says so
+        check_output(out, [*inputs, checkpoint], ours=lambda _: False, overwrite=overwrite)
     predictor = load_predictor(checkpoint, runtime)  # type: ignore[arg-type]  # errors: commands.error_report
     if video:
         report = write_bev_video(predictor, inputs[0], out, parsed, fit)  # type: ignore[arg-type]
@@ -100,10 +105,15 @@ def export_command(
     sample: Annotated[
         Path | None, typer.Option(help="An image for the parity check (default: seeded noise).")
     ] = None,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Replace an existing file at --out that is not an earlier export.")
+    ] = False,
 ) -> None:
-    """Export the BEV inference path (image + intrinsics -> BEV logits), checked against PyTorch on a sample."""
+    """Export the BEV inference path (image + intrinsics -> BEV logits), checked against PyTorch on a sample;
+    an earlier export at --out is replaced, any other file only with --overwrite."""
     if format_ != "onnx":
         raise _fail(f"--format: only onnx is supported, got {format_!r}")
+    check_output(out, [checkpoint, *([sample] if sample else [])], ours=is_letsmap_model, overwrite=overwrite)
     report = export_onnx(checkpoint, out, plugins_loaded(), sample)  # errors: one message (commands.error_report)
     typer.echo(
         f"wrote {report.path}: image {report.camera.height}x{report.camera.width}, ONNX Runtime vs PyTorch max abs "

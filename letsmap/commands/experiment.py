@@ -12,7 +12,7 @@ from letsmap.commands.context import plugins_loaded
 from letsmap.engine.preflight import run_problems
 from letsmap.engine.run_folder import RunFolder
 from letsmap.engine.runner import run_recipe
-from letsmap.experiment import run_sweep
+from letsmap.experiment import failed_runs, run_sweep
 from letsmap.model import build_model
 from letsmap.recipe import RecipeError, load_recipe
 
@@ -40,7 +40,7 @@ def run(
     sweep: Annotated[Path, typer.Argument(help="Sweep file (TOML or JSON), see letsmap.experiment.")],
     out: Annotated[Path | None, typer.Option("--out", help="Output folder (default runs/sweeps/<file stem>).")] = None,
 ) -> None:
-    """Run a sweep (finished runs are skipped) and write results.md / results.csv."""
+    """Run a sweep (finished runs are skipped) and write results.md / results.csv (exit 1 if a run failed)."""
     out = out or Path("runs") / "sweeps" / sweep.stem
     try:
         table = run_sweep(sweep, out, run_one, log=typer.echo, check=check_one)
@@ -49,3 +49,8 @@ def run(
         raise typer.Exit(1) from None
     typer.echo(table.read_text())
     typer.echo(f"tables: {table} and {table.with_suffix('.csv')}")
+    failed = failed_runs(sweep, out)
+    if failed:
+        typer.echo(f"{len(failed)} run(s) failed, the others finished: {', '.join(failed)} (see failed.json in "
+                   "each run's folder)", err=True)
+        raise typer.Exit(1)

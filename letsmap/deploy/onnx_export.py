@@ -39,6 +39,7 @@ from letsmap.deploy.onnx_runtime import (
 )
 from letsmap.deploy.predictor import BevLogits, TrainingCamera, restore_checkpoint
 from letsmap.engine.provenance import git_revision
+from letsmap.engine.run_folder import temporary_path
 from letsmap.errors import LetsMapError
 from letsmap.extras import MissingExtraError, require_extra
 from letsmap.plugin_manager import LoadedPlugins
@@ -289,5 +290,20 @@ def export_onnx(
         entry = proto.metadata_props.add()
         entry.key, entry.value = key, json.dumps(value, sort_keys=True)
     out.parent.mkdir(parents=True, exist_ok=True)
-    onnx.save(proto, str(out))
+    partial = temporary_path(out, keep_suffix=True)  # a full disk leaves no truncated model at ``out``
+    try:
+        onnx.save(proto, str(partial))
+        partial.replace(out)
+    finally:
+        partial.unlink(missing_ok=True)
     return ExportReport(out, parity, restored.camera)
+
+
+def is_letsmap_model(path: Path) -> bool:
+    """Whether ``path`` is an ONNX model written by ``export_onnx`` (its metadata names the camera)."""
+    onnx = require_extra("onnx", EXPORT_EXTRA, "ONNX export")
+    try:
+        proto = onnx.load(str(path), load_external_data=False)
+    except Exception:  # noqa: BLE001 - anything that does not parse as ONNX is not ours
+        return False
+    return any(entry.key == CAMERA_KEY for entry in proto.metadata_props)

@@ -239,6 +239,7 @@ def legend(height: int) -> np.ndarray:
     for row, (name, colour) in enumerate(entries):
         top = 6 + row * 18
         cv2.rectangle(out, (6, top), (20, top + 12), colour, thickness=-1)
+        cv2.rectangle(out, (6, top), (20, top + 12), IGNORED_GREY, thickness=1)  # a black swatch stays visible
         cv2.putText(out, name, (26, top + 11), FONT, 0.4, TEXT, 1, cv2.LINE_AA)
     return out
 

@@ -62,9 +62,11 @@ def remove_partial_writes(folder: Path) -> list[Path]:
     return partial
 
 
-def temporary_path(target: Path) -> Path:
-    """Where ``target`` is written before it is renamed into place (hidden, named by the writing process)."""
-    return target.with_name(f".{target.name}.tmp-{os.getpid()}")
+def temporary_path(target: Path, keep_suffix: bool = False) -> Path:
+    """Where ``target`` is written before it is renamed into place (hidden, named by the writing process);
+    ``keep_suffix`` ends it in the target's suffix too, for writers that pick the format by the name."""
+    name = f".{target.name}.tmp-{os.getpid()}"
+    return target.with_name(name + target.suffix if keep_suffix else name)
 
 
 class RunFolderError(LetsMapError):

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from letsmap.experiment import load_sweep, plan_runs, run_sweep
+from letsmap.experiment import failed_runs, load_sweep, plan_runs, run_sweep
 from letsmap.recipe import RecipeError
 
 SWEEP = """
@@ -89,3 +89,51 @@ def test_a_linked_list_must_match_its_axis(tmp_path: Path) -> None:
     (tmp_path / "axis.toml").write_text(SWEEP + '[linked."stages.0.seed"]\n"stages.0.epochs" = [100, 20]\n')
     with pytest.raises(RecipeError, match="not a key of"):
         load_sweep(tmp_path / "axis.toml")
+
+
+def test_a_result_made_with_other_overrides_is_refused_naming_its_folder(tmp_path: Path) -> None:
+    (tmp_path / "sweep.toml").write_text(SWEEP)
+    (tmp_path / "base.toml").write_text("")
+    calls: list[list[str]] = []
+    run_sweep(tmp_path / "sweep.toml", tmp_path / "out", fake_run(calls), log=lambda _: None)
+    (tmp_path / "sweep.toml").write_text(SWEEP.replace("stages.0.steps=2", "stages.0.steps=3"))
+    with pytest.raises(RecipeError, match=r"fraction=0\.01[/\\]seed0: holds a run with other overrides"):
+        run_sweep(tmp_path / "sweep.toml", tmp_path / "out", fake_run(calls), log=lambda _: None)
+    assert len(calls) == 6  # nothing ran, and the first sweep's table was not reprinted as the second's
+
+
+@pytest.mark.parametrize(
+    ("change", "named"),
+    [
+        (("seeds = [0, 1, 2]", "seeds = [0, 1, 1]"), "seeds: 1 is listed twice"),
+        (("[0.01, 0.5]", "[0.01, 0.01]"), r"grid\.stages\.0\.labels\.fraction: 0\.01 is listed twice"),
+        (("[0.01, 0.5]", "[]"), r"grid\.stages\.0\.labels\.fraction: no values"),
+    ],
+)
+def test_duplicate_seeds_or_values_and_empty_grids_are_refused_when_read(
+    tmp_path: Path, change: tuple[str, str], named: str
+) -> None:
+    (tmp_path / "sweep.toml").write_text(SWEEP.replace(*change))
+    with pytest.raises(RecipeError, match=named):
+        load_sweep(tmp_path / "sweep.toml")
+
+
+def test_a_failed_run_is_recorded_and_the_others_still_run(tmp_path: Path) -> None:
+    (tmp_path / "sweep.toml").write_text(SWEEP)
+    (tmp_path / "base.toml").write_text("")
+    calls: list[list[str]] = []
+    inner = fake_run(calls)
+
+    def diverging(recipe: Path, overrides: list[str], out: Path) -> dict[str, float]:
+        if "stages.0.labels.fraction=0.5" in overrides and "seed=1" in overrides:
+            raise RuntimeError("loss diverged at step 7")
+        return inner(recipe, overrides, out)
+
+    markdown = run_sweep(tmp_path / "sweep.toml", tmp_path / "out", diverging, log=lambda _: None)
+    assert len(calls) == 5  # every other run went on
+    row = next(line for line in markdown.read_text().splitlines() if line.startswith("| fraction=0.5 "))
+    assert "| 2 |" in row and "seed 1: RuntimeError: loss diverged at step 7" in row
+    assert failed_runs(tmp_path / "sweep.toml", tmp_path / "out") == ["fraction=0.5 seed 1"]
+    # a later invocation retries the failed run only
+    run_sweep(tmp_path / "sweep.toml", tmp_path / "out", inner, log=lambda _: None)
+    assert len(calls) == 6 and failed_runs(tmp_path / "sweep.toml", tmp_path / "out") == []

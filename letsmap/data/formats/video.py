@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 
 from letsmap.data.formats.errors import DataFormatError
+from letsmap.engine.run_folder import temporary_path
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv")
 FOURCC = "mp4v"
@@ -53,10 +54,15 @@ def read_video(path: Path) -> Iterator[np.ndarray]:
 
 
 class VideoFile:
-    """Writes RGB frames ``[H, W, 3]`` uint8 of one size (that of the first frame) to ``path``."""
+    """Writes RGB frames ``[H, W, 3]`` uint8 of one size (that of the first frame) to ``path``.
+
+    The frames go to a temporary file beside ``path``, renamed over it when the block ends without an
+    error and deleted when it ends with one: a failure never leaves half a video, nor touches ``path``.
+    """
 
     def __init__(self, path: Path, fps: float) -> None:
         self.path, self.fps = path, fps
+        self._partial = temporary_path(path, keep_suffix=True)
         self.frames = 0
         self.size: tuple[int, int] | None = None
         self._writer: cv2.VideoWriter | None = None
@@ -67,15 +73,20 @@ class VideoFile:
     def __exit__(
         self, kind: type[BaseException] | None, error: BaseException | None, trace: TracebackType | None
     ) -> None:
-        if self._writer is not None:
-            self._writer.release()
+        if self._writer is None:
+            return
+        self._writer.release()
+        if error is None:
+            self._partial.replace(self.path)
+        else:
+            self._partial.unlink(missing_ok=True)
 
     def write(self, rgb: np.ndarray) -> None:
         if self._writer is None:
             self.size = rgb.shape[:2]
             self.path.parent.mkdir(parents=True, exist_ok=True)
             fourcc = cv2.VideoWriter_fourcc(*FOURCC)
-            self._writer = cv2.VideoWriter(str(self.path), fourcc, self.fps, (self.size[1], self.size[0]))
+            self._writer = cv2.VideoWriter(str(self._partial), fourcc, self.fps, (self.size[1], self.size[0]))
             if not self._writer.isOpened():
                 raise DataFormatError(self.path, f"OpenCV cannot write this video (codec {FOURCC})")
         if rgb.shape[:2] != self.size:

@@ -1,0 +1,37 @@
+"""Where a deploy command may write: never over one of its inputs, never over a file it did not write.
+
+``check_output`` runs before any work (an export takes seconds, a video minutes), so a refused
+``--out`` costs nothing; the writers themselves write through a temporary file renamed into place.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+from letsmap.errors import LetsMapError
+
+
+class OutputError(LetsMapError):
+    """``--out`` would destroy an input or a file the command did not write."""
+
+
+def same_file(a: Path, b: Path) -> bool:
+    """Whether two paths name one file (through links and relative parts too)."""
+    if a.exists() and b.exists():
+        return os.path.samefile(a, b)
+    return a.resolve() == b.resolve()
+
+
+def check_output(out: Path, inputs: Iterable[Path], ours: Callable[[Path], bool], overwrite: bool) -> None:
+    """Refuse ``out`` if it is one of ``inputs``, a folder, or an existing file that ``ours`` does not
+    recognise as this command's earlier output (unless ``overwrite``)."""
+    for source in inputs:
+        if same_file(out, source):
+            raise OutputError(f"--out {out}: is also an input of this command ({source}); write to another path")
+    if out.is_dir():
+        raise OutputError(f"--out {out}: is a folder; give a file path")
+    if out.exists() and not overwrite and not ours(out):
+        raise OutputError(f"--out {out}: exists and was not written by this command; pass --overwrite to replace "
+                          "it, or give another path")
