@@ -156,7 +156,7 @@ def mean_std(values: list[float]) -> str:
 def loss_table(seeds: list[int], rows: list[dict[str, float]], losses: dict[str, list[dict[str, float]]]) -> list[str]:
     """The BEV losses compared on the same pretrained checkpoints and labelled windows."""
     lines = ["", f"BEV losses, each finetuning the same pretrained checkpoints on the same labelled windows (seeds "
-             f"{seeds}; mIoU and car IoU in %, mean ± std; final evaluation, best in brackets):", "",
+             f"{seeds}; mIoU and car IoU in %, mean ± std; final evaluation, and the best of its evaluations):", "",
              "| Loss | mIoU | best | mIoU visible | Car |", "|---|:-:|:-:|:-:|:-:|"]
     for name, results in {"plain cross-entropy (the recipe)": rows, **losses}.items():
         col = lambda key, results=results: mean_std([100 * r[key] for r in results])  # noqa: E731
