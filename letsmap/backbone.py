@@ -253,7 +253,7 @@ class Backbone(nn.Module):
     def forward_necks(
         self, images: Tensor, necks: Sequence[nn.Module | None], mask: Tensor | None = None
     ) -> list[list[Tensor]]:
-        """The three maps of ``images`` through each of ``necks`` (None: the backbone's own), from one encoder
+        """The maps of ``images`` through each of ``necks`` (None: the backbone's own), from one encoder
         pass: both pathways' features of an unmasked image without running a frozen ViT twice."""
         n, c, h, w = images.shape
         m = self.input_multiple

@@ -340,13 +340,17 @@ class LetsMapModel(nn.Module):
 
     @torch.no_grad()
     def pathway_features(self, images: Tensor) -> dict[str, Tensor]:
-        """Each pathway's adapter features ``[B, C, h, w]`` of unmasked images ``[B, 3, H, W]`` (what a probe reads)."""
+        """Each pathway's adapter features ``[B, C, h, w]`` of unmasked images ``[B, 3, H, W]`` (what a probe
+        reads), from one encoder pass as the unmasked forward takes them."""
+        necks: list[nn.Module | None] = [None] if self.geometric is not None else []  # the geometric maps first
+        if self.semantic is not None and (self.semantic.neck is not None or not necks):
+            necks.append(self.semantic.neck)  # the semantic maps last (the same ones without a neck of its own)
+        maps = self.backbone.forward_necks(images, necks)
         out = {}
         if self.geometric is not None:
-            out["geometric"] = self.geometric.adapter(self.geometric.read(self.backbone(images))).features
+            out["geometric"] = self.geometric.adapter(self.geometric.read(maps[0])).features
         if self.semantic is not None:
-            maps = self.semantic.read(self.backbone(images, None, self.semantic.neck))
-            out["semantic"] = self.semantic.adapter(maps, None).features
+            out["semantic"] = self.semantic.adapter(self.semantic.read(maps[-1]), None).features
         return out
 
     def predict_bev(self, batch: Batch) -> BevPrediction:

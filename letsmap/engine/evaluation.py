@@ -150,7 +150,7 @@ def evaluate(
             if logits is not None and logits.shape[-2:] != batch.bev.shape[-2:]:  # labels finer than the grid
                 logits = F.interpolate(logits.float(), size=batch.bev.shape[-2:], mode="bilinear", align_corners=False)
             prediction = logits.argmax(1) if logits is not None else None  # [B, R, C] at the labels' resolution
-            _score_batch(scores, batch, prediction, rendered, priors)
+            prior_guesses = _score_batch(scores, batch, prediction, rendered, priors)
             drawn = keep_pictures and pictures is None
             guesses = _ceilings(scores if ceilings else None, model, batch) if prediction is not None and (
                 ceilings or drawn) else {}
@@ -163,15 +163,14 @@ def evaluate(
                 scores.add_loss("val/pretext_loss", total, windows, device)
                 for kind, out in outputs:
                     scores.add_loss(f"val/loss/{kind}", float(out.loss), windows, device)
-            if keep_pictures and pictures is None:
+            if drawn:
                 visuals = {k: _to_cpu(v) for _, out in outputs for k, v in out.visuals.items()}
                 if rendered is not None:
                     visuals.setdefault("depth", rendered.float().cpu())
                 elif has_geometry(model) and "depth" not in visuals:
                     with precision.autocast():
                         visuals["depth"] = model.predict_depth(batch).float().cpu()
-                references = {**(priors.bev.predictions(batch.bev) if prediction is not None and priors is not None
-                                 and priors.bev is not None else {}), **guesses}
+                references = {**prior_guesses, **guesses}
                 pictures = PictureMaterial(
                     images=batch.images[:, 0, 0].float().cpu(),
                     visuals=visuals,
@@ -251,12 +250,15 @@ def _to_cpu(visual: Tensor) -> Tensor:
 
 def _score_batch(
     scores: _Scores, batch: Batch, prediction: Tensor | None, rendered: Tensor | None, priors: Priors | None
-) -> None:
-    """Add one batch to the model's and the priors' metrics (priors on the windows the model is scored on)."""
+) -> dict[str, Tensor]:
+    """Add one batch to the model's and the priors' metrics (priors on the windows the model is scored on);
+    returns the BEV priors' class maps ``[B, R, C]`` (for the pictures)."""
+    bev_guesses: dict[str, Tensor] = {}
     if scores.bev is not None and prediction is not None:
         scores.bev.update(prediction, batch.bev, batch.bev_visibility)
         if priors is not None and priors.bev is not None:
-            for label, guess in priors.bev.predictions(batch.bev).items():
+            bev_guesses = priors.bev.predictions(batch.bev)
+            for label, guess in bev_guesses.items():
                 scores.prior_bev[label].update(guess, batch.bev, batch.bev_visibility)
     if rendered is not None:
         truth = batch.depth[:, 0, 0]
@@ -264,3 +266,4 @@ def _score_batch(
         if priors is not None and priors.depth is not None:
             for label, guess in priors.depth.predictions(truth.float()).items():
                 scores.prior_depth[label].update(guess, truth)
+    return bev_guesses

@@ -18,6 +18,7 @@ from torch import Tensor, nn
 
 from letsmap.data.batch import Batch
 from letsmap.engine.metrics import ConfusionMatrix
+from letsmap.engine.priors import fit_bev_prior
 from letsmap.palette import BEV_CLASSES, IGNORE_INDEX
 
 PROBE_PREFIX = "probe: "
@@ -72,13 +73,6 @@ def _score(probe: nn.Conv2d, features: Tensor, classes: Tensor, num_classes: int
     return matrix.miou()
 
 
-def pixel_majority(classes: Tensor, num_classes: int) -> Tensor:
-    """The most frequent class of each pixel over maps ``[N, H, W]`` (IGNORE_INDEX where never labelled)."""
-    valid = (classes >= 0) & (classes < num_classes)
-    counts = F.one_hot(torch.where(valid, classes, 0), num_classes).mul_(valid[..., None]).sum(0)  # [H, W, K]
-    return torch.where(counts.sum(-1) > 0, counts.argmax(-1), torch.full_like(counts[..., 0], IGNORE_INDEX))
-
-
 def probe_rows(
     models: dict[str, nn.Module],
     train_batches: Callable[[], Iterable[Batch]],
@@ -98,7 +92,8 @@ def probe_rows(
             score = _score(probe, val_features[pathway], val_classes, num_classes)
             rows[f"{PROBE_PREFIX}{pathway} pathway, {label}"] = {"probe/fv_miou": score}
     if val_classes is not None:
-        prior = pixel_majority(train_classes, num_classes)
+        known = (train_classes >= 0) & (train_classes < num_classes)
+        prior = fit_bev_prior(torch.where(known, train_classes, IGNORE_INDEX), num_classes).classes  # per pixel
         matrix = ConfusionMatrix(num_classes)
         truth = torch.where((val_classes >= 0) & (val_classes < num_classes), val_classes, IGNORE_INDEX)
         matrix.update(prior.expand_as(truth), truth)

@@ -6,7 +6,8 @@ import torch
 from torch import Tensor, nn
 
 from letsmap.data.batch import Batch
-from letsmap.engine.probe import PIXEL_PRIOR, pixel_majority, probe_rows
+from letsmap.engine.priors import fit_bev_prior
+from letsmap.engine.probe import PIXEL_PRIOR, probe_rows
 from letsmap.palette import IGNORE_INDEX
 
 H, W, K = 16, 32, 8
@@ -56,6 +57,6 @@ def test_a_probe_reads_classes_out_of_informative_features_and_not_out_of_noise(
 
 def test_the_pixel_prior_takes_each_pixels_most_frequent_class_and_skips_void() -> None:
     classes = torch.tensor([[[0, 1]], [[0, IGNORE_INDEX]], [[2, IGNORE_INDEX]]])  # [N=3, 1, 2]
-    assert pixel_majority(classes, K).tolist() == [[0, 1]]
+    assert fit_bev_prior(classes, K).classes.tolist() == [[0, 1]]  # the prior the probe rows use, per pixel
     never = torch.full((2, 1, 1), IGNORE_INDEX)
-    assert pixel_majority(never, K).tolist() == [[IGNORE_INDEX]]
+    assert fit_bev_prior(never, K).classes.tolist() == [[IGNORE_INDEX]]

@@ -27,9 +27,8 @@ from letsmap.builtins.datasets.synthetic_world.classes import fv_to_bev_lookup
 from letsmap.builtins.datasets.synthetic_world.options import BevOptions
 from letsmap.builtins.datasets.synthetic_world.visibility import bev_visibility
 from letsmap.builtins.datasets.synthetic_world.writer import dataset_roots
+from tests.synthetic.camera import CAMERA_HEIGHT, FOCAL, HEIGHT, INTRINSICS, WIDTH
 
-HEIGHT, WIDTH, FOCAL, CAMERA_HEIGHT = 48, 160, 60.0, 1.55
-INTRINSICS = np.array([[FOCAL, 0, (WIDTH - 1) / 2], [0, FOCAL, (HEIGHT - 1) / 2], [0, 0, 1.0]])
 GRID = BevOptions(resolution=0.5, rows=60, cols=60)  # 30 m forward, +-15 m lateral
 
 

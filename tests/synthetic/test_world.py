@@ -23,9 +23,8 @@ from letsmap.builtins.datasets.synthetic_world.town import (
 )
 from letsmap.builtins.datasets.synthetic_world.trajectory import ego_poses
 from letsmap.geometry.bev import BevSpec
+from tests.synthetic.camera import CAMERA_HEIGHT, FOCAL, HEIGHT, INTRINSICS, WIDTH
 
-HEIGHT, WIDTH, FOCAL, CAMERA_HEIGHT = 48, 160, 60.0, 1.55
-INTRINSICS = np.array([[FOCAL, 0, (WIDTH - 1) / 2], [0, FOCAL, (HEIGHT - 1) / 2], [0, 0, 1.0]])
 # Forward-looking camera at the world origin, CAMERA_HEIGHT up: camera z = world x, camera x = -world y.
 CAMERA = np.eye(4)
 CAMERA[:3, :3] = [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]
