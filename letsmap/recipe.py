@@ -210,7 +210,13 @@ class StageRecipe(Strict):
     val_split: str | None = "val"
     epochs: float | None = Field(None, gt=0)
     steps: int | None = Field(None, gt=0)  # overrides epochs when set
-    batch_size: int = Field(12, ge=1)
+    batch_size: int = Field(12, ge=1, description="windows of one forward pass, over all processes together")
+    accumulate: int = Field(
+        1,
+        ge=1,
+        description="micro-batches of batch_size whose gradients add up to one optimiser step (effective batch "
+        "batch_size x accumulate); steps, epochs, eval_every and checkpoint_every count optimiser steps",
+    )
     num_workers: int = Field(0, ge=0)
     optimizer: OptimizerConfig = Field(default_factory=OptimizerConfig)
     schedule: ScheduleConfig = Field(default_factory=ScheduleConfig)
@@ -234,7 +240,6 @@ class StageRecipe(Strict):
         "changes pixels",
     )
 
-
     @field_validator("best_metric")
     @classmethod
     def _known_metric(cls, metric: str | None, info: ValidationInfo) -> str | None:
@@ -256,6 +261,11 @@ class RuntimeConfig(Strict):
     precision: Literal["fp32", "bf16", "fp16"] = "fp32"
     keep_last: int = Field(2, ge=1)
     deterministic: bool = False
+    sync_batchnorm: bool = Field(
+        True,
+        description="with more than one process, BatchNorm layers take their statistics over the global batch "
+        "(letsmap.engine.sync_batchnorm); false keeps each process's own; no effect in one process",
+    )
     voxel_memory_gib: float = Field(
         8.0, gt=0, description="the most one batch's voxel features may take (refused before the run otherwise)"
     )

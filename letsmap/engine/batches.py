@@ -62,36 +62,47 @@ def stage_val_ids(source: DatasetSource, stage: StageRecipe) -> list[str]:
 
 
 class EpochOrder:
-    """Global batches of a stage: a seeded permutation per epoch, the incomplete last batch dropped."""
+    """Global batches of a stage: a seeded permutation per epoch, the incomplete last step dropped.
 
-    def __init__(self, count: int, global_batch: int, world_size: int, rank: int, seed: int) -> None:
+    One optimiser step takes ``accumulate`` consecutive global batches of the permutation; each rank
+    gives its slice of the step's windows as ``accumulate`` micro-batches, so k micro-batches of batch b
+    hold the windows of one step of batch k x b.
+    """
+
+    def __init__(
+        self, count: int, global_batch: int, world_size: int, rank: int, seed: int, accumulate: int = 1
+    ) -> None:
         if global_batch % world_size:
             raise ValueError(f"batch_size {global_batch} is not divisible by the {world_size} processes")
-        if count < global_batch:
-            raise ValueError(f"{count} training windows are fewer than one batch of {global_batch}")
-        self.count, self.global_batch, self.seed = count, global_batch, seed
+        if count < global_batch * accumulate:
+            raise ValueError(
+                f"{count} training windows are fewer than one optimiser step's {global_batch} x {accumulate}"
+            )
+        self.count, self.global_batch, self.accumulate, self.seed = count, global_batch, accumulate, seed
         self.world_size, self.rank = world_size, rank
-        self.steps_per_epoch = count // global_batch
+        self.steps_per_epoch = count // (global_batch * accumulate)
 
     def permutation(self, epoch: int) -> torch.Tensor:
         generator = torch.Generator().manual_seed(self.seed * 100_003 + epoch)
         return torch.randperm(self.count, generator=generator)
 
     def rank_batches(self, epoch: int, skip: int = 0) -> list[list[int]]:
-        """This rank's index lists for the batches ``skip..`` of ``epoch``."""
+        """This rank's index lists (``accumulate`` micro-batches per step) for the steps ``skip..`` of ``epoch``."""
         order = self.permutation(epoch).tolist()
         per_rank = self.global_batch // self.world_size
+        step_windows = self.global_batch * self.accumulate
+        mine = per_rank * self.accumulate  # this rank's windows of one step
         batches = []
         for b in range(skip, self.steps_per_epoch):
-            start = b * self.global_batch + self.rank * per_rank
-            batches.append(order[start : start + per_rank])
+            start = b * step_windows + self.rank * mine
+            batches += [order[start + i * per_rank : start + (i + 1) * per_rank] for i in range(self.accumulate)]
         return batches
 
 
 def train_batches(
     source: DatasetSource, ids: list[str], order: EpochOrder, start_step: int, num_workers: int, pin: bool
 ) -> Iterator[Batch]:
-    """Batches from global step ``start_step`` on, epoch after epoch, without end (augmented per epoch)."""
+    """Micro-batches from optimiser step ``start_step`` on, epoch after epoch, without end (augmented per epoch)."""
     epoch, skip = divmod(start_step, order.steps_per_epoch)
     while True:
         loader = DataLoader(

@@ -11,8 +11,10 @@ import os
 import shutil
 import subprocess
 import sys
+import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import torch
 import torch.distributed as dist
@@ -83,6 +85,26 @@ def any_rank(flag: bool, device: torch.device) -> bool:
 def barrier() -> None:
     if dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1:
         dist.barrier()
+
+
+def visible_to_every_rank(path: Path, ctx: DistContext) -> bool:
+    """Whether a file rank 0 writes at ``path`` reads back the same on every rank: one filesystem for every
+    node, which the run folder needs (every rank reads rank 0's checkpoints between stages and on resume)."""
+    if not ctx.distributed:
+        return True
+    token: list[str | None] = [uuid.uuid4().hex if ctx.is_main else None]
+    dist.broadcast_object_list(token)
+    if ctx.is_main:
+        path.write_text(str(token[0]), encoding="utf-8")
+    barrier()
+    try:
+        seen = path.read_text(encoding="utf-8") == token[0]
+    except OSError:
+        seen = False
+    barrier()
+    if ctx.is_main:
+        path.unlink(missing_ok=True)
+    return not any_rank(not seen, ctx.device)
 
 
 def torchrun_command(nproc: int, module_args: Sequence[str]) -> list[str]:

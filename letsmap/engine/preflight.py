@@ -184,11 +184,11 @@ def data_problems(recipe: Any, source: DatasetSource) -> list[str]:
         except (LetsMapError, ValueError) as error:
             problems.append(f"{where}: {error}")
             continue
-        if len(ids) < stage.batch_size:
+        step_windows = stage.batch_size * stage.accumulate
+        if len(ids) < step_windows:
             what = "labelled training windows" if stage.mode == "finetune" else "training windows"
-            problems.append(
-                f"{where}.batch_size: {stage.batch_size} is more than the {len(ids)} {what}: lower it or label more"
-            )
+            size = f"{stage.batch_size}" + (f" x accumulate {stage.accumulate}" if stage.accumulate > 1 else "")
+            problems.append(f"{where}.batch_size: {size} is more than the {len(ids)} {what}: lower it or label more")
     return problems
 
 

@@ -37,9 +37,10 @@ from typing import Any
 from letsmap.errors import LetsMapError
 
 MARKER, LOCK = ".letsmap-run", ".letsmap-lock"
+RANK_CHECK = ".letsmap-rank-check"  # written by rank 0 and read by every rank at the start (one filesystem)
 RUN_ENTRIES = frozenset(
-    {MARKER, LOCK, "recipe.json", "labels", "checkpoints", "metrics.jsonl", "eval", "pictures", "result.json", "tb",
-     "feature_cache"}  # fmt: skip
+    {MARKER, LOCK, RANK_CHECK, "recipe.json", "labels", "checkpoints", "metrics.jsonl", "eval", "pictures",
+     "result.json", "tb", "feature_cache"}  # fmt: skip
 )
 
 

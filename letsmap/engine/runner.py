@@ -47,7 +47,15 @@ from letsmap.engine.checkpoint import (
     read_meta,
     save_checkpoint,
 )
-from letsmap.engine.distributed import DistContext, all_reduce_sum, any_rank, barrier, init_distributed, shutdown
+from letsmap.engine.distributed import (
+    DistContext,
+    all_reduce_sum,
+    any_rank,
+    barrier,
+    init_distributed,
+    shutdown,
+    visible_to_every_rank,
+)
 from letsmap.engine.evaluation import EvalResult, evaluate, field_depth_range, has_geometry
 from letsmap.engine.feature_cache import FeatureCache
 from letsmap.engine.host_memory import configure_host_allocator
@@ -69,7 +77,8 @@ from letsmap.engine.probe import PROBE_PREFIX, probe_rows
 from letsmap.engine.progress import StageProgress, evaluation_progress, notice
 from letsmap.engine.provenance import git_revision, plugin_versions
 from letsmap.engine.rng import capture_rng, restore_rng, seed_everything
-from letsmap.engine.run_folder import RunFolder, RunFolderError, RunLock
+from letsmap.engine.run_folder import RANK_CHECK, RunFolder, RunFolderError, RunLock
+from letsmap.engine.sync_batchnorm import synchronise_batchnorm
 from letsmap.parts import run_pretexts
 from letsmap.plugin_manager import LoadedPlugins
 from letsmap.recipe import LOWER_IS_BETTER, StageRecipe
@@ -208,6 +217,8 @@ class Runner:
         seed_everything(recipe.seed)
         self.source = self.registry.build("dataset", recipe.data)
         self.model = builders.build_model(recipe.model, self.registry).to(ctx.device)
+        if ctx.distributed and recipe.runtime.sync_batchnorm:  # before DDP wraps it (run_stage)
+            self.model = synchronise_batchnorm(self.model, ctx.device)
         self.log = RunLog([self.registry.build("logger", config) for config in recipe.runtime.loggers])
         self.camera: dict[str, Any] | None = None
         self._previous_bev: Any = None  # the last evaluation's picture BEV maps: the improvement map's baseline
@@ -245,7 +256,9 @@ class Runner:
             self.folder.labels(stage.name).write_text(labels.to_json() + "\n", encoding="utf-8")
         val_ids = stage_val_ids(source, stage)
         ctx = self.ctx
-        order = EpochOrder(len(train_ids), stage.batch_size, ctx.world_size, ctx.rank, self.recipe.seed + index)
+        order = EpochOrder(
+            len(train_ids), stage.batch_size, ctx.world_size, ctx.rank, self.recipe.seed + index, stage.accumulate
+        )
         total = stage.steps or math.ceil(stage.epochs * order.steps_per_epoch)
         if self.camera is None:
             self.camera = self._record_camera(source, train_ids[0])
@@ -272,9 +285,7 @@ class Runner:
         if self.ctx.distributed:
             ids = [self.ctx.device.index] if self.ctx.device.type == "cuda" else None
             trained = DistributedDataParallel(objective, device_ids=ids, find_unused_parameters=True)
-        batches = train_batches(
-            source, train_ids, order, start, stage.num_workers, pin=self.ctx.device.type == "cuda"
-        )
+        batches = train_batches(source, train_ids, order, start, stage.num_workers, pin=self.ctx.device.type == "cuda")
         state = _StageState(
             index, stage, source, folder, optimizer, params, pretexts, val_ids, order.steps_per_epoch, total
         )
@@ -294,25 +305,13 @@ class Runner:
         metrics: dict[str, float] = {}
         with StageProgress(stage.name, state.total, start, self.show_progress) as progress:
             for step in range(start, state.total):
-                batch = next(batches).to(self.ctx.device, non_blocking=True)
                 lr = set_lr(
                     state.optimizer,
                     stage.optimizer.lr,
                     lr_factor(step, stage.schedule, state.steps_per_epoch, state.total),
                 )
                 state.optimizer.zero_grad(set_to_none=True)
-                with self.precision.autocast():
-                    loss, logs = trained(batch)
-                flags = all_reduce_sum(
-                    torch.tensor(
-                        [float(loss.detach()), float(not torch.isfinite(loss))],
-                        dtype=torch.float64,
-                        device=self.ctx.device,
-                    )
-                )
-                if flags[1] > 0:
-                    self._diverged(state, step, float(loss.detach()), logs)
-                self.precision.backward(loss)
+                mean_loss, logs = self._accumulate_gradients(state, trained, batches, step)
                 if stage.clip_grad_norm is not None:
                     self.precision.unscale(state.optimizer)
                     nn.utils.clip_grad_norm_(state.params, stage.clip_grad_norm)
@@ -321,8 +320,7 @@ class Runner:
                 if self.controls.on_step is not None:
                     self.controls.on_step(stage.name, done)
                 stop = any_rank(self.controls.stop.is_set(), self.ctx.device)
-                mean_loss = float(flags[0]) / self.ctx.world_size
-                speed = progress.advance(mean_loss, lr, stage.batch_size)
+                speed = progress.advance(mean_loss, lr, stage.batch_size * stage.accumulate)
                 if done % stage.log_every == 0 or done == state.total:
                     self.log.write(
                         {
@@ -331,7 +329,7 @@ class Runner:
                             "loss": mean_loss,
                             "lr": lr,
                             "samples_per_s": speed,
-                            "samples_per_rank": per_rank,
+                            "samples_per_rank": per_rank * stage.accumulate,
                             **logs,
                         }
                     )
@@ -354,6 +352,36 @@ class Runner:
             state.folder.copy_to(path, state.folder.final_path)
         barrier()
         return metrics
+
+    def _accumulate_gradients(
+        self, state: _StageState, trained: nn.Module, batches: Iterator[Any], step: int
+    ) -> tuple[float, dict[str, float]]:
+        """Forward and backward ``stage.accumulate`` micro-batches, each loss divided by their number, so the
+        gradients are those of one batch of them all where each loss is a mean over equally sized samples.
+        DDP all-reduces the gradients once, at the last micro-batch. Returns the mean loss over micro-batches
+        and ranks, and the mean of each logged value."""
+        micro = state.stage.accumulate
+        loss_sum, logs_sum = 0.0, dict[str, float]()
+        for part in range(micro):
+            batch = next(batches).to(self.ctx.device, non_blocking=True)
+            last = part == micro - 1
+            with nullcontext() if last or not self.ctx.distributed else trained.no_sync():
+                with self.precision.autocast():
+                    loss, logs = trained(batch)
+                flags = all_reduce_sum(
+                    torch.tensor(
+                        [float(loss.detach()), float(not torch.isfinite(loss))],
+                        dtype=torch.float64,
+                        device=self.ctx.device,
+                    )
+                )
+                if flags[1] > 0:
+                    self._diverged(state, step, float(loss.detach()), logs)
+                self.precision.backward(loss / micro)
+            loss_sum += float(flags[0])
+            for key, value in logs.items():
+                logs_sum[key] = logs_sum.get(key, 0.0) + value / micro
+        return loss_sum / (self.ctx.world_size * micro), logs_sum
 
     # --- pieces ----------------------------------------------------------------------------------
 
@@ -624,6 +652,12 @@ def run_recipe(
                 problem = error
         if any_rank(problem is not None, ctx.device):
             raise problem or RunFolderError(f"{out}: rank 0 could not prepare the output folder")
+        if not visible_to_every_rank(folder.root / RANK_CHECK, ctx):
+            raise RunFolderError(
+                f"{out}: the run folder rank 0 prepared is not visible to every process: with several nodes, --out "
+                "must be on a filesystem that every node mounts (every rank reads rank 0's checkpoints between "
+                "stages and on --resume)"
+            )
         with stop_on_sigint(controls.stop):
             return runner.run()
     finally:

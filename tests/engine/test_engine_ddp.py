@@ -10,6 +10,7 @@ from pathlib import Path
 import torch
 import torch.multiprocessing as mp
 
+from letsmap.engine.run_folder import RANK_CHECK, RunFolderError
 from letsmap.engine.runner import run_recipe
 from tests.engine import toy_engine
 from tests.engine.engine_fixtures import final_weights, max_difference, toy_plugins, toy_recipe
@@ -56,3 +57,25 @@ def test_two_gloo_ranks_match_each_other_and_one_process(tmp_path: Path) -> None
     for row, metrics in single_eval.items():
         assert ddp_eval[row].keys() == metrics.keys()
         assert all(abs(ddp_eval[row][k] - v) <= 1e-6 for k, v in metrics.items())
+
+
+def _unshared_worker(rank: int, world_size: int, port: int, root: str) -> None:
+    """Rank 1 sees another folder at the same --out, as a node without the shared filesystem would."""
+    os.environ.update(
+        MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE=str(world_size)
+    )
+    torch.set_num_threads(1)
+    plugins = toy_plugins()
+    out = Path(root) / f"node{rank}" / "run"
+    try:
+        run_recipe(toy_recipe(plugins), plugins, out, builders=toy_engine.TOY_BUILDERS, show_progress=False)
+    except RunFolderError as error:
+        (Path(root) / f"rank{rank}.txt").write_text(str(error))
+
+
+def test_a_run_folder_that_not_every_rank_sees_is_refused_before_training(tmp_path: Path) -> None:
+    mp.spawn(_unshared_worker, args=(2, _free_port(), str(tmp_path)), nprocs=2, join=True)
+    messages = [(tmp_path / f"rank{r}.txt").read_text() for r in range(2)]
+    assert all("not visible to every process" in m and "every node mounts" in m for m in messages)
+    run = tmp_path / "node0" / "run"
+    assert not (run / "checkpoints").exists() and not (run / RANK_CHECK).exists()  # nothing trained, check removed

@@ -48,6 +48,7 @@ class ToyBackboneConfig(_Config):
 class ToyAdapterConfig(_Config):
     kind: Literal["toy_adapter"] = "toy_adapter"
     width: int = 4
+    batchnorm: bool = False  # a BatchNorm layer after the convolution (the SyncBatchNorm tests)
 
 
 class ToyFieldConfig(_Config):
@@ -203,6 +204,11 @@ def _conv(cin: int, cout: int) -> nn.Module:
     return nn.Conv2d(cin, cout, 3, padding=1)
 
 
+def _toy_adapter(config: ToyAdapterConfig, width: int) -> nn.Module:
+    conv = _conv(width, config.width)
+    return nn.Sequential(conv, nn.BatchNorm2d(config.width)) if config.batchnorm else conv
+
+
 def _toy_field(config: ToyFieldConfig, width: int) -> nn.Module:
     """A convolution to one depth channel that, like a density field, says its [near, far]."""
     field = _conv(width, 1)
@@ -250,7 +256,7 @@ def letsmap_backbones() -> list[PluginSpec]:
 
 @hookimpl
 def letsmap_adapters() -> list[PluginSpec]:
-    return [_spec(ToyAdapterConfig, lambda c: lambda width: _conv(width, c.width))]
+    return [_spec(ToyAdapterConfig, lambda c: lambda width: _toy_adapter(c, width))]
 
 
 @hookimpl
