@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from letsmap.builtins.datasets import formats
+from letsmap.data import formats
 from letsmap.data.formats.image_header import header_size
 from letsmap.data.image_fit import FitMode, ImageFit
 from letsmap.deploy.predictor import BevPredictor, TrainingCamera

@@ -50,6 +50,20 @@ def test_every_builtin_imports_only_the_api_from_the_core() -> None:
     assert not offending, "built-ins import only letsmap.api from the core:\n" + "\n".join(offending)
 
 
+def test_no_core_module_imports_a_builtin_plugin() -> None:
+    """The core names slots and roles; the built-ins register through entry points like any other package."""
+    core = PLUGINS.parent / "letsmap"
+    modules = sorted(core.rglob("*.py"))
+    assert len(modules) > 50
+    offending = [
+        f"{path.relative_to(core.parent)}:{line}: {module}"
+        for path in modules
+        for line, module in core_imports(path.read_text(encoding="utf-8"))
+        if module == "letsmap.builtins" or module.startswith("letsmap.builtins.")
+    ]
+    assert not offending, "the core imports no built-in plugin:\n" + "\n".join(offending)
+
+
 def test_every_exported_name_resolves() -> None:
     assert len(set(api.__all__)) == len(api.__all__)
     assert all(hasattr(api, name) for name in api.__all__)
