@@ -4,8 +4,10 @@ The recipe model is built once from the frozen registry (``recipe_model(registry
 third-party kind validates exactly like a built-in. Files are TOML (comments for the header
 command, no implicit type coercions, a parser in the standard library) or JSON, validated strictly
 (``"no"`` is not False, ``1`` not True, ``"7"`` not 7; numbers finite). A recipe may
-``extends = "base.toml"`` one base recipe (resolved relative to the file); tables merge deeply,
-lists replace. ``--set a.b.c=value`` overrides are applied after merging, values parsed as TOML.
+``extends = "base.toml"`` one base recipe (resolved relative to the file): tables merge deeply, except a
+table whose ``kind`` changes, which replaces the inherited one; ``stages`` merge by name; other lists
+replace; ``unset = ["stages.finetune.init_from"]`` removes inherited keys first. ``--set a.b.c=value``
+overrides are applied after merging, values parsed as TOML.
 """
 
 from __future__ import annotations
@@ -380,31 +382,115 @@ def read_recipe_file(path: Path) -> dict[str, Any]:
 
 
 def deep_merge(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:
-    """Tables merge key by key, anything else (lists included) is replaced by the override."""
+    """Tables merge key by key, except one whose ``kind`` changes: it replaces the inherited table, whose
+    fields belong to another kind. Anything else (lists included) is replaced by the override."""
     merged = dict(base)
     for key, value in override.items():
-        if isinstance(value, Mapping) and isinstance(merged.get(key), Mapping):
-            merged[key] = deep_merge(merged[key], value)
+        inherited = merged.get(key)
+        if isinstance(value, Mapping) and isinstance(inherited, Mapping) and _same_kind(inherited, value):
+            merged[key] = deep_merge(inherited, value)
         else:
             merged[key] = value
     return merged
 
 
+def _same_kind(inherited: Mapping[str, Any], override: Mapping[str, Any]) -> bool:
+    return override.get("kind", inherited.get("kind")) == inherited.get("kind")
+
+
+def _stage_names(stages: Any) -> list[str] | None:
+    """The names of a stage list whose every entry is a table with a string name (else None)."""
+    named = isinstance(stages, list) and all(isinstance(s, Mapping) and isinstance(s.get("name"), str) for s in stages)
+    if not named:
+        return None
+    return [s["name"] for s in stages]
+
+
+def merge_stages(inherited: Any, stages: Any, path: Path) -> Any:
+    """A child's stages over the inherited ones, by name: a stage of an inherited name merges into it (as tables
+    do) and keeps its place; a new stage goes after the inherited stage the child names before it (before the
+    first one it names, when it comes first; at the end, when the child names none). Inherited stages the child
+    does not name stay (``unset`` removes them). Lists without names replace, as lists do."""
+    names, inherited_names = _stage_names(stages), _stage_names(inherited)
+    if names is None or inherited_names is None:
+        return stages
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise RecipeError(path, [f"stages: the name {repeated[0]!r} is given to more than one stage"])
+    merged = list(inherited)
+    named = [n for n in names if n in inherited_names]
+    position = inherited_names.index(named[0]) if named else len(merged)
+    for stage in stages:
+        current = [s["name"] for s in merged]
+        if stage["name"] in current:
+            index = current.index(stage["name"])
+            merged[index] = deep_merge(merged[index], stage)
+            position = index + 1
+        else:
+            merged.insert(position, stage)
+            position += 1
+    return merged
+
+
+def remove_inherited(data: dict[str, Any], dotted: str, path: Path) -> None:
+    """Delete one ``unset`` path (``a.b.c``; a stage by its name or index: ``stages.finetune.init_from``)."""
+    parts = dotted.split(".")
+    node: Any = data
+    for i, part in enumerate(parts):
+        where = ".".join(parts[: i + 1])
+        if isinstance(node, list):
+            index = _list_index(node, part)
+            if index is None:
+                raise RecipeError(path, [f"unset: {where!r} names no stage or index of what the recipe extends"])
+            if i == len(parts) - 1:
+                del node[index]
+                return
+            node = node[index]
+        elif isinstance(node, dict) and part in node:
+            if i == len(parts) - 1:
+                del node[part]
+                return
+            node = node[part]
+        else:
+            raise RecipeError(path, [f"unset: {where!r} is not in the recipe it extends: nothing to remove"])
+
+
+def _list_index(items: list[Any], part: str) -> int | None:
+    """``part`` as a position in ``items``: a digit, or the name of a table in it (a stage's name)."""
+    if part.isdigit():
+        return int(part) if int(part) < len(items) else None
+    names = [item.get("name") if isinstance(item, Mapping) else None for item in items]
+    return names.index(part) if part in names else None
+
+
 def load_raw(path: Path, _chain: tuple[Path, ...] = ()) -> dict[str, Any]:
-    """The recipe dict with its ``extends`` chain resolved relative to each file."""
+    """The recipe dict with its ``extends`` chain resolved relative to each file: the child's ``unset`` paths
+    are removed from the base first, then the child merges over it (``deep_merge``, stages by name)."""
     path = path.resolve()
     if path in _chain:
         raise RecipeError(path, [f"circular extends: {' -> '.join(str(p) for p in (*_chain, path))}"])
     data = read_recipe_file(path)
     base = data.pop("extends", None)
+    unset = data.pop("unset", [])
     if base is None:
+        if unset:
+            raise RecipeError(path, ["unset: removes keys of the recipe it extends, and this one extends none"])
         return data
     if not isinstance(base, str):
         raise RecipeError(path, ["extends: must be one path (a string) to a base recipe"])
+    if not isinstance(unset, list) or not all(isinstance(u, str) and u for u in unset):
+        raise RecipeError(path, ["unset: must be a list of dotted key paths, e.g. [\"stages.finetune.init_from\"]"])
     base_path = (path.parent / base).resolve()
     if not base_path.is_file():
         raise RecipeError(path, [f"extends: base recipe not found: {base_path}"])
-    return deep_merge(load_raw(base_path, (*_chain, path)), data)
+    inherited = load_raw(base_path, (*_chain, path))
+    for dotted in unset:
+        remove_inherited(inherited, dotted, path)
+    stages = data.pop("stages", None)
+    merged = deep_merge(inherited, data)
+    if stages is not None:
+        merged["stages"] = merge_stages(inherited.get("stages"), stages, path)
+    return merged
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -423,19 +509,21 @@ def parse_override(text: str) -> tuple[list[str], Any]:
 
 
 def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
-    """Apply ``--set`` overrides; integer segments index into lists (``stages.0.epochs=3``)."""
+    """Apply ``--set`` overrides; integer segments index into lists (``stages.0.epochs=3``), and a stage is also
+    found by its name (``stages.finetune.epochs=3``)."""
     for text in overrides:
         parts, value = parse_override(text)
         node: Any = data
         for i, part in enumerate(parts):
             last = i == len(parts) - 1
             if isinstance(node, list):
-                if not part.isdigit() or int(part) >= len(node):
-                    raise ValueError(f"--set '{text}': '{part}' is not an index of a list of {len(node)}")
+                index = _list_index(node, part)
+                if index is None:
+                    raise ValueError(f"--set '{text}': '{part}' is no index or stage name of a list of {len(node)}")
                 if last:
-                    node[int(part)] = value
+                    node[index] = value
                 else:
-                    node = node[int(part)]
+                    node = node[index]
             elif isinstance(node, dict):
                 if last:
                     node[part] = value
@@ -576,4 +664,9 @@ def recipe_schema(registry: Registry) -> dict[str, Any]:
     """JSON Schema of recipes for editors (JSON files validate against it as they are)."""
     schema = recipe_model(registry).model_json_schema()
     schema["properties"]["extends"] = {"type": "string", "description": "path of one base recipe"}
+    schema["properties"]["unset"] = {
+        "type": "array",
+        "items": {"type": "string"},
+        "description": "dotted key paths removed from the extended recipe before merging (a stage by its name)",
+    }
     return schema
