@@ -90,7 +90,7 @@ def test_json_recipe_and_overrides(tmp_path: Path, registry) -> None:
 def test_override_errors_are_reported(tmp_path: Path, registry) -> None:
     path = tmp_path / "r.json"
     path.write_text(json.dumps(toy_recipe()))
-    with pytest.raises(RecipeError, match="not an index"):
+    with pytest.raises(RecipeError, match="is no index or stage name of a list of 1"):
         load_recipe(path, registry, ["stages.4.epochs=3"])
     with pytest.raises(ValueError, match="expected dotted.path=value"):
         apply_overrides({}, ["nothing"])
