@@ -9,14 +9,18 @@ to provide masking and ``model.lifting`` to provide visibility; a pretext readin
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, StringConstraints
 
 Pathway = Literal["geometric", "semantic"]  # model.geometric, model.semantic
-HeadRole = Literal["bev", "rgb"]  # VoxelFeatures -> BevPrediction; a feature image -> pixels
-Truth = Literal["bev", "depth"]  # BEV labels; ground-truth depth
 StageMode = Literal["pretrain", "finetune"]
+_Name = Annotated[str, StringConstraints(pattern=r"^[a-z][a-z0-9_]*$")]
+# Open sets: a plugin may declare a role or a truth of its own (a depth head, semantic FV truth) and match it
+# with a kind that requires it; the built-in values are named beside each.
+HeadRole = _Name  # built-in: "bev" (VoxelFeatures -> BevPrediction), "rgb" (a feature image -> pixels)
+Truth = _Name  # built-in: "bev" (BEV labels), "depth" (ground-truth depth)
+
 
 
 class _Record(BaseModel):

@@ -148,6 +148,7 @@ class LetsMapModel(nn.Module):
         pretrain_lifting_gradient: LiftingGradient = "semantic_only",
         finetune_heads: tuple[str, ...] = (),
         pretrain_encoder_gradient: EncoderGradient = "both_pathways",
+        bev_head: str = "bev",
     ) -> None:
         super().__init__()
         if geometric is None and semantic is None:
@@ -163,6 +164,7 @@ class LetsMapModel(nn.Module):
         self.pretrain_lifting_gradient = pretrain_lifting_gradient
         self.pretrain_encoder_gradient = pretrain_encoder_gradient
         self.finetune_heads = finetune_heads  # heads that train in finetuning; every other head trains in pretraining
+        self.bev_head = bev_head  # the head predict_bev reads (recipe model.bev_head)
         self.mode: Mode = "pretrain"
 
     # --- modes and what trains ---------------------------------------------------------------------
@@ -360,7 +362,7 @@ class LetsMapModel(nn.Module):
     def predict_bev_of(self, images: Tensor, intrinsics: Tensor) -> BevPrediction:
         """BEV logits of reference images ``[B, 3, H, W]`` with intrinsics ``[B, 3, 3]`` (what ONNX exports)."""
         voxels = self.forward_reference(images, intrinsics, wanted={"voxels"}).voxels
-        return self.head("bev")(voxels)
+        return self.head(self.bev_head)(voxels)
 
     def predict_depth(self, batch: Batch) -> Tensor:
         """Rendered depth ``[B, H, W]`` of camera 0 at t0 (bin centres, deterministic; no autograd graph)."""
@@ -380,7 +382,7 @@ class LetsMapModel(nn.Module):
         """``predict_bev_of`` and ``predict_depth_of`` of the same images from one pass of the encoder and
         the adapters (the lifting needs the geometric pathway's features anyway)."""
         outputs = self.forward_reference(images, intrinsics, wanted={"voxels", "geometry"})
-        return self.head("bev")(outputs.voxels), self._render_depth(outputs.rays, images.shape)
+        return self.head(self.bev_head)(outputs.voxels), self._render_depth(outputs.rays, images.shape)
 
     @staticmethod
     def _render_depth(rays: RayRenderer, image_shape: torch.Size) -> Tensor:
@@ -417,6 +419,7 @@ def build_model(cfg: BaseModel, registry: Registry) -> LetsMapModel:
     return LetsMapModel(
         backbone, geometric, semantic, lifting, heads, grid, pretrain_lifting_gradient=cfg.pretrain_lifting_gradient,
         finetune_heads=tuple(cfg.finetune_heads), pretrain_encoder_gradient=cfg.pretrain_encoder_gradient,
+        bev_head=cfg.bev_head,
     )
 
 

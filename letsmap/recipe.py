@@ -100,6 +100,10 @@ class ModelRecipeBase(Strict):
         "T-MAE from reshaping the features the geometry reads, as the paper's frozen DINOv2 does; a frozen "
         "encoder learns from neither",
     )
+    bev_head: str = Field(
+        "bev",
+        description="the head (a name in model.heads) whose BEV maps predict_bev, eval, infer and export read",
+    )
     finetune_heads: tuple[str, ...] = Field(
         ("bev",),
         description="the heads (names in model.heads) that train in finetuning stages unless a stage's trainable "
@@ -128,14 +132,18 @@ class ModelRecipeBase(Strict):
         return self
 
     @model_validator(mode="after")
-    def _finetune_heads_are_heads(self) -> ModelRecipeBase:
+    def _named_heads_are_heads(self) -> ModelRecipeBase:
+        """``bev_head`` and ``finetune_heads`` name heads of ``model.heads`` (their defaults name a head that only
+        some recipes have, so only values a recipe sets are checked)."""
         heads = getattr(self, "heads", {})
-        unknown = [name for name in self.finetune_heads if name not in heads]
-        if "finetune_heads" in self.model_fields_set and unknown:  # the default names a head only some recipes have
-            raise ValueError(
-                f"model.finetune_heads: unknown head {unknown[0]!r}; valid head names (model.heads): "
-                f"{', '.join(heads) or 'none'}"
-            )
+        named = {"bev_head": (self.bev_head,), "finetune_heads": self.finetune_heads}
+        for field, names in named.items():
+            unknown = [name for name in names if name not in heads]
+            if field in self.model_fields_set and unknown:
+                raise ValueError(
+                    f"model.{field}: unknown head {unknown[0]!r}; valid head names (model.heads): "
+                    f"{', '.join(heads) or 'none'}"
+                )
         return self
 
 

@@ -82,7 +82,8 @@ def inference_parts(model_recipe: Any, model: nn.Module, registry: Registry) -> 
     if model_recipe.semantic is not None:
         entries.append(("model.semantic.adapter", "adapter", model_recipe.semantic.adapter, model.semantic.adapter))
     entries.append(("model.lifting", "lifting", model_recipe.lifting, model.lifting))
-    entries.append(("model.heads.bev", "head", model_recipe.heads["bev"], model.head("bev")))
+    name = model_recipe.bev_head
+    entries.append((f"model.heads.{name}", "head", model_recipe.heads[name], model.head(name)))
     parts = []
     for path, slot, config, module in entries:
         provider = registry.get(slot, config.kind).provider
@@ -250,8 +251,9 @@ def export_onnx(
     onnx = require_extra("onnx", EXPORT_EXTRA, "ONNX export")
     require_extra("onnxscript", EXPORT_EXTRA, "ONNX export (torch.onnx's exporter)")
     restored = restore_checkpoint(checkpoint_path, plugins, torch.device("cpu"))
-    if "bev" not in restored.recipe.model.heads:
-        raise ExportError(f"{checkpoint_path}: its model has no BEV head (model.heads.bev): export a finetuned one")
+    head = restored.recipe.model.bev_head
+    if head not in restored.recipe.model.heads:
+        raise ExportError(f"{checkpoint_path}: its model has no BEV head (model.heads.{head}): export a finetuned one")
     parts = inference_parts(restored.recipe.model, restored.model, plugins.registry)
     refuse_declared(parts, plugins.registry)
     module = BevLogits(restored.model).eval()

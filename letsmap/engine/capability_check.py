@@ -15,7 +15,7 @@ from letsmap.capabilities import Provides, Requires
 from letsmap.registry import Registry
 from letsmap.slots import Slot
 
-TRUTH_NAMES = {"bev": "BEV label", "depth": "ground-truth depth"}
+TRUTH_NAMES = {"bev": "BEV label", "depth": "ground-truth depth"}  # the built-in truths; others by their name
 
 
 class Chosen(NamedTuple):
@@ -61,6 +61,9 @@ def capability_problems(recipe: Any, registry: Registry) -> list[str]:
         mode = recipe.stages[chosen.stage].mode if chosen.stage is not None else None
         if needs.stage is not None and mode is not None and needs.stage != mode:
             problems.append(f"{where} runs in {needs.stage} stages, but stages.{chosen.stage}.mode is '{mode}'")
+    model = recipe.model
+    if model.bev_head in model.heads:  # the head predict_bev reads must compute BEV maps
+        problems += _head_problems("model.bev_head", Requires(heads={model.bev_head: "bev"}), model, registry)
     return problems
 
 
@@ -115,7 +118,7 @@ def _truth_problems(where: str, needs: Requires, data: Any, registry: Registry) 
         if truth not in provided:
             doing = _kinds_providing(registry, "dataset", lambda p, truth=truth: truth in p.truth)
             problems.append(
-                f"{where} needs {TRUTH_NAMES[truth]}s, but data ('{data.kind}') does not provide them "
+                f"{where} needs {TRUTH_NAMES.get(truth, truth)}s, but data ('{data.kind}') does not provide them "
                 f"(dataset kinds that do: {doing})"
             )
     return problems

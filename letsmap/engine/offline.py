@@ -25,7 +25,7 @@ from letsmap.engine.priors import fit_priors
 from letsmap.engine.runner import ModelBuilders, letsmap_builders, load_model_keys, prefix_match
 from letsmap.plugin_manager import LoadedPlugins
 
-BEV_HEAD = "heads.bev"  # the module prefix of the head ``predict_bev`` uses
+
 def restore_model(
     recipe: Any,
     checkpoint: Checkpoint,
@@ -61,9 +61,10 @@ def bev_head_trained(meta: dict[str, Any]) -> bool:
     if not isinstance(recipe, dict) or not isinstance(index, int):
         return True
     names = [stage.get("name") for stage in recipe.get("stages", [])]
+    head = f"heads.{recipe.get('model', {}).get('bev_head', 'bev')}"  # the module prefix of predict_bev's head
     for stage in recipe.get("stages", [])[: index + 1]:
         trainable = stage.get("trainable") or []
-        names_head = any(prefix_match(BEV_HEAD, [p]) or prefix_match(p, [BEV_HEAD]) for p in trainable)
+        names_head = any(prefix_match(head, [p]) or prefix_match(p, [head]) for p in trainable)
         from_file = stage.get("init_from") is not None and stage["init_from"] not in names
         if stage.get("mode") == "finetune" or names_head or from_file:
             return True

@@ -27,6 +27,7 @@ class BevCrossEntropyConfig(BaseModel):
     kind: Literal["bev_ce"] = "bev_ce"
     class_weights: list[float] | Literal["skyeye_kitti360"] | None = None  # one per class, or a preset name
     ohem: float | None = Field(None, gt=0, le=1)  # share of the hardest labelled pixels kept
+    head: str = "bev"  # the head (a name in model.heads) whose BEV logits the loss reads
 
     def weights(self) -> list[float] | None:
         if isinstance(self.class_weights, str):
@@ -35,14 +36,14 @@ class BevCrossEntropyConfig(BaseModel):
 
 
 class BevCrossEntropy(PretextTask):
-    """Applies the ``bev`` head to the forward's voxels."""
+    """Applies the configured BEV head (``head``, default ``bev``) to the forward's voxels."""
 
     kind = "bev_ce"
     reads = frozenset({"voxels"})
 
     def __init__(self, config: BevCrossEntropyConfig) -> None:
         super().__init__()
-        self.ohem = config.ohem
+        self.ohem, self.head = config.ohem, config.head
         weights = config.weights()
         weights = None if weights is None else torch.tensor(weights)
         self.register_buffer("class_weights", weights, persistent=False)
@@ -50,7 +51,7 @@ class BevCrossEntropy(PretextTask):
     def forward(self, outputs: ModelOutputs, batch: Batch) -> PretextOutput:
         if batch.bev is None:
             raise ValueError(f"bev_ce: batch {batch.sample_ids[:3]}... has no BEV labels (batch.bev is None)")
-        logits = outputs.head("bev")(outputs.voxels).logits  # [B, K, rows, cols]
+        logits = outputs.head(self.head)(outputs.voxels).logits  # [B, K, rows, cols]
         target = batch.bev.long()  # [B, rows', cols']
         if logits.shape[-2:] != target.shape[-2:]:
             logits = F.interpolate(logits, size=target.shape[-2:], mode="bilinear", align_corners=False)
@@ -85,6 +86,6 @@ def letsmap_pretexts() -> list[PluginSpec]:
             BevCrossEntropyConfig,
             build_bev_ce,
             "BEV cross-entropy with ignore 255, optional class weights and OHEM",
-            requires=Requires(heads={"bev": "bev"}, stage="finetune", truth=("bev",)),
+            requires=lambda config: Requires(heads={config.head: "bev"}, stage="finetune", truth=("bev",)),
         )
     ]
