@@ -1,7 +1,9 @@
 """Typed pluggy hook specifications: one hook per slot, plus lifecycle hooks of the engine.
 
 A plugin module implements any subset of these with ``@letsmap.hookspecs.hookimpl`` and is
-listed under the ``letsmap`` entry-point group of its distribution.
+listed under the ``letsmap`` entry-point group of its distribution. A lifecycle hook of a run
+(``letsmap_run_start``, ``letsmap_stage_end``, ``letsmap_evaluated``) that raises, exits or raises
+``KeyboardInterrupt`` stops the run with one message naming its plugin (exit 1).
 """
 
 from __future__ import annotations

@@ -10,6 +10,10 @@ Third-party autoloading is off when ``LETSMAP_DISABLE_PLUGIN_AUTOLOAD`` is set t
 other than ``0`` (or with ``letsmap --no-plugins``); ``disabled`` names (``letsmap --disable NAME``:
 an entry-point name or a distribution) are blocked in pluggy and never imported. A kind two
 distributions provide, or one that shadows a built-in, warns and becomes an error only for recipes using it.
+
+While a command runs (the lifecycle hooks of a run, a logger's methods) plugin code goes through
+``plugin_code``: whatever it raises, ``SystemExit`` and its own ``KeyboardInterrupt`` included, becomes one
+``PluginRunError`` naming the plugin, and the command stops with exit 1 (never 0 without its work done).
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from typing import Any
 import pluggy
 
 from letsmap import hookspecs
+from letsmap.errors import LetsMapError
 from letsmap.registry import Registry, RegistryBuilder, check_spec
 from letsmap.slots import SLOT_HOOKS
 
@@ -42,6 +47,10 @@ class PluginLoadWarning(UserWarning):
     """A plugin could not be imported or registered and was skipped."""
 
 
+class PluginRunError(LetsMapError):
+    """A plugin's code failed (raised, exited or interrupted itself) while a command ran it."""
+
+
 @dataclass(frozen=True)
 class LoadedPlugins:
     """The outcome of loading: the pluggy manager (for lifecycle hooks) and the frozen registry."""
@@ -51,6 +60,13 @@ class LoadedPlugins:
     skipped: tuple[str, ...]  # every warning of loading: skipped plugins, conflicting kinds, unknown hooks
     providers: dict[str, str]  # plugin name in the manager -> the distribution (or module) that provides it
 
+    def call_hook(self, hook_name: str, **kwargs: Any) -> None:
+        """A lifecycle hook, one plugin at a time inside ``plugin_code``: the first that fails stops the
+        command with a ``PluginRunError`` naming it."""
+        for name, call in hook_calls(self.manager, hook_name, **kwargs):
+            remedy = f"fix or remove the plugin, or leave it out with letsmap --disable {name}"
+            with plugin_code(name, f"hook {hook_name}", remedy):
+                call()
 
 
 def autoload_disabled() -> bool:
@@ -161,6 +177,20 @@ def _user_interrupt() -> Iterator[threading.Event]:
         yield pressed
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+@contextmanager
+def plugin_code(plugin: str, what: str, remedy: str) -> Iterator[None]:
+    """Run plugin code (``what``: the hook or method) so that anything it raises, ``SystemExit`` and a
+    ``KeyboardInterrupt`` of its own included, becomes a ``PluginRunError`` naming ``plugin`` and saying
+    ``remedy``; a Ctrl-C the user presses meanwhile goes to the handler in place (a run's: stop after the step)."""
+    with _user_interrupt() as pressed:
+        try:
+            yield
+        except BaseException as error:
+            _reraise_user_interrupt(error, pressed)
+            why = f"{type(error).__name__}: {error}" if str(error) else type(error).__name__
+            raise PluginRunError(f"plugin '{plugin}' failed in {what} ({why}); stopped: {remedy}") from error
 
 
 def _reraise_user_interrupt(error: BaseException, pressed: threading.Event) -> None:

@@ -192,7 +192,7 @@ class Runner:
     ) -> None:
         self.recipe, self.folder, self.builders, self.ctx, self.controls = recipe, folder, builders, ctx, controls
         self.registry: Registry = plugins.registry
-        self.hooks = plugins.manager.hook
+        self.plugins = plugins
         self.show_progress = show_progress and ctx.is_main
         self.precision = MixedPrecision(recipe.runtime.precision, ctx.device)
         self.resolved = recipe.model_dump(mode="json")
@@ -208,7 +208,7 @@ class Runner:
         seed_everything(recipe.seed)
         self.source = self.registry.build("dataset", recipe.data)
         self.model = builders.build_model(recipe.model, self.registry).to(ctx.device)
-        self.log = RunLog([self.registry.build("logger", config) for config in recipe.runtime.loggers])
+        self.log = RunLog.from_configs(self.registry, recipe.runtime.loggers)
         self.camera: dict[str, Any] | None = None
         self._previous_bev: Any = None  # the last evaluation's picture BEV maps: the improvement map's baseline
 
@@ -216,11 +216,11 @@ class Runner:
 
     def run(self) -> dict[str, dict[str, float]]:
         """Every stage in order; returns each stage's final evaluation metrics."""
-        if self.ctx.is_main:
-            self.log.open(self.folder.root)
-            self.hooks.letsmap_run_start(recipe=self.resolved, out_dir=self.folder.root)
         results = {}
         try:
+            if self.ctx.is_main:
+                self.log.open(self.folder.root)
+                self.plugins.call_hook("letsmap_run_start", recipe=self.resolved, out_dir=self.folder.root)
             for index, stage in enumerate(self.recipe.stages):
                 results[stage.name] = self.run_stage(index, stage)
         finally:
@@ -284,7 +284,7 @@ class Runner:
         with self._feature_cache(stage):
             metrics = self._train(state, trained, batches, start)
         if self.ctx.is_main:
-            self.hooks.letsmap_stage_end(stage=stage.name, metrics=metrics, out_dir=self.folder.root)
+            self.plugins.call_hook("letsmap_stage_end", stage=stage.name, metrics=metrics, out_dir=self.folder.root)
         return metrics
 
     def _train(self, state: _StageState, trained: nn.Module, batches: Iterator[Any], start: int) -> dict[str, float]:
@@ -519,7 +519,7 @@ class Runner:
             if stage.mode == "pretrain" and step == state.total:
                 state.probes = self._probe(state)
             self._report(state, step, result)
-            self.hooks.letsmap_evaluated(stage=stage.name, step=step, metrics=result.metrics)
+            self.plugins.call_hook("letsmap_evaluated", stage=stage.name, step=step, metrics=result.metrics)
         return result.metrics
 
     def _probe(self, state: _StageState) -> dict[str, dict[str, float]]:

@@ -95,7 +95,7 @@ def test_jsonl_alone_by_default_and_no_tb_folder(tmp_path: Path) -> None:
     plugins = load_plugins(autoload=False)
     recipe = load_recipe(TINY_RECIPE, plugins.registry, [f'data.cache="{tmp_path / "cache"}"']).recipe
     assert [logger.kind for logger in recipe.runtime.loggers] == ["jsonl"]
-    log = RunLog([plugins.registry.build("logger", config) for config in recipe.runtime.loggers])
+    log = RunLog.from_configs(plugins.registry, recipe.runtime.loggers)
     log.open(tmp_path)
     log.write({"stage": "pretrain", "step": 1, "loss": 0.5})
     log.pictures("pretrain", 1, {"0_input": np.zeros((4, 4, 3), dtype=np.uint8)})
