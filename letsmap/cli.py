@@ -17,7 +17,7 @@ from letsmap.commands import deploy as deploy_commands
 from letsmap.commands import engine as engine_commands
 from letsmap.commands import experiment as experiment_commands
 from letsmap.commands import weights as weights_commands
-from letsmap.commands.context import load_or_exit, plugins_loaded, set_autoload
+from letsmap.commands.context import SetOption, load_or_exit, plugins_loaded, set_autoload
 from letsmap.commands.plugin_commands import PluginCommandsGroup
 from letsmap.engine.preflight import data_problems, run_problems
 from letsmap.model import build_model
@@ -51,22 +51,21 @@ def main(
     set_autoload(False if no_plugins else None, tuple(disable or ()))
 
 
-SetOption = Annotated[list[str], typer.Option("--set", help="Override: dotted.path=value (TOML value).")]
-
-
 @recipe_app.command("validate")
 def recipe_validate(
     recipes: Annotated[list[Path], typer.Argument(help="Recipe files.")],
+    set_: SetOption = None,  # type: ignore[assignment]
     data: Annotated[
         bool, typer.Option("--data", help="Also read (or generate) the dataset and count each stage's windows.")
     ] = False,
 ) -> None:
-    """Validate recipes as ``recipe run`` would before training; every problem of every file, exit 1 on any."""
+    """Validate recipes as ``recipe run`` would before training (with the same ``--set`` overrides, applied to
+    each file); every problem of every file, exit 1 on any."""
     loaded = plugins_loaded()
     failures = 0
     for path in recipes:
         try:
-            recipe = load_recipe(path, loaded.registry).recipe
+            recipe = load_recipe(path, loaded.registry, set_ or []).recipe
             problems = run_problems(recipe, loaded.registry, build_model)
             if data and not problems:
                 problems = data_problems(recipe, loaded.registry.build("dataset", recipe.data))

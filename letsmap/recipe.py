@@ -15,7 +15,7 @@ import json
 import math
 import re
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
@@ -55,18 +55,23 @@ class Strict(BaseModel):
 # --- core (non-plugin) sections ---------------------------------------------------------------
 
 _SLUG = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
+MAX_NAME_LENGTH = 100  # well within a file name's 255 bytes, with room for what is named after it
+MAX_SEED = 2**32 - 1  # NumPy's seed range; seed * 1000 + stage * 10 + rank, the per-stage seed, stays within torch's
 
 
 def _slug(name: str) -> str:
-    """A recipe name names its run folder (``runs/<name>``): one path segment, no ``..``."""
+    """A recipe name names its run folder (``runs/<name>``): one path segment, no ``..``, short enough for a file."""
     if not _SLUG.fullmatch(name) or ".." in name:
         raise ValueError(
             "must be a slug (letters, digits, '.', '_', '-'; starting with a letter or digit; no '/', no '..')"
         )
+    if len(name) > MAX_NAME_LENGTH:
+        raise ValueError(f"must be at most {MAX_NAME_LENGTH} characters (it names the run folder), got {len(name)}")
     return name
 
 
 RecipeName = Annotated[str, AfterValidator(_slug)]
+Seed = Annotated[int, Field(ge=0, le=MAX_SEED)]
 
 
 class VoxelGridConfig(Strict):
@@ -160,9 +165,12 @@ class LabelsConfig(Strict):
         return self
 
 
+MAX_LR = 1000.0  # far above any learning rate that trains; beyond it the first update overflows the weights
+
+
 class OptimizerConfig(Strict):
     name: Literal["sgd", "adamw"] = "sgd"
-    lr: float = Field(0.005, gt=0)
+    lr: float = Field(0.005, gt=0, le=MAX_LR)
     momentum: float = 0.9
     weight_decay: float = 1e-4
     betas: tuple[float, float] = (0.9, 0.999)
@@ -324,7 +332,7 @@ def recipe_model(registry: Registry) -> type[BaseModel]:
         __config__=strict,
         name=(RecipeName, ...),
         description=(str, ""),
-        seed=(int, 0),
+        seed=(Seed, 0),
         data=(u["dataset"], ...),
         model=(model, ...),
         stages=(list[stage], Field(min_length=1)),
@@ -524,27 +532,40 @@ class LoadedRecipe:
     raw: dict[str, Any]
 
 
-def non_finite_numbers(data: Any, where: str = "") -> list[str]:
-    """Paths of every inf / nan in a parsed recipe (no recipe setting means anything by them)."""
-    if isinstance(data, float) and not math.isfinite(data):
-        return [f"{where or '<recipe>'}: {data} is not a finite number"]
-    if isinstance(data, Mapping):
-        return [p for key, value in data.items() for p in non_finite_numbers(value, f"{where}.{key}".lstrip("."))]
-    if isinstance(data, list):
-        return [p for i, value in enumerate(data) for p in non_finite_numbers(value, f"{where}.{i}")]
-    return []
+MAX_NESTING = 32  # a recipe is a few levels of tables; deeper is a damaged or crafted file
+
+
+def _values(data: Any) -> Iterator[tuple[str, Any, int]]:
+    """Every value of a parsed recipe with its dotted path and nesting depth, in file order (no recursion, so a
+    crafted depth cannot exhaust the stack)."""
+    stack: list[tuple[str, Any, int]] = [("", data, 0)]
+    while stack:
+        where, value, depth = stack.pop()
+        yield where, value, depth
+        items = value.items() if isinstance(value, Mapping) else enumerate(value) if isinstance(value, list) else ()
+        children = [(f"{where}.{key}".lstrip("."), child, depth + 1) for key, child in items]
+        stack.extend(reversed(children))
+
+
+def recipe_value_problems(data: Any) -> list[str]:
+    """A nesting deeper than ``MAX_NESTING``, or the paths of every inf / nan (no setting means anything by them)."""
+    problems = []
+    for where, value, depth in _values(data):
+        if depth > MAX_NESTING:
+            section = where.split(".")[0]
+            return [f"{section}: nested more than {MAX_NESTING} levels deep; a recipe is a few levels of tables"]
+        if isinstance(value, float) and not math.isfinite(value):
+            problems.append(f"{where or '<recipe>'}: {value} is not a finite number")
+    return problems
 
 
 def validate_recipe(data: dict[str, Any], registry: Registry, path: Path | str = "<recipe>") -> BaseModel:
     """Validate a recipe dict strictly (as JSON: lists are tuples, ints are floats, nothing else converts);
     RecipeError lists every problem."""
-    try:
-        text = json.dumps(data, default=str)  # TOML dates become strings, which no field takes
-    except RecursionError:
-        raise RecipeError(path, ["nested too deeply: a recipe is a few levels of tables"]) from None
-    problems = non_finite_numbers(data)
+    problems = recipe_value_problems(data)
     if problems:
         raise RecipeError(path, problems)
+    text = json.dumps(data, default=str)  # TOML dates become strings, which no field takes
     try:
         return recipe_model(registry).model_validate_json(text, strict=True)
     except ValidationError as error:

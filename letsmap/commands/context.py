@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import typer
 
@@ -11,6 +11,8 @@ from letsmap.plugin_manager import LoadedPlugins, load_plugins
 from letsmap.recipe import LoadedRecipe, RecipeError, load_recipe
 
 _state: dict[str, Any] = {"autoload": None, "disabled": ()}
+
+SetOption = Annotated[list[str], typer.Option("--set", help="Override: dotted.path=value (TOML value).")]
 
 
 def set_autoload(enabled: bool | None, disabled: tuple[str, ...] = ()) -> None:

@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from letsmap.commands.context import load_or_exit, plugins_loaded
+from letsmap.commands.context import SetOption, load_or_exit, plugins_loaded
 from letsmap.data.clip import write_split_clip
 from letsmap.data.formats import DataFormatError, MissingDataError
 from letsmap.data.formats.video import VIDEO_SUFFIXES
@@ -23,7 +23,7 @@ def clip(
     split: Annotated[str, typer.Option(help="Split whose first sequence becomes the clip.")] = "val",
     frames: Annotated[int | None, typer.Option(min=1, help="At most this many frames (default: all).")] = None,
     fps: Annotated[float, typer.Option(min=1, help="Frames per second.")] = 10.0,
-    set_: Annotated[list[str], typer.Option("--set", help="Override: dotted.path=value (TOML value).")] = None,  # type: ignore[assignment]
+    set_: SetOption = None,  # type: ignore[assignment]
 ) -> None:
     """Write camera 0 of a split's first sequence (the synthetic world's validation town) as a video."""
     if out.suffix.lower() not in VIDEO_SUFFIXES:

@@ -12,7 +12,7 @@ from typing import Annotated
 
 import typer
 
-from letsmap.commands.context import load_or_exit, plugin_arguments, plugins_loaded
+from letsmap.commands.context import SetOption, load_or_exit, plugin_arguments, plugins_loaded
 from letsmap.engine.distributed import launch_torchrun
 from letsmap.engine.metrics import markdown_table, table_notes
 from letsmap.engine.offline import evaluate_checkpoint
@@ -57,7 +57,7 @@ def run(
 def eval_command(
     recipe: Annotated[Path, typer.Argument(help="Recipe whose data and model the checkpoint belongs to.")],
     checkpoint: Annotated[Path, typer.Option("--checkpoint", help="A .safetensors checkpoint of a run.")],
-    set_: Annotated[list[str], typer.Option("--set", help="Override: dotted.path=value (TOML value).")] = None,  # type: ignore[assignment]
+    set_: SetOption = None,  # type: ignore[assignment]
     stage: Annotated[str | None, typer.Option(help="Stage whose validation split to use (default: last).")] = None,
     out: Annotated[Path | None, typer.Option("--out", help="Output folder (default: the checkpoint's).")] = None,
     allow_untrained_head: Annotated[

@@ -18,6 +18,10 @@ import torch
 import torch.distributed as dist
 from torch import Tensor
 
+from letsmap.errors import LetsMapError
+
+NO_CUDA = "'cuda' but no CUDA device is available on this machine; use 'auto' or 'cpu'"
+
 
 @dataclass(frozen=True)
 class DistContext:
@@ -42,7 +46,7 @@ def pick_device(request: str, local_rank: int) -> torch.device:
     if request == "cpu" or (request == "auto" and not torch.cuda.is_available()):
         return torch.device("cpu")
     if not torch.cuda.is_available():
-        raise RuntimeError("runtime.device = 'cuda' but no CUDA device is available; use 'auto' or 'cpu'")
+        raise LetsMapError(f"runtime.device: {NO_CUDA}")
     torch.cuda.set_device(local_rank)
     return torch.device("cuda", local_rank)
 

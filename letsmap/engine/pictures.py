@@ -69,7 +69,8 @@ def depth_rgb(depth: Tensor, depth_range: DepthRange, background: Tensor) -> np.
         grey = cv2.resize(grey, (values.shape[1], values.shape[0]), interpolation=cv2.INTER_AREA)
     out = np.repeat(grey[..., None], 3, axis=2)
     known = values > 0
-    out[known] = depth_colours(values[known], depth_range)
+    if known.any():
+        out[known] = depth_colours(values[known], depth_range)
     return out
 
 

@@ -20,6 +20,7 @@ from letsmap.data.source import DatasetSource
 from letsmap.engine.batches import stage_source, stage_train_ids
 from letsmap.engine.capability_check import capability_problems
 from letsmap.engine.checkpoint import read_meta
+from letsmap.engine.distributed import NO_CUDA
 from letsmap.errors import LetsMapError
 from letsmap.geometry.voxels import VoxelGridSpec
 from letsmap.model import grid_spec
@@ -135,9 +136,16 @@ def _task_problems(recipe: Any, registry: Registry, model: nn.Module) -> list[st
     return problems
 
 
+def runtime_problems(recipe: Any) -> list[str]:
+    """The device ``runtime.device`` asks for is there."""
+    if recipe.runtime.device == "cuda" and not torch.cuda.is_available():
+        return [f"runtime.device: {NO_CUDA}"]
+    return []
+
+
 def run_problems(recipe: Any, registry: Registry, build_model: ModelFactory) -> list[str]:
     """Every problem found without reading the data."""
-    problems = stage_problems(recipe) + capability_problems(recipe, registry)
+    problems = stage_problems(recipe) + runtime_problems(recipe) + capability_problems(recipe, registry)
     return problems + model_problems(recipe, registry, build_model)
 
 

@@ -311,7 +311,9 @@ class Runner:
                     )
                 )
                 if flags[1] > 0:
-                    self._diverged(state, step, float(loss.detach()), logs)
+                    value = float(loss.detach())
+                    problem = f"the loss is not finite ({value}; per-task losses {logs}): stopped before the update"
+                    self._diverged(state, step + 1, problem, {"loss": value, **logs})
                 self.precision.backward(loss)
                 if stage.clip_grad_norm is not None:
                     self.precision.unscale(state.optimizer)
@@ -386,15 +388,22 @@ class Runner:
         height, width = sample.images.shape[-2:]
         return {"height": int(height), "width": int(width), "intrinsics": sample.intrinsics[0].tolist()}
 
-    def _diverged(self, state: _StageState, step: int, loss: float, logs: dict[str, float]) -> None:
+    def _diverged(self, state: _StageState, step: int, problem: str, record: dict[str, Any]) -> None:
+        """Stop at ``step`` (1-based) with ``problem``, logging ``record``: the last good checkpoint stays."""
         last = state.folder.latest()
-        where = f"stage '{state.stage.name}', step {step + 1}"
-        self.log.write({"stage": state.stage.name, "step": step + 1, "event": "diverged", "loss": loss, **logs})
+        self.log.write({"stage": state.stage.name, "step": step, "event": "diverged", **record})
         keep = f"the last good checkpoint is {last}" if last is not None else "no checkpoint had been written yet"
         raise TrainingDiverged(
-            f"{where}: the loss is not finite ({loss}; per-task losses {logs}); stopped before updating the "
-            f"weights, {keep}. Lower the learning rate, set clip_grad_norm, or use fp32."
+            f"stage '{state.stage.name}', step {step}: {problem}; {keep}. Lower the learning rate, set "
+            "clip_grad_norm, or use fp32."
         )
+
+    def _check_weights(self, state: _StageState, step: int) -> None:
+        """Weights an update made non-finite (e.g. a learning rate far too large) are neither evaluated nor saved."""
+        broken = [name for name, param in self.model.named_parameters() if not bool(torch.isfinite(param).all())]
+        if broken:
+            problem = f"the update made {len(broken)} weight tensors not finite ({', '.join(broken[:3])}, ...)"
+            self._diverged(state, step, problem, {"non_finite_weights": broken})
 
     def _earlier_evaluations(self, stage: StageRecipe, step: int) -> dict[str, dict[str, float]]:
         """The rows of ``eval/<stage>.json`` up to ``step``, written before an interruption (empty when none)."""
@@ -464,6 +473,7 @@ class Runner:
 
     def _save(self, state: _StageState, step: int, metrics: dict[str, float]) -> Path:
         """A step checkpoint from rank 0 (every rank takes part in gathering the RNG states)."""
+        self._check_weights(state, step)
         path = state.folder.step_path(step)
         rng = self._rng_states()
         if self.ctx.is_main:
@@ -492,6 +502,7 @@ class Runner:
         """Evaluate on the stage's validation windows; rank 0 writes metrics, tables and pictures."""
         if not state.val_ids:
             return {}
+        self._check_weights(state, step)
         stage = state.stage
         loader = eval_batches(
             state.source, state.val_ids, stage.batch_size, self.ctx.world_size, self.ctx.rank, stage.num_workers

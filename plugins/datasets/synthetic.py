@@ -16,7 +16,7 @@ import shutil
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 from rich.console import Console
 from rich.progress import Progress
 
@@ -53,6 +53,15 @@ class SyntheticConfig(BaseModel):
     fv_classes: Literal["stored", "bev"] = Field("bev", description="FV masks as the 19 train ids or as BEV classes")
     depth: bool = Field(True, description="return the exact ground-truth depth (for evaluation)")
     augment: AugmentConfig = Field(default_factory=AugmentConfig, description="training-window augmentations")
+
+    @field_validator("cache")
+    @classmethod
+    def _cache_is_a_folder(cls, cache: Path) -> Path:
+        """The cache, or the nearest of its parents that exists, is a folder (a file there fails the generator)."""
+        existing = next(p for p in (cache, *cache.parents) if p.exists() or p == p.parent)
+        if existing.exists() and not existing.is_dir():
+            raise ValueError(f"{existing} is a file, not a folder: point data.cache at a folder (created if missing)")
+        return cache
 
 
 def _fingerprint(options: SynthOptions) -> dict:

@@ -25,6 +25,12 @@ def test_depth_colours_are_fixed_by_near_and_far_not_by_the_image() -> None:
     assert (clipped[0, 0] == wide[0, 0]).all() and (clipped[0, 1] == wide[0, 1]).all()  # outside: the scale's ends
 
 
+def test_a_depth_map_without_any_value_draws_the_greyed_input() -> None:
+    background = torch.full((3, 2, 2), 0.5)
+    drawn = depth_rgb(torch.tensor([[float("nan"), 0.0], [-1.0, float("nan")]]), RANGE, background)
+    assert drawn.shape == (2, 2, 3) and len(set(drawn.reshape(-1).tolist())) == 1  # a model gone NaN: no crash
+
+
 def test_colour_bar_ticks_start_at_near_end_at_far_and_never_crowd() -> None:
     ticks = scale_ticks(RANGE, 128)
     assert ticks[0] == (0, 1.0) and ticks[-1] == (127, 40.0)

@@ -144,6 +144,28 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path: Path) -> No
     assert all(v.isfinite().all() for v in good.model.values())
 
 
+def test_weights_an_update_made_non_finite_are_neither_evaluated_nor_saved(tmp_path: Path) -> None:
+    built: list[torch.nn.Module] = []
+
+    def build_model(model: object, registry: object) -> torch.nn.Module:
+        built.append(toy_engine.build_toy_model(model, registry))
+        return built[-1]
+
+    def break_weights(stage: str, done: int) -> None:
+        if done == 3:
+            built[-1].backbone.weight.data.fill_(float("inf"))  # what an overflowing update leaves
+
+    out = tmp_path / "run"
+    plugins = toy_plugins()
+    builders = toy_engine.ModelBuilders(build_model=build_model, build_pretexts=toy_engine.build_toy_pretexts)
+    recipe = toy_recipe(plugins, "stages.0.checkpoint_every=2", "stages.0.eval_every=3")
+    with pytest.raises(TrainingDiverged, match=r"stage 'pretrain', step 3: the update made 1 weight tensors not finite "
+                       r"\(backbone.weight, ...\); the last good checkpoint is .*step_00000002"):  # fmt: skip
+        run_recipe(recipe, plugins, out, builders=builders, controls=RunControls(on_step=break_weights),
+                   show_progress=False)  # fmt: skip
+    assert [p.name for p in (out / "checkpoints" / "pretrain").glob("*.safetensors")] == ["step_00000002.safetensors"]
+
+
 def test_recipe_problems_write_nothing_and_existing_folders_are_refused(tmp_path: Path) -> None:
     out = tmp_path / "run"
     with pytest.raises(RecipeRunError, match="init_from: 'finetune' must be an earlier stage"):

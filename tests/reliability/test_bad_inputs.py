@@ -91,6 +91,17 @@ def run_recipe_case(name: str, old: str, new: str) -> Callable[[Path], list[str]
     return setup
 
 
+def cache_is_a_file(command: str) -> Callable[[Path], list[str]]:
+    """The tiny recipe with data.cache naming a file, given to ``recipe validate`` or ``recipe run``."""
+
+    def setup(tmp: Path) -> list[str]:
+        (tmp / "notes.txt").write_text("not a folder")
+        out = ["--out", str(tmp / RUN)] if command == "run" else []
+        return ["recipe", command, str(TINY), f'--set=data.cache="{tmp / "notes.txt" / "cache"}"', *out]
+
+    return setup
+
+
 def extends(name: str, base: str) -> Callable[[Path], list[str]]:
     def setup(tmp: Path) -> list[str]:
         (tmp / name).write_text(f'extends = {base}\nname = "x"\n')
@@ -153,9 +164,30 @@ RECIPE_CASES = [
         "stages.0.optimizer.lr",
     ),
     Case(
+        "overflowing-lr",
+        edited("r.toml", "steps = 1\nbatch_size = 2\n", "steps = 1\nbatch_size = 2\noptimizer = { lr = 1e38 }\n"),
+        "stages.0.optimizer.lr: Input should be less than or equal to 1000",
+    ),
+    Case(
+        "nested-900-levels",
+        raw("deep.json", b'{"name": "x", "x": ' + b'{"a": ' * 900 + b"1" + b"}" * 900 + b"}"),
+        "x: nested more than 32 levels deep",
+    ),
+    Case(
         "negative-lr",
         edited("r.toml", "steps = 1\nbatch_size = 2\n", "steps = 1\nbatch_size = 2\noptimizer = { lr = -1.0 }\n"),
         "stages.0.optimizer.lr",
+    ),
+    Case("seed-beyond-64-bits", edited("r.toml", "seed = 1", f"seed = {2**64}"), "seed"),
+    Case("seed-negative", edited("r.toml", "seed = 1", "seed = -1"), "seed"),
+    Case("name-too-long", edited("r.toml", 'name = "tiny-real"', f'name = "{"n" * 300}"'), "at most 100 characters"),
+    Case("validate-cache-is-a-file", cache_is_a_file("validate"), "notes.txt is a file, not a folder"),
+    Case("run-cache-is-a-file", cache_is_a_file("run"), "notes.txt is a file, not a folder"),
+    Case("validate-set-bad-value", lambda tmp: ["recipe", "validate", str(TINY), "--set", 'seed="7"'], "seed"),
+    Case(
+        "validate-set-not-runnable",
+        lambda tmp: ["recipe", "validate", str(TINY), "--set", "model.voxel_grid.voxel_size=0.7"],
+        "voxel_grid.x_range",
     ),
     Case("name-with-slash", edited("r.toml", 'name = "tiny-real"', 'name = "a/b"'), "name"),
     Case("name-dotdot", edited("r.toml", 'name = "tiny-real"', 'name = ".."'), "name"),
@@ -738,3 +770,18 @@ def test_the_installed_command_prints_no_traceback(tmp_path: Path, args: list[st
     )  # fmt: skip
     assert done.returncode == 1 and names in done.stderr, done.stderr
     assert "Traceback" not in done.stderr and not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("command", ["validate", "run"])
+def test_device_cuda_without_cuda_is_refused_by_validate_as_by_run(
+    command: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, plugin_state: None
+) -> None:
+    import torch
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    args = ["--no-plugins", "recipe", command, str(TINY), "--set", 'runtime.device="cuda"']
+    args += [f'--set=data.cache="{tmp_path / "cache"}"', "--out", str(tmp_path / RUN)] if command == "run" else []
+    result = CliRunner().invoke(cli.app, args)
+    assert result.exit_code == 1 and "Traceback" not in result.output, result.output
+    assert result.output.count("runtime.device: 'cuda' but no CUDA device is available") == 1, result.output
+    assert not (tmp_path / RUN).exists()
