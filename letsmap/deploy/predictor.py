@@ -19,7 +19,7 @@ from letsmap.engine.checkpoint import CheckpointError, load_checkpoint
 from letsmap.engine.distributed import pick_device
 from letsmap.engine.evaluation import field_depth_range, has_geometry
 from letsmap.engine.metrics import DepthRange
-from letsmap.engine.offline import restore_model
+from letsmap.engine.offline import refuse_untrained_head, restore_model
 from letsmap.engine.runner import ModelBuilders, letsmap_builders
 from letsmap.plugin_manager import LoadedPlugins
 from letsmap.recipe import RecipeError, validate_recipe
@@ -110,8 +110,12 @@ class RestoredCheckpoint:
 def restore_checkpoint(
     checkpoint_path: Path, plugins: LoadedPlugins, device: torch.device, builders: ModelBuilders | None = None
 ) -> RestoredCheckpoint:
-    """Rebuild a checkpoint's model from its own recipe; it must record the training camera."""
+    """Rebuild a finetuned checkpoint's model from its own recipe; it must record the training camera."""
     checkpoint = load_checkpoint(checkpoint_path, device)
+    if not isinstance(checkpoint.meta.get("recipe"), dict):
+        raise CheckpointError(f"{checkpoint_path}: records no recipe, so its model cannot be rebuilt; give a "
+                              "checkpoint a LetsMap run wrote (checkpoints/<stage>/*.safetensors)")  # fmt: skip
+    refuse_untrained_head(checkpoint_path, checkpoint.meta, "give a finetuned checkpoint")
     try:
         recipe = validate_recipe(checkpoint.meta["recipe"], plugins.registry, checkpoint_path)
     except RecipeError as error:

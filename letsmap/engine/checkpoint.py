@@ -2,8 +2,9 @@
 
 The metadata (key ``letsmap``) carries the resolved recipe, plugin versions, git revision, the
 training position and every non-tensor piece of optimiser state, and a SHA-256 of all tensor
-bytes; the key ``letsmap_sha256`` holds a SHA-256 of that metadata text, so a damaged or edited
-byte anywhere (a tensor, or a recorded camera or recipe value) is caught on load. Writes go to a
+bytes; the key ``letsmap_sha256`` holds a SHA-256 of that metadata text, so a damaged byte anywhere
+(a tensor, or a recorded camera or recipe value) is caught on load. They guard against accidents,
+not against an editor who recomputes them: nothing is signed. Writes go to a
 temporary file in the same folder (``.<name>.tmp-<pid>``), then are renamed over the target, so a
 crash never leaves a half-written checkpoint under a checkpoint's name; a resumed run deletes the
 temporary files a kill left.
@@ -16,7 +17,8 @@ import json
 import os
 import re
 import shutil
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -114,16 +116,28 @@ def save_checkpoint(
     tensors = _own_storage(tensors)
     full_meta["sha256"] = tensor_digest(tensors)
     text = json.dumps(full_meta)
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = temporary_path(path)
-    try:
+    with writing(path, tmp):
+        path.parent.mkdir(parents=True, exist_ok=True)
         save_file(tensors, str(tmp), metadata={META_KEY: text, META_DIGEST_KEY: _text_digest(text)})
         with open(tmp, "rb") as handle:
             os.fsync(handle.fileno())
         os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
     return path
+
+
+@contextmanager
+def writing(path: Path, tmp: Path | None = None) -> Iterator[None]:
+    """Write ``path`` (through ``tmp``, removed whatever happens): a full disk or a read-only folder becomes
+    one CheckpointError naming the file (safetensors reports them as SafetensorError, not OSError)."""
+    try:
+        yield
+    except (SafetensorError, OSError) as error:
+        raise CheckpointError(f"{path}: cannot write it ({error}); disk full, or folder read-only?") from None
+    finally:
+        if tmp is not None:
+            with suppress(OSError):
+                tmp.unlink(missing_ok=True)
 
 
 def _text_digest(text: str) -> str:
@@ -156,6 +170,8 @@ def read_meta(path: Path) -> dict[str, Any]:
         meta = json.loads(raw)
     except json.JSONDecodeError as error:
         raise CheckpointError(f"{path}: checkpoint metadata is not valid JSON ({error})") from None
+    except RecursionError:
+        raise CheckpointError(f"{path}: checkpoint metadata is nested too deeply for a LetsMap checkpoint") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         found = meta.get("format") if isinstance(meta, dict) else None
         raise CheckpointError(
@@ -184,7 +200,10 @@ def load_checkpoint(path: Path | str, device: torch.device | str = "cpu") -> Che
         raise CheckpointError(f"{path}: tensor data does not match its checksum; the file is corrupted")
     parts: dict[str, dict[str, Tensor]] = {MODEL_PREFIX: {}, OPTIM_PREFIX: {}, RNG_PREFIX: {}}
     for key, value in tensors.items():
-        prefix = next(p for p in parts if key.startswith(p))
+        prefix = next((p for p in parts if key.startswith(p)), None)
+        if prefix is None:
+            raise CheckpointError(f"{path}: tensor '{key}' is none of a checkpoint's ({', '.join(parts)}...); not a "
+                                  "LetsMap checkpoint")  # fmt: skip
         parts[prefix][key if prefix == OPTIM_PREFIX else key[len(prefix) :]] = value
     model = {k: v.to(device) for k, v in parts[MODEL_PREFIX].items()}
     optimizer = _unflatten_optimizer(parts[OPTIM_PREFIX], meta["optimizer"]) if "optimizer" in meta else None
@@ -235,16 +254,19 @@ class CheckpointFolder:
     def set_aside(self, step: int) -> Path:
         """Rename a damaged step checkpoint to ``step_<n>.safetensors.damaged``: kept, never loaded or pruned."""
         damaged = self.step_path(step).with_suffix(".safetensors.damaged")
-        os.replace(self.step_path(step), damaged)
+        with writing(damaged):
+            os.replace(self.step_path(step), damaged)
         return damaged
 
     def prune(self) -> None:
         """Delete step checkpoints beyond the newest ``keep_last``."""
         for step in self.steps()[: -self.keep_last]:
-            self.step_path(step).unlink(missing_ok=True)
+            with writing(self.step_path(step)):
+                self.step_path(step).unlink(missing_ok=True)
 
     def copy_to(self, source: Path, target: Path) -> None:
         """Copy a written checkpoint to ``best``/``final`` atomically."""
         tmp = temporary_path(target)
-        shutil.copyfile(source, tmp)
-        os.replace(tmp, target)
+        with writing(target, tmp):
+            shutil.copyfile(source, tmp)
+            os.replace(tmp, target)

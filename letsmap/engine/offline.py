@@ -70,6 +70,15 @@ def bev_head_trained(meta: dict[str, Any]) -> bool:
     return False
 
 
+def refuse_untrained_head(path: Path, meta: dict[str, Any], remedy: str) -> None:
+    """CheckpointError when ``bev_head_trained`` says no: BEV maps of a random head mean nothing."""
+    if not bev_head_trained(meta):
+        raise CheckpointError(
+            f"{path}: written by the pretraining stage '{meta.get('stage')}', so its BEV head was never trained and "
+            f"its BEV maps would be a random head's; {remedy}"
+        )
+
+
 def evaluate_checkpoint(
     recipe: Any,
     checkpoint_path: Path,
@@ -92,12 +101,9 @@ def evaluate_checkpoint(
     precision = MixedPrecision(recipe.runtime.precision, device)
     builders = builders or letsmap_builders()
     checkpoint = load_checkpoint(checkpoint_path, device)
-    if stage.mode == "finetune" and not allow_untrained_head and not bev_head_trained(checkpoint.meta):
-        raise CheckpointError(
-            f"{checkpoint_path}: written by the pretraining stage '{checkpoint.meta.get('stage')}', so its BEV head "
-            "was never trained and its mIoU would score a random head; evaluate a finetuned checkpoint, or pass "
-            "--allow-untrained-head"
-        )
+    if stage.mode == "finetune" and not allow_untrained_head:
+        refuse_untrained_head(checkpoint_path, checkpoint.meta, "evaluate a finetuned checkpoint, or pass "
+                              "--allow-untrained-head to score its mIoU anyway")  # fmt: skip
     model = restore_model(recipe, checkpoint, plugins, builders, device, stage.mode)
     source = stage_source(plugins.registry.build("dataset", recipe.data), stage)
     check_label_extent(source, getattr(model, "grid", None))

@@ -152,6 +152,14 @@ def load_model_keys(model: nn.Module, checkpoint: Checkpoint, prefixes: Sequence
     state = {k: v for k, v in checkpoint.model.items() if not prefixes or prefix_match(k, prefixes)}
     if not state:
         raise RecipeRunError(f"{checkpoint.path}: no model key matches init_keys {list(prefixes)}")
+    own = model.state_dict()
+    mismatched = [f"{k} {list(v.shape)} (model: {list(own[k].shape)})" for k, v in state.items()
+                  if k in own and v.shape != own[k].shape]  # fmt: skip
+    if mismatched:
+        raise RecipeRunError(
+            f"{checkpoint.path}: {len(mismatched)} weights have other shapes than this recipe's model's (e.g. "
+            f"{'; '.join(mismatched[:3])}); was it written by a run of another recipe?"
+        )
     result = model.load_state_dict(state, strict=False)
     if result.unexpected_keys:
         raise RecipeRunError(f"{checkpoint.path}: keys not in this model: {result.unexpected_keys[:10]}")

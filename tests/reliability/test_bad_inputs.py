@@ -7,6 +7,8 @@ trains: recipes are refused before training, data before a run folder exists.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import struct
 import subprocess
@@ -18,12 +20,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+import torch
+from safetensors.torch import save_file
 from typer.testing import CliRunner
 
 from letsmap import cli
 from letsmap.builtins.datasets.formats import kitti_odometry
 from letsmap.commands import context
-from letsmap.engine.checkpoint import save_checkpoint
+from letsmap.engine.checkpoint import FORMAT, META_DIGEST_KEY, META_KEY, load_checkpoint, save_checkpoint, tensor_digest
 from letsmap.model import build_model
 from letsmap.plugin_manager import PluginLoadWarning, load_plugins
 from letsmap.recipe import load_recipe
@@ -509,17 +513,63 @@ def twins(tmp: Path) -> list[Path]:
     return [image(tmp / "a", "x.png"), image(tmp / "b", "x.png")]
 
 
+def checkpoint_command(command: str, path: Path, tmp: Path) -> list[str]:
+    """``infer``, ``eval`` (of the tiny recipe) or ``export`` of the checkpoint at ``path``."""
+    if command == "eval":
+        return ["eval", str(TINY), "--checkpoint", str(path), "--out", str(tmp / RUN)]
+    if command == "export":
+        return ["export", "--checkpoint", str(path), "--out", str(tmp / RUN / "model.onnx")]
+    return ["infer", "--checkpoint", str(path), str(image(tmp)), "--out", str(tmp / RUN)]
+
+
 def bad_checkpoint(damage: Callable[[bytes], bytes], command: str = "infer") -> Callable[[Path], list[str]]:
     """The checkpoint fixture's bytes, damaged, given to ``infer`` or ``eval``."""
 
     def setup(tmp: Path) -> list[str]:
         path = tmp / "bad.safetensors"
         path.write_bytes(damage((tmp / "checkpoint.safetensors").read_bytes()))
-        if command == "eval":
-            return ["eval", str(TINY), "--checkpoint", str(path), "--out", str(tmp / RUN)]
-        return ["infer", "--checkpoint", str(path), str(image(tmp)), "--out", str(tmp / RUN)]
+        return checkpoint_command(command, path, tmp)
 
     return setup
+
+
+def rewritten(meta: Callable[[dict], dict], command: str = "infer") -> Callable[[Path], list[str]]:
+    """The checkpoint fixture saved again (checksums and all) with its metadata changed by ``meta``."""
+
+    def setup(tmp: Path) -> list[str]:
+        source = load_checkpoint(tmp / "checkpoint.safetensors")
+        path = save_checkpoint(tmp / "crafted.safetensors", source.model, meta(dict(source.meta)))
+        return checkpoint_command(command, path, tmp)
+
+    return setup
+
+
+def forged(text: str, tensors: dict[str, torch.Tensor]) -> Callable[[Path], list[str]]:
+    """A safetensors file with LetsMap metadata ``text`` under a matching metadata checksum, given to infer."""
+
+    def setup(tmp: Path) -> list[str]:
+        path = tmp / "crafted.safetensors"
+        digest = hashlib.sha256(text.encode()).hexdigest()
+        save_file(tensors, str(path), metadata={META_KEY: text, META_DIGEST_KEY: digest})
+        return checkpoint_command("infer", path, tmp)
+
+    return setup
+
+
+def other_recipe(tmp: Path) -> list[str]:
+    """A checkpoint of the tiny recipe with a wider BEV head, evaluated with the tiny recipe."""
+    registry = load_plugins(autoload=False).registry
+    loaded = load_recipe(TINY, registry, ["model.heads.bev.hidden=24"])
+    path = save_checkpoint(tmp / "other.safetensors", build_model(loaded.recipe.model, registry).state_dict(),
+                           {"recipe": loaded.recipe.model_dump(mode="json")})  # fmt: skip
+    return checkpoint_command("eval", path, tmp)
+
+
+def pretraining(meta: dict) -> dict:
+    return {**meta, "stage": "pretrain", "stage_index": 0}
+
+
+FOREIGN = {"model/w": torch.zeros(2), "foreign/w": torch.zeros(2)}
 
 
 def flip_last_byte(data: bytes) -> bytes:
@@ -542,6 +592,35 @@ CHECKPOINT_CASES = [
         lambda tmp: ["infer", "--checkpoint", str(tmp), str(image(tmp)), "--out", str(tmp / RUN)],
         "is a folder, not a checkpoint file",
     ),
+    Case(
+        "infer-checkpoint-deep-metadata",
+        forged('{"a": ' + "[" * 100_000 + "]" * 100_000 + "}", {"model/w": torch.zeros(2)}),
+        "crafted.safetensors: checkpoint metadata is nested too deeply",
+    ),
+    Case(
+        "infer-checkpoint-foreign-key",
+        forged(json.dumps({"format": FORMAT, "sha256": tensor_digest(FOREIGN)}), FOREIGN),
+        "crafted.safetensors: tensor 'foreign/w' is none of a checkpoint's",
+    ),
+    Case(
+        "infer-checkpoint-no-recipe",
+        rewritten(lambda meta: {k: v for k, v in meta.items() if k != "recipe"}),
+        "crafted.safetensors: records no recipe",
+    ),
+    Case(
+        "export-checkpoint-no-recipe",
+        rewritten(lambda meta: {k: v for k, v in meta.items() if k != "recipe"}, "export"),
+        "crafted.safetensors: records no recipe",
+    ),
+    Case(
+        "infer-pretraining-checkpoint", rewritten(pretraining), "crafted.safetensors: written by the pretraining stage"
+    ),
+    Case(
+        "export-pretraining-checkpoint",
+        rewritten(pretraining, "export"),
+        "crafted.safetensors: written by the pretraining stage 'pretrain', so its BEV head was never trained",
+    ),
+    Case("eval-other-recipes-checkpoint", other_recipe, "other.safetensors: 13 weights have other shapes"),
     Case(
         "eval-checkpoint-missing",
         lambda tmp: ["eval", str(TINY), "--checkpoint", str(tmp / "none.safetensors")],
