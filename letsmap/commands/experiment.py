@@ -9,9 +9,10 @@ from typing import Annotated
 import typer
 
 from letsmap.commands.context import plugins_loaded
-from letsmap.engine.preflight import run_problems
+from letsmap.engine.preflight import data_problems, run_problems
 from letsmap.engine.run_folder import RunFolder
 from letsmap.engine.runner import run_recipe
+from letsmap.errors import LetsMapError
 from letsmap.experiment import failed_runs, run_sweep
 from letsmap.model import build_model
 from letsmap.recipe import RecipeError, load_recipe
@@ -28,9 +29,16 @@ def run_one(recipe: Path, overrides: list[str], out: Path) -> Mapping[str, float
 
 
 def check_one(recipe: Path, overrides: list[str]) -> None:
-    """Everything ``recipe run`` checks before training, for one sweep run."""
-    loaded = load_recipe(recipe, plugins_loaded().registry, overrides)
-    problems = run_problems(loaded.recipe, plugins_loaded().registry, build_model)
+    """Everything ``recipe run`` checks before training, for one sweep run: the recipe, then its data (the
+    dataset read, or generated, once per data section; each stage's labelled windows against its batch)."""
+    registry = plugins_loaded().registry
+    loaded = load_recipe(recipe, registry, overrides)
+    problems = run_problems(loaded.recipe, registry, build_model)
+    if not problems:
+        try:
+            problems = data_problems(loaded.recipe, registry.build("dataset", loaded.recipe.data))
+        except (LetsMapError, ValueError) as error:  # a dataset that cannot be read: this point's problem
+            problems = [f"data: {error}"]
     if problems:
         raise RecipeError(recipe, problems)
 

@@ -129,7 +129,8 @@ def init_from_garbage(tmp: Path) -> list[str]:
 
 def sweep(grid: str, name: str = "sweep.toml") -> Callable[[Path], list[str]]:
     def setup(tmp: Path) -> list[str]:
-        (tmp / name).write_text(f'name = "s"\nbase = "{TINY}"\nseeds = [0]\n[grid]\n{grid}\n')
+        cache = f"data.cache='{tmp.parent / 'cache'}'"  # where a point that passes generates its world
+        (tmp / name).write_text(f'name = "s"\nbase = "{TINY}"\nseeds = [0]\nset = ["{cache}"]\n[grid]\n{grid}\n')
         return ["experiment", "run", str(tmp / name), "--out", str(tmp / RUN)]
 
     return setup
@@ -302,6 +303,11 @@ RECIPE_CASES = [
     Case("sweep-bad-grid-point", sweep('"stages.1.optimizer.lr" = [0.01, 0.0]'), "stages.1.optimizer.lr"),
     Case("sweep-unknown-field", sweep('"stages.1.optimiser.lr" = [0.01]'), "optimiser"),
     Case("sweep-point-not-runnable", sweep('"model.voxel_grid.voxel_size" = [1.0, 0.7]'), "voxel_size=0.7"),
+    Case(
+        "sweep-point-too-few-labelled-windows",
+        sweep('"stages.1.batch_size" = [2, 64]'),
+        "stages.1 ('finetune').batch_size: 64 is more than the",
+    ),
     Case(
         "sweep-missing",
         lambda tmp: ["experiment", "run", str(tmp / "none.sweep.toml"), "--out", str(tmp / RUN)],
