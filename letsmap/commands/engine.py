@@ -36,7 +36,7 @@ def run(
     out = out or Path("runs") / loaded.recipe.name
     if nproc > 1 and "WORLD_SIZE" not in os.environ:
         # before torchrun starts: a bad recipe prints one message, not one per worker (each worker checks again)
-        check_runnable(loaded.recipe, plugins_loaded().registry, build_model)
+        check_runnable(loaded.recipe, plugins_loaded().registry, build_model, nproc)
         args = ["letsmap.cli", *plugin_arguments(), "recipe", "run", str(recipe)]
         args += [f"--set={o}" for o in overrides] + ["--out", str(out)]
         args += ["--resume"] * resume + ["--overwrite"] * overwrite

@@ -51,9 +51,14 @@ def pick_device(request: str, local_rank: int) -> torch.device:
     return torch.device("cuda", local_rank)
 
 
+def environment_world_size() -> int:
+    """How many processes the environment (torchrun) says the run has; 1 outside torchrun."""
+    return int(os.environ.get("WORLD_SIZE", "1"))
+
+
 def init_distributed(device_request: str = "auto") -> DistContext:
     """Join the process group described by the environment (or run alone)."""
-    world_size = int(os.environ.get("WORLD_SIZE", "1"))
+    world_size = environment_world_size()
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
     device = pick_device(device_request, local_rank)
     if world_size <= 1:

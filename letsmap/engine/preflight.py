@@ -143,10 +143,20 @@ def runtime_problems(recipe: Any) -> list[str]:
     return []
 
 
-def run_problems(recipe: Any, registry: Registry, build_model: ModelFactory) -> list[str]:
-    """Every problem found without reading the data."""
-    problems = stage_problems(recipe) + runtime_problems(recipe) + capability_problems(recipe, registry)
-    return problems + model_problems(recipe, registry, build_model)
+def process_problems(recipe: Any, processes: int) -> list[str]:
+    """Each stage's global ``batch_size`` splits evenly over the ``processes`` of a DDP run."""
+    return [
+        f"stages.{index} ('{stage.name}').batch_size: {stage.batch_size} does not split evenly over {processes} "
+        f"processes (--nproc): make it a multiple of {processes}"
+        for index, stage in enumerate(recipe.stages)
+        if stage.batch_size % processes
+    ]
+
+
+def run_problems(recipe: Any, registry: Registry, build_model: ModelFactory, processes: int = 1) -> list[str]:
+    """Every problem found without reading the data, for a run in ``processes`` processes."""
+    problems = stage_problems(recipe) + runtime_problems(recipe) + process_problems(recipe, processes)
+    return problems + capability_problems(recipe, registry) + model_problems(recipe, registry, build_model)
 
 
 def check_label_extent(source: DatasetSource, grid: VoxelGridSpec | None) -> None:
@@ -200,8 +210,8 @@ def data_problems(recipe: Any, source: DatasetSource) -> list[str]:
     return problems
 
 
-def check_runnable(recipe: Any, registry: Registry, build_model: ModelFactory) -> None:
+def check_runnable(recipe: Any, registry: Registry, build_model: ModelFactory, processes: int = 1) -> None:
     """Raise RecipeRunError listing every problem ``run_problems`` finds."""
-    problems = run_problems(recipe, registry, build_model)
+    problems = run_problems(recipe, registry, build_model, processes)
     if problems:
         raise RecipeRunError("\n".join(problems))

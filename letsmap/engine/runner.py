@@ -47,7 +47,15 @@ from letsmap.engine.checkpoint import (
     read_meta,
     save_checkpoint,
 )
-from letsmap.engine.distributed import DistContext, all_reduce_sum, any_rank, barrier, init_distributed, shutdown
+from letsmap.engine.distributed import (
+    DistContext,
+    all_reduce_sum,
+    any_rank,
+    barrier,
+    environment_world_size,
+    init_distributed,
+    shutdown,
+)
 from letsmap.engine.evaluation import EvalResult, evaluate, field_depth_range, has_geometry
 from letsmap.engine.feature_cache import FeatureCache
 from letsmap.engine.host_memory import configure_host_allocator
@@ -625,7 +633,7 @@ def run_recipe(
 ) -> dict[str, dict[str, float]]:
     """Run a validated recipe into ``out`` (in one process, or in each of torchrun's processes)."""
     builders = builders or letsmap_builders()
-    check_runnable(recipe, plugins.registry, builders.build_model)
+    check_runnable(recipe, plugins.registry, builders.build_model, environment_world_size())
     ctx = init_distributed(recipe.runtime.device)
     controls = controls or RunControls()
     lock: RunLock | None = None

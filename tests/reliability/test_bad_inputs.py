@@ -827,17 +827,25 @@ def test_every_other_command_works_beside_a_conflicting_plugin(tmp_path: Path, m
     assert shown.exit_code == 0, shown.output
 
 
-def test_nproc_checks_the_recipe_once_before_launching_torchrun(tmp_path: Path, monkeypatch) -> None:
+@pytest.mark.parametrize(
+    ("old", "new", "names"),
+    [("voxel_size = 1.0", "voxel_size = 0.7", "voxel_grid.x_range"),
+     ("steps = 1\nbatch_size = 2", "steps = 1\nbatch_size = 1",
+      "stages.0 ('pretrain').batch_size: 1 does not split evenly over 2 processes (--nproc)")],
+)  # fmt: skip
+def test_nproc_checks_the_recipe_once_before_launching_torchrun(
+    tmp_path: Path, monkeypatch, old: str, new: str, names: str
+) -> None:
     from letsmap.commands import engine
 
     monkeypatch.setattr(engine, "launch_torchrun", lambda nproc, args: pytest.fail("launched a bad recipe"))
     monkeypatch.delenv("WORLD_SIZE", raising=False)
     bad = tmp_path / "r.toml"
-    bad.write_text(tiny_text().replace("voxel_size = 1.0", "voxel_size = 0.7"))
+    bad.write_text(tiny_text().replace(old, new, 1))
     result = CliRunner().invoke(
         cli.app, ["--no-plugins", "recipe", "run", str(bad), "--nproc", "2", "--out", str(tmp_path / RUN)]
     )
-    assert result.exit_code == 1 and result.output.count("voxel_grid.x_range") == 1
+    assert result.exit_code == 1 and result.output.count(names) == 1, result.output
     assert not (tmp_path / RUN).exists()
 
 
