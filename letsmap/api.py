@@ -29,7 +29,7 @@ from letsmap.data.image_fit import FitMode, ImageFit
 from letsmap.data.source import DatasetSource
 from letsmap.data.window_frames import check_camera_offsets, window_offsets
 from letsmap.engine.loggers import LoggerBuilder, RunLogger
-from letsmap.engine.run_folder import RunFolder, temporary_path
+from letsmap.engine.run_folder import RunFolder, file_in_the_way, temporary_path
 from letsmap.errors import LetsMapError
 from letsmap.extras import extra_installed, install_command
 from letsmap.geometry.bev import BevSpec
@@ -157,6 +157,7 @@ __all__ = [
     # run folders and optional extras (loggers)
     "RunFolder",
     "temporary_path",
+    "file_in_the_way",
     "extra_installed",
     "install_command",
 ]

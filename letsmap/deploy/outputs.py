@@ -10,6 +10,7 @@ import os
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
+from letsmap.engine.run_folder import file_in_the_way
 from letsmap.errors import LetsMapError
 
 
@@ -25,13 +26,16 @@ def same_file(a: Path, b: Path) -> bool:
 
 
 def check_output(out: Path, inputs: Iterable[Path], ours: Callable[[Path], bool], overwrite: bool) -> None:
-    """Refuse ``out`` if it is one of ``inputs``, a folder, or an existing file that ``ours`` does not
+    """Refuse ``out`` if it is one of ``inputs``, a folder, under a file, or an existing file that ``ours`` does not
     recognise as this command's earlier output (unless ``overwrite``)."""
     for source in inputs:
         if same_file(out, source):
             raise OutputError(f"--out {out}: is also an input of this command ({source}); write to another path")
     if out.is_dir():
         raise OutputError(f"--out {out}: is a folder; give a file path")
+    above = file_in_the_way(out.parent)
+    if above is not None:
+        raise OutputError(f"--out {out}: {above} is a file, so nothing can be written under it; give another path")
     if out.exists() and not overwrite and not ours(out):
         raise OutputError(f"--out {out}: exists and was not written by this command; pass --overwrite to replace "
                           "it, or give another path")

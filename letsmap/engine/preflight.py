@@ -136,11 +136,19 @@ def _task_problems(recipe: Any, registry: Registry, model: nn.Module) -> list[st
     return problems
 
 
-def runtime_problems(recipe: Any) -> list[str]:
-    """The device ``runtime.device`` asks for is there."""
-    if recipe.runtime.device == "cuda" and not torch.cuda.is_available():
-        return [f"runtime.device: {NO_CUDA}"]
-    return []
+def runtime_problems(recipe: Any, registry: Registry) -> list[str]:
+    """The device ``runtime.device`` asks for is there; no two loggers write the same place of the run folder
+    (their capability ``writes``: two tensorboard loggers would write two event files of every record)."""
+    no_device = recipe.runtime.device == "cuda" and not torch.cuda.is_available()
+    problems = [f"runtime.device: {NO_CUDA}"] if no_device else []
+    writers: dict[str, int] = {}
+    for index, config in enumerate(recipe.runtime.loggers):
+        place = registry.spec("logger", config.kind).capabilities.get("writes")
+        if place is not None and place in writers:
+            problems.append(f"runtime.loggers.{index}: '{config.kind}' writes {place} as runtime.loggers."
+                            f"{writers[place]} does; list each such logger once")  # fmt: skip
+        writers.setdefault(place, index)
+    return problems
 
 
 def process_problems(recipe: Any, processes: int) -> list[str]:
@@ -155,7 +163,7 @@ def process_problems(recipe: Any, processes: int) -> list[str]:
 
 def run_problems(recipe: Any, registry: Registry, build_model: ModelFactory, processes: int = 1) -> list[str]:
     """Every problem found without reading the data, for a run in ``processes`` processes."""
-    problems = stage_problems(recipe) + runtime_problems(recipe) + process_problems(recipe, processes)
+    problems = stage_problems(recipe) + runtime_problems(recipe, registry) + process_problems(recipe, processes)
     return problems + capability_problems(recipe, registry) + model_problems(recipe, registry, build_model)
 
 

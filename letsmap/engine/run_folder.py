@@ -69,6 +69,13 @@ def temporary_path(target: Path, keep_suffix: bool = False) -> Path:
     return target.with_name(name + target.suffix if keep_suffix else name)
 
 
+def file_in_the_way(path: Path) -> Path | None:
+    """The file at ``path`` or at the nearest of its parents that exists, which stops a folder being made there
+    (None: ``path`` is, or can become, a folder)."""
+    existing = next(p for p in (path, *path.parents) if p.exists() or p == p.parent)
+    return existing if existing.exists() and not existing.is_dir() else None
+
+
 class RunFolderError(LetsMapError):
     """The output folder cannot be used as asked (exists, in use, not a run folder, nothing to resume)."""
 
@@ -185,7 +192,13 @@ class RunFolder:
                 raise RunFolderError(
                     f"{self.root}: nothing to resume (no {MARKER}: not a LetsMap run folder); run without --resume"
                 )
-            saved = json.loads(self.recipe.read_text(encoding="utf-8")) if self.recipe.is_file() else {}
+            try:
+                saved = json.loads(self.recipe.read_text(encoding="utf-8")) if self.recipe.is_file() else {}
+            except (json.JSONDecodeError, UnicodeDecodeError) as error:
+                raise RunFolderError(
+                    f"{self.recipe}: damaged ({error}), so the run's recipe is unknown; restore it, or start over "
+                    "with --overwrite"
+                ) from None
             if saved != resolved_recipe:
                 changed = sorted(k for k in {*saved, *resolved_recipe} if saved.get(k) != resolved_recipe.get(k))
                 raise RunFolderError(

@@ -20,7 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from rich.console import Console
 from rich.progress import Progress
 
-from letsmap.api import AugmentConfig, FitMode, PluginSpec, Provides, hookimpl, spec
+from letsmap.api import AugmentConfig, FitMode, PluginSpec, Provides, file_in_the_way, hookimpl, spec
 
 from .formats import BevRaster
 from .kitti360 import Kitti360Camera, Kitti360Config, Kitti360Source, build_kitti360
@@ -57,9 +57,9 @@ class SyntheticConfig(BaseModel):
     @field_validator("cache")
     @classmethod
     def _cache_is_a_folder(cls, cache: Path) -> Path:
-        """The cache, or the nearest of its parents that exists, is a folder (a file there fails the generator)."""
-        existing = next(p for p in (cache, *cache.parents) if p.exists() or p == p.parent)
-        if existing.exists() and not existing.is_dir():
+        """The cache can be a folder (a file there fails the generator)."""
+        existing = file_in_the_way(cache)
+        if existing is not None:
             raise ValueError(f"{existing} is a file, not a folder: point data.cache at a folder (created if missing)")
         return cache
 

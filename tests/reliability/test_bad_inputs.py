@@ -106,6 +106,15 @@ def cache_is_a_file(command: str) -> Callable[[Path], list[str]]:
     return setup
 
 
+def damaged_run_folder(tmp: Path) -> list[str]:
+    """A run folder (the marker, a lock file) whose recipe.json is not JSON, given to --resume."""
+    (tmp / RUN).mkdir()
+    (tmp / RUN / ".letsmap-run").write_text("0\n")
+    (tmp / RUN / "recipe.json").write_text("{ torn")
+    return ["recipe", "run", str(TINY), f'--set=data.cache="{tmp.parent / "cache"}"', "--out", str(tmp / RUN),
+            "--resume"]  # fmt: skip
+
+
 def extends(name: str, base: str) -> Callable[[Path], list[str]]:
     def setup(tmp: Path) -> list[str]:
         (tmp / name).write_text(f'extends = {base}\nname = "x"\n')
@@ -291,6 +300,22 @@ RECIPE_CASES = [
         "fixed-labels-without-name",
         edited("r.toml", 'init_from = "pretrain"', 'init_from = "pretrain"\nlabels = { mode = "fixed" }'),
         "stages.1.labels: Value error, mode 'fixed' needs fixed_name",
+    ),
+    Case(
+        "two-tensorboard-loggers",
+        appended("r.toml", '\n[runtime]\nloggers = ["jsonl", "tensorboard", "tensorboard"]\n'),
+        "runtime.loggers.2: 'tensorboard' writes tb/ as runtime.loggers.1 does",
+    ),
+    Case(
+        "run-resume-recipe-json-damaged",
+        lambda tmp: damaged_run_folder(tmp),
+        "recipe.json: damaged",
+    ),
+    Case(
+        "export-out-under-a-file",
+        lambda tmp: ["export", "--checkpoint", str(tmp / "checkpoint.safetensors"),
+                     "--out", str(written("notes.txt", b"mine")(tmp)[0] / "model.onnx")],  # fmt: skip
+        "notes.txt is a file, so nothing can be written under it",
     ),
     Case("precision-unknown", appended("r.toml", '\n[runtime]\nprecision = "fp8"\n'), "runtime.precision"),
     Case("run-unknown-kind", run_recipe_case("r.toml", 'kind = "resnet"', 'kind = "resnte"'), "model.backbone.kind"),
