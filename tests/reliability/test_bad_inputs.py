@@ -903,3 +903,12 @@ def test_device_cuda_without_cuda_is_refused_by_validate_as_by_run(
     assert result.exit_code == 1 and "Traceback" not in result.output, result.output
     assert result.output.count("runtime.device: 'cuda' but no CUDA device is available") == 1, result.output
     assert not (tmp_path / RUN).exists()
+
+
+def test_a_pickle_with_code_is_refused_without_torchs_advice_to_unpickle_it(tmp_path: Path) -> None:
+    torch.save({"weight": torch.zeros(2), "hook": Path("anything")}, tmp_path / "w.pth")  # a global not allowed
+    result = CliRunner().invoke(
+        cli.app, ["--no-plugins", "weights", "convert", str(tmp_path / "w.pth"), str(tmp_path / "o.safetensors")]
+    )
+    assert result.exit_code == 1 and "w.pth cannot be read" in result.output, result.output
+    assert "weights_only" not in result.output and not (tmp_path / "o.safetensors").exists()
