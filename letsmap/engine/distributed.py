@@ -20,6 +20,10 @@ import torch
 import torch.distributed as dist
 from torch import Tensor
 
+from letsmap.errors import LetsMapError
+
+NO_CUDA = "'cuda' but no CUDA device is available on this machine; use 'auto' or 'cpu'"
+
 
 @dataclass(frozen=True)
 class DistContext:
@@ -44,14 +48,19 @@ def pick_device(request: str, local_rank: int) -> torch.device:
     if request == "cpu" or (request == "auto" and not torch.cuda.is_available()):
         return torch.device("cpu")
     if not torch.cuda.is_available():
-        raise RuntimeError("runtime.device = 'cuda' but no CUDA device is available; use 'auto' or 'cpu'")
+        raise LetsMapError(f"runtime.device: {NO_CUDA}")
     torch.cuda.set_device(local_rank)
     return torch.device("cuda", local_rank)
 
 
+def environment_world_size() -> int:
+    """How many processes the environment (torchrun) says the run has; 1 outside torchrun."""
+    return int(os.environ.get("WORLD_SIZE", "1"))
+
+
 def init_distributed(device_request: str = "auto") -> DistContext:
     """Join the process group described by the environment (or run alone)."""
-    world_size = int(os.environ.get("WORLD_SIZE", "1"))
+    world_size = environment_world_size()
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
     device = pick_device(device_request, local_rank)
     if world_size <= 1:

@@ -20,6 +20,7 @@ from letsmap.data.source import DatasetSource
 from letsmap.engine.batches import stage_source, stage_train_ids
 from letsmap.engine.capability_check import capability_problems
 from letsmap.engine.checkpoint import read_meta
+from letsmap.engine.distributed import NO_CUDA
 from letsmap.errors import LetsMapError
 from letsmap.geometry.voxels import VoxelGridSpec
 from letsmap.model import grid_spec
@@ -135,10 +136,35 @@ def _task_problems(recipe: Any, registry: Registry, model: nn.Module) -> list[st
     return problems
 
 
-def run_problems(recipe: Any, registry: Registry, build_model: ModelFactory) -> list[str]:
-    """Every problem found without reading the data."""
-    problems = stage_problems(recipe) + capability_problems(recipe, registry)
-    return problems + model_problems(recipe, registry, build_model)
+def runtime_problems(recipe: Any, registry: Registry) -> list[str]:
+    """The device ``runtime.device`` asks for is there; no two loggers write the same place of the run folder
+    (their capability ``writes``: two tensorboard loggers would write two event files of every record)."""
+    no_device = recipe.runtime.device == "cuda" and not torch.cuda.is_available()
+    problems = [f"runtime.device: {NO_CUDA}"] if no_device else []
+    writers: dict[str, int] = {}
+    for index, config in enumerate(recipe.runtime.loggers):
+        place = registry.spec("logger", config.kind).capabilities.get("writes")
+        if place is not None and place in writers:
+            problems.append(f"runtime.loggers.{index}: '{config.kind}' writes {place} as runtime.loggers."
+                            f"{writers[place]} does; list each such logger once")  # fmt: skip
+        writers.setdefault(place, index)
+    return problems
+
+
+def process_problems(recipe: Any, processes: int) -> list[str]:
+    """Each stage's global ``batch_size`` splits evenly over the ``processes`` of a DDP run."""
+    return [
+        f"stages.{index} ('{stage.name}').batch_size: {stage.batch_size} does not split evenly over {processes} "
+        f"processes (--nproc): make it a multiple of {processes}"
+        for index, stage in enumerate(recipe.stages)
+        if stage.batch_size % processes
+    ]
+
+
+def run_problems(recipe: Any, registry: Registry, build_model: ModelFactory, processes: int = 1) -> list[str]:
+    """Every problem found without reading the data, for a run in ``processes`` processes."""
+    problems = stage_problems(recipe) + runtime_problems(recipe, registry) + process_problems(recipe, processes)
+    return problems + capability_problems(recipe, registry) + model_problems(recipe, registry, build_model)
 
 
 def check_label_extent(source: DatasetSource, grid: VoxelGridSpec | None) -> None:
@@ -192,8 +218,8 @@ def data_problems(recipe: Any, source: DatasetSource) -> list[str]:
     return problems
 
 
-def check_runnable(recipe: Any, registry: Registry, build_model: ModelFactory) -> None:
+def check_runnable(recipe: Any, registry: Registry, build_model: ModelFactory, processes: int = 1) -> None:
     """Raise RecipeRunError listing every problem ``run_problems`` finds."""
-    problems = run_problems(recipe, registry, build_model)
+    problems = run_problems(recipe, registry, build_model, processes)
     if problems:
         raise RecipeRunError("\n".join(problems))

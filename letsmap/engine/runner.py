@@ -52,6 +52,7 @@ from letsmap.engine.distributed import (
     all_reduce_sum,
     any_rank,
     barrier,
+    environment_world_size,
     init_distributed,
     shutdown,
     visible_to_every_rank,
@@ -161,6 +162,14 @@ def load_model_keys(model: nn.Module, checkpoint: Checkpoint, prefixes: Sequence
     state = {k: v for k, v in checkpoint.model.items() if not prefixes or prefix_match(k, prefixes)}
     if not state:
         raise RecipeRunError(f"{checkpoint.path}: no model key matches init_keys {list(prefixes)}")
+    own = model.state_dict()
+    mismatched = [f"{k} {list(v.shape)} (model: {list(own[k].shape)})" for k, v in state.items()
+                  if k in own and v.shape != own[k].shape]  # fmt: skip
+    if mismatched:
+        raise RecipeRunError(
+            f"{checkpoint.path}: {len(mismatched)} weights have other shapes than this recipe's model's (e.g. "
+            f"{'; '.join(mismatched[:3])}); was it written by a run of another recipe?"
+        )
     result = model.load_state_dict(state, strict=False)
     if result.unexpected_keys:
         raise RecipeRunError(f"{checkpoint.path}: keys not in this model: {result.unexpected_keys[:10]}")
@@ -201,7 +210,7 @@ class Runner:
     ) -> None:
         self.recipe, self.folder, self.builders, self.ctx, self.controls = recipe, folder, builders, ctx, controls
         self.registry: Registry = plugins.registry
-        self.hooks = plugins.manager.hook
+        self.plugins = plugins
         self.show_progress = show_progress and ctx.is_main
         self.precision = MixedPrecision(recipe.runtime.precision, ctx.device)
         self.resolved = recipe.model_dump(mode="json")
@@ -219,7 +228,7 @@ class Runner:
         self.model = builders.build_model(recipe.model, self.registry).to(ctx.device)
         if ctx.distributed and recipe.runtime.sync_batchnorm:  # before DDP wraps it (run_stage)
             self.model = synchronise_batchnorm(self.model, ctx.device)
-        self.log = RunLog([self.registry.build("logger", config) for config in recipe.runtime.loggers])
+        self.log = RunLog.from_configs(self.registry, recipe.runtime.loggers)
         self.camera: dict[str, Any] | None = None
         self._previous_bev: Any = None  # the last evaluation's picture BEV maps: the improvement map's baseline
 
@@ -227,11 +236,11 @@ class Runner:
 
     def run(self) -> dict[str, dict[str, float]]:
         """Every stage in order; returns each stage's final evaluation metrics."""
-        if self.ctx.is_main:
-            self.log.open(self.folder.root)
-            self.hooks.letsmap_run_start(recipe=self.resolved, out_dir=self.folder.root)
         results = {}
         try:
+            if self.ctx.is_main:
+                self.log.open(self.folder.root)
+                self.plugins.call_hook("letsmap_run_start", recipe=self.resolved, out_dir=self.folder.root)
             for index, stage in enumerate(self.recipe.stages):
                 results[stage.name] = self.run_stage(index, stage)
         finally:
@@ -295,7 +304,7 @@ class Runner:
         with self._feature_cache(stage):
             metrics = self._train(state, trained, batches, start)
         if self.ctx.is_main:
-            self.hooks.letsmap_stage_end(stage=stage.name, metrics=metrics, out_dir=self.folder.root)
+            self.plugins.call_hook("letsmap_stage_end", stage=stage.name, metrics=metrics, out_dir=self.folder.root)
         return metrics
 
     def _train(self, state: _StageState, trained: nn.Module, batches: Iterator[Any], start: int) -> dict[str, float]:
@@ -376,7 +385,9 @@ class Runner:
                     )
                 )
                 if flags[1] > 0:
-                    self._diverged(state, step, float(loss.detach()), logs)
+                    value = float(loss.detach())
+                    problem = f"the loss is not finite ({value}; per-task losses {logs}): stopped before the update"
+                    self._diverged(state, step + 1, problem, {"loss": value, **logs})
                 self.precision.backward(loss / micro)
             loss_sum += float(flags[0])
             for key, value in logs.items():
@@ -414,15 +425,22 @@ class Runner:
         height, width = sample.images.shape[-2:]
         return {"height": int(height), "width": int(width), "intrinsics": sample.intrinsics[0].tolist()}
 
-    def _diverged(self, state: _StageState, step: int, loss: float, logs: dict[str, float]) -> None:
+    def _diverged(self, state: _StageState, step: int, problem: str, record: dict[str, Any]) -> None:
+        """Stop at ``step`` (1-based) with ``problem``, logging ``record``: the last good checkpoint stays."""
         last = state.folder.latest()
-        where = f"stage '{state.stage.name}', step {step + 1}"
-        self.log.write({"stage": state.stage.name, "step": step + 1, "event": "diverged", "loss": loss, **logs})
+        self.log.write({"stage": state.stage.name, "step": step, "event": "diverged", **record})
         keep = f"the last good checkpoint is {last}" if last is not None else "no checkpoint had been written yet"
         raise TrainingDiverged(
-            f"{where}: the loss is not finite ({loss}; per-task losses {logs}); stopped before updating the "
-            f"weights, {keep}. Lower the learning rate, set clip_grad_norm, or use fp32."
+            f"stage '{state.stage.name}', step {step}: {problem}; {keep}. Lower the learning rate, set "
+            "clip_grad_norm, or use fp32."
         )
+
+    def _check_weights(self, state: _StageState, step: int) -> None:
+        """Weights an update made non-finite (e.g. a learning rate far too large) are neither evaluated nor saved."""
+        broken = [name for name, param in self.model.named_parameters() if not bool(torch.isfinite(param).all())]
+        if broken:
+            problem = f"the update made {len(broken)} weight tensors not finite ({', '.join(broken[:3])}, ...)"
+            self._diverged(state, step, problem, {"non_finite_weights": broken})
 
     def _earlier_evaluations(self, stage: StageRecipe, step: int) -> dict[str, dict[str, float]]:
         """The rows of ``eval/<stage>.json`` up to ``step``, written before an interruption (empty when none)."""
@@ -492,6 +510,7 @@ class Runner:
 
     def _save(self, state: _StageState, step: int, metrics: dict[str, float]) -> Path:
         """A step checkpoint from rank 0 (every rank takes part in gathering the RNG states)."""
+        self._check_weights(state, step)
         path = state.folder.step_path(step)
         rng = self._rng_states()
         if self.ctx.is_main:
@@ -520,6 +539,7 @@ class Runner:
         """Evaluate on the stage's validation windows; rank 0 writes metrics, tables and pictures."""
         if not state.val_ids:
             return {}
+        self._check_weights(state, step)
         stage = state.stage
         loader = eval_batches(
             state.source, state.val_ids, stage.batch_size, self.ctx.world_size, self.ctx.rank, stage.num_workers
@@ -547,7 +567,7 @@ class Runner:
             if stage.mode == "pretrain" and step == state.total:
                 state.probes = self._probe(state)
             self._report(state, step, result)
-            self.hooks.letsmap_evaluated(stage=stage.name, step=step, metrics=result.metrics)
+            self.plugins.call_hook("letsmap_evaluated", stage=stage.name, step=step, metrics=result.metrics)
         return result.metrics
 
     def _probe(self, state: _StageState) -> dict[str, dict[str, float]]:
@@ -634,7 +654,7 @@ def run_recipe(
 ) -> dict[str, dict[str, float]]:
     """Run a validated recipe into ``out`` (in one process, or in each of torchrun's processes)."""
     builders = builders or letsmap_builders()
-    check_runnable(recipe, plugins.registry, builders.build_model)
+    check_runnable(recipe, plugins.registry, builders.build_model, environment_world_size())
     ctx = init_distributed(recipe.runtime.device)
     controls = controls or RunControls()
     lock: RunLock | None = None

@@ -16,11 +16,11 @@ import shutil
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 from rich.console import Console
 from rich.progress import Progress
 
-from letsmap.api import AugmentConfig, FitMode, PluginSpec, Provides, hookimpl, spec
+from letsmap.api import AugmentConfig, FitMode, PluginSpec, Provides, file_in_the_way, hookimpl, spec
 
 from .formats import BevRaster
 from .kitti360 import Kitti360Camera, Kitti360Config, Kitti360Source, build_kitti360
@@ -53,6 +53,15 @@ class SyntheticConfig(BaseModel):
     fv_classes: Literal["stored", "bev"] = Field("bev", description="FV masks as the 19 train ids or as BEV classes")
     depth: bool = Field(True, description="return the exact ground-truth depth (for evaluation)")
     augment: AugmentConfig = Field(default_factory=AugmentConfig, description="training-window augmentations")
+
+    @field_validator("cache")
+    @classmethod
+    def _cache_is_a_folder(cls, cache: Path) -> Path:
+        """The cache can be a folder (a file there fails the generator)."""
+        existing = file_in_the_way(cache)
+        if existing is not None:
+            raise ValueError(f"{existing} is a file, not a folder: point data.cache at a folder (created if missing)")
+        return cache
 
 
 def _fingerprint(options: SynthOptions) -> dict:

@@ -7,6 +7,8 @@ trains: recipes are refused before training, data before a run folder exists.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import struct
 import subprocess
@@ -18,12 +20,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+import torch
+from safetensors.torch import save_file
 from typer.testing import CliRunner
 
 from letsmap import cli
 from letsmap.builtins.datasets.formats import kitti_odometry
 from letsmap.commands import context
-from letsmap.engine.checkpoint import save_checkpoint
+from letsmap.engine.checkpoint import FORMAT, META_DIGEST_KEY, META_KEY, load_checkpoint, save_checkpoint, tensor_digest
 from letsmap.model import build_model
 from letsmap.plugin_manager import PluginLoadWarning, load_plugins
 from letsmap.recipe import load_recipe
@@ -91,6 +95,26 @@ def run_recipe_case(name: str, old: str, new: str) -> Callable[[Path], list[str]
     return setup
 
 
+def cache_is_a_file(command: str) -> Callable[[Path], list[str]]:
+    """The tiny recipe with data.cache naming a file, given to ``recipe validate`` or ``recipe run``."""
+
+    def setup(tmp: Path) -> list[str]:
+        (tmp / "notes.txt").write_text("not a folder")
+        out = ["--out", str(tmp / RUN)] if command == "run" else []
+        return ["recipe", command, str(TINY), f'--set=data.cache="{tmp / "notes.txt" / "cache"}"', *out]
+
+    return setup
+
+
+def damaged_run_folder(tmp: Path) -> list[str]:
+    """A run folder (the marker, a lock file) whose recipe.json is not JSON, given to --resume."""
+    (tmp / RUN).mkdir()
+    (tmp / RUN / ".letsmap-run").write_text("0\n")
+    (tmp / RUN / "recipe.json").write_text("{ torn")
+    return ["recipe", "run", str(TINY), f'--set=data.cache="{tmp.parent / "cache"}"', "--out", str(tmp / RUN),
+            "--resume"]  # fmt: skip
+
+
 def extends(name: str, base: str) -> Callable[[Path], list[str]]:
     def setup(tmp: Path) -> list[str]:
         (tmp / name).write_text(f'extends = {base}\nname = "x"\n')
@@ -114,7 +138,8 @@ def init_from_garbage(tmp: Path) -> list[str]:
 
 def sweep(grid: str, name: str = "sweep.toml") -> Callable[[Path], list[str]]:
     def setup(tmp: Path) -> list[str]:
-        (tmp / name).write_text(f'name = "s"\nbase = "{TINY}"\nseeds = [0]\n[grid]\n{grid}\n')
+        cache = f"data.cache='{tmp.parent / 'cache'}'"  # where a point that passes generates its world
+        (tmp / name).write_text(f'name = "s"\nbase = "{TINY}"\nseeds = [0]\nset = ["{cache}"]\n[grid]\n{grid}\n')
         return ["experiment", "run", str(tmp / name), "--out", str(tmp / RUN)]
 
     return setup
@@ -153,9 +178,30 @@ RECIPE_CASES = [
         "stages.0.optimizer.lr",
     ),
     Case(
+        "overflowing-lr",
+        edited("r.toml", "steps = 1\nbatch_size = 2\n", "steps = 1\nbatch_size = 2\noptimizer = { lr = 1e38 }\n"),
+        "stages.0.optimizer.lr: Input should be less than or equal to 1000",
+    ),
+    Case(
+        "nested-900-levels",
+        raw("deep.json", b'{"name": "x", "x": ' + b'{"a": ' * 900 + b"1" + b"}" * 900 + b"}"),
+        "x: nested more than 32 levels deep",
+    ),
+    Case(
         "negative-lr",
         edited("r.toml", "steps = 1\nbatch_size = 2\n", "steps = 1\nbatch_size = 2\noptimizer = { lr = -1.0 }\n"),
         "stages.0.optimizer.lr",
+    ),
+    Case("seed-beyond-64-bits", edited("r.toml", "seed = 1", f"seed = {2**64}"), "seed"),
+    Case("seed-negative", edited("r.toml", "seed = 1", "seed = -1"), "seed"),
+    Case("name-too-long", edited("r.toml", 'name = "tiny-real"', f'name = "{"n" * 300}"'), "at most 100 characters"),
+    Case("validate-cache-is-a-file", cache_is_a_file("validate"), "notes.txt is a file, not a folder"),
+    Case("run-cache-is-a-file", cache_is_a_file("run"), "notes.txt is a file, not a folder"),
+    Case("validate-set-bad-value", lambda tmp: ["recipe", "validate", str(TINY), "--set", 'seed="7"'], "seed"),
+    Case(
+        "validate-set-not-runnable",
+        lambda tmp: ["recipe", "validate", str(TINY), "--set", "model.voxel_grid.voxel_size=0.7"],
+        "voxel_grid.x_range",
     ),
     Case("name-with-slash", edited("r.toml", 'name = "tiny-real"', 'name = "a/b"'), "name"),
     Case("name-dotdot", edited("r.toml", 'name = "tiny-real"', 'name = ".."'), "name"),
@@ -255,6 +301,22 @@ RECIPE_CASES = [
         edited("r.toml", 'init_from = "pretrain"', 'init_from = "pretrain"\nlabels = { mode = "fixed" }'),
         "stages.1.labels: Value error, mode 'fixed' needs fixed_name",
     ),
+    Case(
+        "two-tensorboard-loggers",
+        appended("r.toml", '\n[runtime]\nloggers = ["jsonl", "tensorboard", "tensorboard"]\n'),
+        "runtime.loggers.2: 'tensorboard' writes tb/ as runtime.loggers.1 does",
+    ),
+    Case(
+        "run-resume-recipe-json-damaged",
+        lambda tmp: damaged_run_folder(tmp),
+        "recipe.json: damaged",
+    ),
+    Case(
+        "export-out-under-a-file",
+        lambda tmp: ["export", "--checkpoint", str(tmp / "checkpoint.safetensors"),
+                     "--out", str(written("notes.txt", b"mine")(tmp)[0] / "model.onnx")],  # fmt: skip
+        "notes.txt is a file, so nothing can be written under it",
+    ),
     Case("precision-unknown", appended("r.toml", '\n[runtime]\nprecision = "fp8"\n'), "runtime.precision"),
     Case("run-unknown-kind", run_recipe_case("r.toml", 'kind = "resnet"', 'kind = "resnte"'), "model.backbone.kind"),
     Case("run-huge-grid", run_recipe_case("r.toml", "voxel_size = 1.0", "voxel_size = 0.001"), "voxel_memory_gib"),
@@ -266,6 +328,11 @@ RECIPE_CASES = [
     Case("sweep-bad-grid-point", sweep('"stages.1.optimizer.lr" = [0.01, 0.0]'), "stages.1.optimizer.lr"),
     Case("sweep-unknown-field", sweep('"stages.1.optimiser.lr" = [0.01]'), "optimiser"),
     Case("sweep-point-not-runnable", sweep('"model.voxel_grid.voxel_size" = [1.0, 0.7]'), "voxel_size=0.7"),
+    Case(
+        "sweep-point-too-few-labelled-windows",
+        sweep('"stages.1.batch_size" = [2, 64]'),
+        "stages.1 ('finetune').batch_size: 64 is more than the",
+    ),
     Case(
         "sweep-missing",
         lambda tmp: ["experiment", "run", str(tmp / "none.sweep.toml"), "--out", str(tmp / RUN)],
@@ -477,17 +544,63 @@ def twins(tmp: Path) -> list[Path]:
     return [image(tmp / "a", "x.png"), image(tmp / "b", "x.png")]
 
 
+def checkpoint_command(command: str, path: Path, tmp: Path) -> list[str]:
+    """``infer``, ``eval`` (of the tiny recipe) or ``export`` of the checkpoint at ``path``."""
+    if command == "eval":
+        return ["eval", str(TINY), "--checkpoint", str(path), "--out", str(tmp / RUN)]
+    if command == "export":
+        return ["export", "--checkpoint", str(path), "--out", str(tmp / RUN / "model.onnx")]
+    return ["infer", "--checkpoint", str(path), str(image(tmp)), "--out", str(tmp / RUN)]
+
+
 def bad_checkpoint(damage: Callable[[bytes], bytes], command: str = "infer") -> Callable[[Path], list[str]]:
     """The checkpoint fixture's bytes, damaged, given to ``infer`` or ``eval``."""
 
     def setup(tmp: Path) -> list[str]:
         path = tmp / "bad.safetensors"
         path.write_bytes(damage((tmp / "checkpoint.safetensors").read_bytes()))
-        if command == "eval":
-            return ["eval", str(TINY), "--checkpoint", str(path), "--out", str(tmp / RUN)]
-        return ["infer", "--checkpoint", str(path), str(image(tmp)), "--out", str(tmp / RUN)]
+        return checkpoint_command(command, path, tmp)
 
     return setup
+
+
+def rewritten(meta: Callable[[dict], dict], command: str = "infer") -> Callable[[Path], list[str]]:
+    """The checkpoint fixture saved again (checksums and all) with its metadata changed by ``meta``."""
+
+    def setup(tmp: Path) -> list[str]:
+        source = load_checkpoint(tmp / "checkpoint.safetensors")
+        path = save_checkpoint(tmp / "crafted.safetensors", source.model, meta(dict(source.meta)))
+        return checkpoint_command(command, path, tmp)
+
+    return setup
+
+
+def forged(text: str, tensors: dict[str, torch.Tensor]) -> Callable[[Path], list[str]]:
+    """A safetensors file with LetsMap metadata ``text`` under a matching metadata checksum, given to infer."""
+
+    def setup(tmp: Path) -> list[str]:
+        path = tmp / "crafted.safetensors"
+        digest = hashlib.sha256(text.encode()).hexdigest()
+        save_file(tensors, str(path), metadata={META_KEY: text, META_DIGEST_KEY: digest})
+        return checkpoint_command("infer", path, tmp)
+
+    return setup
+
+
+def other_recipe(tmp: Path) -> list[str]:
+    """A checkpoint of the tiny recipe with a wider BEV head, evaluated with the tiny recipe."""
+    registry = load_plugins(autoload=False).registry
+    loaded = load_recipe(TINY, registry, ["model.heads.bev.hidden=24"])
+    path = save_checkpoint(tmp / "other.safetensors", build_model(loaded.recipe.model, registry).state_dict(),
+                           {"recipe": loaded.recipe.model_dump(mode="json")})  # fmt: skip
+    return checkpoint_command("eval", path, tmp)
+
+
+def pretraining(meta: dict) -> dict:
+    return {**meta, "stage": "pretrain", "stage_index": 0}
+
+
+FOREIGN = {"model/w": torch.zeros(2), "foreign/w": torch.zeros(2)}
 
 
 def flip_last_byte(data: bytes) -> bytes:
@@ -510,6 +623,35 @@ CHECKPOINT_CASES = [
         lambda tmp: ["infer", "--checkpoint", str(tmp), str(image(tmp)), "--out", str(tmp / RUN)],
         "is a folder, not a checkpoint file",
     ),
+    Case(
+        "infer-checkpoint-deep-metadata",
+        forged('{"a": ' + "[" * 100_000 + "]" * 100_000 + "}", {"model/w": torch.zeros(2)}),
+        "crafted.safetensors: checkpoint metadata is nested too deeply",
+    ),
+    Case(
+        "infer-checkpoint-foreign-key",
+        forged(json.dumps({"format": FORMAT, "sha256": tensor_digest(FOREIGN)}), FOREIGN),
+        "crafted.safetensors: tensor 'foreign/w' is none of a checkpoint's",
+    ),
+    Case(
+        "infer-checkpoint-no-recipe",
+        rewritten(lambda meta: {k: v for k, v in meta.items() if k != "recipe"}),
+        "crafted.safetensors: records no recipe",
+    ),
+    Case(
+        "export-checkpoint-no-recipe",
+        rewritten(lambda meta: {k: v for k, v in meta.items() if k != "recipe"}, "export"),
+        "crafted.safetensors: records no recipe",
+    ),
+    Case(
+        "infer-pretraining-checkpoint", rewritten(pretraining), "crafted.safetensors: written by the pretraining stage"
+    ),
+    Case(
+        "export-pretraining-checkpoint",
+        rewritten(pretraining, "export"),
+        "crafted.safetensors: written by the pretraining stage 'pretrain', so its BEV head was never trained",
+    ),
+    Case("eval-other-recipes-checkpoint", other_recipe, "other.safetensors: 13 weights have other shapes"),
     Case(
         "eval-checkpoint-missing",
         lambda tmp: ["eval", str(TINY), "--checkpoint", str(tmp / "none.safetensors")],
@@ -710,17 +852,25 @@ def test_every_other_command_works_beside_a_conflicting_plugin(tmp_path: Path, m
     assert shown.exit_code == 0, shown.output
 
 
-def test_nproc_checks_the_recipe_once_before_launching_torchrun(tmp_path: Path, monkeypatch) -> None:
+@pytest.mark.parametrize(
+    ("old", "new", "names"),
+    [("voxel_size = 1.0", "voxel_size = 0.7", "voxel_grid.x_range"),
+     ("steps = 1\nbatch_size = 2", "steps = 1\nbatch_size = 1",
+      "stages.0 ('pretrain').batch_size: 1 does not split evenly over 2 processes (--nproc)")],
+)  # fmt: skip
+def test_nproc_checks_the_recipe_once_before_launching_torchrun(
+    tmp_path: Path, monkeypatch, old: str, new: str, names: str
+) -> None:
     from letsmap.commands import engine
 
     monkeypatch.setattr(engine, "launch_torchrun", lambda nproc, args: pytest.fail("launched a bad recipe"))
     monkeypatch.delenv("WORLD_SIZE", raising=False)
     bad = tmp_path / "r.toml"
-    bad.write_text(tiny_text().replace("voxel_size = 1.0", "voxel_size = 0.7"))
+    bad.write_text(tiny_text().replace(old, new, 1))
     result = CliRunner().invoke(
         cli.app, ["--no-plugins", "recipe", "run", str(bad), "--nproc", "2", "--out", str(tmp_path / RUN)]
     )
-    assert result.exit_code == 1 and result.output.count("voxel_grid.x_range") == 1
+    assert result.exit_code == 1 and result.output.count(names) == 1, result.output
     assert not (tmp_path / RUN).exists()
 
 
@@ -738,3 +888,27 @@ def test_the_installed_command_prints_no_traceback(tmp_path: Path, args: list[st
     )  # fmt: skip
     assert done.returncode == 1 and names in done.stderr, done.stderr
     assert "Traceback" not in done.stderr and not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("command", ["validate", "run"])
+def test_device_cuda_without_cuda_is_refused_by_validate_as_by_run(
+    command: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, plugin_state: None
+) -> None:
+    import torch
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    args = ["--no-plugins", "recipe", command, str(TINY), "--set", 'runtime.device="cuda"']
+    args += [f'--set=data.cache="{tmp_path / "cache"}"', "--out", str(tmp_path / RUN)] if command == "run" else []
+    result = CliRunner().invoke(cli.app, args)
+    assert result.exit_code == 1 and "Traceback" not in result.output, result.output
+    assert result.output.count("runtime.device: 'cuda' but no CUDA device is available") == 1, result.output
+    assert not (tmp_path / RUN).exists()
+
+
+def test_a_pickle_with_code_is_refused_without_torchs_advice_to_unpickle_it(tmp_path: Path) -> None:
+    torch.save({"weight": torch.zeros(2), "hook": Path("anything")}, tmp_path / "w.pth")  # a global not allowed
+    result = CliRunner().invoke(
+        cli.app, ["--no-plugins", "weights", "convert", str(tmp_path / "w.pth"), str(tmp_path / "o.safetensors")]
+    )
+    assert result.exit_code == 1 and "w.pth cannot be read" in result.output, result.output
+    assert "weights_only" not in result.output and not (tmp_path / "o.safetensors").exists()
