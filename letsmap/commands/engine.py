@@ -17,7 +17,8 @@ from letsmap.engine.distributed import launch_torchrun
 from letsmap.engine.metrics import markdown_table, table_notes
 from letsmap.engine.offline import evaluate_checkpoint
 from letsmap.engine.preflight import check_runnable
-from letsmap.engine.runner import RunInterrupted, TrainingDiverged, run_recipe
+from letsmap.engine.runner import run_recipe
+from letsmap.engine.stage_loop import RunInterrupted, TrainingDiverged
 from letsmap.model import build_model
 
 EXIT_PROBLEM, EXIT_DIVERGED, EXIT_INTERRUPTED = 1, 3, 130

@@ -3,11 +3,13 @@
 A stage starts from the weights the previous stage ended with (its ``final`` checkpoint), then
 ``init_from`` overwrites the keys it names; it trains the modules ``trainable`` names (or the
 model's default for its mode) on the sum of ``loss_weights[kind] * loss`` of its pretext tasks.
-Rank 0 logs and writes; every rank computes. Failure behaviour: a non-finite loss stops with
-``TrainingDiverged`` before it touches the weights (the last checkpoint stays good); a stop
-request (Ctrl-C) finishes the step, writes a checkpoint and raises ``RunInterrupted``.
-``best.safetensors`` follows the stage's ``best_metric`` (``selection_score``): mIoU in finetuning, the
-validation pretext loss in pretraining by default (never depth truth, which a real dataset does not have).
+Rank 0 logs and writes; every rank computes. The runner prepares each stage (weights, resume point,
+optimiser, batches); ``letsmap.engine.stage_loop`` trains it and ``letsmap.engine.step_hooks`` holds
+each concern of the loop: a non-finite loss stops with ``TrainingDiverged`` before it touches the
+weights (the last checkpoint stays good); a stop request (Ctrl-C) finishes the step, writes a
+checkpoint and raises ``RunInterrupted``. ``best.safetensors`` follows the stage's ``best_metric``:
+mIoU in finetuning, the validation pretext loss in pretraining by default (never depth truth, which a
+real dataset does not have).
 """
 
 from __future__ import annotations
@@ -16,7 +18,6 @@ import json
 import math
 import signal
 import threading
-import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import dataclass, field
@@ -24,7 +25,6 @@ from pathlib import Path
 from typing import Any
 
 import torch
-import torch.distributed as dist
 from torch import Tensor, nn
 from torch.nn.parallel import DistributedDataParallel
 
@@ -32,7 +32,6 @@ import letsmap
 from letsmap.data.source import DatasetSource
 from letsmap.engine.batches import (
     EpochOrder,
-    eval_batches,
     stage_source,
     stage_train_ids,
     stage_val_ids,
@@ -45,25 +44,19 @@ from letsmap.engine.checkpoint import (
     CheckpointFolder,
     load_checkpoint,
     read_meta,
-    save_checkpoint,
 )
 from letsmap.engine.distributed import (
     DistContext,
-    all_reduce_sum,
     any_rank,
-    barrier,
     environment_world_size,
     init_distributed,
     shutdown,
     visible_to_every_rank,
 )
-from letsmap.engine.evaluation import EvalResult, evaluate, field_depth_range, has_geometry
 from letsmap.engine.feature_cache import FeatureCache
 from letsmap.engine.host_memory import configure_host_allocator
 from letsmap.engine.loggers import RunLog
-from letsmap.engine.metrics import write_tables
-from letsmap.engine.optim import build_optimizer, lr_factor, set_lr
-from letsmap.engine.pictures import draw_evaluation_pictures, write_pictures
+from letsmap.engine.optim import build_optimizer
 from letsmap.engine.precision import MixedPrecision
 from letsmap.engine.preflight import (
     ModelFactory,
@@ -73,32 +66,21 @@ from letsmap.engine.preflight import (
     prefix_match,
     unmatched_trainable,
 )
-from letsmap.engine.priors import PRIOR_PREFIX, Priors, fit_priors, spread
-from letsmap.engine.probe import PROBE_PREFIX, probe_rows
-from letsmap.engine.progress import StageProgress, evaluation_progress, notice
+from letsmap.engine.priors import PRIOR_PREFIX
+from letsmap.engine.probe import PROBE_PREFIX
+from letsmap.engine.progress import notice
 from letsmap.engine.provenance import git_revision, plugin_versions
-from letsmap.engine.rng import capture_rng, restore_rng, seed_everything
+from letsmap.engine.rng import restore_rng, seed_everything
 from letsmap.engine.run_folder import RANK_CHECK, RunFolder, RunFolderError, RunLock
+from letsmap.engine.stage_loop import StageLoop, StageState
+from letsmap.engine.step_hooks import stage_hooks
 from letsmap.engine.sync_batchnorm import synchronise_batchnorm
 from letsmap.parts import run_pretexts
 from letsmap.plugin_manager import LoadedPlugins
-from letsmap.recipe import LOWER_IS_BETTER, StageRecipe
+from letsmap.recipe import StageRecipe
 from letsmap.registry import Registry
 
 PretextFactory = Callable[[list[Any], Registry], list[nn.Module]]
-MAX_PROBE_WINDOWS = 200  # training windows the linear FV probe is fitted on (evenly spaced)
-
-
-class TrainingDiverged(RuntimeError):
-    """The loss became NaN or Inf; the weights of the last checkpoint are untouched."""
-
-
-class RunInterrupted(RuntimeError):
-    """The run was stopped on request after writing a checkpoint it can be resumed from."""
-
-    def __init__(self, message: str, checkpoint: Path) -> None:
-        super().__init__(message)
-        self.checkpoint = checkpoint
 
 
 @dataclass(frozen=True)
@@ -230,7 +212,6 @@ class Runner:
             self.model = synchronise_batchnorm(self.model, ctx.device)
         self.log = RunLog.from_configs(self.registry, recipe.runtime.loggers)
         self.camera: dict[str, Any] | None = None
-        self._previous_bev: Any = None  # the last evaluation's picture BEV maps: the improvement map's baseline
 
     # --- the run ---------------------------------------------------------------------------------
 
@@ -254,7 +235,6 @@ class Runner:
         folder = self.checkpoints(stage)
         if folder.final_path.is_file():  # finished before this (resumed) run
             return dict(read_meta(folder.final_path).get("metrics", {}))
-        self._previous_bev = None
         pretexts = nn.ModuleList(self.builders.build_pretexts(list(stage.pretext), self.registry)).to(self.ctx.device)
         if hasattr(self.model, "set_mode"):
             self.model.set_mode(stage.mode)
@@ -295,104 +275,17 @@ class Runner:
             ids = [self.ctx.device.index] if self.ctx.device.type == "cuda" else None
             trained = DistributedDataParallel(objective, device_ids=ids, find_unused_parameters=True)
         batches = train_batches(source, train_ids, order, start, stage.num_workers, pin=self.ctx.device.type == "cuda")
-        state = _StageState(
+        state = StageState(
             index, stage, source, folder, optimizer, params, pretexts, val_ids, order.steps_per_epoch, total
         )
         if checkpoint is not None:  # a resumed stage keeps its best score and the rows of its evaluation table
             state.best = checkpoint.meta.get("best_score")
             state.evaluations = self._earlier_evaluations(stage, start)
         with self._feature_cache(stage):
-            metrics = self._train(state, trained, batches, start)
+            metrics = StageLoop(self, state, trained, batches, stage_hooks(self)).run(start)
         if self.ctx.is_main:
             self.plugins.call_hook("letsmap_stage_end", stage=stage.name, metrics=metrics, out_dir=self.folder.root)
         return metrics
-
-    def _train(self, state: _StageState, trained: nn.Module, batches: Iterator[Any], start: int) -> dict[str, float]:
-        stage = state.stage
-        per_rank = stage.batch_size // self.ctx.world_size
-        trained.train()
-        metrics: dict[str, float] = {}
-        with StageProgress(stage.name, state.total, start, self.show_progress) as progress:
-            for step in range(start, state.total):
-                lr = set_lr(
-                    state.optimizer,
-                    stage.optimizer.lr,
-                    lr_factor(step, stage.schedule, state.steps_per_epoch, state.total),
-                )
-                state.optimizer.zero_grad(set_to_none=True)
-                mean_loss, logs = self._accumulate_gradients(state, trained, batches, step)
-                if stage.clip_grad_norm is not None:
-                    self.precision.unscale(state.optimizer)
-                    nn.utils.clip_grad_norm_(state.params, stage.clip_grad_norm)
-                self.precision.step(state.optimizer)
-                done = step + 1
-                if self.controls.on_step is not None:
-                    self.controls.on_step(stage.name, done)
-                stop = any_rank(self.controls.stop.is_set(), self.ctx.device)
-                speed = progress.advance(mean_loss, lr, stage.batch_size * stage.accumulate)
-                if done % stage.log_every == 0 or done == state.total:
-                    self.log.write(
-                        {
-                            "stage": stage.name,
-                            "step": done,
-                            "loss": mean_loss,
-                            "lr": lr,
-                            "samples_per_s": speed,
-                            "samples_per_rank": per_rank * stage.accumulate,
-                            **logs,
-                        }
-                    )
-                if done == state.total:
-                    break
-                if stage.eval_every is not None and done % stage.eval_every == 0:
-                    metrics = self._evaluate(state, done)
-                if stop:
-                    path = self._save(state, done, metrics)
-                    raise RunInterrupted(
-                        f"stopped on request in stage '{stage.name}' after step {done}; checkpoint {path}; "
-                        "continue with --resume",
-                        path,
-                    )
-                if stage.checkpoint_every is not None and done % stage.checkpoint_every == 0:
-                    self._save(state, done, metrics)
-        metrics = self._evaluate(state, state.total)
-        path = self._save(state, state.total, metrics)
-        if self.ctx.is_main:
-            state.folder.copy_to(path, state.folder.final_path)
-        barrier()
-        return metrics
-
-    def _accumulate_gradients(
-        self, state: _StageState, trained: nn.Module, batches: Iterator[Any], step: int
-    ) -> tuple[float, dict[str, float]]:
-        """Forward and backward ``stage.accumulate`` micro-batches, each loss divided by their number, so the
-        gradients are those of one batch of them all where each loss is a mean over equally sized samples.
-        DDP all-reduces the gradients once, at the last micro-batch. Returns the mean loss over micro-batches
-        and ranks, and the mean of each logged value."""
-        micro = state.stage.accumulate
-        loss_sum, logs_sum = 0.0, dict[str, float]()
-        for part in range(micro):
-            batch = next(batches).to(self.ctx.device, non_blocking=True)
-            last = part == micro - 1
-            with nullcontext() if last or not self.ctx.distributed else trained.no_sync():
-                with self.precision.autocast():
-                    loss, logs = trained(batch)
-                flags = all_reduce_sum(
-                    torch.tensor(
-                        [float(loss.detach()), float(not torch.isfinite(loss))],
-                        dtype=torch.float64,
-                        device=self.ctx.device,
-                    )
-                )
-                if flags[1] > 0:
-                    value = float(loss.detach())
-                    problem = f"the loss is not finite ({value}; per-task losses {logs}): stopped before the update"
-                    self._diverged(state, step + 1, problem, {"loss": value, **logs})
-                self.precision.backward(loss / micro)
-            loss_sum += float(flags[0])
-            for key, value in logs.items():
-                logs_sum[key] = logs_sum.get(key, 0.0) + value / micro
-        return loss_sum / (self.ctx.world_size * micro), logs_sum
 
     # --- pieces ----------------------------------------------------------------------------------
 
@@ -424,23 +317,6 @@ class Runner:
         sample = source.window(sample_id)
         height, width = sample.images.shape[-2:]
         return {"height": int(height), "width": int(width), "intrinsics": sample.intrinsics[0].tolist()}
-
-    def _diverged(self, state: _StageState, step: int, problem: str, record: dict[str, Any]) -> None:
-        """Stop at ``step`` (1-based) with ``problem``, logging ``record``: the last good checkpoint stays."""
-        last = state.folder.latest()
-        self.log.write({"stage": state.stage.name, "step": step, "event": "diverged", **record})
-        keep = f"the last good checkpoint is {last}" if last is not None else "no checkpoint had been written yet"
-        raise TrainingDiverged(
-            f"stage '{state.stage.name}', step {step}: {problem}; {keep}. Lower the learning rate, set "
-            "clip_grad_norm, or use fp32."
-        )
-
-    def _check_weights(self, state: _StageState, step: int) -> None:
-        """Weights an update made non-finite (e.g. a learning rate far too large) are neither evaluated nor saved."""
-        broken = [name for name, param in self.model.named_parameters() if not bool(torch.isfinite(param).all())]
-        if broken:
-            problem = f"the update made {len(broken)} weight tensors not finite ({', '.join(broken[:3])}, ...)"
-            self._diverged(state, step, problem, {"non_finite_weights": broken})
 
     def _earlier_evaluations(self, stage: StageRecipe, step: int) -> dict[str, dict[str, float]]:
         """The rows of ``eval/<stage>.json`` up to ``step``, written before an interruption (empty when none)."""
@@ -490,15 +366,6 @@ class Runner:
             )
         return checkpoint
 
-    def _rng_states(self) -> dict[str, Tensor]:
-        """Every rank's generator states, gathered to all ranks, keyed ``<rank>/<generator>``."""
-        mine = {k: v.cpu() for k, v in capture_rng().items()}
-        gathered: list[Any] = [mine]
-        if self.ctx.distributed:
-            gathered = [None] * self.ctx.world_size
-            dist.all_gather_object(gathered, mine)
-        return {f"{rank}/{k}": v for rank, states in enumerate(gathered) for k, v in states.items()}
-
     def _restore_rng(self, checkpoint: Checkpoint) -> None:
         if int(checkpoint.meta.get("world_size", 1)) != self.ctx.world_size:
             raise RecipeRunError(
@@ -507,139 +374,6 @@ class Runner:
             )
         prefix = f"{self.ctx.rank}/"
         restore_rng({k[len(prefix) :]: v for k, v in checkpoint.rng.items() if k.startswith(prefix)})
-
-    def _save(self, state: _StageState, step: int, metrics: dict[str, float]) -> Path:
-        """A step checkpoint from rank 0 (every rank takes part in gathering the RNG states)."""
-        self._check_weights(state, step)
-        path = state.folder.step_path(step)
-        rng = self._rng_states()
-        if self.ctx.is_main:
-            best = state.is_best(metrics)
-            meta = {
-                **self.provenance,
-                "stage": state.stage.name,
-                "stage_index": state.index,
-                "step": step,
-                "total_steps": state.total,
-                "world_size": self.ctx.world_size,
-                "metrics": metrics,
-                "best_score": state.best,
-                "grad_scaler": self.precision.state_dict(),
-                "camera": self.camera,
-                "saved_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
-            }
-            save_checkpoint(path, self.model.state_dict(), meta, state.optimizer.state_dict(), rng)
-            state.folder.prune()
-            if best:
-                state.folder.copy_to(path, state.folder.best_path)
-        barrier()
-        return path
-
-    def _evaluate(self, state: _StageState, step: int) -> dict[str, float]:
-        """Evaluate on the stage's validation windows; rank 0 writes metrics, tables and pictures."""
-        if not state.val_ids:
-            return {}
-        self._check_weights(state, step)
-        stage = state.stage
-        loader = eval_batches(
-            state.source, state.val_ids, stage.batch_size, self.ctx.world_size, self.ctx.rank, stage.num_workers
-        )
-        semantic = stage.mode == "finetune"
-        depth_range = field_depth_range(self.model)
-        if state.priors is None:  # fitted once per stage, on every rank alike (no training randomness drawn)
-            state.priors = fit_priors(state.source, stage, has_geometry(self.model), semantic, depth_range)
-        result = evaluate(  # seeds and restores its own randomness: training continues as if not evaluated
-            self.model,
-            list(state.pretexts),
-            evaluation_progress(loader, stage.name, self.show_progress),
-            self.ctx.device,
-            self.precision,
-            semantic=semantic,
-            keep_pictures=self.ctx.is_main,
-            depth_range=depth_range,
-            priors=state.priors,
-            loss_weights=dict(stage.loss_weights) if stage.mode == "pretrain" else None,
-            ceilings=not state.ceilings,
-        )
-        if not state.ceilings:  # the same windows and grid every time: scored once per stage
-            state.ceilings = {k: v for k, v in result.priors.items() if k.startswith(CEILING_PREFIX)}
-        if self.ctx.is_main:
-            if stage.mode == "pretrain" and step == state.total:
-                state.probes = self._probe(state)
-            self._report(state, step, result)
-            self.plugins.call_hook("letsmap_evaluated", stage=stage.name, step=step, metrics=result.metrics)
-        return result.metrics
-
-    def _probe(self, state: _StageState) -> dict[str, dict[str, float]]:
-        """The linear FV probe's rows (``letsmap.engine.probe``) after pretraining, where the data has FV
-        classes and the model a pathway to probe; this model against an untrained one of the same seed."""
-        stage, source = state.stage, state.source
-        if not hasattr(self.model, "pathway_features") or source.window(state.val_ids[0]).fv_semantics is None:
-            return {}
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(self.recipe.seed)
-            untrained = self.builders.build_model(self.recipe.model, self.registry).to(self.ctx.device)
-        train_ids = spread(source.ids(stage.train_split), MAX_PROBE_WINDOWS)
-
-        def batches(ids: list[str]) -> Callable[[], Any]:
-            return lambda: eval_batches(source, ids, stage.batch_size, 1, 0, stage.num_workers)
-
-        models = {"this model": self.model, "untrained": untrained}
-        return probe_rows(models, batches(train_ids), batches(state.val_ids), self.ctx.device)
-
-    def _report(self, state: _StageState, step: int, result: EvalResult) -> None:
-        stage = state.stage
-        self.log.write({"stage": stage.name, "step": step, "event": "eval", **result.metrics})
-        state.evaluations[f"{stage.name} @ step {step}"] = result.metrics
-        notes = state.priors.note() if state.priors is not None else ""
-        rows = {**state.evaluations, **result.priors, **state.ceilings, **state.probes}
-        write_tables(self.folder.eval_dir, stage.name, rows, notes)
-        if result.pictures is not None:
-            pictures = draw_evaluation_pictures(result.pictures, self._previous_bev)
-            write_pictures(self.folder.pictures(stage.name, step), pictures)
-            self.log.pictures(stage.name, step, pictures)
-            self._previous_bev = result.pictures.bev_prediction
-
-
-@dataclass
-class _StageState:
-    """Everything one stage's training loop works with."""
-
-    index: int
-    stage: StageRecipe
-    source: DatasetSource  # what the stage reads (stage_source)
-    folder: CheckpointFolder
-    optimizer: torch.optim.Optimizer
-    params: list[nn.Parameter]
-    pretexts: nn.ModuleList
-    val_ids: list[str]
-    steps_per_epoch: int
-    total: int
-    evaluations: dict[str, dict[str, float]] = field(default_factory=dict)
-    best: float | None = None
-    priors: Priors | None = None
-    probes: dict[str, dict[str, float]] = field(default_factory=dict)  # the FV probe's rows after pretraining
-    ceilings: dict[str, dict[str, float]] = field(default_factory=dict)  # the first evaluation's ceiling rows
-
-    def is_best(self, metrics: dict[str, float]) -> bool:
-        """Whether ``metrics`` beat the stage's best so far (recorded when they do); see ``selection_score``."""
-        score = selection_score(self.stage.best_metric, metrics)
-        if score is None:
-            return False
-        if self.best is not None and score <= self.best:
-            return False
-        self.best = score
-        return True
-
-
-def selection_score(metric: str, metrics: dict[str, float]) -> float | None:
-    """What picks ``best.safetensors`` (higher is better): the stage's ``best_metric``, negated for a loss
-    (``recipe.LOWER_IS_BETTER``); None when the metric is missing (no validation)."""
-    value = metrics.get(metric)
-    if value is None:
-        return None
-    return -value if metric in LOWER_IS_BETTER else value
-
 
 def run_recipe(
     recipe: Any,

@@ -12,14 +12,8 @@ from letsmap.engine.checkpoint import load_checkpoint
 from letsmap.engine.preflight import check_label_extent
 from letsmap.engine.priors import CONSTANT_DEPTH, MAJORITY_CLASS, ROW_DEPTH
 from letsmap.engine.run_folder import RunFolderError
-from letsmap.engine.runner import (
-    RecipeRunError,
-    RunControls,
-    RunInterrupted,
-    TrainingDiverged,
-    run_recipe,
-    selection_score,
-)
+from letsmap.engine.runner import RecipeRunError, RunControls, run_recipe
+from letsmap.engine.stage_loop import RunInterrupted, TrainingDiverged, selection_score
 from letsmap.geometry.bev import BevSpec
 from letsmap.geometry.voxels import VoxelGridSpec
 from letsmap.recipe import validate_recipe

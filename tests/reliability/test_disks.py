@@ -15,7 +15,8 @@ from safetensors import SafetensorError
 
 from letsmap.engine import checkpoint as checkpoint_module
 from letsmap.engine.checkpoint import CheckpointError
-from letsmap.engine.runner import RunControls, RunInterrupted, run_recipe
+from letsmap.engine.runner import RunControls, run_recipe
+from letsmap.engine.stage_loop import RunInterrupted
 from tests.engine import toy_engine
 from tests.engine.engine_fixtures import toy_plugins, toy_recipe
 
