@@ -1,146 +1,47 @@
-"""The backbone contract: normalised RGB (+ optional patch mask) -> three feature maps.
+"""The backbone contract: images in [0, 1] (+ an optional cell mask) -> one feature map per stride.
 
-Every backbone plugin returns a :class:`Backbone`. It takes images in ``[0, 1]`` and applies its
-own mean/std, so callers never need to know which normalisation a checkpoint was trained with.
-Its pretrained part lives in ``self.encoder``; when ``frozen`` that part keeps
-``requires_grad=False`` and eval mode even when a parent module calls ``.train()`` (the paper
-trains on top of a frozen DINOv2). Layers a backbone adds on top (e.g. a ViT's multi-scale
-reassembly) stay trainable.
+Every backbone plugin's factory returns a :class:`Backbone`, an abstract base the model relies on:
 
-Checkpoints: :meth:`Backbone.load_checkpoint` reads safetensors or a ``torch.save`` state dict
-(``weights_only=True``), lets the backbone translate foreign key layouts, and matches keys
-strictly: missing, unexpected and mis-shaped keys are reported together in one
-:class:`CheckpointMismatchError`, and nothing is loaded unless ``strict=False`` is asked for.
-Even then a checkpoint of which no tensor of the pretrained ``encoder`` matches is refused (it is
-another model's file: "converting" it would only copy the random initialisation).
-:meth:`Backbone.save_checkpoint` writes the LetsMap layout (``state_dict()`` as safetensors),
-which ``load_checkpoint`` reads back; ``letsmap weights convert`` is these two calls.
+- ``Backbone.__init__(encoder, channels, mask_granularity, frozen, strides=(8, 16, 32), mean, std)``
+  takes the pretrained part (``encoder``: what ``frozen`` fixes, what checkpoints must match, what a
+  feature cache keeps), the output channels per stride, the mask cell size in pixels and the
+  normalisation (ImageNet's mean/std by default; images arrive in [0, 1] and the backbone normalises
+  them, so callers never need to know which normalisation a checkpoint was trained with);
+- a subclass implements :meth:`Backbone.encoder_maps` (normalised images -> the encoder's maps) and
+  :meth:`Backbone.masked_encoder_maps` (the same with masked cells hidden, T-MAE's semantic pass),
+  and, when it has layers on top of the encoder, :meth:`Backbone.neck_maps` and
+  :meth:`Backbone.trainable_neck` (a ViT's reassembly; a CNN has none);
+- ``forward``, ``forward_necks``, ``set_frozen``, ``held_encoder`` and ``cached`` are the base's only:
+  they check the input, normalise, mask, cache and freeze the same way for every backbone, and a
+  subclass defining one is refused when it is defined (``TypeError`` naming it).
 
-Every backbone kind offers a ``tiny`` variant so that the shared test matrix and CPU
-experiments can build it in milliseconds.
-
-A backbone is two steps: :meth:`Backbone.encoder_maps` (the pretrained encoder) and
-:meth:`Backbone.neck_maps` (the layers on top, once per neck). Inside :meth:`Backbone.cached` a
-frozen backbone's unmasked encoder passes go through an :class:`EncoderCache` (finetuning's
-feature cache, ``letsmap.engine.feature_cache``): the encoder runs once per image, not per epoch.
+When ``frozen`` the encoder keeps ``requires_grad=False`` and eval mode even when a parent module calls
+``.train()`` (the paper trains on top of a frozen DINOv2); layers added on top stay trainable. Every
+backbone kind offers a ``tiny`` variant so that the conformance kit (``letsmap.testing``) and CPU
+experiments build it in milliseconds. Weight files are read and written by ``letsmap.weights``
+(:meth:`Backbone.load_checkpoint`, :meth:`Backbone.save_checkpoint`; ``letsmap weights convert`` is
+these two calls). Inside :meth:`Backbone.cached` a frozen backbone's unmasked encoder passes go
+through an :class:`EncoderCache` (finetuning's feature cache, ``letsmap.engine.feature_cache``): the
+encoder runs once per image, not per epoch.
 """
 
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import AbstractContextManager, contextmanager, nullcontext
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import torch
-from safetensors.torch import load_file, save_file
 from torch import Tensor, nn
 
-from letsmap.errors import LetsMapError
+from letsmap.weights import LoadReport, load_matching, read_state_dict, write_state_dict
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
-LETSMAP_FORMAT = "letsmap-backbone"
-
-
-@dataclass
-class LoadReport:
-    """How a checkpoint's keys matched a module: everything that did not, in one place."""
-
-    source: str
-    layout: str  # which key layout the checkpoint was read as, e.g. "dinov2-official"
-    loaded: list[str] = field(default_factory=list)
-    missing: list[str] = field(default_factory=list)
-    unexpected: list[str] = field(default_factory=list)
-    mismatched: list[tuple[str, tuple[int, ...], tuple[int, ...]]] = field(default_factory=list)
-
-    @property
-    def ok(self) -> bool:
-        return not (self.missing or self.unexpected or self.mismatched)
-
-    def __str__(self) -> str:
-        lines = [f"checkpoint {self.source} (read as {self.layout}): {len(self.loaded)} tensors match"]
-        if self.missing:
-            lines.append(f"  missing in checkpoint ({len(self.missing)}): {', '.join(self.missing)}")
-        if self.unexpected:
-            lines.append(f"  unexpected in checkpoint ({len(self.unexpected)}): {', '.join(self.unexpected)}")
-        for key, want, got in self.mismatched:
-            lines.append(f"  wrong shape: {key}: model wants {list(want)}, checkpoint has {list(got)}")
-        return "\n".join(lines)
-
-
-class CheckpointMismatchError(LetsMapError, ValueError):
-    """A strict load found missing, unexpected or mis-shaped keys, or no encoder tensor matched; nothing was loaded."""
-
-    def __init__(self, report: LoadReport, encoder_matched: bool = True) -> None:
-        advice = (
-            "Check the variant, or pass strict=False to load the matching tensors only."
-            if encoder_matched
-            else "Not one tensor of the pretrained encoder matched: this is not a checkpoint of this backbone "
-            "(check the kind and the variant)."
-        )
-        super().__init__(f"{report}\nNothing was loaded. {advice}")
-        self.report = report
-
-
-def read_state_dict(path: Path) -> dict[str, Tensor]:
-    """Tensors of a ``.safetensors`` file or a ``torch.save``d flat state dict, on the CPU."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint {path} does not exist or is not a file")
-    try:
-        if path.suffix == ".safetensors":
-            return load_file(path)
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:  # noqa: BLE001 - unpickling, zip, safetensors and EOF errors all mean "unreadable"
-        # the first line only: torch's advice to retry with weights_only=False would let the file run code
-        reason = str(error).strip().splitlines()[0][:200] if str(error).strip() else ""
-        raise ValueError(
-            f"checkpoint {path} cannot be read ({type(error).__name__}: {reason}); is it a truncated file or "
-            "another format (official .pth, HF .safetensors/.bin and LetsMap .safetensors are read)?"
-        ) from None
-    if not isinstance(state, Mapping) or not all(isinstance(v, Tensor) for v in state.values()):
-        raise ValueError(
-            f"checkpoint {path} is not a flat name -> tensor state dict (got {type(state).__name__}); "
-            "extract the backbone's state dict from a training checkpoint first"
-        )
-    return dict(state)
-
-
-def load_matching(
-    module: nn.Module,
-    state: Mapping[str, Tensor],
-    *,
-    strict: bool,
-    source: str,
-    layout: str,
-    encoder_prefix: str = "",
-) -> LoadReport:
-    """Compare ``state`` with ``module``'s keys and shapes; load all of it, or the matching part.
-
-    With ``strict`` any mismatch raises :class:`CheckpointMismatchError` before a single tensor
-    is copied; otherwise the matching tensors are loaded and the report says what was skipped.
-    Either way, when no matching key starts with ``encoder_prefix`` (the pretrained part's keys in
-    ``module``; "" = every key), it raises before copying anything.
-    """
-    expected = module.state_dict()
-    report = LoadReport(source=source, layout=layout)
-    report.missing = sorted(k for k in expected if k not in state)
-    report.unexpected = sorted(k for k in state if k not in expected)
-    for key in sorted(k for k in state if k in expected):
-        want, got = tuple(expected[key].shape), tuple(state[key].shape)
-        if want == got:
-            report.loaded.append(key)
-        else:
-            report.mismatched.append((key, want, got))
-    if strict and not report.ok:
-        raise CheckpointMismatchError(report)
-    if not any(key.startswith(encoder_prefix) for key in report.loaded):
-        raise CheckpointMismatchError(report, encoder_matched=False)
-    module.load_state_dict({k: state[k] for k in report.loaded}, strict=False)
-    return report
+FINAL = ("forward", "forward_necks", "set_frozen", "held_encoder", "cached")  # what a subclass may not define
 
 
 class EncoderCache(Protocol):
@@ -167,30 +68,54 @@ def mask_to_pixels(mask: Tensor, granularity: int) -> Tensor:
     return mask.repeat_interleave(granularity, 1).repeat_interleave(granularity, 2)[:, None]
 
 
-class Backbone(nn.Module):
+class Backbone(nn.Module, ABC):
     """Image encoder with output scales at ``strides`` (default 8, 16, 32); see the module docstring for the contract.
 
-    Subclasses set ``self.encoder`` (the pretrained part) and implement :meth:`encoder_maps` (and
-    :meth:`neck_maps` when they have a neck); they call :meth:`set_frozen` once their modules exist.
+    Subclasses pass their pretrained ``encoder`` to ``__init__`` and implement :meth:`encoder_maps` and
+    :meth:`masked_encoder_maps` (and :meth:`neck_maps`, :meth:`trainable_neck` when they have a neck).
     """
 
-    strides: tuple[int, ...] = (8, 16, 32)  # the default; a backbone with other scales sets its own
+    strides: tuple[int, ...] = (8, 16, 32)  # the default; a backbone with other scales passes its own
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        defined = [name for name in FINAL if name in vars(cls)]
+        if defined:
+            raise TypeError(
+                f"{cls.__qualname__} defines {', '.join(defined)}, which only letsmap.api.Backbone may: they check, "
+                "normalise, mask, cache and freeze alike for every backbone. Implement encoder_maps and "
+                "masked_encoder_maps (and neck_maps, trainable_neck for layers on top of the encoder) instead."
+            )
 
     def __init__(
-        self, channels: tuple[int, ...], mask_granularity: int, strides: tuple[int, ...] | None = None
+        self,
+        encoder: nn.Module,
+        channels: Sequence[int],
+        mask_granularity: int,
+        frozen: bool,
+        strides: Sequence[int] | None = None,
+        mean: Sequence[float] = IMAGENET_MEAN,
+        std: Sequence[float] = IMAGENET_STD,
     ) -> None:
         super().__init__()
+        name = type(self).__name__
         if strides is not None:
             self.strides = tuple(strides)
         if len(channels) != len(self.strides):
-            raise ValueError(f"backbone: {len(channels)} channel counts for {len(self.strides)} strides {self.strides}")
+            raise ValueError(f"{name}: {len(channels)} channel counts for {len(self.strides)} strides {self.strides}")
+        if mask_granularity < 1:
+            raise ValueError(f"{name}: mask_granularity must be a positive number of pixels, got {mask_granularity}")
+        if len(mean) != 3 or len(std) != 3 or min(std) <= 0:
+            raise ValueError(f"{name}: mean and std are 3 values (RGB), std positive; got {mean}, {std}")
         self.channels = tuple(channels)
         self.mask_granularity = mask_granularity
         self.frozen = False
         self.held = False  # set by ``held_encoder``
         self.feature_cache: EncoderCache | None = None  # set by ``cached``
-        self.register_buffer("pixel_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("pixel_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("pixel_mean", torch.tensor(mean).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("pixel_std", torch.tensor(std).view(1, 3, 1, 1), persistent=False)
+        self.encoder = encoder
+        self.set_frozen(frozen)
 
     @property
     def input_multiple(self) -> int:
@@ -275,11 +200,24 @@ class Backbone(nn.Module):
 
     def _encoder_pass(self, x: Tensor, mask: Tensor | None = None) -> list[Tensor]:
         with self.encoder_grad():
-            return [dense_maps(m) for m in self.encoder_maps(x, mask)]
+            maps = self.encoder_maps(x) if mask is None else self.masked_encoder_maps(x, mask)
+            return [dense_maps(m) for m in maps]
 
-    def encoder_maps(self, x: Tensor, mask: Tensor | None) -> list[Tensor]:
-        """Normalised images ``[N, 3, H, W]`` (+ mask) -> the pretrained encoder's maps (what ``frozen`` fixes)."""
-        raise NotImplementedError
+    @abstractmethod
+    def encoder_maps(self, x: Tensor) -> list[Tensor]:
+        """Normalised images ``[N, 3, H, W]`` -> the pretrained encoder's maps (what ``frozen`` fixes).
+
+        Without a neck of its own (a CNN) these are the feature maps ``[N, C_i, H/s_i, W/s_i]``, one per stride.
+        """
+
+    @abstractmethod
+    def masked_encoder_maps(self, x: Tensor, mask: Tensor) -> list[Tensor]:
+        """:meth:`encoder_maps` of images whose cells ``mask [N, H/g, W/g]`` (True = masked) are hidden.
+
+        The semantic pathway's pass in pretraining (T-MAE): the maps must not see the masked pixels, and
+        an all-False mask gives the unmasked maps. A CNN zeroes the masked pixels of its input
+        (:class:`InputMaskedBackbone`); a ViT drops or replaces the masked patches.
+        """
 
     def neck_maps(
         self, maps: list[Tensor], image_size: tuple[int, int], necks: Sequence[nn.Module | None]
@@ -322,25 +260,78 @@ class Backbone(nn.Module):
 
     def save_checkpoint(self, path: Path) -> None:
         """Write ``state_dict()`` as safetensors (the LetsMap layout)."""
-        state = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
-        save_file(state, Path(path), metadata={"format": LETSMAP_FORMAT})
+        write_state_dict(self, path)
 
 
 class InputMaskedBackbone(Backbone):
-    """A backbone whose ``encoder`` maps ``[N, 3, H, W]`` to the three maps itself (a CNN).
+    """A backbone whose ``encoder`` maps ``[N, 3, H, W]`` to the feature maps itself (a CNN).
 
     Masking zeroes the masked pixels of the normalised input (SparK's convention for CNNs).
     """
 
-    def __init__(
-        self, encoder: nn.Module, channels: tuple[int, ...], mask_granularity: int, frozen: bool,
-        strides: tuple[int, ...] | None = None,
-    ) -> None:
-        super().__init__(channels=channels, mask_granularity=mask_granularity, strides=strides)
-        self.encoder = encoder
-        self.set_frozen(frozen)
-
-    def encoder_maps(self, x: Tensor, mask: Tensor | None) -> list[Tensor]:
-        if mask is not None:
-            x = x.masked_fill(mask_to_pixels(mask, self.mask_granularity), 0.0)
+    def encoder_maps(self, x: Tensor) -> list[Tensor]:
         return self.encoder(x)
+
+    def masked_encoder_maps(self, x: Tensor, mask: Tensor) -> list[Tensor]:
+        return self.encoder(x.masked_fill(mask_to_pixels(mask, self.mask_granularity), 0.0))
+
+
+def declared_channels(capabilities: Mapping[str, Any], config: Any) -> tuple[tuple[int, ...], str] | None:
+    """The output channels a kind's capabilities declare for ``config``, and the key that declares them.
+
+    ``channels_by_variant[config.variant]`` where the kind lists the variant, else ``channels`` (the default
+    variant's) for a config at its default variant; None where the capabilities say nothing for it.
+    """
+    variant = getattr(config, "variant", None)
+    by_variant = capabilities.get("channels_by_variant") or {}
+    if variant in by_variant:
+        return tuple(by_variant[variant]), f"channels_by_variant[{variant!r}]"
+    field = type(config).model_fields.get("variant")
+    if "channels" in capabilities and (field is None or variant == field.default):
+        return tuple(capabilities["channels"]), "channels"
+    return None
+
+
+def map_problems(backbone: Backbone, maps: Sequence[Tensor], images: Tensor) -> list[str]:
+    """What is wrong with ``maps`` as ``backbone``'s output for ``images [N, 3, H, W]``: one line per problem."""
+    n, _, h, w = images.shape
+    strides, channels = backbone.strides, backbone.channels
+    if len(maps) != len(strides):
+        return [f"it gives {len(maps)} maps for its {len(strides)} strides {list(strides)}"]
+    return [
+        f"map {i} (stride {s}) is {list(m.shape)}, but channels {list(channels)} and strides {list(strides)} "
+        f"make it {[n, c, h // s, w // s]}"
+        for i, (m, c, s) in enumerate(zip(maps, channels, strides, strict=True))
+        if tuple(m.shape) != (n, c, h // s, w // s)
+    ]
+
+
+def output_problems(backbone: Backbone, capabilities: Mapping[str, Any], config: Any) -> list[str]:
+    """Whether a ``[1, 3, m, m]`` forward gives the maps ``backbone.channels`` and ``strides`` promise (what the
+    adapters are built for) and the channels the kind's capabilities declare (what ``letsmap plugins`` shows).
+
+    The forward runs on the backbone's device, the meta device too (shapes only). A backbone whose forward
+    cannot run there says nothing: the run, or the conformance kit, reports that forward's error.
+    """
+    m = backbone.input_multiple
+    images = torch.rand(1, 3, m, m, device=backbone.pixel_mean.device)
+    was_training = backbone.training
+    try:
+        with torch.no_grad():
+            maps = backbone.eval()(images)
+    except Exception:  # noqa: BLE001 - an operation without a meta kernel, or a forward that fails anyway
+        return []
+    finally:
+        backbone.train(was_training)
+    problems = map_problems(backbone, maps, images)
+    outputs = {m // features.shape[-1]: features.shape[1] for features in maps}  # stride -> channels it outputs
+    declared = declared_channels(capabilities, config)
+    if declared is not None:
+        channels, key = declared
+        strides = tuple(capabilities.get("strides", backbone.strides))
+        if len(strides) != len(channels) or any(outputs.get(s) != c for s, c in zip(strides, channels, strict=False)):
+            problems.append(
+                f"its capabilities declare channels {list(channels)} ({key}) at strides {list(strides)}, but it "
+                f"outputs channels {[outputs.get(s) for s in strides]} there"
+            )
+    return problems

@@ -13,11 +13,12 @@ import typer
 from pydantic import ValidationError
 from torch import Tensor
 
-from letsmap.backbone import Backbone, CheckpointMismatchError, load_matching
+from letsmap.backbone import Backbone
 from letsmap.commands.context import plugins_loaded
 from letsmap.engine.checkpoint import CheckpointError, is_run_checkpoint, load_checkpoint
 from letsmap.recipe import apply_overrides
 from letsmap.registry import UnknownKindError
+from letsmap.weights import CheckpointMismatchError, load_matching
 
 app = typer.Typer(help="Backbone checkpoints.", no_args_is_help=True)
 BACKBONE = "backbone."  # the prefix of the backbone's keys in a run checkpoint's model

@@ -96,15 +96,16 @@ class DinoV2Backbone(Backbone):
     def __init__(
         self, arch: VitArch, out_blocks: tuple[int, int, int], frozen: bool, masked_patches: MaskedPatches = "dropped"
     ) -> None:
-        super().__init__(channels=reassembly_channels(arch.embed_dim), mask_granularity=PATCH_SIZE)
+        super().__init__(VisionTransformer(arch), reassembly_channels(arch.embed_dim), PATCH_SIZE, frozen)
         self.out_blocks, self.masked_patches = out_blocks, masked_patches
-        self.encoder = VisionTransformer(arch)
         self.neck = nn.ModuleList(TokenReassembly(arch.embed_dim, c) for c in self.channels)
-        self.set_frozen(frozen)
 
-    def encoder_maps(self, x: Tensor, mask: Tensor | None) -> list[Tensor]:
+    def encoder_maps(self, x: Tensor) -> list[Tensor]:
+        return self.encoder(x, None, self.out_blocks)  # 3 x [N, D, H/14, W/14]: once for every neck
+
+    def masked_encoder_maps(self, x: Tensor, mask: Tensor) -> list[Tensor]:
         drop = self.masked_patches == "dropped"
-        return self.encoder(x, mask, self.out_blocks, drop_masked=drop)  # 3 x [N, D, H/14, W/14]: once for every neck
+        return self.encoder(x, mask, self.out_blocks, drop_masked=drop)
 
     def neck_maps(
         self, maps: list[Tensor], image_size: tuple[int, int], necks: Sequence[nn.Module | None]

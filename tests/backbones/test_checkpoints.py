@@ -8,10 +8,11 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from letsmap.backbone import Backbone, CheckpointMismatchError
+from letsmap.backbone import Backbone
 from letsmap.builtins.backbones.dinov2 import DinoV2Config, build_dinov2
 from letsmap.builtins.backbones.resnet import ResNetConfig, build_resnet
 from letsmap.cli import app
+from letsmap.weights import CheckpointMismatchError
 
 
 def tiny_dinov2(seed: int = 0) -> Backbone:

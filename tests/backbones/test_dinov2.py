@@ -110,7 +110,7 @@ def test_dropping_no_patch_is_the_unmasked_pass_and_the_backbone_field_selects_t
         backbone = build_dinov2(DinoV2Config(variant="tiny_reg", masked_patches=mode)).eval()
         backbone.encoder.load_state_dict(encoder.state_dict())
         with torch.no_grad():
-            grids = backbone.encoder_maps(images, mask)
+            grids = backbone.masked_encoder_maps(images, mask)
         assert torch.equal(grids[-1], expected)
 
 
