@@ -299,8 +299,8 @@ def map_problems(backbone: Backbone, maps: Sequence[Tensor], images: Tensor) -> 
     if len(maps) != len(strides):
         return [f"it gives {len(maps)} maps for its {len(strides)} strides {list(strides)}"]
     return [
-        f"map {i} (stride {s}) is {list(m.shape)}, but channels {list(channels)} and strides {list(strides)} "
-        f"make it {[n, c, h // s, w // s]}"
+        f"map {i} (stride {s}) is {list(m.shape)}, but channels {list(channels)} and strides {list(strides)} (what "
+        f"the adapters are built for) make it {[n, c, h // s, w // s]}"
         for i, (m, c, s) in enumerate(zip(maps, channels, strides, strict=True))
         if tuple(m.shape) != (n, c, h // s, w // s)
     ]

@@ -16,6 +16,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from letsmap.backbone import Backbone, output_problems
 from letsmap.data.source import DatasetSource
 from letsmap.engine.batches import stage_source, stage_train_ids
 from letsmap.engine.capability_check import capability_problems
@@ -97,7 +98,7 @@ def model_problems(recipe: Any, registry: Registry, build_model: ModelFactory) -
             model = build_model(recipe.model, registry)
     except Exception as error:  # noqa: BLE001 - whatever stops the build, the run would stop there too
         return [f"model: cannot be built ({type(error).__name__}): {error}"]
-    problems = _task_problems(recipe, registry, model)
+    problems = backbone_problems(recipe, registry, model) + _task_problems(recipe, registry, model)
     for index, stage in enumerate(recipe.stages):
         problem = unmatched_trainable(model, stage.trainable) if stage.trainable is not None else None
         if problem is not None:
@@ -121,6 +122,18 @@ def model_problems(recipe: Any, registry: Registry, build_model: ModelFactory) -
             "use a larger voxel_size or smaller ranges, or raise runtime.voxel_memory_gib"
         ]
     return problems
+
+
+def backbone_problems(recipe: Any, registry: Registry, model: nn.Module) -> list[str]:
+    """The meta-built backbone's maps against its ``channels`` (what the adapters are built for) and the channels its
+    capabilities declare, named by the plugin: a mismatch would stop the run in the first adapter."""
+    backbone = getattr(model, "backbone", None)
+    if not isinstance(backbone, Backbone):
+        return []
+    config = recipe.model.backbone
+    entry = registry.get("backbone", config.kind)
+    where = f"model.backbone ('{config.kind}', plugin {entry.provider})"
+    return [f"{where}: {problem}" for problem in output_problems(backbone, entry.spec.capabilities, config)]
 
 
 def _task_problems(recipe: Any, registry: Registry, model: nn.Module) -> list[str]:

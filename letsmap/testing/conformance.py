@@ -1,6 +1,7 @@
 """``KindConformance``: the tests every registered kind passes, parametrised by the ``letsmap.testing`` pytest
 plugin. Its config builds from its defaults and round-trips through its JSON Schema; what its factory
-returns meets the slot's contract (``letsmap.testing.probes``) and gradients reach what it trains."""
+returns meets the slot's contract (``letsmap.testing.probes``) and gradients reach what it trains; a
+backbone also takes every path the model takes through it (``letsmap.testing.backbone_paths``)."""
 
 from __future__ import annotations
 
@@ -14,7 +15,8 @@ import torch
 from pydantic import BaseModel
 
 from letsmap.slots import RegisteredPlugin
-from letsmap.testing.plugin import registered
+from letsmap.testing.backbone_paths import BACKBONE_PATHS, BackboneMaker
+from letsmap.testing.plugin import loaded, registered
 from letsmap.testing.probes import PROBES, TRAINED
 
 
@@ -36,7 +38,9 @@ class KindConformance:
     def test_every_provider_registers_kinds(self) -> None:
         found = {entry.provider for entry in registered()}
         absent = [name for name in self.providers or () if name not in found]
-        assert not absent, f"no kinds registered by {', '.join(absent)}: is it installed with its letsmap entry points?"
+        skipped = [line for line in loaded().skipped if any(name in line for name in absent)]
+        why = "".join(f"\n  {line}" for line in skipped) or " is it installed with its letsmap entry points?"
+        assert not absent, f"no kinds registered by {', '.join(absent)}:{why}"
 
     def test_config_round_trips_through_its_json_schema(self, letsmap_kind: RegisteredPlugin) -> None:
         jsonschema = pytest.importorskip("jsonschema")
@@ -64,3 +68,10 @@ class KindConformance:
             assert all(p.grad is None or torch.isfinite(p.grad).all() for p in trained), "non-finite gradients"
             assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in trained), "no parameter got a gradient"
 
+
+    def test_backbone_takes_every_path_of_the_model(
+        self, letsmap_backbone_path: tuple[RegisteredPlugin, str], tmp_path: Path
+    ) -> None:
+        """One path of ``BACKBONE_PATHS`` (masked pass, both pathways, freezing, checkpoints, the model) at ``tiny``."""
+        entry, path = letsmap_backbone_path
+        BACKBONE_PATHS[path](BackboneMaker(entry, registered(), dict(self.configs.get(entry.spec.kind, {}))), tmp_path)

@@ -12,7 +12,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from letsmap.backbone import Backbone
+from letsmap.backbone import Backbone, map_problems
 from letsmap.engine.loggers import RunLogger
 from letsmap.geometry.voxels import VoxelGridSpec
 from letsmap.parts import (
@@ -45,9 +45,8 @@ def backbone(part: nn.Module) -> Probed:
     m = part.input_multiple
     images = torch.rand(BATCH, 3, m, 2 * m)
     maps = part(images)
-    assert len(maps) == len(part.strides) == len(part.channels)
-    for features, channels, stride in zip(maps, part.channels, part.strides, strict=True):
-        assert tuple(features.shape) == (BATCH, channels, m // stride, 2 * m // stride)
+    problems = map_problems(part, maps, images)
+    assert not problems, f"{type(part).__name__} on images {list(images.shape)}: " + "; ".join(problems)
     return part, sum(features.float().mean() for features in maps)
 
 
@@ -56,9 +55,12 @@ def adapter(builder: Callable[[FeatureSpec], Adapter]) -> Probed:
     part = builder(FeatureSpec(strides=strides, channels=channels))
     assert isinstance(part, Adapter), f"an adapter builder returns a letsmap.parts.Adapter, got {type(part)}"
     out = part([torch.randn(BATCH, c, SIZE // s, SIZE // s) for c, s in zip(channels, strides, strict=True)])
-    assert isinstance(out, FeatureMap) and out.stride == part.out_stride
+    name = type(part).__name__
+    assert isinstance(out, FeatureMap), f"{name} returns {type(out).__name__}, not a letsmap.parts.FeatureMap"
+    assert out.stride == part.out_stride, f"{name}: its FeatureMap's stride {out.stride} is not out_stride"
     side = SIZE // part.out_stride
-    assert tuple(out.features.shape) == (BATCH, part.out_channels, side, side)
+    want = [BATCH, part.out_channels, side, side]
+    assert list(out.features.shape) == want, f"{name}: features {list(out.features.shape)}, want {want}"
     return part, out.features.mean()
 
 
@@ -68,7 +70,9 @@ def field(builder: Callable[[int], DensityField]) -> Probed:
     span, low = torch.tensor([2.0, 2.0, part.far - part.near]), torch.tensor([-1.0, -1.0, part.near])
     points = torch.rand(BATCH, 16, 3) * span + low  # in front of the camera, between near and far
     sigma = part(feature_map(), points, INTRINSICS, (SIZE, SIZE))
-    assert tuple(sigma.shape) == (BATCH, 16) and bool((sigma >= 0).all()), "sigma [B, N] >= 0"
+    name = type(part).__name__
+    assert list(sigma.shape) == [BATCH, 16], f"{name}: sigma {list(sigma.shape)}, want [B, N] = [{BATCH}, 16]"
+    assert bool((sigma >= 0).all()), f"{name}: sigma must be >= 0"
     return part, sigma.mean()
 
 
@@ -78,9 +82,13 @@ def lifting(builder: Callable[[int], Lifting]) -> Probed:
     features = feature_map()
     density = torch.rand(BATCH, 1, *GRID.shape) + 0.1
     voxels = part(features, INTRINSICS, (SIZE, SIZE), GRID, density)
-    assert isinstance(voxels, VoxelFeatures)
-    assert tuple(voxels.features.shape) == (BATCH, part.out_channels, *GRID.shape)
-    assert tuple(voxels.valid.shape) == (BATCH, 1, *GRID.shape) and voxels.valid.dtype == torch.bool
+    name = type(part).__name__
+    assert isinstance(voxels, VoxelFeatures), f"{name} returns {type(voxels).__name__}, not letsmap.parts.VoxelFeatures"
+    want = [BATCH, part.out_channels, *GRID.shape]
+    assert list(voxels.features.shape) == want, f"{name}: features {list(voxels.features.shape)}, want {want}"
+    want = [BATCH, 1, *GRID.shape]
+    assert list(voxels.valid.shape) == want, f"{name}: valid {list(voxels.valid.shape)}, want {want}"
+    assert voxels.valid.dtype == torch.bool, f"{name}: valid is {voxels.valid.dtype}, want torch.bool"
     return part, voxels.features.mean()
 
 
@@ -92,10 +100,14 @@ def head(builder: Callable[[HeadInputs], nn.Module]) -> Probed:
     if takes is VoxelFeatures:
         voxels = VoxelFeatures(torch.randn(BATCH, CHANNELS, *GRID.shape), torch.ones(BATCH, 1, *GRID.shape, dtype=bool))
         out = part(voxels)
-        assert isinstance(out, BevPrediction) and out.logits.dim() == 4 and out.logits.shape[0] == BATCH
+        name = type(part).__name__
+        assert isinstance(out, BevPrediction), f"{name} returns {type(out).__name__}, not letsmap.parts.BevPrediction"
+        shape = list(out.logits.shape)
+        assert len(shape) == 4 and shape[0] == BATCH, f"{name}: logits {shape}, want [B, K, Z, X] with B = {BATCH}"
         return part, out.logits.mean()
     pixels = part(feature_map().features, (SIZE, SIZE))
-    assert tuple(pixels.shape) == (BATCH, 3, SIZE, SIZE)
+    want = [BATCH, 3, SIZE, SIZE]
+    assert list(pixels.shape) == want, f"{type(part).__name__}: pixels {list(pixels.shape)}, want {want} [N, 3, H, W]"
     return part, pixels.mean()
 
 
