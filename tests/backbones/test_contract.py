@@ -99,3 +99,24 @@ def test_the_slot_probe_names_the_map_that_is_off() -> None:
 
     with pytest.raises(AssertionError, match=r"InputMaskedBackbone on images \[2, 3, 32, 64\]: map 2 \(stride 32\)"):
         probe(REGISTRY.build("backbone", contract_plugins.LyingConfig()))
+
+
+def test_the_kit_says_why_a_package_whose_backbone_defines_forward_registers_nothing(tmp_path, monkeypatch) -> None:
+    from letsmap.testing import conformance
+    from tests.core.test_plugins import write_distribution
+
+    source = (
+        "from letsmap.api import InputMaskedBackbone\n"
+        "class OwnForward(InputMaskedBackbone):\n"
+        "    def forward(self, images):\n"
+        "        return self.encoder(images)\n"
+    )
+    write_distribution(tmp_path, "own-forward", {"b": "own_forward"}, {"own_forward": source})
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.warns(Warning, match="own-forward"):
+        loaded = load_plugins(autoload=True)
+    monkeypatch.setattr(conformance, "loaded", lambda: loaded)
+    monkeypatch.setattr(conformance, "registered", lambda: loaded.registry)
+    kit = type("Kit", (conformance.KindConformance,), {"providers": ("own-forward",)})()
+    with pytest.raises(AssertionError, match="no kinds registered by own-forward:\n.*OwnForward defines forward"):
+        kit.test_every_provider_registers_kinds()
