@@ -33,7 +33,9 @@ def _finetune(out: Path, cache: Path, *overrides: str) -> list[int]:
 
     def build_model(cfg: object, registry: object) -> torch.nn.Module:
         model = letsmap_builders().build_model(cfg, registry)
-        model.backbone.encoder.register_forward_hook(lambda _, inputs, __: passes.append(inputs[0].shape[0]))
+        model.backbone.encoder.register_forward_hook(  # not validate's shape check on the meta model
+            lambda _, inputs, __: None if inputs[0].is_meta else passes.append(inputs[0].shape[0])
+        )
         return model
 
     builders = ModelBuilders(build_model=build_model, build_pretexts=letsmap_builders().build_pretexts)
