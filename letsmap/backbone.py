@@ -222,14 +222,14 @@ class Backbone(nn.Module, ABC):
     def neck_maps(
         self, maps: list[Tensor], image_size: tuple[int, int], necks: Sequence[nn.Module | None]
     ) -> list[list[Tensor]]:
-        """The encoder's ``maps`` of ``image_size`` images -> the three feature maps through each of ``necks``.
+        """The encoder's ``maps`` of ``image_size`` images -> the feature maps through each of ``necks``.
 
         Without a neck of its own (a CNN) the encoder's maps are the feature maps, for every entry (all None).
         """
         return [maps for _ in necks]
 
     def trainable_neck(self) -> nn.Module | None:
-        """The layers on top of the encoder that map its output to the three maps, if it has any.
+        """The layers on top of the encoder that map its output to the feature maps, if it has any.
 
         A pathway may own a copy (``model.pathway_necks = "per_pathway"``) so that on a frozen encoder
         no trained layer is shared between the pathways. CNN backbones have none (None).
@@ -251,7 +251,7 @@ class Backbone(nn.Module, ABC):
         return self
 
     def load_checkpoint(self, path: Path, strict: bool = True) -> LoadReport:
-        """Load weights from ``path`` (any layout :meth:`adapt_checkpoint` knows); see the module doc."""
+        """Load weights from ``path`` (any layout :meth:`adapt_checkpoint` knows); see ``letsmap.weights``."""
         target, state, layout = self.adapt_checkpoint(read_state_dict(path))
         encoder_prefix = "" if target is self.encoder else "encoder."
         return load_matching(
