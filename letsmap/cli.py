@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from functools import partial
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -19,7 +20,8 @@ from letsmap.commands import experiment as experiment_commands
 from letsmap.commands import weights as weights_commands
 from letsmap.commands.context import SetOption, load_or_exit, plugins_loaded, set_autoload
 from letsmap.commands.plugin_commands import PluginCommandsGroup
-from letsmap.engine.preflight import data_problems, run_problems
+from letsmap.engine.preflight import recipe_problems
+from letsmap.experiment import check_sweep, is_sweep_file
 from letsmap.model import build_model
 from letsmap.recipe import RecipeError, load_recipe, recipe_schema
 from letsmap.slots import PluginSpec
@@ -60,18 +62,24 @@ def recipe_validate(
     ] = False,
 ) -> None:
     """Validate recipes as ``recipe run`` would before training (with the same ``--set`` overrides, applied to
-    each file); every problem of every file, exit 1 on any."""
+    each file), and sweep files (``*.sweep.toml`` / ``.json``) as ``experiment validate`` does; every problem of
+    every file, exit 1 on any."""
     loaded = plugins_loaded()
     failures = 0
     for path in recipes:
         try:
+            if is_sweep_file(path):
+                if set_:
+                    raise RecipeError(path, ["--set applies to recipes; a sweep sets its runs' overrides itself"])
+                check = partial(experiment_commands.check_one, with_data=data)
+                _, runs = check_sweep(path, experiment_commands.default_out(path), check)
+                console.print(f"{path}: ok (a sweep of {len(runs)} runs)", soft_wrap=True)
+                continue
             recipe = load_recipe(path, loaded.registry, set_ or []).recipe
-            problems = run_problems(recipe, loaded.registry, build_model)
-            if data and not problems:
-                problems = data_problems(recipe, loaded.registry.build("dataset", recipe.data))
+            problems = recipe_problems(recipe, loaded.registry, build_model, data)
             if problems:
                 raise RecipeError(path, problems)
-            console.print(f"{path}: ok")
+            console.print(f"{path}: ok", soft_wrap=True)
         except RecipeError as error:
             failures += 1
             typer.echo(str(error), err=True)

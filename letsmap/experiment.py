@@ -106,6 +106,13 @@ def _repeated(values: Sequence[Any]) -> list[str]:
     return [key for key, count in seen.items() if count > 1]
 
 
+SWEEP_SUFFIXES = (".sweep.toml", ".sweep.json")  # how ``recipe validate`` tells a sweep from a recipe
+
+
+def is_sweep_file(path: Path) -> bool:
+    return path.name.endswith(SWEEP_SUFFIXES)
+
+
 def load_sweep(path: Path) -> SweepConfig:
     """Read and validate a sweep file."""
     try:
@@ -147,18 +154,12 @@ def plan_runs(sweep: SweepConfig, out: Path) -> list[SweepRun]:
     return runs
 
 
-def run_sweep(
-    sweep_path: Path,
-    out: Path,
-    run: RunFunction,
-    log: Callable[[str], None] = print,
-    check: CheckFunction | None = None,
-) -> Path:
-    """Run every pending run of a sweep, then write the comparison table; returns the Markdown path.
-
-    With ``check``, every pending run is checked before the first one starts (a bad grid point
-    found after hours of training the others wastes them); one RecipeError lists all problems.
-    """
+def check_sweep(
+    sweep_path: Path, out: Path, check: CheckFunction | None = None
+) -> tuple[SweepConfig, list[SweepRun]]:
+    """The sweep and its planned runs, after the checks ``run_sweep`` makes before the first run: no result in
+    ``out`` made with other overrides, and (with ``check``) every pending run's recipe; one RecipeError lists
+    every problem."""
     sweep = load_sweep(sweep_path)
     base = (sweep_path.parent / sweep.base).resolve()
     runs = plan_runs(sweep, out)
@@ -173,6 +174,23 @@ def run_sweep(
             problems += [f"{item.arm} seed {item.seed}: {p}" for p in error.problems]
     if problems:
         raise RecipeError(sweep_path, problems)
+    return sweep, runs
+
+
+def run_sweep(
+    sweep_path: Path,
+    out: Path,
+    run: RunFunction,
+    log: Callable[[str], None] = print,
+    check: CheckFunction | None = None,
+) -> Path:
+    """Run every pending run of a sweep, then write the comparison table; returns the Markdown path.
+
+    With ``check``, every pending run is checked before the first one starts (a bad grid point
+    found after hours of training the others wastes them); one RecipeError lists all problems.
+    """
+    sweep, runs = check_sweep(sweep_path, out, check)
+    base = (sweep_path.parent / sweep.base).resolve()
     for i, item in enumerate(runs, 1):
         result_file = item.out / "result.json"
         if result_file.is_file():

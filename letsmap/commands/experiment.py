@@ -1,19 +1,20 @@
-"""``letsmap experiment run SWEEP``: every arm x seed of a sweep through the engine, then one table."""
+"""``letsmap experiment run SWEEP``: every arm x seed of a sweep through the engine, then one table;
+``letsmap experiment validate SWEEP``: what ``run`` checks before its first run."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping
+from functools import partial
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from letsmap.commands.context import plugins_loaded
-from letsmap.engine.preflight import data_problems, run_problems
+from letsmap.engine.preflight import recipe_problems
 from letsmap.engine.run_folder import RunFolder
 from letsmap.engine.runner import run_recipe
-from letsmap.errors import LetsMapError
-from letsmap.experiment import failed_runs, run_sweep
+from letsmap.experiment import check_sweep, failed_runs, run_sweep
 from letsmap.model import build_model
 from letsmap.recipe import RecipeError, load_recipe
 
@@ -28,28 +29,30 @@ def run_one(recipe: Path, overrides: list[str], out: Path) -> Mapping[str, float
     return results[loaded.recipe.stages[-1].name]
 
 
-def check_one(recipe: Path, overrides: list[str]) -> None:
-    """Everything ``recipe run`` checks before training, for one sweep run: the recipe, then its data (the
-    dataset read, or generated, once per data section; each stage's labelled windows against its batch)."""
+def check_one(recipe: Path, overrides: list[str], with_data: bool = True) -> None:
+    """Everything ``recipe run`` checks before training, for one sweep run: the recipe, then (``with_data``) its
+    data (the dataset read, or generated, once per data section; each stage's labelled windows against its batch)."""
     registry = plugins_loaded().registry
     loaded = load_recipe(recipe, registry, overrides)
-    problems = run_problems(loaded.recipe, registry, build_model)
-    if not problems:
-        try:
-            problems = data_problems(loaded.recipe, registry.build("dataset", loaded.recipe.data))
-        except (LetsMapError, ValueError) as error:  # a dataset that cannot be read: this point's problem
-            problems = [f"data: {error}"]
+    problems = recipe_problems(loaded.recipe, registry, build_model, with_data)
     if problems:
         raise RecipeError(recipe, problems)
+
+
+def default_out(sweep: Path) -> Path:
+    return Path("runs") / "sweeps" / sweep.stem
+
+
+OutOption = Annotated[Path | None, typer.Option("--out", help="Output folder (default runs/sweeps/<file stem>).")]
 
 
 @app.command("run")
 def run(
     sweep: Annotated[Path, typer.Argument(help="Sweep file (TOML or JSON), see letsmap.experiment.")],
-    out: Annotated[Path | None, typer.Option("--out", help="Output folder (default runs/sweeps/<file stem>).")] = None,
+    out: OutOption = None,
 ) -> None:
     """Run a sweep (finished runs are skipped) and write results.md / results.csv (exit 1 if a run failed)."""
-    out = out or Path("runs") / "sweeps" / sweep.stem
+    out = out or default_out(sweep)
     try:
         table = run_sweep(sweep, out, run_one, log=typer.echo, check=check_one)
     except RecipeError as error:
@@ -62,3 +65,19 @@ def run(
         typer.echo(f"{len(failed)} run(s) failed, the others finished: {', '.join(failed)} (see failed.json in "
                    "each run's folder)", err=True)
         raise typer.Exit(1)
+
+
+@app.command("validate")
+def validate(
+    sweep: Annotated[Path, typer.Argument(help="Sweep file (TOML or JSON), see letsmap.experiment.")],
+    out: OutOption = None,
+    data: Annotated[bool, typer.Option("--data", help="Also read (or generate) each grid point's dataset.")] = False,
+) -> None:
+    """Check a sweep as ``experiment run`` does before its first run: the file, every planned run's recipe
+    (``--data``: and its data), and results in ``--out`` left by another sweep; exit 1 listing every problem."""
+    try:
+        _, runs = check_sweep(sweep, out or default_out(sweep), partial(check_one, with_data=data))
+    except RecipeError as error:
+        typer.echo(str(error), err=True)
+        raise typer.Exit(1) from None
+    typer.echo(f"{sweep}: ok ({len(runs)} runs)")

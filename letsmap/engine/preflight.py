@@ -231,6 +231,18 @@ def data_problems(recipe: Any, source: DatasetSource) -> list[str]:
     return problems
 
 
+def recipe_problems(recipe: Any, registry: Registry, build_model: ModelFactory, with_data: bool) -> list[str]:
+    """What ``recipe run`` refuses before training: ``run_problems``, then (``with_data``, and only when those
+    pass) ``data_problems`` of the dataset read or generated; a dataset that cannot be read is one problem."""
+    problems = run_problems(recipe, registry, build_model)
+    if with_data and not problems:
+        try:
+            problems = data_problems(recipe, registry.build("dataset", recipe.data))
+        except (LetsMapError, ValueError) as error:
+            problems = [f"data: {error}"]
+    return problems
+
+
 def check_runnable(recipe: Any, registry: Registry, build_model: ModelFactory, processes: int = 1) -> None:
     """Raise RecipeRunError listing every problem ``run_problems`` finds."""
     problems = run_problems(recipe, registry, build_model, processes)
