@@ -48,6 +48,7 @@ from letsmap.backbone import Backbone
 from letsmap.data.batch import Batch
 from letsmap.geometry.camera import pixel_grid
 from letsmap.geometry.voxels import VoxelGridSpec
+from letsmap.model_layout import layout_problem
 from letsmap.parts import (
     MODEL_OUTPUTS,
     Adapter,
@@ -151,12 +152,15 @@ class LetsMapModel(nn.Module):
         bev_head: str = "bev",
     ) -> None:
         super().__init__()
-        if geometric is None and semantic is None:
-            raise ValueError("model: at least one of the geometric and semantic pathways is needed")
-        if lifting is None and (semantic is not None or heads):
-            raise ValueError("model: the semantic pathway and heads read lifted voxels: they need model.lifting")
-        if (lifting is None) != (grid is None):
-            raise ValueError("model: a lifting and a voxel grid come together (model.lifting, model.voxel_grid)")
+        problem = layout_problem(
+            geometric=geometric is not None,
+            semantic=semantic is not None,
+            lifting=lifting is not None,
+            grid=grid is not None,
+            heads=heads,
+        )
+        if problem is not None:
+            raise ValueError(problem)
         self.backbone, self.geometric, self.semantic, self.lifting = backbone, geometric, semantic, lifting
         self.heads = nn.ModuleDict(heads)
         self.grid = grid
@@ -394,8 +398,6 @@ class LetsMapModel(nn.Module):
 
 def build_model(cfg: BaseModel, registry: Registry) -> LetsMapModel:
     """Assemble a model from the ``model`` section of a validated recipe."""
-    if cfg.geometric is None and cfg.semantic is None:  # checked first: the lifting's input comes from one of them
-        raise ValueError("model: at least one of model.geometric and model.semantic is needed")
     backbone = registry.build("backbone", cfg.backbone)
     geometric = semantic = None
     if cfg.geometric is not None:

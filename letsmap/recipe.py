@@ -36,6 +36,7 @@ from pydantic import (
 )
 
 from letsmap.errors import LetsMapError
+from letsmap.model_layout import layout_problem
 from letsmap.palette import BEV_CLASSES
 from letsmap.registry import Registry, nearest_kind
 from letsmap.slots import SLOTS, Slot
@@ -121,19 +122,20 @@ class ModelRecipeBase(Strict):
     )
 
     @model_validator(mode="after")
-    def _lifting_where_needed(self) -> ModelRecipeBase:
-        lifting, grid = getattr(self, "lifting", None), getattr(self, "voxel_grid", None)
-        if lifting is None:
-            needs = [f"model.heads.{name}" for name in getattr(self, "heads", {})]
-            needs += ["model.semantic"] * (getattr(self, "semantic", None) is not None)
-            needs += ["model.voxel_grid"] * (grid is not None)
-            if needs:
-                raise ValueError(
-                    f"model.lifting is not set, but {', '.join(needs)} need it (they read lifted voxels): set "
-                    'model.lifting (e.g. { kind = "uniform" }), or remove them for a geometry-only model'
-                )
-        elif grid is None:
+    def _parts_fit_together(self) -> ModelRecipeBase:
+        """A lifting without a voxel grid gets the default grid; then ``model_layout.layout_problem``."""
+        lifting = getattr(self, "lifting", None)
+        if lifting is not None and getattr(self, "voxel_grid", None) is None:
             self.voxel_grid = VoxelGridConfig()
+        problem = layout_problem(
+            geometric=getattr(self, "geometric", None) is not None,
+            semantic=getattr(self, "semantic", None) is not None,
+            lifting=lifting is not None,
+            grid=getattr(self, "voxel_grid", None) is not None,
+            heads=getattr(self, "heads", {}),
+        )
+        if problem is not None:
+            raise ValueError(problem)
         return self
 
     @model_validator(mode="after")

@@ -107,8 +107,9 @@ def test_requires_may_be_a_function_of_the_config() -> None:
 def test_a_misspelled_capability_is_an_error_when_the_plugin_declares_it() -> None:
     with pytest.raises(ValueError, match="masks"):
         api.Requires(masks=True)
-    with pytest.raises(ValueError, match="head_role"):
-        api.Provides(head_role="semantic")
+    with pytest.raises(ValueError, match="head_role"):  # roles are an open set of names, but names
+        api.Provides(head_role="Semantic BEV")
+    assert api.Provides(head_role="semantic").head_role == "semantic"  # a role of a plugin's own
 
 
 def test_registration_refuses_requires_that_are_not_typed() -> None:

@@ -118,14 +118,12 @@ def test_schema_lists_the_kinds_of_each_slot(registry) -> None:
         assert f'"const": "{kind}"' in text
 
 
-def test_recipe_without_either_pathway_validates_but_build_model_names_the_problem(registry) -> None:
-    from letsmap.model import build_model
-
+def test_recipe_without_either_pathway_is_refused_when_validated(registry) -> None:
+    """The same check (letsmap.model_layout) as a model assembled in code gets, at validation."""
     data = toy_recipe()
     data["model"].pop("geometric")
-    recipe = validate_recipe(data, registry)
-    with pytest.raises(ValueError, match=r"model\.geometric and model\.semantic"):
-        build_model(recipe.model, registry)
+    with pytest.raises(RecipeError, match=r"model: at least one of model\.geometric and model\.semantic is needed"):
+        validate_recipe(data, registry)
 
 
 def test_schedule_milestones_must_increase(registry) -> None:
