@@ -26,7 +26,9 @@ from letsmap.data.formats.images import (
 from letsmap.data.formats.plausible import check_finite, check_intrinsics, check_pose, check_rotation
 from letsmap.data.frame_split import ValFrames, WindowSplit
 from letsmap.data.image_fit import FitMode, ImageFit
+from letsmap.data.label_strategy import LabelStrategy, SelectionProgress, WindowPool
 from letsmap.data.source import DatasetSource
+from letsmap.data.splits import seeded_order
 from letsmap.data.window_frames import check_camera_offsets, window_offsets
 from letsmap.engine.loggers import LoggerBuilder, RunLogger
 from letsmap.engine.run_folder import RunFolder, file_in_the_way, temporary_path
@@ -107,6 +109,9 @@ __all__ = [
     "Batch",
     "RunLogger",
     "LoggerBuilder",
+    "LabelStrategy",
+    "WindowPool",
+    "SelectionProgress",
     # errors a plugin raises for input it refuses (a ValueError does too)
     "LetsMapError",
     # geometry (conventions: docs/geometry.md)
@@ -137,6 +142,8 @@ __all__ = [
     "WindowSplit",
     "check_camera_offsets",
     "window_offsets",
+    # label selection: the seeded order of a pool that the recipe's fraction mode draws from
+    "seeded_order",
     # files of a dataset: images, index masks and KITTI depth PNGs, and the checks and errors of reading them
     "DataFormatError",
     "MissingDataError",

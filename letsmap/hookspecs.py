@@ -65,6 +65,12 @@ def letsmap_loggers() -> Sequence[PluginSpec]:
 
 
 @hookspec
+def letsmap_label_strategies() -> Sequence[PluginSpec]:
+    """Label-selection strategies (``letsmap.data.label_strategy.LabelStrategy``): which windows of an unlabelled
+    pool ``letsmap labels select`` sends to the annotators. Called once at loading."""
+
+
+@hookspec
 def letsmap_cli(app: typer.Typer) -> None:
     """Add commands to the ``letsmap`` command line, as pytest's ``pytest_addoption`` adds options: register
     commands or groups on ``app`` (``app.add_typer(group, name="data")``); a group named like a built-in one

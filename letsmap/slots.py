@@ -11,7 +11,7 @@ from pydantic import BaseModel
 from letsmap.capabilities import Provides, Requires
 from letsmap.errors import LetsMapError
 
-Slot = Literal["backbone", "adapter", "field", "lifting", "pretext", "head", "dataset", "logger"]
+Slot = Literal["backbone", "adapter", "field", "lifting", "pretext", "head", "dataset", "logger", "label_strategy"]
 SLOTS: tuple[Slot, ...] = get_args(Slot)
 
 # The hook that yields the specs of each slot (see letsmap.hookspecs).
@@ -24,6 +24,7 @@ SLOT_HOOKS: dict[Slot, str] = {
     "head": "letsmap_heads",
     "dataset": "letsmap_datasets",
     "logger": "letsmap_loggers",
+    "label_strategy": "letsmap_label_strategies",
 }
 
 

@@ -48,6 +48,14 @@ class DatasetSource(ABC):
     def window(self, sample_id: str) -> Sample:
         """The window starting at ``sample_id``: images ``[T, C, 3, H, W]``, poses, labels."""
 
+    def unlabelled_window(self, sample_id: str) -> Sample:
+        """The window at ``sample_id`` with its images, cameras and poses only: no BEV label, FV mask, visibility
+        or depth read (what ``letsmap labels select`` encodes before anything is annotated)."""
+        raise ValueError(
+            f"{type(self).__name__} cannot read a window without its labels, which a label strategy that reads "
+            "features needs: choose one that does not (random, spread)"
+        )
+
     def bev_extent(self) -> BevSpec | None:
         """Where the BEV labels of ``window`` lie in camera 0's frame; None without labels (or unknown)."""
         return None

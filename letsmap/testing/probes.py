@@ -13,6 +13,7 @@ import torch
 from torch import Tensor, nn
 
 from letsmap.backbone import Backbone
+from letsmap.data.label_strategy import LabelStrategy, WindowPool
 from letsmap.engine.loggers import RunLogger
 from letsmap.geometry.voxels import VoxelGridSpec
 from letsmap.parts import (
@@ -111,9 +112,23 @@ def logger(builder: Callable[[Path], RunLogger], root: Path) -> None:
     run_logger.close()
 
 
+def label_strategy(strategy: LabelStrategy) -> None:
+    """A strategy picks ``budget`` distinct ids of a pool of two sequences, the same ones for the same seed."""
+    assert isinstance(strategy, LabelStrategy), f"a label strategy factory returns a LabelStrategy: {type(strategy)}"
+    pool = WindowPool(
+        {"a": tuple(f"a;{i:04d}" for i in range(12)), "b": tuple(f"b;{i:04d}" for i in range(8))},
+        torch.randn(20, CHANNELS, generator=torch.Generator().manual_seed(0)) if strategy.features else None,
+    )
+    reports: list[tuple[int, int]] = []
+    first = list(strategy.select(pool, 5, 3, lambda done, total: reports.append((done, total))))
+    assert len(set(first)) == 5 and set(first) <= set(pool.ids), f"5 distinct ids of the pool, got {first}"
+    assert sorted(strategy.select(pool, 5, 3, lambda done, total: None)) == sorted(first), "the same seed, other ids"
+    assert reports and reports[-1] == (5, 5), f"progress ends at (budget, budget), got {reports[-1:]}"
+
+
 # slot -> probe of what its factory returns (a part, or a part builder); datasets need files, see their tests
 PROBES: dict[str, Callable[..., Any]] = {
     "backbone": backbone, "adapter": adapter, "field": field, "lifting": lifting, "head": head,
-    "pretext": pretext, "logger": logger,
+    "pretext": pretext, "logger": logger, "label_strategy": label_strategy,
 }  # fmt: skip
 TRAINED = ("backbone", "adapter", "field", "lifting", "head")

@@ -301,14 +301,20 @@ class Kitti360Source(DatasetSource):
         sequence, frames = self._frames_of_window(sample_id)
         return self._sample(sample_id, sequence, self.cameras, frames)
 
+    def unlabelled_window(self, sample_id: str) -> Sample:
+        sequence, frames = self._frames_of_window(sample_id)
+        return self._sample(sample_id, sequence, self.cameras, frames, truth=False)
+
     def frame(self, sample_id: str) -> Sample:
         if sample_id not in self.frame_ids:
             raise KeyError(f"kitti360: {sample_id} is not a posed frame with a {self.cameras[0].name} image")
         sequence, frame = kitti360_layout.sequence_of(sample_id)
         return self._sample(sample_id, sequence, self.cameras[:1], [[frame]])
 
-    def _sample(self, sample_id: str, sequence: str, cameras: list[_Camera], frames: list[list[int]]) -> Sample:
-        """The images ``frames [T][C]`` of ``cameras`` with their poses and the labels of ``sample_id``."""
+    def _sample(
+        self, sample_id: str, sequence: str, cameras: list[_Camera], frames: list[list[int]], truth: bool = True
+    ) -> Sample:
+        """The images ``frames [T][C]`` of ``cameras`` with their poses and (``truth``) the labels and depth."""
         images = np.stack([np.stack([self._image(c, sequence, f) for c, f in zip(cameras, row, strict=True)])
                            for row in frames])
         sample = Sample(
@@ -319,6 +325,8 @@ class Kitti360Source(DatasetSource):
                                    dtype=torch.float64),  # [T, C, 4, 4]
             sample_id=sample_id,
         )
+        if not truth:
+            return sample
         if self.config.bev_root is not None:
             sample.bev = torch.from_numpy(self._bev(sample_id))
         if self.config.fv_masks:

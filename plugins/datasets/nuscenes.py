@@ -187,13 +187,21 @@ class NuScenesSource(DatasetSource):
         return read_split(release_split_path(self.config.bev_root, name))
 
     def window(self, sample_id: str) -> Sample:
+        return self._sample(sample_id, self._complete_window(sample_id))
+
+    def unlabelled_window(self, sample_id: str) -> Sample:
+        return self._sample(sample_id, self._complete_window(sample_id), truth=False)
+
+    def _complete_window(self, sample_id: str) -> list[list[str]]:
+        """The sample_data tokens ``[T][C]`` of the window starting at ``sample_id``."""
         frames = self._window_frames(sample_id) if sample_id in self.samples else None
         if frames is None:
             raise KeyError(f"nuscenes: {sample_id} is not the start of a complete window")
-        return self._sample(sample_id, frames)
+        return frames
 
-    def _sample(self, sample_id: str, frames: list[list[str]]) -> Sample:
-        """Images of the sample_data tokens ``frames [T][C]`` with their poses, and the BEV label of ``sample_id``."""
+    def _sample(self, sample_id: str, frames: list[list[str]], truth: bool = True) -> Sample:
+        """Images of the sample_data tokens ``frames [T][C]`` with their poses, and (``truth``) the BEV label of
+        ``sample_id``."""
         fits = []
         images = []  # [T][C] fitted RGB
         for step in frames:
@@ -222,7 +230,7 @@ class NuScenesSource(DatasetSource):
             ]), dtype=torch.float64),  # [T, C, 4, 4]
             sample_id=sample_id,
         )
-        if self.config.bev_root is not None:
+        if truth and self.config.bev_root is not None:
             record = self.ortho.images.get(sample_id)
             bev = read_bev_label(self.config.bev_root, record, self.config.bev.crop) if record else None
             if bev is None:
