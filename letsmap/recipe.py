@@ -155,11 +155,16 @@ class ModelRecipeBase(Strict):
 class LabelsConfig(Strict):
     """Which labelled frames a stage trains on (see letsmap.data.splits)."""
 
-    mode: Literal["all", "fraction", "per_group", "fixed"] = "all"
+    mode: Literal["all", "fraction", "per_group", "fixed", "file"] = "all"
     fraction: float = Field(1.0, gt=0, le=1)  # for mode 'fraction' (0.01 = 1 %)
     set_index: int = Field(0, ge=0)  # which random set of that fraction (the paper uses 3)
     seed: int = 0
     fixed_name: str | None = None  # for mode 'fixed', e.g. SkyEye's "train_1"
+    path: Path | None = Field(
+        None,
+        description="for mode 'file': a label split written by 'letsmap labels select' (the format of a run's "
+        "labels/*.json); a relative path is relative to the working directory, as init_from and data.cache are",
+    )
     pool: Literal["windows", "frames"] = Field(
         "windows",
         description="what finetuning draws its labels and validation frames from: 'windows', the labelled frames "
@@ -169,9 +174,11 @@ class LabelsConfig(Strict):
     )
 
     @model_validator(mode="after")
-    def _fixed_mode_names_its_split(self) -> LabelsConfig:
+    def _mode_names_its_split(self) -> LabelsConfig:
         if self.mode == "fixed" and self.fixed_name is None:
             raise ValueError("mode 'fixed' needs fixed_name, the label release's split (e.g. 'train_1')")
+        if self.mode == "file" and self.path is None:
+            raise ValueError("mode 'file' needs path, a split written by 'letsmap labels select' (e.g. 'split.json')")
         return self
 
 

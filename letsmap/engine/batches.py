@@ -15,7 +15,7 @@ from torch.utils.data import DataLoader
 
 from letsmap.data.batch import Batch, collate
 from letsmap.data.source import DatasetSource, LabelledFrames, WindowDataset
-from letsmap.data.splits import LabelSplit, choose_fixed, choose_one_per_group, choose_percentage
+from letsmap.data.splits import LabelSplit, choose_fixed, choose_from_file, choose_one_per_group, choose_percentage
 from letsmap.recipe import StageRecipe
 
 
@@ -31,10 +31,13 @@ def choose_stage_labels(source: DatasetSource, stage: StageRecipe) -> LabelSplit
     """The labelled training windows of a finetuning stage, as its ``labels`` section says.
 
     The random set is drawn with seed ``labels.seed + labels.set_index`` (sets 0, 1, 2 = the
-    paper's three random sets); for one seed, smaller fractions are subsets of larger ones.
+    paper's three random sets); for one seed, smaller fractions are subsets of larger ones. Mode
+    'file' reads a split ``letsmap labels select`` wrote, each of its ids a labelled training window.
     """
     labels = stage.labels
     pool = source.labelled_ids(stage.train_split)
+    if labels.mode == "file":
+        return choose_from_file(labels.path, source.ids(stage.train_split), pool)
     if labels.mode == "all":
         return choose_percentage(pool, 100.0, labels.seed)
     if labels.mode == "fraction":

@@ -17,6 +17,7 @@ import torch
 from torch import nn
 
 from letsmap.data.source import DatasetSource
+from letsmap.data.splits import LabelSplitError, read_split_file
 from letsmap.engine.batches import stage_source, stage_train_ids
 from letsmap.engine.capability_check import capability_problems
 from letsmap.engine.checkpoint import read_meta
@@ -51,7 +52,7 @@ def unmatched_trainable(model: nn.Module, prefixes: Sequence[str]) -> str | None
 
 
 def stage_problems(recipe: Any) -> list[str]:
-    """Stage names, lengths, ``init_from`` and ``loss_weights``."""
+    """Stage names, lengths, ``init_from``, a label split file and ``loss_weights``."""
     problems = []
     names = [s.name for s in recipe.stages]
     for index, stage in enumerate(recipe.stages):
@@ -62,6 +63,11 @@ def stage_problems(recipe: Any) -> list[str]:
             problems.append(f"{where}: set 'epochs' or 'steps'")
         if stage.init_from is not None:
             problems += _init_from_problems(where, stage.init_from, names[:index], names)
+        if stage.mode == "finetune" and stage.labels.mode == "file":
+            try:
+                read_split_file(stage.labels.path)
+            except LabelSplitError as error:
+                problems.append(f"{where}.labels.path: {error}")
         kinds = {p.kind for p in stage.pretext}
         for kind in stage.loss_weights:
             if kind not in kinds:
