@@ -16,6 +16,7 @@ from letsmap.commands import data as data_commands
 from letsmap.commands import deploy as deploy_commands
 from letsmap.commands import engine as engine_commands
 from letsmap.commands import experiment as experiment_commands
+from letsmap.commands import labels as labels_commands
 from letsmap.commands import weights as weights_commands
 from letsmap.commands.context import SetOption, load_or_exit, plugins_loaded, set_autoload
 from letsmap.commands.plugin_commands import PluginCommandsGroup
@@ -30,6 +31,7 @@ app.add_typer(recipe_app, name="recipe")
 app.add_typer(weights_commands.app, name="weights")
 app.add_typer(data_commands.app, name="data")
 app.add_typer(experiment_commands.app, name="experiment")
+app.add_typer(labels_commands.app, name="labels")
 
 console = Console()
 err_console = Console(stderr=True, soft_wrap=True)

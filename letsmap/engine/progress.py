@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Iterable, Iterator, Sized
+from collections.abc import Callable, Iterable, Iterator, Sized
+from contextlib import contextmanager
 from types import TracebackType
 from typing import TypeVar
 
@@ -69,3 +70,15 @@ def evaluation_progress(batches: Iterable[T], stage: str, enabled: bool) -> Iter
     """The evaluation batches behind a progress bar ("eval <stage>"), so no pass runs silently."""
     total = len(batches) if isinstance(batches, Sized) else None
     yield from track(batches, f"eval {stage}", total=total, console=Console(stderr=True), disable=not enabled)
+
+
+@contextmanager
+def task_progress(description: str, enabled: bool) -> Iterator[Callable[[int, int], None]]:
+    """A progress bar moved by the callback it yields, ``(done, total)``, for work that is no loop of the caller's
+    (a plugin's, such as a label strategy's selection)."""
+    with Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+        console=Console(stderr=True), disable=not enabled,
+    ) as bar:  # fmt: skip
+        task = bar.add_task(description, total=None)
+        yield lambda done, total: bar.update(task, completed=done, total=total)
