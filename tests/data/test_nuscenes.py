@@ -6,9 +6,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from pydantic import ValidationError
 
-from letsmap.builtins.datasets import formats
+from letsmap.builtins.datasets import formats, nuscenes
 from letsmap.builtins.datasets.formats import MissingDataError
 from letsmap.builtins.datasets.formats.nuscenes_tables import quaternion_to_matrix
 from letsmap.builtins.datasets.nuscenes import NuScenesConfig, build_nuscenes, letsmap_datasets
@@ -96,6 +97,17 @@ def test_keyframe_windows_follow_sample_next(tmp_path: Path) -> None:
     np.testing.assert_array_equal(sample.bev.numpy(), bev["scene-A-k0"])
     assert source.labelled_ids("train") == ["scene-A-k0"]
     assert (source.window("scene-A-k1").bev == 255).all()
+
+
+def test_an_unlabelled_window_is_the_window_without_its_label(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    _write_fixture(tmp_path / "nuscenes", tmp_path / "bev")
+    source = build_nuscenes(_config(tmp_path))
+    labelled = source.window("scene-A-k0")
+    monkeypatch.setattr(nuscenes, "read_bev_label", lambda *args: pytest.fail("a label was read"))
+    unlabelled = source.unlabelled_window("scene-A-k0")
+    assert unlabelled.bev is None and torch.equal(unlabelled.images, labelled.images)
+    with pytest.raises(KeyError):
+        source.unlabelled_window("scene-B-k0")
 
 
 def test_sweep_windows_follow_sample_data_next(tmp_path: Path) -> None:
