@@ -46,6 +46,7 @@ def test_the_docs_only_backbone_fails_every_path_of_the_kit_naming_masked_encode
         BACKBONE_PATHS[path](maker("docs_only"), tmp_path)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("kind", "message"),
     [("misdeclared", r"declare channels \[8, 16, 99\] \(channels_by_variant\['tiny'\]\) at strides \[8, 16, 32\], "

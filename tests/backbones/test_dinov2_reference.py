@@ -106,6 +106,7 @@ def chunk_blocks(state: dict[str, torch.Tensor], chunk_size: int) -> dict[str, t
     return out
 
 
+@pytest.mark.slow
 def test_hf_checkpoint_loads_and_matches_hf_with_official_resampling(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import cv2
+import pytest
 from typer.testing import CliRunner
 
 from letsmap.cli import app
@@ -12,6 +13,7 @@ from letsmap.cli import app
 runner = CliRunner()
 
 
+@pytest.mark.slow
 def test_synth_then_preview_writes_the_layout_and_a_mosaic(tmp_path: Path) -> None:
     out = tmp_path / "world"
     result = runner.invoke(app, ["data", "synth", str(out), "--sequences", "2", "--frames", "4", "--size", "24x80"])

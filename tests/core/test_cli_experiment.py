@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from letsmap.cli import app
@@ -12,6 +13,7 @@ from letsmap.cli import app
 TINY_RECIPE = Path(__file__).resolve().parents[1] / "engine" / "tiny_real.toml"
 
 
+@pytest.mark.slow
 def test_sweep_trains_each_seed_and_tabulates(tmp_path: Path) -> None:
     cache = tmp_path / "cache"
     sweep = tmp_path / "sweep.toml"

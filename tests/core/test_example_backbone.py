@@ -68,6 +68,7 @@ def finetuned(plugins: LoadedPlugins, recipe_args: list[str], tmp_path_factory: 
     return out / "checkpoints" / "finetune" / "final.safetensors"
 
 
+@pytest.mark.slow
 def test_the_installed_kind_is_registered_by_its_distribution_and_validates(
     plugins: LoadedPlugins, recipe_args: list[str]
 ) -> None:
@@ -77,6 +78,7 @@ def test_the_installed_kind_is_registered_by_its_distribution_and_validates(
     assert run_problems(recipe, plugins.registry, build_model) == []
 
 
+@pytest.mark.slow
 def test_the_example_passes_the_conformance_kit(site: Path, tmp_path: Path) -> None:
     """Its own tests (every path the model takes, per ``letsmap.testing``), against the installed package."""
     path = os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")])
@@ -88,6 +90,7 @@ def test_the_example_passes_the_conformance_kit(site: Path, tmp_path: Path) -> N
     assert "10 passed" in result.stdout and "skipped" not in result.stdout and "failed" not in result.stdout
 
 
+@pytest.mark.slow
 def test_it_pretrains_finetunes_and_predicts_bev(finetuned: Path, plugins: LoadedPlugins) -> None:
     predictor = torch_predictor(finetuned, plugins, "cpu")
     assert type(predictor.model.backbone).__name__ == "SmallCnnBackbone"
@@ -96,6 +99,7 @@ def test_it_pretrains_finetunes_and_predicts_bev(finetuned: Path, plugins: Loade
     assert logits.shape == (8, 16, 16) and np.isfinite(logits).all()  # 8 classes over the tiny grid's 16 x 16
 
 
+@pytest.mark.slow
 def test_it_exports_to_onnx_matching_pytorch(finetuned: Path, plugins: LoadedPlugins, tmp_path: Path) -> None:
     pytest.importorskip("onnxruntime")
     pytest.importorskip("onnxscript")

@@ -32,6 +32,7 @@ def wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return next(out.glob("letsmap-*.whl"))
 
 
+@pytest.mark.slow
 def test_the_wheel_installs_only_letsmap_with_every_source_file(wheel: Path) -> None:
     names = zipfile.ZipFile(wheel).namelist()
     assert {name.split("/")[0] for name in names} == {"letsmap", "letsmap-0.1.0.dist-info"}
@@ -59,6 +60,7 @@ def _missing_kinds(table: str) -> list[tuple[str, str]]:
     return [(slot, kind) for slot, kind in BUILTIN_KINDS if not any(row[1:3] == [slot, kind] for row in rows)]
 
 
+@pytest.mark.slow
 def test_a_plugins_folder_in_the_working_directory_shadows_no_builtin_of_the_installed_wheel(
     wheel: Path, tmp_path: Path
 ) -> None:
@@ -74,6 +76,7 @@ def test_a_plugins_folder_in_the_working_directory_shadows_no_builtin_of_the_ins
     assert _missing_kinds(_plugins_table(work, env)) == []
 
 
+@pytest.mark.slow
 def test_a_plugins_folder_in_the_working_directory_shadows_no_builtin_of_the_checkout(tmp_path: Path) -> None:
     """The same with the installation the tests run on (an editable one, in development)."""
     assert len(BUILTIN_KINDS) >= 20

@@ -116,6 +116,7 @@ def installed_example(tmp_path_factory) -> Path:
     return site
 
 
+@pytest.mark.slow
 def test_installed_example_package_shows_in_plugins(installed_example: Path) -> None:
     result = _run_cli(installed_example, "plugins")
     assert result.returncode == 0, result.stderr
@@ -123,6 +124,7 @@ def test_installed_example_package_shows_in_plugins(installed_example: Path) -> 
     assert "letsmap-example-head" in row and "head" in row
 
 
+@pytest.mark.slow
 def test_recipe_with_the_example_kind_validates_and_builds(installed_example: Path, tmp_path: Path) -> None:
     """The third-party head in the engine's tiny real recipe: it validates, builds and predicts BEV logits."""
     tiny = Path(__file__).resolve().parents[1] / "engine" / "tiny_real.toml"
@@ -157,6 +159,7 @@ def test_recipe_with_the_example_kind_validates_and_builds(installed_example: Pa
     assert hidden.returncode == 1 and "unknown head kind 'mlp_bev'" in hidden.stderr
 
 
+@pytest.mark.slow
 def test_disable_flag_hides_the_example_package_and_its_commands_go_with_a_builtin(installed_example: Path) -> None:
     result = _run_cli(installed_example, "--disable", "letsmap-example-head", "plugins")
     assert result.returncode == 0, result.stderr
@@ -165,6 +168,7 @@ def test_disable_flag_hides_the_example_package_and_its_commands_go_with_a_built
     assert synth.returncode == 2 and "No such command 'synth'" in synth.stderr
 
 
+@pytest.mark.slow
 def test_the_example_package_passes_the_conformance_suite(installed_example: Path, tmp_path: Path) -> None:
     """Its own tests (LetsMap's letsmap.testing suite over its kinds) against the installed package, as its CI runs."""
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(installed_example), os.environ.get("PYTHONPATH", "")])}
@@ -174,12 +178,14 @@ def test_the_example_package_passes_the_conformance_suite(installed_example: Pat
     assert "3 passed" in result.stdout and "skipped" not in result.stdout
 
 
+@pytest.mark.slow
 def test_no_plugins_flag_hides_the_example_package(installed_example: Path) -> None:
     result = _run_cli(installed_example, "--no-plugins", "plugins")
     assert result.returncode == 0, result.stderr
     assert "mlp_bev" not in result.stdout
 
 
+@pytest.mark.slow
 def test_broken_entry_point_does_not_break_the_cli(tmp_path: Path) -> None:
     write_distribution(tmp_path, "broken-plugin", {"oops": "module_that_does_not_exist"}, {})
     result = _run_cli(tmp_path, "plugins")

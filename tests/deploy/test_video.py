@@ -32,6 +32,7 @@ def decoded_frames(path: Path) -> list[np.ndarray]:
     return frames
 
 
+@pytest.mark.slow
 def test_infer_on_a_20_frame_synthetic_clip_writes_20_side_by_side_frames(
     tiny_checkpoint: Path, tiny_world: list[str], tmp_path: Path
 ) -> None:

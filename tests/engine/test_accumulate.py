@@ -48,6 +48,7 @@ def test_micro_batches_of_a_step_hold_the_windows_of_one_whole_batch() -> None:
         EpochOrder(16, 4, 1, 0, seed=5, accumulate=5)
 
 
+@pytest.mark.slow
 def test_two_micro_batches_of_2_train_like_one_batch_of_4(tmp_path: Path, whole_batches: Path) -> None:
     halves = _run(tmp_path / "halves", *HALVES)
     assert max_difference(final_weights(halves), final_weights(whole_batches)) <= TOLERANCE
@@ -66,6 +67,7 @@ def _worker(rank: int, world_size: int, port: int, out: str) -> None:
     _run(Path(out), *HALVES)
 
 
+@pytest.mark.slow
 def test_two_processes_accumulating_micro_batches_of_1_train_like_one_process(
     tmp_path: Path, whole_batches: Path
 ) -> None:

@@ -27,6 +27,7 @@ def tiny_run(tmp_path_factory: pytest.TempPathFactory, tiny_cache: Path) -> Path
     return out
 
 
+@pytest.mark.slow
 def test_eval_refuses_the_miou_of_a_pretraining_checkpoint_unless_asked(
     tiny_run: Path, tiny_cache: Path, tmp_path: Path
 ) -> None:

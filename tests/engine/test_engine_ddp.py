@@ -7,6 +7,7 @@ import os
 import socket
 from pathlib import Path
 
+import pytest
 import torch
 import torch.multiprocessing as mp
 
@@ -36,6 +37,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_two_gloo_ranks_match_each_other_and_one_process(tmp_path: Path) -> None:
     ddp = tmp_path / "ddp"
     mp.spawn(_worker, args=(2, _free_port(), str(ddp)), nprocs=2, join=True)
@@ -73,6 +75,7 @@ def _unshared_worker(rank: int, world_size: int, port: int, root: str) -> None:
         (Path(root) / f"rank{rank}.txt").write_text(str(error))
 
 
+@pytest.mark.slow
 def test_a_run_folder_that_not_every_rank_sees_is_refused_before_training(tmp_path: Path) -> None:
     mp.spawn(_unshared_worker, args=(2, _free_port(), str(tmp_path)), nprocs=2, join=True)
     messages = [(tmp_path / f"rank{r}.txt").read_text() for r in range(2)]

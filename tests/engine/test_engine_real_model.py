@@ -7,6 +7,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from letsmap import cli
@@ -15,6 +16,7 @@ from letsmap.commands.context import set_autoload
 RECIPE = Path(__file__).parent / "tiny_real.toml"
 
 
+@pytest.mark.slow
 def test_tiny_real_recipe_trains_evaluates_and_infers(tmp_path: Path) -> None:
     set_autoload(False)
     runner = CliRunner()

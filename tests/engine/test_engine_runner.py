@@ -54,6 +54,7 @@ def test_two_stage_run_writes_the_documented_layout(tmp_path: Path) -> None:
     assert max_difference({"w": pre["backbone.weight"]}, {"w": fine["backbone.weight"]}) == 0.0
 
 
+@pytest.mark.slow
 def test_interrupted_and_resumed_equals_uninterrupted(tmp_path: Path) -> None:
     straight = tmp_path / "straight"
     run(straight, "stages.0.checkpoint_every=2")
@@ -77,6 +78,7 @@ def test_interrupted_and_resumed_equals_uninterrupted(tmp_path: Path) -> None:
     assert max_difference(final_weights(straight, "pretrain"), final_weights(stopped, "pretrain")) <= 1e-6
 
 
+@pytest.mark.slow
 def test_resumed_stage_keeps_its_evaluation_table_and_best_checkpoint(tmp_path: Path) -> None:
     options = ("stages.0.checkpoint_every=2", "stages.0.eval_every=2", "stages.0.steps=10")
     straight = tmp_path / "straight"

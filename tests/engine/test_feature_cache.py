@@ -48,6 +48,7 @@ def _losses(out: Path) -> list[float]:
     return [row["loss"] for row in rows if "loss" in row and "event" not in row]
 
 
+@pytest.mark.slow
 def test_cached_finetuning_matches_uncached_and_encodes_each_image_once(tmp_path: Path, tiny_cache: Path) -> None:
     plain = _finetune(tmp_path / "plain", tiny_cache)
     cached = _finetune(tmp_path / "cached", tiny_cache, "stages.0.feature_cache=true")

@@ -39,6 +39,7 @@ def step_faults(setting: str) -> dict[str, int]:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not GLIBC, reason="the setting is glibc's malloc")
 def test_keep_freed_reuses_freed_blocks_the_system_setting_faults_them_in_again() -> None:
     kept, system = step_faults("keep_freed"), step_faults("system")

@@ -12,6 +12,7 @@ import os
 import signal
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from letsmap import cli
@@ -33,6 +34,7 @@ def _step_files(folder: Path) -> list[Path]:
     return sorted(folder.glob("step_*.safetensors"))
 
 
+@pytest.mark.slow
 def test_a_run_is_locked_while_it_lives_and_resumes_cleanly_after_sigkill(tmp_path: Path, tiny_cache: Path) -> None:
     out, runner = tmp_path / "killed", CliRunner()
     folder, lock = out / "checkpoints" / "pretrain", out / ".letsmap-lock"

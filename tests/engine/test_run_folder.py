@@ -13,6 +13,7 @@ from tests.engine.engine_fixtures import tiny_real_run
 runner = CliRunner()
 
 
+@pytest.mark.slow
 def test_overwrite_deletes_only_a_marked_run_folder_of_run_entries(
     tmp_path: Path, tiny_cache: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

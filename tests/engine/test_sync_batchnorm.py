@@ -65,6 +65,7 @@ def _layer_worker(rank: int, world_size: int, port: int, out: str) -> None:
     torch.distributed.destroy_process_group()
 
 
+@pytest.mark.slow
 def test_global_batchnorm_over_two_processes_equals_batchnorm_over_the_combined_batch(tmp_path: Path) -> None:
     mp.spawn(_layer_worker, args=(2, _free_port(), str(tmp_path)), nprocs=2, join=True)
     ranks = [torch.load(tmp_path / f"rank{r}.pt") for r in range(2)]
@@ -131,6 +132,7 @@ def one_process(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sync", [True, False], ids=["synchronised", "per-process"])
 def test_two_processes_train_batchnorm_like_one_process_only_when_synchronised(
     tmp_path: Path, one_process: Path, sync: bool

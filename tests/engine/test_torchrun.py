@@ -101,6 +101,7 @@ def one_process(tmp_path_factory: pytest.TempPathFactory, plain_recipe: Path) ->
     return single
 
 
+@pytest.mark.slow
 def test_nproc_2_through_torchrun_writes_one_run_folder_and_trains_like_one_process(
     tmp_path: Path, plain_recipe: Path, one_process: Path
 ) -> None:
@@ -142,6 +143,7 @@ def _two_node_commands(recipe: Path, out: Path, port: int) -> list[list[str]]:
     return [[*launcher, *(w.replace("$NODE_RANK", str(rank)) for w in words)] for rank in (0, 1)]
 
 
+@pytest.mark.slow
 def test_the_readme_two_node_command_trains_like_one_process(
     tmp_path: Path, plain_recipe: Path, one_process: Path
 ) -> None:

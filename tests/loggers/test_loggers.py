@@ -36,6 +36,7 @@ def expected_scalars(records: list[dict]) -> dict[tuple[str, int], float | None]
     return expected
 
 
+@pytest.mark.slow
 def test_tensorboard_events_hold_every_scalar_of_metrics_jsonl_and_every_picture(tmp_path: Path) -> None:
     pytest.importorskip("tensorboard")
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator

@@ -3,6 +3,7 @@ the photometric loss separates the true depth from a depth 20 % off."""
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from letsmap.data.batch import Batch
@@ -42,6 +43,7 @@ def _overfit(model: LetsMapModel, batch: Batch, tasks: list[PretextTask], steps:
         optimiser.step()
 
 
+@pytest.mark.slow
 def test_pretraining_losses_halve_and_depth_improves(registry: Registry) -> None:
     torch.manual_seed(0)
     batch = street_batch(steps=2)
@@ -64,6 +66,7 @@ def test_pretraining_losses_halve_and_depth_improves(registry: Registry) -> None
     assert depth_after < 0.75 * depth_before, report
 
 
+@pytest.mark.slow
 def test_bev_cross_entropy_halves(registry: Registry, street: Batch) -> None:
     torch.manual_seed(0)
     model = build_model(model_section(registry), registry)
@@ -76,6 +79,7 @@ def test_bev_cross_entropy_halves(registry: Registry, street: Batch) -> None:
     assert after < 0.5 * before, f"bev_ce: {before:.4f} -> {after:.4f}"
 
 
+@pytest.mark.slow
 def test_photometric_loss_prefers_the_true_depth(registry: Registry, street: Batch) -> None:
     batch_size, _, _, height, width = street.shape
     uv = pixel_grid(height, width).reshape(1, -1, 2)
@@ -95,6 +99,7 @@ def test_photometric_loss_prefers_the_true_depth(registry: Registry, street: Bat
             assert off > 3 * exact, f"{options}: true depth {exact:.4f}, x{scale} {off:.4f}"
 
 
+@pytest.mark.slow
 def test_supervised_depth_overfits_the_street(registry: Registry, street: Batch) -> None:
     """The capacity rung: backbone + BiFPN + field + renderer can fit depth (AbsRel < 0.05) when told it."""
     torch.manual_seed(0)

@@ -73,6 +73,7 @@ def test_a_missing_dinov2_checkpoint_passes_validation_and_stops_the_build(regis
         build_model(recipe.model, registry)
 
 
+@pytest.mark.slow
 def test_header_commands_chain_pretraining_into_finetuning(
     roots: FixtureRoots, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -874,6 +874,7 @@ def test_nproc_checks_the_recipe_once_before_launching_torchrun(
     assert not (tmp_path / RUN).exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("args", "names"),
     [(["recipe", "validate", "missing.toml"], "missing.toml: file not found"),
@@ -905,6 +906,7 @@ def test_device_cuda_without_cuda_is_refused_by_validate_as_by_run(
     assert not (tmp_path / RUN).exists()
 
 
+@pytest.mark.slow
 def test_a_pickle_with_code_is_refused_without_torchs_advice_to_unpickle_it(tmp_path: Path) -> None:
     torch.save({"weight": torch.zeros(2), "hook": Path("anything")}, tmp_path / "w.pth")  # a global not allowed
     result = CliRunner().invoke(

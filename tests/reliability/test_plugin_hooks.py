@@ -101,6 +101,7 @@ def plugin(case: Case) -> ModuleType:
     return module
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", HOOK_CASES + LOGGER_CASES, ids=[c.id for c in HOOK_CASES + LOGGER_CASES])
 def test_failing_plugin_code_stops_the_run_naming_the_plugin(case: Case, tmp_path: Path) -> None:
     plugins = load_plugins(autoload=False, extra_modules=[toy_engine, plugin(case)])
@@ -129,6 +130,7 @@ def test_a_ctrl_c_during_plugin_code_goes_to_the_run_and_the_plugins_own_interru
             raise KeyboardInterrupt
 
 
+@pytest.mark.slow
 def test_a_run_start_hook_calling_sys_exit_0_exits_1_naming_its_distribution(
     tmp_path: Path,
     monkeypatch: pytest.MonkeyPatch,

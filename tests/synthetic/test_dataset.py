@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from letsmap.builtins.datasets.formats import (
     kitti360_layout as layout,
@@ -32,6 +33,7 @@ SEQ = sequence_name(0)
 TinyDataset = tuple[Path, SynthOptions]  # the session fixture: (output folder, its options)
 
 
+@pytest.mark.slow
 def test_temporal_warp_of_image_00_is_photometrically_consistent(tiny_dataset: TinyDataset) -> None:
     out, options = tiny_dataset
     root, _ = dataset_roots(out)
@@ -117,6 +119,7 @@ def _file_bytes(folder: Path) -> dict[str, bytes]:
     return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
+@pytest.mark.slow
 def test_same_seed_gives_identical_bytes_whatever_the_workers(tiny_dataset: TinyDataset, tmp_path: Path) -> None:
     out, options = tiny_dataset
     again = tmp_path / "again"
@@ -127,6 +130,7 @@ def test_same_seed_gives_identical_bytes_whatever_the_workers(tiny_dataset: Tiny
     assert not different, f"{len(different)} files differ, e.g. {different[:3]}"
 
 
+@pytest.mark.slow
 def test_different_seed_gives_a_different_town(tiny_dataset: TinyDataset, tmp_path: Path) -> None:
     out, options = tiny_dataset
     other = tmp_path / "other"
@@ -139,6 +143,7 @@ def test_different_seed_gives_a_different_town(tiny_dataset: TinyDataset, tmp_pa
     assert image.read_bytes() != layout.image_path(other_root, SEQ, "image_00", 0, rectified=True).read_bytes()
 
 
+@pytest.mark.slow
 def test_preview_mosaic_shows_cameras_depths_and_bev(tiny_dataset: TinyDataset, tmp_path: Path) -> None:
     out, options = tiny_dataset
     png = tmp_path / "preview.png"

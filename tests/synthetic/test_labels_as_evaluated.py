@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from letsmap.builtins.datasets.formats import (
@@ -93,6 +94,7 @@ def test_generated_labels_read_back_as_evaluated(tiny_dataset: tuple[Path, Synth
     assert outside_cells > 0
 
 
+@pytest.mark.slow
 def test_the_dataset_returns_fv_classes_as_bev_classes_and_visibility(
     tiny_dataset: tuple[Path, SynthOptions], tmp_path: Path
 ) -> None:

@@ -43,6 +43,7 @@ def _all_pixels(batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]
     return uv, torch.where(known, truth, torch.full_like(truth, FAR)), known
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("config", [INVERSE, INVERSE_SSIM, FORWARD], ids=["inverse", "inverse_ssim", "forward"])
 def test_loss_is_lowest_at_the_true_depth(window: Batch, config: PhotometricConfig) -> None:
     uv, truth, known = _all_pixels(window)
@@ -74,12 +75,14 @@ def _optimise_free_depth(window: Batch, config: PhotometricConfig, steps: int = 
     return before, abs_rel()
 
 
+@pytest.mark.slow
 def test_free_depth_moves_towards_the_truth_with_the_inverse_warp(window: Batch) -> None:
     """Textureless road and walls keep part of the error (no gradient there without smoothness)."""
     before, after = _optimise_free_depth(window, INVERSE)
     assert after < 0.9 * before, f"free depth AbsRel {before:.3f} -> {after:.3f}"
 
 
+@pytest.mark.slow
 def test_forward_warp_drifts_only_with_the_soft_zbuffer_gradient(window: Batch) -> None:
     """Why forward warping is off by default and its occlusion weight detached when on: with the soft
     z-buffer gradient a free depth map moves away from the truth; detached, it does not."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
 import torch
 
 from letsmap.builtins.datasets.formats import kitti360_layout as layout
@@ -12,6 +13,7 @@ from letsmap.builtins.datasets.synthetic_world.writer import sequence_name
 from tests.synthetic.tiny_world import tiny_options
 
 
+@pytest.mark.slow
 def test_factory_generates_once_and_returns_windows(tmp_path: Path) -> None:
     world = tiny_options(frames=5)
     config = SyntheticConfig(cache=tmp_path, world=world, timesteps=[0, 1], depth=True)

@@ -1,24 +1,14 @@
-"""Typed recipes: pydantic models whose plugin slots are discriminated unions on ``kind``.
+"""The recipe's typed sections, and the recipe model assembled from the registry's plugin configs.
 
-The recipe model is built once from the frozen registry (``recipe_model(registry)``), so a
-third-party kind validates exactly like a built-in. Files are TOML (comments for the header
-command, no implicit type coercions, a parser in the standard library) or JSON, validated strictly
-(``"no"`` is not False, ``1`` not True, ``"7"`` not 7; numbers finite). A recipe may
-``extends = "base.toml"`` one base recipe (resolved relative to the file): tables merge deeply, except a
-table whose ``kind`` changes, which replaces the inherited one; ``stages`` merge by name; other lists
-replace; ``unset = ["stages.finetune.init_from"]`` removes inherited keys first. ``--set a.b.c=value``
-overrides are applied after merging, values parsed as TOML.
+The recipe model is built once per frozen registry (``recipe_model(registry)``): every plugin slot is a
+discriminated union on ``kind`` of the configs registered for it, so a third-party kind validates
+exactly like a built-in. Every section forbids unknown fields.
 """
 
 from __future__ import annotations
 
 import itertools
-import json
-import math
 import re
-import sys
-from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
@@ -28,25 +18,16 @@ from pydantic import (
     BeforeValidator,
     ConfigDict,
     Field,
-    ValidationError,
     ValidationInfo,
     create_model,
     field_validator,
     model_validator,
 )
 
-from letsmap.errors import LetsMapError
 from letsmap.model_layout import layout_problem
 from letsmap.palette import BEV_CLASSES
-from letsmap.registry import Registry, nearest_kind
+from letsmap.registry import Registry
 from letsmap.slots import SLOTS, Slot
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
-
-RECIPE_SUFFIXES = (".toml", ".json")
 
 
 class Strict(BaseModel):
@@ -372,330 +353,6 @@ def recipe_model(registry: Registry) -> type[BaseModel]:
 
 
 _RECIPE_MODELS: dict[int, tuple[Registry, type[BaseModel]]] = {}
-
-
-# --- reading files ------------------------------------------------------------------------------
-
-
-class RecipeError(LetsMapError):
-    """One or more problems with one recipe file, each naming the file and the field path."""
-
-    def __init__(self, path: Path | str, problems: Sequence[str]) -> None:
-        self.path, self.problems = Path(path), list(problems)
-        super().__init__("\n".join(f"{self.path}: {p}" for p in self.problems))
-
-
-def read_recipe_file(path: Path) -> dict[str, Any]:
-    """Parse one TOML or JSON file into a dict (no ``extends`` resolution)."""
-    if not path.is_file():
-        raise RecipeError(path, ["file not found"])
-    if path.suffix not in RECIPE_SUFFIXES:
-        raise RecipeError(path, [f"unsupported recipe format '{path.suffix}': use one of {RECIPE_SUFFIXES}"])
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as error:
-        raise RecipeError(path, [f"not UTF-8 text (byte {error.start}): save the recipe as UTF-8"]) from None
-    try:
-        data = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
-    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as error:
-        raise RecipeError(path, [f"cannot parse: {error}"]) from error
-    except RecursionError:
-        raise RecipeError(path, ["nested too deeply to parse: a recipe is a few levels of tables"]) from None
-    if not isinstance(data, dict):
-        raise RecipeError(path, ["a recipe must be a table/object at the top level"])
-    return data
-
-
-def deep_merge(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:
-    """Tables merge key by key, except one whose ``kind`` changes: it replaces the inherited table, whose
-    fields belong to another kind. Anything else (lists included) is replaced by the override."""
-    merged = dict(base)
-    for key, value in override.items():
-        inherited = merged.get(key)
-        if isinstance(value, Mapping) and isinstance(inherited, Mapping) and _same_kind(inherited, value):
-            merged[key] = deep_merge(inherited, value)
-        else:
-            merged[key] = value
-    return merged
-
-
-def _same_kind(inherited: Mapping[str, Any], override: Mapping[str, Any]) -> bool:
-    return override.get("kind", inherited.get("kind")) == inherited.get("kind")
-
-
-def _stage_names(stages: Any) -> list[str] | None:
-    """The names of a stage list whose every entry is a table with a string name (else None)."""
-    named = isinstance(stages, list) and all(isinstance(s, Mapping) and isinstance(s.get("name"), str) for s in stages)
-    if not named:
-        return None
-    return [s["name"] for s in stages]
-
-
-def merge_stages(inherited: Any, stages: Any, path: Path) -> Any:
-    """A child's stages over the inherited ones, by name: a stage of an inherited name merges into it (as tables
-    do) and keeps its place; a new stage goes after the inherited stage the child names before it (before the
-    first one it names, when it comes first; at the end, when the child names none). Inherited stages the child
-    does not name stay (``unset`` removes them). Lists without names replace, as lists do."""
-    names, inherited_names = _stage_names(stages), _stage_names(inherited)
-    if names is None or inherited_names is None:
-        return stages
-    repeated = sorted({n for n in names if names.count(n) > 1})
-    if repeated:
-        raise RecipeError(path, [f"stages: the name {repeated[0]!r} is given to more than one stage"])
-    merged = list(inherited)
-    named = [n for n in names if n in inherited_names]
-    position = inherited_names.index(named[0]) if named else len(merged)
-    for stage in stages:
-        current = [s["name"] for s in merged]
-        if stage["name"] in current:
-            index = current.index(stage["name"])
-            merged[index] = deep_merge(merged[index], stage)
-            position = index + 1
-        else:
-            merged.insert(position, stage)
-            position += 1
-    return merged
-
-
-def remove_inherited(data: dict[str, Any], dotted: str, path: Path) -> None:
-    """Delete one ``unset`` path (``a.b.c``; a stage by its name or index: ``stages.finetune.init_from``)."""
-    parts = dotted.split(".")
-    node: Any = data
-    for i, part in enumerate(parts):
-        where = ".".join(parts[: i + 1])
-        if isinstance(node, list):
-            index = _list_index(node, part)
-            if index is None:
-                raise RecipeError(path, [f"unset: {where!r} names no stage or index of what the recipe extends"])
-            if i == len(parts) - 1:
-                del node[index]
-                return
-            node = node[index]
-        elif isinstance(node, dict) and part in node:
-            if i == len(parts) - 1:
-                del node[part]
-                return
-            node = node[part]
-        else:
-            raise RecipeError(path, [f"unset: {where!r} is not in the recipe it extends: nothing to remove"])
-
-
-def _list_index(items: list[Any], part: str) -> int | None:
-    """``part`` as a position in ``items``: a digit, or the name of a table in it (a stage's name)."""
-    if part.isdigit():
-        return int(part) if int(part) < len(items) else None
-    names = [item.get("name") if isinstance(item, Mapping) else None for item in items]
-    return names.index(part) if part in names else None
-
-
-def load_raw(path: Path, _chain: tuple[Path, ...] = ()) -> dict[str, Any]:
-    """The recipe dict with its ``extends`` chain resolved relative to each file: the child's ``unset`` paths
-    are removed from the base first, then the child merges over it (``deep_merge``, stages by name)."""
-    path = path.resolve()
-    if path in _chain:
-        raise RecipeError(path, [f"circular extends: {' -> '.join(str(p) for p in (*_chain, path))}"])
-    data = read_recipe_file(path)
-    base = data.pop("extends", None)
-    unset = data.pop("unset", [])
-    if base is None:
-        if unset:
-            raise RecipeError(path, ["unset: removes keys of the recipe it extends, and this one extends none"])
-        return data
-    if not isinstance(base, str):
-        raise RecipeError(path, ["extends: must be one path (a string) to a base recipe"])
-    if not isinstance(unset, list) or not all(isinstance(u, str) and u for u in unset):
-        raise RecipeError(path, ["unset: must be a list of dotted key paths, e.g. [\"stages.finetune.init_from\"]"])
-    base_path = (path.parent / base).resolve()
-    if not base_path.is_file():
-        raise RecipeError(path, [f"extends: base recipe not found: {base_path}"])
-    inherited = load_raw(base_path, (*_chain, path))
-    for dotted in unset:
-        remove_inherited(inherited, dotted, path)
-    stages = data.pop("stages", None)
-    merged = deep_merge(inherited, data)
-    if stages is not None:
-        merged["stages"] = merge_stages(inherited.get("stages"), stages, path)
-    return merged
-
-
-def parse_override(text: str) -> tuple[list[str], Any]:
-    """``a.b.c=value`` -> (["a", "b", "c"], value); the value is read as TOML, else as a string."""
-    if "=" not in text:
-        raise ValueError(f"--set '{text}': expected dotted.path=value")
-    key, raw = text.split("=", 1)
-    parts = key.strip().split(".")
-    if not all(parts):
-        raise ValueError(f"--set '{text}': empty segment in the dotted path")
-    try:
-        value = tomllib.loads(f"v = {raw.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = raw.strip()
-    return parts, value
-
-
-def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
-    """Apply ``--set`` overrides; integer segments index into lists (``stages.0.epochs=3``), and a stage is also
-    found by its name (``stages.finetune.epochs=3``)."""
-    for text in overrides:
-        parts, value = parse_override(text)
-        node: Any = data
-        for i, part in enumerate(parts):
-            last = i == len(parts) - 1
-            if isinstance(node, list):
-                index = _list_index(node, part)
-                if index is None:
-                    raise ValueError(f"--set '{text}': '{part}' is no index or stage name of a list of {len(node)}")
-                if last:
-                    node[index] = value
-                else:
-                    node = node[index]
-            elif isinstance(node, dict):
-                if last:
-                    node[part] = value
-                else:
-                    node = node.setdefault(part, {})
-            else:
-                raise ValueError(f"--set '{text}': '{'.'.join(parts[:i])}' is not a table")
-    return data
-
-
-# --- validation with one readable report -------------------------------------------------------
-
-
-def _field_path(loc: Sequence[Any]) -> str:
-    """A pydantic loc as a dotted path (``_without_union_tags`` drops the tags pydantic inserts)."""
-    return ".".join(str(p) for p in loc)
-
-
-def _slot_of(loc: Sequence[Any]) -> Slot | None:
-    names = [p for p in loc if isinstance(p, str)]
-    if names[:1] == ["data"]:
-        return "dataset"
-    if names[:2] == ["model", "backbone"]:
-        return "backbone"
-    if names[:2] == ["model", "lifting"]:
-        return "lifting"
-    if names[:2] == ["model", "heads"]:
-        return "head"
-    if names[:1] == ["stages"] and "pretext" in names:
-        return "pretext"
-    if names[:2] == ["runtime", "loggers"]:
-        return "logger"
-    if names[:2] in (["model", "geometric"], ["model", "semantic"]) and len(names) > 2:
-        return "field" if names[2] == "field" else "adapter"
-    return None
-
-
-def describe_errors(error: ValidationError, registry: Registry, data: Mapping[str, Any]) -> list[str]:
-    """Turn pydantic errors into lines naming the field path and, for kinds, the valid kinds."""
-    problems = []
-    for item in error.errors(include_url=False):
-        loc = list(item["loc"])
-        kind_error = item["type"] in ("union_tag_invalid", "union_tag_not_found") or (
-            loc and loc[-1] == "kind" and item["type"] == "literal_error"
-        )
-        slot = _slot_of(loc)
-        if kind_error and slot is not None:
-            if loc[-1] != "kind":
-                loc.append("kind")
-            valid = registry.kinds(slot)
-            given = item.get("input")
-            given = given.get("kind") if isinstance(given, Mapping) else given
-            conflict = registry.conflict(slot, given) if isinstance(given, str) else None
-            if conflict is not None:
-                problems.append(f"{_field_path(loc)}: {conflict}")
-                continue
-            near = nearest_kind(str(given), valid) if given is not None else None
-            hint = f"; did you mean '{near}'?" if near else ""
-            problems.append(f"{_field_path(loc)}: unknown {slot} kind {given!r}; valid kinds: {', '.join(valid)}{hint}")
-            continue
-        problems.append(
-            f"{_field_path(_without_union_tags(loc, data))}: {item['msg']} (got {_short(item.get('input'))})"
-        )
-    return problems
-
-
-def _without_union_tags(loc: Sequence[Any], data: Any) -> list[Any]:
-    """pydantic puts the union tag (the kind) after a discriminated field; walk the data to drop it."""
-    clean, node = [], data
-    for part in loc:
-        if isinstance(node, Mapping) and part not in node and node.get("kind") == part:
-            continue  # a tag, not a key
-        if isinstance(node, str) and node == part:
-            continue  # the tag of a kind given by name alone
-        clean.append(part)
-        if isinstance(node, Mapping):
-            node = node.get(part)
-        elif isinstance(node, list) and isinstance(part, int) and part < len(node):
-            node = node[part]
-        else:
-            node = None
-    return clean
-
-
-def _short(value: Any) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
-@dataclass(frozen=True)
-class LoadedRecipe:
-    """A validated recipe and where it came from."""
-
-    path: Path
-    recipe: BaseModel
-    raw: dict[str, Any]
-
-
-MAX_NESTING = 32  # a recipe is a few levels of tables; deeper is a damaged or crafted file
-
-
-def _values(data: Any) -> Iterator[tuple[str, Any, int]]:
-    """Every value of a parsed recipe with its dotted path and nesting depth, in file order (no recursion, so a
-    crafted depth cannot exhaust the stack)."""
-    stack: list[tuple[str, Any, int]] = [("", data, 0)]
-    while stack:
-        where, value, depth = stack.pop()
-        yield where, value, depth
-        items = value.items() if isinstance(value, Mapping) else enumerate(value) if isinstance(value, list) else ()
-        children = [(f"{where}.{key}".lstrip("."), child, depth + 1) for key, child in items]
-        stack.extend(reversed(children))
-
-
-def recipe_value_problems(data: Any) -> list[str]:
-    """A nesting deeper than ``MAX_NESTING``, or the paths of every inf / nan (no setting means anything by them)."""
-    problems = []
-    for where, value, depth in _values(data):
-        if depth > MAX_NESTING:
-            section = where.split(".")[0]
-            return [f"{section}: nested more than {MAX_NESTING} levels deep; a recipe is a few levels of tables"]
-        if isinstance(value, float) and not math.isfinite(value):
-            problems.append(f"{where or '<recipe>'}: {value} is not a finite number")
-    return problems
-
-
-def validate_recipe(data: dict[str, Any], registry: Registry, path: Path | str = "<recipe>") -> BaseModel:
-    """Validate a recipe dict strictly (as JSON: lists are tuples, ints are floats, nothing else converts);
-    RecipeError lists every problem."""
-    problems = recipe_value_problems(data)
-    if problems:
-        raise RecipeError(path, problems)
-    text = json.dumps(data, default=str)  # TOML dates become strings, which no field takes
-    try:
-        return recipe_model(registry).model_validate_json(text, strict=True)
-    except ValidationError as error:
-        raise RecipeError(path, describe_errors(error, registry, data)) from None
-
-
-def load_recipe(path: Path | str, registry: Registry, overrides: Sequence[str] = ()) -> LoadedRecipe:
-    """Read, extend, override and validate one recipe file."""
-    path = Path(path)
-    raw = load_raw(path)
-    try:
-        raw = apply_overrides(raw, overrides)
-    except ValueError as error:
-        raise RecipeError(path, [str(error)]) from None
-    return LoadedRecipe(path=path, recipe=validate_recipe(raw, registry, path), raw=raw)
 
 
 def recipe_schema(registry: Registry) -> dict[str, Any]:
