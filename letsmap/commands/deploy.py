@@ -70,7 +70,7 @@ def infer_command(
     ] = None,
     fit: Annotated[str, typer.Option(help="stretch or cover_crop onto the training image size.")] = "cover_crop",
     max_pixels: Annotated[
-        int, typer.Option(min=1, help="Refuse larger images (checked from the file header before decoding).")
+        int, typer.Option(min=1, help="Refuse larger images or clip frames (checked before decoding).")
     ] = DEFAULT_MAX_PIXELS,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing video at --out.")] = False,
 ) -> None:
@@ -91,7 +91,7 @@ def infer_command(
         check_output(out, [*inputs, checkpoint], ours=lambda _: False, overwrite=overwrite)
     predictor = load_predictor(checkpoint, runtime)  # type: ignore[arg-type]  # errors: commands.error_report
     if video:
-        report = write_bev_video(predictor, inputs[0], out, parsed, fit)  # type: ignore[arg-type]
+        report = write_bev_video(predictor, inputs[0], out, parsed, fit, max_pixels=max_pixels)  # type: ignore[arg-type]
         typer.echo(f"wrote {out}: {report.frames} frames of {report.size[1]}x{report.size[0]}")
         return
     written = infer_images(predictor, inputs, out, parsed, fit, max_pixels)  # type: ignore[arg-type]

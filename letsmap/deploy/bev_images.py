@@ -13,6 +13,7 @@ from letsmap.data.formats.image_header import header_size
 from letsmap.data.image_fit import FitMode, ImageFit
 from letsmap.deploy.predictor import BevPredictor, TrainingCamera
 from letsmap.engine.pictures import write_bev
+from letsmap.engine.progress import notice
 
 Intrinsics = tuple[float, float, float, float]  # fx, fy, cx, cy
 
@@ -52,6 +53,18 @@ def fit_to_camera(
         k = camera.intrinsics
     image = np.ascontiguousarray(plan.image(rgb)).transpose(2, 0, 1).astype(np.float32) / 255.0
     return image, k
+
+
+def upscale_notice(path: Path, size: tuple[int, int], camera: TrainingCamera) -> str | None:
+    """A warning when an image ``size`` (height, width) is smaller than the training camera's on either axis:
+    it is upscaled to the model's input, and the map comes from interpolated pixels."""
+    height, width = size
+    if height >= camera.height and width >= camera.width:
+        return None
+    return (
+        f"warning: {path} is {width} x {height} px, smaller than the training camera's {camera.width} x "
+        f"{camera.height}: it is upscaled, and the BEV map comes from interpolated pixels"
+    )
 
 
 def check_image_header(path: Path, max_pixels: int) -> None:
@@ -94,7 +107,10 @@ def infer_images(
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     for path in images:
-        image, k = fit_to_camera(decode_rgb(path, max_pixels), predictor.camera, intrinsics, fit)
+        rgb = decode_rgb(path, max_pixels)
+        if (note := upscale_notice(path, rgb.shape[:2], predictor.camera)) is not None:
+            notice(note)
+        image, k = fit_to_camera(rgb, predictor.camera, intrinsics, fit)
         classes = predictor.bev_logits(image, k).argmax(0).astype(np.uint8)  # [R, C]
         array_path, picture_path = out / f"{path.stem}_bev.npy", out / f"{path.stem}_bev.png"
         np.save(array_path, classes)

@@ -23,10 +23,19 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from letsmap.data.formats.errors import DataFormatError
 from letsmap.data.formats.video import VIDEO_SUFFIXES, VideoFile, read_video, video_info
 from letsmap.data.image_fit import FitMode
-from letsmap.deploy.bev_images import Intrinsics, fit_to_camera, read_rgb
+from letsmap.deploy.bev_images import (
+    DEFAULT_MAX_PIXELS,
+    Intrinsics,
+    check_image_header,
+    check_image_pixels,
+    fit_to_camera,
+    read_rgb,
+    upscale_notice,
+)
 from letsmap.deploy.predictor import BevPredictor
 from letsmap.engine.metrics import DepthRange
 from letsmap.engine.pictures import FONT, TEXT, TITLE_HEIGHT, depth_colours, titled
+from letsmap.engine.progress import notice
 from letsmap.palette import BEV_CLASSES, BEV_PALETTE, colourise_bev
 
 FRAME_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
@@ -42,11 +51,12 @@ class Clip:
     source: Path
     count: int
     fps: float
+    max_pixels: int = DEFAULT_MAX_PIXELS
 
     def frames(self) -> Iterator[np.ndarray]:
-        """RGB ``[h, w, 3]`` uint8 frames in order."""
+        """RGB ``[h, w, 3]`` uint8 frames in order (frame files over ``max_pixels`` refused naming them)."""
         if self.source.is_dir():
-            return (read_rgb(path) for path in frame_files(self.source))
+            return (read_rgb(path, self.max_pixels) for path in frame_files(self.source))
         return read_video(self.source)
 
 
@@ -54,20 +64,24 @@ def frame_files(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.suffix.lower() in FRAME_SUFFIXES)
 
 
-def open_clip(source: Path) -> Clip:
-    """A video file or a folder of frames; a ValueError naming it when there is nothing to read."""
+def open_clip(source: Path, max_pixels: int = DEFAULT_MAX_PIXELS) -> Clip:
+    """A video file or a folder of frames; a ValueError naming it when there is nothing to read, or (before any
+    frame is decoded) when its frames hold more than ``max_pixels``: the video's size, every frame file's header."""
     if source.is_dir():
-        count = len(frame_files(source))
-        if count == 0:
+        files = frame_files(source)
+        if not files:
             raise ValueError(f"{source}: no frames ({', '.join(FRAME_SUFFIXES)}) in this folder")
-        return Clip(source, count, FOLDER_FPS)
+        for path in files:
+            check_image_header(path, max_pixels)
+        return Clip(source, len(files), FOLDER_FPS, max_pixels)
     if source.suffix.lower() not in VIDEO_SUFFIXES or not source.is_file():
         raise ValueError(f"{source}: not a video file ({', '.join(VIDEO_SUFFIXES)}) nor a folder of frames")
     try:
         info = video_info(source)
     except DataFormatError as error:
         raise ValueError(str(error)) from None
-    return Clip(source, info.frames, info.fps if info.fps > 0 else FOLDER_FPS)
+    check_image_pixels(source, info.size, max_pixels)
+    return Clip(source, info.frames, info.fps if info.fps > 0 else FOLDER_FPS, max_pixels)
 
 
 def even(value: float) -> int:
@@ -141,14 +155,17 @@ def write_bev_video(
     intrinsics: Intrinsics | None = None,
     fit: FitMode = "cover_crop",
     show_progress: bool = True,
+    max_pixels: int = DEFAULT_MAX_PIXELS,
 ) -> VideoReport:
     """Predict every frame of ``source`` and write the side-by-side video ``out`` (see the module docstring)."""
-    clip = open_clip(source)
+    clip = open_clip(source, max_pixels)
     progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                         TimeRemainingColumn(), console=Console(stderr=True), disable=not show_progress)  # fmt: skip
     with progress, VideoFile(out, clip.fps) as video:
         task = progress.add_task(f"BEV video {out.name}", total=clip.count)
-        for rgb in clip.frames():
+        for index, rgb in enumerate(clip.frames()):
+            if index == 0 and (note := upscale_notice(source, rgb.shape[:2], predictor.camera)) is not None:
+                notice(note)
             image, k = fit_to_camera(rgb, predictor.camera, intrinsics, fit)
             logits, depth = predictor.bev_and_depth(image, k)
             fitted = (image.transpose(1, 2, 0) * 255.0 + 0.5).astype(np.uint8)  # [H, W, 3]

@@ -144,7 +144,7 @@ class KittiOdometrySource(DatasetSource):
                 first = next(f for i, f in enumerate(frames) if f != i)
                 raise DataFormatError(folder, f"images must be numbered 000000..{len(poses) - 1:06d}, "
                                               f"one per pose; found {first:06d}")
-            source_size = read_rgb(odometry.image_path(root, name, camera, 0)).shape[:2]
+            source_size = read_rgb(odometry.image_path(root, name, camera, 0), grayscale=True).shape[:2]
             fit = ImageFit.plan(source_size, config.image_size, config.fit)
             cam_to_ego = np.eye(4)
             cam_to_ego[:3, 3] = odometry.camera_position(projections[camera]) - ego_centre
@@ -200,7 +200,7 @@ class KittiOdometrySource(DatasetSource):
 
     def _image(self, sequence: str, camera: _Camera, frame: int) -> np.ndarray:
         path = odometry.image_path(self.config.root, sequence, camera.name, frame)
-        rgb = read_rgb(path)  # grayscale files come back with the gray value in all 3 channels
+        rgb = read_rgb(path, grayscale=True)  # image_0/1 are gray: the gray value in all 3 channels
         if rgb.shape[:2] != camera.source_size:
             raise DataFormatError(path, f"image is {rgb.shape[:2]}, frame 0 of {camera.name} is {camera.source_size}")
         return camera.fit.image(rgb)

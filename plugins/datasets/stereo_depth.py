@@ -82,7 +82,7 @@ class StereoSummary:
 
 
 def _gray(path: Path) -> np.ndarray:
-    return cv2.cvtColor(read_rgb(path), cv2.COLOR_RGB2GRAY)
+    return cv2.cvtColor(read_rgb(path, grayscale=True), cv2.COLOR_RGB2GRAY)
 
 
 def write_kitti_odometry_depth(

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import msgpack
 import numpy as np
 import pytest
 
+from letsmap.api import DataFormatError, read_rgb
 from letsmap.builtins.datasets import formats
 from letsmap.builtins.datasets.formats import kitti360_layout
 
@@ -228,3 +230,17 @@ def test_missing_and_corrupt_files_name_the_path(tmp_path: Path) -> None:
     formats.write_index_png(formats.bev_mask_path(tmp_path, "s;0000000002"), np.array([[0, 7]]))
     with pytest.raises(formats.DataFormatError, match=r"\[7\] have no entry"):
         formats.read_bev_label(tmp_path, {"id": "s;0000000002", "cat": [255, 1]})
+
+
+def test_a_camera_image_must_be_8_bit_colour(tmp_path: Path) -> None:
+    """A grayscale or 16-bit frame is not one of a colour camera's images; RGBA loses its alpha."""
+    cv2.imwrite(str(tmp_path / "gray.png"), np.zeros((4, 6), dtype=np.uint8))
+    cv2.imwrite(str(tmp_path / "deep.png"), np.zeros((4, 6, 3), dtype=np.uint16))
+    rgba = np.zeros((4, 6, 4), dtype=np.uint8)
+    rgba[..., 2], rgba[..., 3] = 200, 7  # red in BGRA order, an alpha that must not leak into the colours
+    cv2.imwrite(str(tmp_path / "rgba.png"), rgba)
+    with pytest.raises(DataFormatError, match="gray.png: a 1-channel uint8 image"):
+        read_rgb(tmp_path / "gray.png")
+    with pytest.raises(DataFormatError, match="deep.png: a 3-channel uint16 image"):
+        read_rgb(tmp_path / "deep.png")
+    assert read_rgb(tmp_path / "rgba.png").tolist() == [[[200, 0, 0]] * 6] * 4

@@ -538,6 +538,20 @@ def written(name: str, data: bytes) -> Callable[[Path], list[Path]]:
     return make
 
 
+def grayscale(tmp: Path) -> list[Path]:
+    cv2.imwrite(str(tmp / "gray.png"), np.zeros((32, 48), dtype=np.uint8))
+    return [tmp / "gray.png"]
+
+
+def clip_over_max_pixels(tmp: Path) -> list[str]:
+    """A folder of two frames as a clip, the second larger than --max-pixels allows: refused before decoding."""
+    (tmp / "clip").mkdir()
+    image(tmp / "clip", "0000.png")
+    cv2.imwrite(str(tmp / "clip" / "0001.png"), np.zeros((64, 96, 3), dtype=np.uint8))
+    return ["infer", "--checkpoint", str(tmp / "checkpoint.safetensors"), str(tmp / "clip"), "--out",
+            str(tmp / RUN / "clip.mp4"), "--max-pixels", "2000"]  # fmt: skip
+
+
 def twins(tmp: Path) -> list[Path]:
     (tmp / "a").mkdir()
     (tmp / "b").mkdir()
@@ -723,6 +737,8 @@ INFER_CASES = [
     Case("infer-intrinsics-text", infer("--intrinsics", "a,b,c,d"), "--intrinsics"),
     Case("infer-fit-unknown", infer("--fit", "squash"), "--fit"),
     Case("infer-duplicate-stems", infer(images=twins), "distinct file names"),
+    Case("infer-image-grayscale", infer(images=grayscale), "gray.png: a 1-channel uint8 image"),
+    Case("infer-clip-frame-over-max-pixels", clip_over_max_pixels, "0001.png: 96 x 64 = 6,144 pixels"),
 ]
 
 # --- plugins -----------------------------------------------------------------------------------------------
@@ -822,6 +838,16 @@ def test_a_bad_input_is_one_message_naming_it_and_writes_nothing_else(
     assert snapshot(work) == before  # nothing outside the run folder changed
     if not case.id.startswith(("run-", "plugin-shadow-run")):
         assert not (work / RUN).exists() or not any((work / RUN).iterdir())
+
+
+def test_an_image_smaller_than_the_training_camera_is_upscaled_with_a_warning(
+    tmp_path: Path, checkpoint: Path, plugin_state: None
+) -> None:
+    args = ["infer", "--checkpoint", str(checkpoint), str(image(tmp_path)), "--out", str(tmp_path / "bev")]
+    result = CliRunner().invoke(cli.app, ["--no-plugins", *args])
+    assert result.exit_code == 0, result.output
+    assert "front.png is 48 x 32 px, smaller than the training camera's 96 x 64: it is upscaled" in result.output
+    assert (tmp_path / "bev" / "front_bev.npy").is_file()
 
 
 def test_debug_shows_the_traceback_the_message_hides(tmp_path: Path) -> None:

@@ -23,13 +23,22 @@ def _write(path: Path, array: np.ndarray) -> None:
         raise DataFormatError(path, "OpenCV could not encode the image (unsupported extension or dtype?)")
 
 
-def read_rgb(path: Path) -> np.ndarray:
-    """RGB uint8 ``[H, W, 3]`` from a PNG/JPEG; a corrupt file raises naming it."""
+def read_rgb(path: Path, grayscale: bool = False) -> np.ndarray:
+    """RGB uint8 ``[H, W, 3]`` from a PNG/JPEG of 8-bit colour (RGBA loses its alpha); a corrupt file, or one of
+    another kind, raises naming it. A grayscale file is refused unless ``grayscale`` says the camera is one (KITTI
+    odometry's image_0/1): it comes back with its gray value in all three channels."""
     require_file(path, "an RGB camera image (PNG or JPEG)")
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if bgr is None:
+    stored = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if stored is None:
         raise DataFormatError(path, "corrupt or unreadable image file (OpenCV decoding failed)")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    channels = 1 if stored.ndim == 2 else stored.shape[2]
+    if stored.dtype != np.uint8 or channels not in ((1, 3, 4) if grayscale else (3, 4)):
+        raise DataFormatError(
+            path, f"a {channels}-channel {stored.dtype} image: camera images are 8-bit colour (RGB, or RGBA whose "
+            "alpha is dropped); a grayscale frame is not one of a colour camera's images"
+        )
+    code = {1: cv2.COLOR_GRAY2RGB, 3: cv2.COLOR_BGR2RGB, 4: cv2.COLOR_BGRA2RGB}[channels]
+    return cv2.cvtColor(stored, code)
 
 
 def write_rgb(path: Path, rgb: np.ndarray) -> None:
