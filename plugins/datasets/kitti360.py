@@ -237,6 +237,13 @@ class Kitti360Source(DatasetSource):
         )
         if incomplete:
             log.warning("kitti360 %s: %d windows dropped because an image file is missing", sequence, incomplete)
+        gaps = sorted(f for f in set.union(*on_disk) if frames and frames[0] < f < frames[-1] and f not in poses)
+        if gaps:  # inside the posed stretch: a window skips them, so its timesteps span more time than elsewhere
+            log.warning(
+                "kitti360 %s: %d frames between the first and last posed frame have images but no line in %s "
+                "(e.g. frame %d); windows skip them, so offsets there span more time", sequence, len(gaps),
+                kitti360_layout.poses_path(self.config.root, sequence), gaps[0],
+            )
         self.poses[sequence] = poses
         self.frames[sequence] = frames
         self.position[sequence] = {frame: index for index, frame in enumerate(frames)}

@@ -46,6 +46,8 @@ def test_windows_skip_unposed_frames_and_split_by_sequence(
     assert source.labelled_ids("train") == [kitti360_layout.sample_id_of(TRAIN, f) for f in (0, 2, 4)]
     assert source.group(source.ids("val")[0]) == VAL
     assert "1 frames with images but no pose" in caplog.text
+    gap = [r for r in caplog.records if r.levelno == logging.WARNING and "no line in" in r.getMessage()]
+    assert len(gap) == 2 and "(e.g. frame 3)" in gap[0].getMessage()  # frame 3 of each sequence: a deleted line
     assert source.fixed_split("train_1") == sorted(tree.bev)[:2]
     assert source.fixed_split("train") == sorted(i for i in tree.bev if i.startswith(TRAIN))
 
