@@ -102,4 +102,5 @@ def flip_horizontally(sample: Sample) -> Sample:
         depth=None if sample.depth is None else sample.depth.flip(-1),
         fv_semantics=None if sample.fv_semantics is None else sample.fv_semantics.flip(-1),
         bev_visibility=None if sample.bev_visibility is None else sample.bev_visibility.flip(-1),
+        fv_window=None if sample.fv_window is None else sample.fv_window.flip(-1),
     )

@@ -30,6 +30,8 @@ class Sample:
     depth: Tensor | None = None  # [T, C, H, W] float32 metres, 0 = invalid (evaluation only)
     fv_semantics: Tensor | None = None  # [C, H, W] int64 FV classes at t0, 255 = ignore
     bev_visibility: Tensor | None = None  # [rows, cols] int64 0 visible, 1 occluded, 2 outside camera 0's frustum
+    # [T, H, W] uint8 FV classes of camera 0 at every timestep (uint8 keeps a long window small), 255 = ignore
+    fv_window: Tensor | None = None
 
     def cam_to_world(self) -> Tensor:
         """Camera-to-world poses ``[T, C, 4, 4]`` (float64)."""
@@ -49,6 +51,7 @@ class Batch:
     depth: Tensor | None = None  # [B, T, C, H, W]
     fv_semantics: Tensor | None = None  # [B, C, H, W]
     bev_visibility: Tensor | None = None  # [B, rows, cols]
+    fv_window: Tensor | None = None  # [B, T, H, W] uint8
 
     @property
     def shape(self) -> tuple[int, int, int, int, int]:
@@ -103,4 +106,5 @@ def collate(samples: list[Sample]) -> Batch:
         depth=_stack_optional(samples, "depth"),
         fv_semantics=_stack_optional(samples, "fv_semantics"),
         bev_visibility=_stack_optional(samples, "bev_visibility"),
+        fv_window=_stack_optional(samples, "fv_window"),
     )

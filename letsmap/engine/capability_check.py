@@ -15,7 +15,9 @@ from letsmap.capabilities import Provides, Requires
 from letsmap.registry import Registry
 from letsmap.slots import Slot
 
-TRUTH_NAMES = {"bev": "BEV label", "depth": "ground-truth depth"}  # the built-in truths; others by their name
+TRUTH_NAMES = {
+    "bev": "BEV label", "depth": "ground-truth depth", "fv_window": "front-view class map of every window frame",
+}  # the built-in truths; others by their name
 
 
 class Chosen(NamedTuple):

@@ -15,7 +15,9 @@ lies in ``val_frames`` (training windows containing such a frame are dropped, se
 ``letsmap.data.frame_split``). BEV labels are cropped and placed as ``bev`` says (``BevRaster``:
 SkyEye's 768 x 704 px crop at 0.0744 m/px in the paper recipes); ``augment`` applies to training windows.
 Single labelled frames (``labelled_frames``, ``frame``: camera 0 only) are split the same way, as
-windows of one frame.
+windows of one frame. ``fv_window`` adds camera 0's own 2D semantics at every timestep
+(``data_2d_semantics/train/<seq>/<camera>/semantic/``, label ids mapped to ``fv_window_classes``; void for a frame
+without a PNG): the FV truth of SkyEye's pretraining, which supervises future frames.
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ from .formats import (
     VOID,
     BevRaster,
     DataFormatError,
+    FvClassSet,
     LabelMetadata,
     bev_lookup_of_categories,
     kitti360_layout,
@@ -66,8 +69,10 @@ from .formats import (
     read_perspective,
     read_poses,
     read_rgb,
+    read_semantic_png,
     read_split,
     read_visibility,
+    semantic_path,
     split_path,
 )
 from .formats.bev_release import metadata_path
@@ -113,6 +118,11 @@ class Kitti360Config(BaseModel):
     fv_classes: Literal["stored", "bev"] = Field(
         "stored", description="FV masks as stored (their 'cat' values) or mapped to the 8 BEV classes through "
         "metadata_front's category names (what the evaluation's ceilings read)",
+    )
+    fv_window: bool = Field(False, description="also return camera 0's data_2d_semantics classes at every timestep "
+                            "(Sample.fv_window; void where a frame has no PNG): SkyEye's FV truth")
+    fv_window_classes: FvClassSet = Field(
+        "train_ids", description="data_2d_semantics label ids as the 19 train ids or SkyEye's 10 merged FV classes"
     )
     visibility: bool = Field(False, description="also return bev_msk/visibility/ (0 visible, 1 occluded, 2 outside "
                              "camera 0's frustum; written by the synthetic world, not part of the release)")
@@ -200,6 +210,10 @@ class Kitti360Source(DatasetSource):
         self.frame_split = WindowSplit()  # every posed frame with a camera 0 image, as a window of one frame
         self.frame_ids: set[str] = set()
         self.depth_cameras: dict[str, set[str]] = {}  # sequence -> cameras whose depth is read
+        self.fv_frames: dict[str, set[int]] = {}  # sequence -> frames with a data_2d_semantics PNG of camera 0
+        if config.fv_window and not self.cameras[0].rectified:
+            raise ValueError(f"kitti360: fv_window reads data_2d_semantics of a perspective camera 0, not "
+                             f"{self.cameras[0].name} as a fisheye")
         self.offsets = window_offsets(config.timesteps, config.cameras, config.camera_frame_offsets)  # [T][C]
         for sequence in sequences:
             self._index_sequence(sequence)
@@ -241,12 +255,22 @@ class Kitti360Source(DatasetSource):
         self.frames[sequence] = frames
         self.position[sequence] = {frame: index for index, frame in enumerate(frames)}
         self.window_ids.update(sample_id for sample_id, _, _ in windows)
+        if self.config.fv_window:
+            self.fv_frames[sequence] = self._fv_frames_on_disk(sequence)
         if self.config.depth:  # camera 0's maps are required (a missing file fails when read), others optional
             root = self.config.root
             self.depth_cameras[sequence] = {
                 c.name for i, c in enumerate(self.cameras)
                 if i == 0 or kitti360_layout.depth_path(root, sequence, c.name, 0).parent.is_dir()
             }
+
+    def _fv_frames_on_disk(self, sequence: str) -> set[int]:
+        """Frames of ``sequence`` with a 2D semantics PNG of camera 0 (KITTI-360 labels a subset of them)."""
+        folder = semantic_path(self.config.root, sequence, self.cameras[0].name, 0).parent
+        if not folder.is_dir():
+            log.warning("kitti360 %s: no %s: fv_window is void in every window", sequence, folder)
+            return set()
+        return {int(name[:-4]) for name in os.listdir(folder) if name.endswith(".png") and name[:-4].isdigit()}
 
     def _index_labels(self, bev_root: Path) -> None:
         self.ortho = read_metadata(bev_root, "ortho")
@@ -331,6 +355,8 @@ class Kitti360Source(DatasetSource):
             sample.bev = torch.from_numpy(self._bev(sample_id))
         if self.config.fv_masks:
             sample.fv_semantics = torch.from_numpy(self._fv(sample_id, len(cameras)))
+        if self.config.fv_window:
+            sample.fv_window = torch.from_numpy(np.stack([self._fv_of_frame(sequence, row[0]) for row in frames]))
         if self.config.visibility:
             visibility = read_visibility(self.config.bev_root, sample_id, self.config.bev.crop)
             sample.bev_visibility = torch.from_numpy(visibility)
@@ -364,6 +390,17 @@ class Kitti360Source(DatasetSource):
     def bev_extent(self) -> BevSpec | None:
         return None if self.bev_shape is None else self.config.bev.spec(self.bev_shape)
 
+    def _fv_of_frame(self, sequence: str, frame: int) -> np.ndarray:
+        """``[H, W]`` uint8 classes of camera 0 at ``frame`` from its data_2d_semantics PNG; void without one."""
+        camera = self.cameras[0]
+        if frame not in self.fv_frames[sequence]:
+            return np.full(self.config.image_size, VOID, dtype=np.uint8)
+        path = semantic_path(self.config.root, sequence, camera.name, frame)
+        classes = read_semantic_png(path, self.config.fv_window_classes)
+        if classes.shape != camera.source_size:
+            raise DataFormatError(path, f"semantics are {classes.shape}, calibration says {camera.source_size} (H, W)")
+        return camera.fit.nearest(classes.astype(np.uint8))
+
     def _fv(self, sample_id: str, cameras: int) -> np.ndarray:
         """``[C, H, W]`` int64 FV classes of the reference camera (image_00 masks); void elsewhere."""
         height, width = self.config.image_size
@@ -389,7 +426,7 @@ def letsmap_datasets() -> list[PluginSpec]:
             Kitti360Config,
             build_kitti360,
             "KITTI-360 raw + KITTI-360-BEV labels: stereo and virtual-pinhole fisheye windows",
-            provides=Provides(truth=("bev",)),
+            provides=Provides(truth=("bev", "fv_window")),
             capabilities={"cameras": ["image_00", "image_01", "image_02", "image_03"]},
         )
     ]

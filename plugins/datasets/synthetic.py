@@ -22,7 +22,7 @@ from rich.progress import Progress
 
 from letsmap.api import AugmentConfig, FitMode, PluginSpec, Provides, file_in_the_way, hookimpl, spec
 
-from .formats import BevRaster
+from .formats import BevRaster, FvClassSet
 from .kitti360 import Kitti360Camera, Kitti360Config, Kitti360Source, build_kitti360
 from .synthetic_world import SynthOptions, dataset_roots, generate_dataset
 from .synthetic_world.writer import GENERATOR_VERSION, validation_sequences
@@ -51,6 +51,9 @@ class SyntheticConfig(BaseModel):
     fv_masks: bool = Field(True, description="also return camera 0's FV classes (as 8 BEV classes when fv_classes "
                            "= 'bev'): the BEV evaluation's ceilings need them and depth")
     fv_classes: Literal["stored", "bev"] = Field("bev", description="FV masks as the 19 train ids or as BEV classes")
+    fv_window: bool = Field(False, description="also return camera 0's FV classes at every timestep (the written "
+                            "data_2d_semantics, kitti360's fv_window): SkyEye-style pretraining reads them")
+    fv_window_classes: FvClassSet = Field("skyeye", description="as the 19 train ids or SkyEye's 10 FV classes")
     depth: bool = Field(True, description="return the exact ground-truth depth (for evaluation)")
     augment: AugmentConfig = Field(default_factory=AugmentConfig, description="training-window augmentations")
 
@@ -103,6 +106,7 @@ def build_synthetic(config: SyntheticConfig) -> Kitti360Source:
         image_size=config.image_size or (world.height, world.width), fit=config.fit,
         val_sequences=validation_sequences(world),
         side_cameras="pinhole", fv_masks=config.fv_masks, fv_classes=config.fv_classes, visibility=True,
+        fv_window=config.fv_window, fv_window_classes=config.fv_window_classes,
         depth=config.depth, augment=config.augment,
         bev=BevRaster(resolution=world.bev.resolution, z_min=world.bev.z_min),
     ))  # fmt: skip
@@ -115,7 +119,7 @@ def letsmap_datasets() -> list[PluginSpec]:
             SyntheticConfig,
             build_synthetic,
             "procedural driving world, generated once into a cache, read as KITTI-360 + KITTI-360-BEV",
-            provides=Provides(truth=("bev", "depth")),
+            provides=Provides(truth=("bev", "depth", "fv_window")),
             capabilities={"cameras": ["image_00", "image_01", "image_02", "image_03"]},
         )
     ]

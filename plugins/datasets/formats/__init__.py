@@ -32,7 +32,8 @@ KITTI-360-BEV / PanopticBEV label root (``bev_release``; layout in its docstring
     bev_msk/visibility/<id>.png               write_visibility / read_visibility (synthetic world only)
 
 KITTI-360 2D semantics (``kitti360_semantics``): ``data_2d_semantics/train/<seq>/image_00/semantic/``
-label-id PNGs (write_semantic_png / read_semantic_png, train ids in memory), the 19 train-id classes.
+label-id PNGs (write_semantic_png / read_semantic_png, train ids or SkyEye's 10 FV classes in memory), the
+19 train-id classes.
     split/<name>.txt, split/percentages/...   write_split / read_split (+ split_path, ...)
     img/front.json                            write_image_map / read_image_map
 
@@ -104,7 +105,9 @@ from .kitti360_calibration import (
 )
 from .kitti360_poses import read_poses, write_poses
 from .kitti360_semantics import (
+    SKYEYE_FV_CLASSES,
     TRAIN_CLASSES,
+    FvClassSet,
     bev_lookup_of_categories,
     front_meta,
     read_semantic_png,
@@ -117,6 +120,8 @@ __all__ = [
     "OCCLUDED",
     "OUTSIDE",
     "TRAIN_CLASSES",
+    "SKYEYE_FV_CLASSES",
+    "FvClassSet",
     "VISIBLE",
     "bev_lookup_of_categories",
     "front_meta",

@@ -5,13 +5,16 @@ uint8 PNG of KITTI-360 *label ids* per frame (the Cityscapes ids, e.g. road 7, c
 and the BEV release's FV masks use the 19 *train ids* (road 0 ... bicycle 18); ``TRAIN_CLASSES``
 lists them with their label id and the KITTI-360-BEV class each one falls in (PanopticBEV's
 grouping: wall and fence count as building, rider / motorcycle / bicycle as 2-wheeler, bus as
-truck; the rest have no BEV class).
+truck; the rest have no BEV class). ``FV_CLASS_SETS`` names the class sets a reader may map the label
+ids to: the 19 train ids, or SkyEye's 10 merged FV classes (``SKYEYE_FV_CLASSES``, its
+``kitti_labels_merged_front`` grouping: construction = building, wall, fence, garage, gate; 2-wheeler
+= rider, motorcycle, bicycle; truck = truck, bus; poles, signs, lights, trains and the rest void).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -32,6 +35,13 @@ TRAIN_PALETTE = (
     (250, 170, 30), (220, 220, 0), (107, 142, 35), (152, 251, 152), (70, 130, 180), (220, 20, 60),
     (255, 0, 0), (0, 0, 142), (0, 0, 70), (0, 60, 100), (0, 80, 100), (0, 0, 230), (119, 11, 32),
 )
+# SkyEye's merged FV classes (train id = index) and the KITTI-360 label ids that fall in each.
+SKYEYE_FV_CLASSES: tuple[tuple[str, tuple[int, ...]], ...] = (
+    ("road", (7,)), ("sidewalk", (8,)), ("construction", (11, 12, 13, 34, 35)), ("vegetation", (21,)),
+    ("terrain", (22,)), ("sky", (23,)), ("person", (24,)), ("2-wheeler", (25, 32, 33)), ("car", (26,)),
+    ("truck", (27, 28)),
+)
+FvClassSet = Literal["train_ids", "skyeye"]
 _BEV_OF_NAME = {"road": "road", "sidewalk": "sidewalk", "building": "building", "terrain": "terrain",
                 "person": "person", "2-wheeler": "2-wheeler", "car": "car", "truck": "truck",
                 **{name: bev for name, _, bev in TRAIN_CLASSES if bev is not None}}
@@ -49,6 +59,16 @@ def _label_to_train() -> np.ndarray:
     return lookup
 
 
+def label_lookup(classes: FvClassSet) -> np.ndarray:
+    """``lookup[label id]`` = the class of ``classes`` (uint8, 255 void) for every KITTI-360 label id."""
+    if classes == "train_ids":
+        return _label_to_train()
+    lookup = np.full(256, VOID, dtype=np.uint8)
+    for index, (_, label_ids) in enumerate(SKYEYE_FV_CLASSES):
+        lookup[list(label_ids)] = index
+    return lookup
+
+
 def write_semantic_png(path: Path, train_ids: np.ndarray) -> None:
     """Write FV classes ``[H, W]`` given as train ids (255 void) as a PNG of label ids (void -> 0, unlabeled)."""
     label_ids = np.zeros(256, dtype=np.uint8)
@@ -56,10 +76,11 @@ def write_semantic_png(path: Path, train_ids: np.ndarray) -> None:
     write_index_png(path, label_ids[train_ids.astype(np.uint8)])
 
 
-def read_semantic_png(path: Path) -> np.ndarray:
-    """Train ids int64 ``[H, W]`` (255 where the label id has no train id) from a ``data_2d_semantics`` PNG."""
+def read_semantic_png(path: Path, classes: FvClassSet = "train_ids") -> np.ndarray:
+    """Classes int64 ``[H, W]`` of the set ``classes`` (255 where a label id has none) from a
+    ``data_2d_semantics`` PNG of label ids."""
     label_ids = read_index_png(path, "a KITTI-360 data_2d_semantics PNG of label ids (uint8)")
-    return _label_to_train()[label_ids.astype(np.uint8)].astype(np.int64)
+    return label_lookup(classes)[label_ids.astype(np.uint8)].astype(np.int64)
 
 
 def front_meta() -> dict[str, Any]:
