@@ -13,6 +13,7 @@ from typing import Literal
 import torch
 import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
+from torch import Tensor
 
 from letsmap.api import Batch, ModelOutputs, PluginSpec, PretextOutput, PretextTask, Requires, hookimpl, spec
 
@@ -20,6 +21,18 @@ IGNORE = 255
 CLASS_WEIGHT_PRESETS = {  # SkyEye's kitti_defaults.ini, in the order road ... truck of BEV_CLASSES
     "skyeye_kitti360": (2.5539, 3.8968, 1.9405, 5.6612, 29.7894, 24.0978, 3.7109, 8.2586),
 }
+
+
+def weighted_cross_entropy(logits: Tensor, target: Tensor, weights: Tensor | None, ohem: float | None) -> Tensor:
+    """Mean class-weighted CE of ``logits [B, K, ...]`` over the labelled pixels of ``target [B, ...]`` (255
+    ignored), or over the hardest ``ohem`` share of them; a graph-keeping zero when none is labelled."""
+    losses = F.cross_entropy(logits, target, weight=weights, ignore_index=IGNORE, reduction="none")
+    losses = losses[target != IGNORE]  # [M]
+    if losses.numel() == 0:
+        return logits.sum() * 0.0
+    if ohem is not None:
+        return losses.topk(max(1, int(ohem * losses.numel()))).values.mean()
+    return losses.mean()
 
 
 class BevCrossEntropyConfig(BaseModel):
@@ -57,15 +70,8 @@ class BevCrossEntropy(PretextTask):
             logits = F.interpolate(logits, size=target.shape[-2:], mode="bilinear", align_corners=False)
         if self.class_weights is not None and self.class_weights.numel() != logits.shape[1]:
             raise ValueError(f"bev_ce: {self.class_weights.numel()} class weights for {logits.shape[1]} classes")
-        losses = F.cross_entropy(logits, target, weight=self.class_weights, ignore_index=IGNORE, reduction="none")
+        loss = weighted_cross_entropy(logits, target, self.class_weights, self.ohem)
         labelled = target != IGNORE
-        losses = losses[labelled]  # [M]
-        if losses.numel() == 0:
-            loss = logits.sum() * 0.0  # no labelled pixel: a zero that keeps the graph
-        elif self.ohem is not None:
-            loss = losses.topk(max(1, int(self.ohem * losses.numel()))).values.mean()
-        else:
-            loss = losses.mean()
         prediction = logits.argmax(dim=1)
         accuracy = (prediction == target)[labelled].float().mean().item() if labelled.any() else float("nan")
         return PretextOutput(
