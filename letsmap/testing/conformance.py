@@ -61,7 +61,8 @@ class KindConformance:
         if letsmap_kind.slot not in TRAINED:
             probe(built, tmp_path) if letsmap_kind.slot == "logger" else probe(built)
             return
-        part, value = probe(built)
+        role = (letsmap_kind.spec.provides.head_role,) if letsmap_kind.slot == "head" else ()
+        part, value = probe(built, *role)  # a head is probed in the role it declares
         trained = [p for p in part.parameters() if p.requires_grad]
         if trained:  # a part without parameters (the uniform lifting) has nothing to train
             value.backward()

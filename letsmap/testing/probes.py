@@ -93,9 +93,11 @@ def lifting(builder: Callable[[int], Lifting]) -> Probed:
     return part, voxels.features.mean()
 
 
-def head(builder: Callable[[HeadInputs], nn.Module]) -> Probed:
-    """A head whose ``forward`` takes ``VoxelFeatures`` must give a ``BevPrediction``; one that takes a feature
-    image ``[N, C, h, w]`` and the image size gives pixels ``[N, 3, H, W]`` (the RGB heads)."""
+def head(builder: Callable[[HeadInputs], nn.Module], role: str | None = None) -> Probed:
+    """A head whose ``forward`` takes ``VoxelFeatures`` must give a ``BevPrediction``; one in the role
+    ``fv_semantics`` takes a frustum ``[N, C, D, h, w]`` and the image size and gives FV logits ``[N, K, H, W]``;
+    any other one takes a feature image ``[N, C, h, w]`` and the image size and gives pixels ``[N, 3, H, W]``
+    (the RGB heads)."""
     part = builder(HeadInputs(channels=CHANNELS, stride=STRIDE, grid=GRID))
     takes = next(iter(typing.get_type_hints(part.forward).values()))
     if takes is VoxelFeatures:
@@ -106,6 +108,15 @@ def head(builder: Callable[[HeadInputs], nn.Module]) -> Probed:
         shape = list(out.logits.shape)
         assert len(shape) == 4 and shape[0] == BATCH, f"{name}: logits {shape}, want [B, K, Z, X] with B = {BATCH}"
         return part, out.logits.mean()
+    if role == "fv_semantics":
+        frustum = torch.randn(BATCH, CHANNELS, GRID.nz, SIZE // STRIDE, SIZE // STRIDE)
+        logits = part(frustum, (SIZE, SIZE))
+        shape = list(logits.shape)
+        want = f"[N, K, H, W] with N = {BATCH}, H = W = {SIZE}"
+        assert len(shape) == 4 and shape[0] == BATCH and shape[2:] == [SIZE, SIZE], (
+            f"{type(part).__name__}: FV logits {shape}, want {want}"
+        )
+        return part, logits.mean()
     pixels = part(feature_map().features, (SIZE, SIZE))
     want = [BATCH, 3, SIZE, SIZE]
     assert list(pixels.shape) == want, f"{type(part).__name__}: pixels {list(pixels.shape)}, want {want} [N, 3, H, W]"
