@@ -27,7 +27,8 @@ KITTI360_IMAGE_00_K = np.array([[552.554261, 0.0, 682.049453], [0.0, 552.554261,
 
 KITTI360 = PAPER / "kitti360"
 TABLES = {  # the arms of one paper table, each finetuned on label sets of the same fractions and set indices
-    "Tab. 3": [KITTI360 / "finetune.toml", KITTI360 / "no_pretraining.toml", KITTI360 / "baselines" / "pobev.toml"],
+    "Tab. 3": [KITTI360 / "finetune.toml", KITTI360 / "no_pretraining.toml", KITTI360 / "baselines" / "pobev.toml",
+               KITTI360 / "baselines" / "skyeye_finetune.toml"],
     "Tab. 4": [KITTI360 / "no_pretraining.toml", KITTI360 / "ablations" / "geometric_only.toml",
                KITTI360 / "ablations" / "pipeline.toml"],  # L1 (t0, image_00), L2 and L3 (window 4, 3 cameras)
 }
