@@ -151,6 +151,7 @@ class SkyEyeFrontView(PretextTask):
             term = weighted_cross_entropy(logits, target, self.class_weights, config.ohem)
             terms.append(weights[t].item() * term)
             logs[f"fv_t{t}"] = term.item()
+            logs[f"fv_t{t}_labelled"] = (target != IGNORE).float().mean().item()  # share of pixels supervised
         loss = torch.stack(terms).sum() / steps
         logs["fv"] = loss.item()
         return PretextOutput(loss=loss, logs=logs)
