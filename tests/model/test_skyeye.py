@@ -16,6 +16,7 @@ from letsmap.builtins.pretext.skyeye_fv import (
     frustum_features,
     window_weights,
 )
+from letsmap.builtins.pretext.skyeye_pseudo_bev import pseudo_labels
 from letsmap.data.batch import Batch
 from letsmap.geometry.se3 import relative_pose
 from letsmap.geometry.voxels import VoxelGridSpec
@@ -147,3 +148,19 @@ def test_the_lifting_weights_each_voxel_by_the_probability_of_its_depth_slice() 
     assert energy[5] > 0 and energy.sum().item() == pytest.approx(energy[5].item(), rel=1e-6)
     three_d = SkyEyeLifting(SkyEyeLiftingConfig(), 4)(FeatureMap(image, 1), K, FEATURE_SIZE, GRID, None)
     assert three_d.features.shape == (1, 64, *GRID.shape) and three_d.valid.dtype == torch.bool
+
+
+def test_pseudo_labels_vote_each_frames_classes_into_the_cell_under_them() -> None:
+    """Pixel (u 5, v 3) at 3.5 m: (1.5, 0.5, 3.5) at t0 -> BEV row 4 (z 3..4 of 0..8 m, far first), column 5;
+    at t1, 2 m further on, the same pixel's point is (1.5, 0.5, 5.5) in t0's frame -> row 2. A car (dynamic)
+    at t1 does not vote; unlabelled cells are 255."""
+    classes = torch.full((1, 2, *FEATURE_SIZE), 255)
+    depth = torch.zeros(1, 2, *FEATURE_SIZE)
+    classes[0, 0, 3, 5], classes[0, 1, 3, 5] = 0, 0  # road at t0 and t1
+    classes[0, 1, 3, 4] = 6  # a car at t1 (pixel u 4: x 0)
+    depth[0, :, 3, 5] = depth[0, 1, 3, 4] = 3.5
+    to_reference = torch.stack([torch.eye(4, dtype=torch.float64), motion(0.0, (0.0, 0.0, 2.0))])[None]
+    labels = pseudo_labels(classes, depth, K, to_reference, GRID, (GRID.nz, GRID.nx), 8, torch.tensor([4, 5, 6, 7]))
+    assert labels.shape == (1, GRID.nz, GRID.nx)
+    assert labels[0, 4, 5] == 0 and labels[0, 2, 5] == 0
+    assert (labels == 255).sum() == GRID.nz * GRID.nx - 2  # the car at t1 left no vote

@@ -1,7 +1,8 @@
 """recipes/synthetic/skyeye.toml end to end through the CLI on a tiny synthetic world: one step per stage.
 
 The world writes camera 0's FV classes of every frame (data_2d_semantics) and the SkyEye pretraining reads them
-for each frame of its window; the finetuning starts from the pretraining's checkpoint and is evaluated."""
+for each frame of its window; the pseudo-label stage votes them with depth into BEV cells; the finetuning starts
+from its checkpoint and is evaluated."""
 
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ TINY = [
     'data.world={ seed = 3, sequences = 2, frames = 9, height = 64, width = 96, blocks = 3, val_sequences = 1, '
     "bev = { resolution = 1.0, rows = 16, cols = 16 } }",
     "model.voxel_grid={ x_range = [-8.0, 8.0], y_range = [-5.0, 3.0], z_range = [0.0, 16.0], voxel_size = 1.0 }",
-    *(f"stages.{s}.{key}=1" for s in (0, 1) for key in ("steps", "batch_size")),
+    *(f"stages.{s}.{key}=1" for s in (0, 1, 2) for key in ("steps", "batch_size")),
 ]
 
 
@@ -31,5 +32,7 @@ def test_the_synthetic_skyeye_recipe_pretrains_on_fv_semantics_and_finetunes(tmp
     pretrain = next(r for r in records if r.get("stage") == "pretrain" and "loss/skyeye_fv" in r)
     for t in range(4):  # frames 0, 2, 4, 6 of camera 0, each with FV truth from the world
         assert 0.0 < pretrain[f"skyeye_fv/fv_t{t}_labelled"] <= 1.0 and pretrain[f"skyeye_fv/fv_t{t}"] > 0.0
-    assert any(r.get("event") == "init_from" and r["stage"] == "finetune" for r in records)
+    pseudo = next(r for r in records if r.get("stage") == "pseudo_bev" and "loss/skyeye_pseudo_bev" in r)
+    assert 0.0 < pseudo["skyeye_pseudo_bev/pseudo_bev_labelled"] < 1.0  # FV classes + depth voted into BEV cells
+    assert {r["stage"] for r in records if r.get("event") == "init_from"} == {"pseudo_bev", "finetune"}
     assert any(r.get("stage") == "finetune" and r.get("event") == "eval" and "miou" in r for r in records)
