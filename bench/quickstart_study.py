@@ -80,10 +80,11 @@ def run_key(recipe: Path, overrides: list[str]) -> dict[str, object]:
     return {"recipe_sha256": hashlib.sha256((ROOT / recipe).read_bytes()).hexdigest(), "overrides": overrides}
 
 
-def is_current(out: Path, recipe: Path, overrides: list[str]) -> bool:
-    """A finished run of this recipe text with these overrides (else it is run again)."""
+def is_current(out: Path, recipe: Path, overrides: list[str], table: str = "finetune") -> bool:
+    """A finished run of this recipe text with these overrides, its last stage's ``table`` written (else it is
+    run again)."""
     done = out / "study_seconds.json"
-    if not done.is_file() or not (out / "eval" / "finetune.json").is_file():
+    if not done.is_file() or not (out / "eval" / f"{table}.json").is_file():
         return False
     kept = json.loads(done.read_text())
     return all(kept.get(k) == v for k, v in run_key(recipe, overrides).items())

@@ -10,7 +10,7 @@ import typer
 
 from letsmap.commands.context import SetOption, load_or_exit, plugins_loaded
 from letsmap.data.clip import write_split_clip
-from letsmap.data.formats import DataFormatError, MissingDataError
+from letsmap.data.formats.errors import DataFormatError, MissingDataError
 from letsmap.data.formats.video import VIDEO_SUFFIXES
 
 app = typer.Typer(help="Datasets: videos of a split, and what dataset plugins add.", no_args_is_help=True)

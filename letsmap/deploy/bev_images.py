@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from letsmap.data import formats
+from letsmap.data.formats import images as image_files
 from letsmap.data.formats.image_header import header_size
 from letsmap.data.image_fit import FitMode, ImageFit
 from letsmap.deploy.predictor import BevPredictor, TrainingCamera
@@ -73,9 +73,9 @@ def check_image_header(path: Path, max_pixels: int) -> None:
 
 
 def decode_rgb(path: Path, max_pixels: int) -> np.ndarray:
-    """The decoded ``[h, w, 3]`` uint8 RGB (``letsmap.data.formats.read_rgb``), checked against ``max_pixels``
+    """The decoded ``[h, w, 3]`` uint8 RGB (``letsmap.data.formats.images.read_rgb``), checked against ``max_pixels``
     once more for formats whose header says nothing of the size."""
-    rgb = formats.read_rgb(path)
+    rgb = image_files.read_rgb(path)
     check_image_pixels(path, rgb.shape[:2], max_pixels)
     return rgb
 
