@@ -324,6 +324,8 @@ def output_problems(backbone: Backbone, capabilities: Mapping[str, Any], config:
     finally:
         backbone.train(was_training)
     problems = map_problems(backbone, maps, images)
+    if problems:  # maps of the wrong shape (an empty one too): their strides mean nothing
+        return problems
     outputs = {m // features.shape[-1]: features.shape[1] for features in maps}  # stride -> channels it outputs
     declared = declared_channels(capabilities, config)
     if declared is not None:

@@ -62,6 +62,7 @@ def window_pool(source: DatasetSource, split: str) -> WindowPool:
     return WindowPool({name: tuple(ids) for name, ids in sequences.items()})
 
 
+@torch.inference_mode()  # no graph: every window's activations would otherwise stay alive
 def pooled_features(
     model: Any, source: DatasetSource, ids: tuple[str, ...], pathway: Pathway, device: torch.device,
     progress: SelectionProgress,

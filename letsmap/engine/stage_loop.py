@@ -120,6 +120,7 @@ class StageLoop:
     ) -> None:
         self.runner, self.state, self.trained, self.batches, self.hooks = runner, state, trained, batches, hooks
         self.metrics: dict[str, float] = {}  # the last evaluation's
+        self.metrics_step: int | None = None  # the step those metrics were measured at
 
     @property
     def stage(self) -> StageRecipe:
@@ -189,13 +190,13 @@ class StageLoop:
 
     def save(self, step: int) -> Path:
         """A step checkpoint from rank 0 (every rank takes part in gathering the RNG states); also ``best`` when
-        the last evaluation's metrics are the stage's best."""
+        these weights were evaluated at this step and scored the stage's best."""
         self.check_weights(step)
         runner, state = self.runner, self.state
         path = state.folder.step_path(step)
         rng = self._rng_states()
         if runner.ctx.is_main:
-            best = state.is_best(self.metrics)
+            best = self.metrics_step == step and state.is_best(self.metrics)  # scored weights only
             meta = {
                 **runner.provenance,
                 "stage": state.stage.name,
@@ -246,7 +247,7 @@ class StageLoop:
         )
         if not state.ceilings:  # the same windows and grid every time: scored once per stage
             state.ceilings = {k: v for k, v in result.priors.items() if k.startswith(CEILING_PREFIX)}
-        self.metrics = result.metrics
+        self.metrics, self.metrics_step = result.metrics, step
         if ctx.is_main:
             if stage.mode == "pretrain" and step == state.total:
                 state.probes = self._probe()

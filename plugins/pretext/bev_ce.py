@@ -23,9 +23,20 @@ CLASS_WEIGHT_PRESETS = {  # SkyEye's kitti_defaults.ini, in the order road ... t
 }
 
 
-def weighted_cross_entropy(logits: Tensor, target: Tensor, weights: Tensor | None, ohem: float | None) -> Tensor:
+def weighted_cross_entropy(
+    logits: Tensor, target: Tensor, weights: Tensor | None, ohem: float | None, kind: str,
+    mismatch: str = "the labels and the head's classes differ?",
+) -> Tensor:
     """Mean class-weighted CE of ``logits [B, K, ...]`` over the labelled pixels of ``target [B, ...]`` (255
-    ignored), or over the hardest ``ohem`` share of them; a graph-keeping zero when none is labelled."""
+    ignored), or over the hardest ``ohem`` share of them; a graph-keeping zero when none is labelled. A weight
+    count other than K, or a label of no class, is a ValueError naming the pretext ``kind`` (and ``mismatch``,
+    the likely cause)."""
+    classes = logits.shape[1]
+    if weights is not None and weights.numel() != classes:
+        raise ValueError(f"{kind}: {weights.numel()} class weights for {classes} classes")
+    if ((target != IGNORE) & ((target < 0) | (target >= classes))).any():
+        found = sorted(set(target[(target != IGNORE) & ((target < 0) | (target >= classes))].tolist()))[:5]
+        raise ValueError(f"{kind}: labels {found} are no class of the head's {classes} ({mismatch})")
     losses = F.cross_entropy(logits, target, weight=weights, ignore_index=IGNORE, reduction="none")
     losses = losses[target != IGNORE]  # [M]
     if losses.numel() == 0:
@@ -68,9 +79,7 @@ class BevCrossEntropy(PretextTask):
         target = batch.bev.long()  # [B, rows', cols']
         if logits.shape[-2:] != target.shape[-2:]:
             logits = F.interpolate(logits, size=target.shape[-2:], mode="bilinear", align_corners=False)
-        if self.class_weights is not None and self.class_weights.numel() != logits.shape[1]:
-            raise ValueError(f"bev_ce: {self.class_weights.numel()} class weights for {logits.shape[1]} classes")
-        loss = weighted_cross_entropy(logits, target, self.class_weights, self.ohem)
+        loss = weighted_cross_entropy(logits, target, self.class_weights, self.ohem, self.kind)
         labelled = target != IGNORE
         prediction = logits.argmax(dim=1)
         accuracy = (prediction == target)[labelled].float().mean().item() if labelled.any() else float("nan")

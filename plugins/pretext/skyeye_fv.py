@@ -143,12 +143,8 @@ class SkyEyeFrontView(PretextTask):
             logits = self.frame_logits(outputs, batch, t)  # [B, K, H, W]
             target = batch.fv_window[:, t].long()  # [B, H, W]
             target = target.masked_fill(torch.isin(target, self.ignored), IGNORE)
-            if self.class_weights is not None and self.class_weights.numel() != logits.shape[1]:
-                raise ValueError(f"skyeye_fv: {self.class_weights.numel()} class weights for {logits.shape[1]} classes")
-            if ((target != IGNORE) & (target >= logits.shape[1])).any():
-                raise ValueError(f"skyeye_fv: FV classes up to {int(target[target != IGNORE].max())} for a head of "
-                                 f"{logits.shape[1]} classes (data.fv_window_classes and the head's classes differ?)")
-            term = weighted_cross_entropy(logits, target, self.class_weights, config.ohem)
+            term = weighted_cross_entropy(logits, target, self.class_weights, config.ohem, self.kind,
+                                          "data.fv_window_classes and the head's classes differ?")
             terms.append(weights[t].item() * term)
             logs[f"fv_t{t}"] = term.item()
             logs[f"fv_t{t}_labelled"] = (target != IGNORE).float().mean().item()  # share of pixels supervised

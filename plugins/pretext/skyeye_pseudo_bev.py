@@ -112,14 +112,23 @@ class SkyEyePseudoBev(PretextTask):
         steps = min(batch.shape[1], self.config.timesteps or batch.shape[1])
         poses = batch.cam_to_world()[:, :steps, 0]  # [B, T, 4, 4] camera 0
         to_reference = relative_pose(poses, poses[:, :1])  # [B, T, 4, 4]
-        bev_classes = self.fv_to_bev[batch.fv_window[:, :steps].long()]
+        beyond = sorted({v for v in self.config.lookup() if v != IGNORE and v >= classes})
+        if beyond:
+            raise ValueError(f"skyeye_pseudo_bev: its lookup maps FV classes to BEV classes {beyond[:5]}, beyond the "
+                             f"head's {classes}")
+        fv = batch.fv_window[:, :steps].long()
+        unmapped = sorted(set(fv[(fv != IGNORE) & (fv >= len(self.config.lookup()))].tolist()))
+        if unmapped:
+            raise ValueError(f"skyeye_pseudo_bev: FV classes {unmapped[:5]} have no BEV class in its lookup "
+                             f"({len(self.config.lookup())} entries; data.fv_window_classes and the lookup disagree?)")
+        bev_classes = self.fv_to_bev[fv]
         return pseudo_labels(bev_classes, batch.depth[:, :steps, 0], batch.intrinsics[:, 0], to_reference, grid,
                              shape, classes, self.dynamic)
 
     def forward(self, outputs: ModelOutputs, batch: Batch) -> PretextOutput:
         logits = outputs.head(self.config.head)(outputs.voxels).logits  # [B, K, rows, cols]
         target = self.labels(batch, outputs.grid, tuple(logits.shape[-2:]), logits.shape[1])
-        loss = weighted_cross_entropy(logits, target, self.class_weights, self.config.ohem)
+        loss = weighted_cross_entropy(logits, target, self.class_weights, self.config.ohem, self.kind)
         labelled = (target != IGNORE).float().mean().item()
         return PretextOutput(loss=loss, logs={"pseudo_bev_ce": loss.item(), "pseudo_bev_labelled": labelled},
                              visuals={"pseudo_bev": target.detach()})
