@@ -12,15 +12,18 @@ import shutil
 import subprocess
 import sys
 import uuid
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TypeVar
 
 import torch
 import torch.distributed as dist
 from torch import Tensor
 
 from letsmap.errors import LetsMapError
+
+T = TypeVar("T")
 
 NO_CUDA = "'cuda' but no CUDA device is available on this machine; use 'auto' or 'cpu'"
 
@@ -96,6 +99,27 @@ def barrier() -> None:
         dist.barrier()
 
 
+class OtherRankFailed(LetsMapError):
+    """Raised on every rank but 0 when rank 0 failed in work only it does (its own message says why)."""
+
+
+def on_main_rank(ctx: DistContext, action: Callable[[], T]) -> T | None:
+    """``action()`` on rank 0 alone (the others get None). An error there is raised on every rank, each rank
+    learning of it through one all-reduce, so no rank waits in its next collective for a rank that stopped."""
+    result: T | None = None
+    failure: BaseException | None = None
+    if ctx.is_main:
+        try:
+            result = action()
+        except BaseException as error:  # noqa: BLE001 - re-raised below, on rank 0 as it was
+            failure = error
+    if ctx.distributed and any_rank(failure is not None, ctx.device) and failure is None:
+        raise OtherRankFailed(f"rank {ctx.rank}: rank 0 failed in work only it does (its message says why)")
+    if failure is not None:
+        raise failure
+    return result
+
+
 def visible_to_every_rank(path: Path, ctx: DistContext) -> bool:
     """Whether a file rank 0 writes at ``path`` reads back the same on every rank: one filesystem for every
     node, which the run folder needs (every rank reads rank 0's checkpoints between stages and on resume)."""
@@ -103,8 +127,7 @@ def visible_to_every_rank(path: Path, ctx: DistContext) -> bool:
         return True
     token: list[str | None] = [uuid.uuid4().hex if ctx.is_main else None]
     dist.broadcast_object_list(token)
-    if ctx.is_main:
-        path.write_text(str(token[0]), encoding="utf-8")
+    on_main_rank(ctx, lambda: path.write_text(str(token[0]), encoding="utf-8"))
     barrier()
     try:
         seen = path.read_text(encoding="utf-8") == token[0]

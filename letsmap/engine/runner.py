@@ -50,6 +50,7 @@ from letsmap.engine.distributed import (
     any_rank,
     environment_world_size,
     init_distributed,
+    on_main_rank,
     shutdown,
     visible_to_every_rank,
 )
@@ -228,6 +229,11 @@ class Runner:
             self.log.close()
         return results
 
+    def _write_labels(self, stage: StageRecipe, labels: Any) -> None:
+        """The stage's labelled windows, ``labels/<stage>.json`` (rank 0)."""
+        self.folder.labels(stage.name).parent.mkdir(parents=True, exist_ok=True)
+        self.folder.labels(stage.name).write_text(labels.to_json() + "\n", encoding="utf-8")
+
     def checkpoints(self, stage: StageRecipe) -> CheckpointFolder:
         return CheckpointFolder(self.folder.checkpoints(stage.name), self.recipe.runtime.keep_last)
 
@@ -240,9 +246,8 @@ class Runner:
             self.model.set_mode(stage.mode)
         source = stage_source(self.source, stage)
         train_ids, labels = stage_train_ids(source, stage)
-        if labels is not None and self.ctx.is_main:
-            self.folder.labels(stage.name).parent.mkdir(parents=True, exist_ok=True)
-            self.folder.labels(stage.name).write_text(labels.to_json() + "\n", encoding="utf-8")
+        if labels is not None:
+            on_main_rank(self.ctx, lambda: self._write_labels(stage, labels))
         val_ids = stage_val_ids(source, stage)
         ctx = self.ctx
         order = EpochOrder(

@@ -23,7 +23,7 @@ from letsmap.data.source import DatasetSource
 from letsmap.engine.batches import eval_batches
 from letsmap.engine.ceilings import CEILING_PREFIX
 from letsmap.engine.checkpoint import CheckpointFolder, save_checkpoint
-from letsmap.engine.distributed import all_reduce_sum, barrier
+from letsmap.engine.distributed import all_reduce_sum, barrier, on_main_rank
 from letsmap.engine.evaluation import evaluate, field_depth_range, has_geometry
 from letsmap.engine.optim import lr_factor, set_lr
 from letsmap.engine.priors import Priors, fit_priors, spread
@@ -195,7 +195,7 @@ class StageLoop:
         runner, state = self.runner, self.state
         path = state.folder.step_path(step)
         rng = self._rng_states()
-        if runner.ctx.is_main:
+        def write() -> None:
             best = self.metrics_step == step and state.is_best(self.metrics)  # scored weights only
             meta = {
                 **runner.provenance,
@@ -214,6 +214,8 @@ class StageLoop:
             state.folder.prune()
             if best:
                 state.folder.copy_to(path, state.folder.best_path)
+
+        on_main_rank(runner.ctx, write)  # a full disk on rank 0 stops every rank, not only rank 0
         barrier()
         return path
 
@@ -248,11 +250,14 @@ class StageLoop:
         if not state.ceilings:  # the same windows and grid every time: scored once per stage
             state.ceilings = {k: v for k, v in result.priors.items() if k.startswith(CEILING_PREFIX)}
         self.metrics, self.metrics_step = result.metrics, step
-        if ctx.is_main:
+
+        def report() -> None:
             if stage.mode == "pretrain" and step == state.total:
                 state.probes = self._probe()
             for hook in self.hooks:
                 hook.after_evaluation(self, step, result)
+
+        on_main_rank(ctx, report)  # tables, pictures, plugin hooks: their failure stops every rank
 
     def diverged(self, step: int, problem: str, record: dict[str, Any]) -> None:
         """Stop at ``step`` (1-based) with ``problem``, logging ``record``: the last good checkpoint stays."""

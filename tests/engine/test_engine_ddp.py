@@ -82,3 +82,40 @@ def test_a_run_folder_that_not_every_rank_sees_is_refused_before_training(tmp_pa
     assert all("not visible to every process" in m and "every node mounts" in m for m in messages)
     run = tmp_path / "node0" / "run"
     assert not (run / "checkpoints").exists() and not (run / RANK_CHECK).exists()  # nothing trained, check removed
+
+
+def _rank0_disk_full_worker(rank: int, world_size: int, port: int, root: str) -> None:
+    """Rank 0's checkpoint write fails (a full disk) while rank 1 goes on to its next collective."""
+    import datetime
+
+    from letsmap.engine import stage_loop
+    from letsmap.engine.checkpoint import CheckpointError
+
+    os.environ.update(
+        MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE=str(world_size)
+    )
+    torch.set_num_threads(1)
+    # a short collective timeout: were rank 1 left waiting, it would fail with a timeout, not with rank 0's news
+    torch.distributed.init_process_group("gloo", timeout=datetime.timedelta(seconds=60))
+    if rank == 0:
+
+        def full_disk(path: Path, *args: object) -> None:
+            raise CheckpointError(f"{path}: no space left on the device")
+
+        stage_loop.save_checkpoint = full_disk  # type: ignore[assignment]
+    plugins = toy_plugins()
+    try:
+        out = Path(root) / "run"
+        run_recipe(toy_recipe(plugins), plugins, out, builders=toy_engine.TOY_BUILDERS, show_progress=False)
+    except Exception as error:  # noqa: BLE001 - the test reads what each rank stopped with
+        (Path(root) / f"rank{rank}.txt").write_text(f"{type(error).__name__}: {error}")
+    finally:
+        torch.distributed.destroy_process_group()
+
+
+@pytest.mark.slow
+def test_a_failure_in_rank_0s_own_work_stops_every_rank_with_its_news(tmp_path: Path) -> None:
+    mp.spawn(_rank0_disk_full_worker, args=(2, _free_port(), str(tmp_path)), nprocs=2, join=True)
+    rank0, rank1 = ((tmp_path / f"rank{r}.txt").read_text() for r in range(2))
+    assert rank0.startswith("CheckpointError:") and "no space left" in rank0
+    assert rank1.startswith("OtherRankFailed: rank 1: rank 0 failed"), rank1
