@@ -65,7 +65,7 @@ def study_lines(name: str, recipe: Path, out: Path) -> list[str]:
     if pictures:
         picture = Path(f"depth_study_{recipe.stem}.png")
         shutil.copyfile(pictures[-1] / "0_depth.png", ROOT / "docs" / "results" / picture)
-        lines += ["", f"![input, rendered depth and true depth of the first validation window]({picture})"]
+        lines += ["", f"![rendered depth and truth (same scale) of the first validation window]({picture})"]
     return lines + [""]
 
 

@@ -17,6 +17,7 @@ import torch
 from torch import nn
 
 from letsmap.backbone import Backbone, output_problems
+from letsmap.data.batch import Sample
 from letsmap.data.source import DatasetSource
 from letsmap.data.splits import LabelSplitError, read_split_file
 from letsmap.engine.batches import stage_source, stage_train_ids
@@ -26,6 +27,7 @@ from letsmap.engine.distributed import NO_CUDA
 from letsmap.errors import LetsMapError
 from letsmap.geometry.voxels import VoxelGridSpec
 from letsmap.model import grid_spec
+from letsmap.recipe import StageRecipe
 from letsmap.registry import Registry
 
 ModelFactory = Callable[[Any, Registry], nn.Module]
@@ -207,9 +209,9 @@ def check_label_extent(source: DatasetSource, grid: VoxelGridSpec | None) -> Non
     )
 
 
-def data_problems(recipe: Any, source: DatasetSource) -> list[str]:
-    """The labels cover the voxel grid; each stage has a batch of training windows (labelled ones in finetuning);
-    a feature cache sees unaugmented pixels."""
+def data_problems(recipe: Any, source: DatasetSource, registry: Registry) -> list[str]:
+    """The labels cover the voxel grid; each stage has a batch of training windows (labelled ones in finetuning),
+    whose first window carries the truth its pretexts require; a feature cache sees unaugmented pixels."""
     problems = []
     try:
         check_label_extent(source, grid_spec(recipe.model.voxel_grid) if recipe.model.voxel_grid else None)
@@ -234,6 +236,23 @@ def data_problems(recipe: Any, source: DatasetSource) -> list[str]:
             what = "labelled training windows" if stage.mode == "finetune" else "training windows"
             size = f"{stage.batch_size}" + (f" x accumulate {stage.accumulate}" if stage.accumulate > 1 else "")
             problems.append(f"{where}.batch_size: {size} is more than the {len(ids)} {what}: lower it or label more")
+            continue
+        problems += missing_truth(index, stage, stage_source(source, stage).window(ids[0]), registry, recipe.data.kind)
+    return problems
+
+
+def missing_truth(index: int, stage: StageRecipe, sample: Sample, registry: Registry, dataset: str) -> list[str]:
+    """The truths a stage's pretexts require (``Requires.truth``) that its first window lacks: a dataset kind
+    declares what it can provide, its settings decide what a window carries (e.g. ``data.fv_window``). Truths
+    that are no field of ``Sample`` are a plugin's own and are not checked here."""
+    problems = []
+    for position, config in enumerate(stage.pretext):
+        for truth in registry.spec("pretext", config.kind).requirements(config).truth:
+            if hasattr(sample, truth) and getattr(sample, truth) is None:
+                problems.append(
+                    f"stages.{index}.pretext.{position} ('{config.kind}') needs {truth} truth, but the windows of data "
+                    f"('{dataset}') carry none as configured (is data.{truth} off?)"
+                )
     return problems
 
 
@@ -243,7 +262,7 @@ def recipe_problems(recipe: Any, registry: Registry, build_model: ModelFactory, 
     problems = run_problems(recipe, registry, build_model)
     if with_data and not problems:
         try:
-            problems = data_problems(recipe, registry.build("dataset", recipe.data))
+            problems = data_problems(recipe, registry.build("dataset", recipe.data), registry)
         except (LetsMapError, ValueError) as error:
             problems = [f"data: {error}"]
     return problems

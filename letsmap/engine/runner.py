@@ -400,7 +400,7 @@ def run_recipe(
     try:
         folder = RunFolder(Path(out))
         runner = Runner(recipe, plugins, folder, builders, ctx, controls, show_progress)
-        problems = data_problems(recipe, runner.source)
+        problems = data_problems(recipe, runner.source, plugins.registry)
         if problems:  # before the first stage trains: a later stage without a full batch would waste it
             raise RecipeRunError("\n".join(problems))
         problem: RunFolderError | None = None

@@ -83,7 +83,7 @@ def test_a_stage_needs_batch_size_x_accumulate_windows() -> None:
     plugins = toy_plugins()
     recipe = toy_recipe(plugins, "stages.1.batch_size=4", "stages.1.accumulate=3")  # 8 labelled windows
     source = plugins.registry.build("dataset", recipe.data)
-    assert data_problems(recipe, source) == [
+    assert data_problems(recipe, source, plugins.registry) == [
         "stages.1 ('finetune').batch_size: 4 x accumulate 3 is more than the 8 labelled training windows: lower it "
         "or label more"
     ]
