@@ -62,6 +62,7 @@ def test_channels_other_than_declared_fail_validate_naming_the_plugin(kind: str,
         BACKBONE_PATHS["builds"](maker(kind), tmp_path)
 
 
+@pytest.mark.slow
 def test_the_builtin_backbones_output_their_declared_channels_on_the_meta_device() -> None:
     """What validate checks, at each kind's defaults (DINOv2's ViT-B/14 too: shapes only, no memory)."""
     for kind in ("dinov2", "resnet", "efficientnet"):

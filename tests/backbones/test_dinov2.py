@@ -12,6 +12,7 @@ from letsmap.builtins.backbones.dinov2 import DinoV2Config, arch_of, build_dinov
 from letsmap.builtins.backbones.vit import VisionTransformer, interpolate_pos_embed
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("variant", "parameters"),
     # Published sizes of the official hub models (ViT-S/B/L/g 14, with mask token).

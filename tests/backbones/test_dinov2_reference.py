@@ -124,6 +124,7 @@ def test_hf_checkpoint_loads_and_matches_hf_with_official_resampling(
     assert (ours - unpatched).abs().max() > 1e-3  # HF's plain resize is not the official rule
 
 
+@pytest.mark.slow
 def test_official_checkpoint_and_chunked_keys_match_hf(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     reference = hf_model(registers=0, swiglu=False)
     reference.save_pretrained(tmp_path)

@@ -21,6 +21,8 @@ from letsmap.plugin_manager import load_plugins
 from letsmap.recipe import validate_recipe
 from tests.deploy import unexportable_heads
 
+pytestmark = pytest.mark.slow  # every test reads the exported model, minutes to build on a CPU
+
 onnx = pytest.importorskip("onnx")
 onnxruntime = pytest.importorskip("onnxruntime")
 pytest.importorskip("onnxscript")
@@ -37,7 +39,6 @@ def exported(tiny_checkpoint: Path, tmp_path_factory: pytest.TempPathFactory) ->
     return out
 
 
-@pytest.mark.slow
 def test_onnx_runtime_logits_match_pytorch_on_a_new_input(exported: Path, tiny_checkpoint: Path) -> None:
     session = onnxruntime.InferenceSession(str(exported), providers=["CPUExecutionProvider"])
     predictor = torch_predictor(tiny_checkpoint, load_plugins(autoload=False), "cpu")
@@ -100,7 +101,6 @@ def checkpoint_with_head(tiny_checkpoint: Path, kind: str, out: Path) -> tuple[P
     return save_checkpoint(out, model.state_dict(), meta), plugins
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize(
     ("kind", "why"), [("numpy_bev", "RuntimeError"), ("declared_bev", "it pools through NumPy")]
 )

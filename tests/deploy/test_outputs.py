@@ -50,6 +50,7 @@ def test_a_video_written_in_a_failing_block_leaves_nothing(tmp_path: Path) -> No
     assert frame_count(target) == 2 and leftovers(tmp_path) == []
 
 
+@pytest.mark.slow
 def test_infer_refuses_to_write_the_clip_it_reads(tiny_checkpoint: Path, tmp_path: Path) -> None:
     set_autoload(False)
     clip = tmp_path / "clip.mp4"
@@ -62,6 +63,7 @@ def test_infer_refuses_to_write_the_clip_it_reads(tiny_checkpoint: Path, tmp_pat
     assert frame_count(clip) == 5
 
 
+@pytest.mark.slow
 def test_infer_replaces_an_existing_video_only_with_overwrite(tiny_checkpoint: Path, tmp_path: Path) -> None:
     set_autoload(False)
     folder = frames_folder(tmp_path / "frames")
@@ -77,6 +79,7 @@ def test_infer_replaces_an_existing_video_only_with_overwrite(tiny_checkpoint: P
     assert frame_count(drive) == 3
 
 
+@pytest.mark.slow
 def test_a_corrupt_frame_mid_folder_leaves_no_partial_video(tiny_checkpoint: Path, tmp_path: Path) -> None:
     set_autoload(False)
     folder = frames_folder(tmp_path / "frames")
@@ -88,6 +91,7 @@ def test_a_corrupt_frame_mid_folder_leaves_no_partial_video(tiny_checkpoint: Pat
     assert not drive.exists() and leftovers(tmp_path) == []
 
 
+@pytest.mark.slow
 def test_export_refuses_its_own_checkpoint_and_an_unrelated_file(tiny_checkpoint: Path, tmp_path: Path) -> None:
     pytest.importorskip("onnx")
     set_autoload(False)

@@ -41,6 +41,7 @@ def test_eval_refuses_the_miou_of_a_pretraining_checkpoint_unless_asked(
     assert allowed.exit_code == 0, allowed.output
 
 
+@pytest.mark.slow
 def test_eval_of_a_pretraining_stage_scores_its_masked_pretext_and_depth(
     tiny_run: Path, tiny_cache: Path, tmp_path: Path
 ) -> None:

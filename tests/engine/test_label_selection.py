@@ -51,6 +51,7 @@ def refuse_labels(*args: object, **kwargs: object) -> None:
     raise AssertionError("a label was read")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["random", "spread", "k_center"])
 def test_selection_reads_no_label_and_is_the_same_for_a_seed(
     kind: str, tiny_cache: Path, checkpoint: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
@@ -70,6 +71,7 @@ def test_selection_reads_no_label_and_is_the_same_for_a_seed(
     assert (splits[0].method, splits[0].strategy, splits[0].seed, splits[0].pool_size) == ("selected", kind, 4, 7)
 
 
+@pytest.mark.slow
 def test_a_finetuning_stage_with_mode_file_trains_on_exactly_the_split(
     tiny_cache: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -109,6 +111,7 @@ def test_an_empty_pool_is_one_message(tiny_cache: Path, tmp_path: Path) -> None:
     assert code == 1 and "stage 'finetune': split 'train' has no training windows to choose from" in output
 
 
+@pytest.mark.slow
 def test_a_checkpoint_of_another_recipe_is_one_message(tiny_cache: Path, tmp_path: Path) -> None:
     other = untrained_checkpoint(tmp_path / "other.safetensors", "model.semantic.adapter.width=24")
     code, output = select(tiny_cache, tmp_path / "split.json", "--budget", "2", "--strategy", "k_center",

@@ -139,6 +139,7 @@ def test_the_voxels_collapse_to_the_merged_bev_map_and_both_pathways_train() -> 
         assert all(g is not None for g in grads) and any(g.abs().sum() > 0 for g in grads), name
 
 
+@pytest.mark.slow
 def test_the_synthetic_pobev_recipe_trains_one_step_through_the_cli(tmp_path: Path) -> None:
     recipe = REPO / "recipes" / "synthetic" / "pobev.toml"
     assert recipe.read_text(encoding="utf-8").splitlines()[0].startswith("# letsmap recipe run recipes/synthetic/")

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from letsmap.cli import app
@@ -23,6 +24,7 @@ TINY = [
 ]
 
 
+@pytest.mark.slow
 def test_the_synthetic_skyeye_recipe_pretrains_on_fv_semantics_and_finetunes(tmp_path: Path) -> None:
     sets = [f'data.cache="{tmp_path / "cache"}"', *TINY]
     result = CliRunner().invoke(app, ["--no-plugins", "recipe", "run", str(RECIPE), *(f"--set={s}" for s in sets),

@@ -45,6 +45,7 @@ class Case:
     setup: Callable[[Path], list[str]]
     names: str
     plugins: dict[str, str] | None = None  # module name -> source of a third-party plugin to install
+    slow: bool = False  # over half a second (left out by pytest -m "not slow")
 
 
 # --- recipes ---------------------------------------------------------------------------------------------
@@ -310,6 +311,7 @@ RECIPE_CASES = [
         "run-resume-recipe-json-damaged",
         lambda tmp: damaged_run_folder(tmp),
         "recipe.json: damaged",
+        slow=True,
     ),
     Case(
         "export-out-under-a-file",
@@ -325,13 +327,14 @@ RECIPE_CASES = [
         run_recipe_case("r.toml", "batch_size = 2\n\n", "batch_size = 2\noptimizer = { lr = nan }\n\n"),
         "stages.0.optimizer.lr",
     ),
-    Case("sweep-bad-grid-point", sweep('"stages.1.optimizer.lr" = [0.01, 0.0]'), "stages.1.optimizer.lr"),
+    Case("sweep-bad-grid-point", sweep('"stages.1.optimizer.lr" = [0.01, 0.0]'), "stages.1.optimizer.lr", slow=True),
     Case("sweep-unknown-field", sweep('"stages.1.optimiser.lr" = [0.01]'), "optimiser"),
-    Case("sweep-point-not-runnable", sweep('"model.voxel_grid.voxel_size" = [1.0, 0.7]'), "voxel_size=0.7"),
+    Case("sweep-point-not-runnable", sweep('"model.voxel_grid.voxel_size" = [1.0, 0.7]'), "voxel_size=0.7", slow=True),
     Case(
         "sweep-point-too-few-labelled-windows",
         sweep('"stages.1.batch_size" = [2, 64]'),
         "stages.1 ('finetune').batch_size: 64 is more than the",
+        slow=True,
     ),
     Case(
         "sweep-missing",
@@ -812,7 +815,7 @@ def test_the_table_covers_every_area_with_at_least_sixty_inputs() -> None:
     assert all(len(area) >= 5 for area in (RECIPE_CASES, DATA_CASES, CHECKPOINT_CASES, INFER_CASES, PLUGIN_CASES))
 
 
-@pytest.mark.parametrize("case", CASES, ids=[case.id for case in CASES])
+@pytest.mark.parametrize("case", [pytest.param(c, id=c.id, marks=[pytest.mark.slow] * c.slow) for c in CASES])
 def test_a_bad_input_is_one_message_naming_it_and_writes_nothing_else(
     case: Case, tmp_path: Path, checkpoint: Path, monkeypatch: pytest.MonkeyPatch, plugin_state: None
 ) -> None:
