@@ -12,14 +12,17 @@ module's ``state_dict()`` as safetensors. Which foreign layouts a kind reads is 
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
+from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 from torch import Tensor, nn
 
+from letsmap.engine.run_folder import temporary_path
 from letsmap.errors import LetsMapError
 
 LETSMAP_FORMAT = "letsmap-backbone"
@@ -124,6 +127,22 @@ def load_matching(
 
 
 def write_state_dict(module: nn.Module, path: Path) -> None:
-    """``module.state_dict()`` as safetensors (the LetsMap layout, which :func:`read_state_dict` reads back)."""
+    """``module.state_dict()`` as safetensors (the LetsMap layout, which :func:`read_state_dict` reads back),
+    written to a temporary file beside ``path`` and renamed into place: a failure leaves nothing half-written."""
     state = {k: v.detach().cpu().contiguous() for k, v in module.state_dict().items()}
-    save_file(state, Path(path), metadata={"format": LETSMAP_FORMAT})
+    path = Path(path)
+    partial = temporary_path(path)
+    try:
+        save_file(state, partial, metadata={"format": LETSMAP_FORMAT})
+        os.replace(partial, path)
+    finally:
+        partial.unlink(missing_ok=True)
+
+
+def is_letsmap_backbone_file(path: Path) -> bool:
+    """Whether ``path`` is a safetensors file written by :func:`write_state_dict` (``weights convert``'s output)."""
+    try:
+        with safe_open(str(path), "pt") as handle:
+            return (handle.metadata() or {}).get("format") == LETSMAP_FORMAT
+    except Exception:  # noqa: BLE001 - any file that safetensors cannot open is not one
+        return False

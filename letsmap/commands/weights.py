@@ -15,10 +15,11 @@ from torch import Tensor
 
 from letsmap.backbone import Backbone
 from letsmap.commands.context import plugins_loaded
+from letsmap.deploy.outputs import check_output
 from letsmap.engine.checkpoint import CheckpointError, is_run_checkpoint, load_checkpoint
 from letsmap.recipe import apply_overrides
 from letsmap.registry import UnknownKindError
-from letsmap.weights import CheckpointMismatchError, load_matching
+from letsmap.weights import CheckpointMismatchError, is_letsmap_backbone_file, load_matching
 
 app = typer.Typer(help="Backbone checkpoints.", no_args_is_help=True)
 BACKBONE = "backbone."  # the prefix of the backbone's keys in a run checkpoint's model
@@ -36,14 +37,19 @@ def convert(
         typer.Option("--option", "-o", help="Backbone config field, e.g. -o variant=vitb14 or -o arch.depth=12."),
     ] = None,  # type: ignore[assignment]
     strict: Annotated[bool, typer.Option(help="Refuse checkpoints whose keys do not all match.")] = True,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Replace an existing target that is not an earlier conversion.")
+    ] = False,
 ) -> None:
-    """Convert a backbone checkpoint into LetsMap's safetensors layout (checked key by key)."""
+    """Convert a backbone checkpoint into LetsMap's safetensors layout (checked key by key); an earlier conversion
+    at the target is replaced, any other file only with --overwrite, the source never."""
     if not source.is_file():
         typer.echo(f"checkpoint not found: {source}", err=True)
         raise typer.Exit(1)
     if target.suffix != ".safetensors":
         typer.echo(f"target must end in .safetensors, got {target}", err=True)
         raise typer.Exit(1)
+    check_output(target, [source], ours=is_letsmap_backbone_file, overwrite=overwrite)  # before any work
     registry = plugins_loaded().registry
     recorded, run_state = _run_checkpoint_backbone(source) if is_run_checkpoint(source) else ({}, None)
     if run_state is not None and kind not in (None, recorded["kind"]):

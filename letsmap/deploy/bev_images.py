@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import os
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -11,9 +12,11 @@ import numpy as np
 from letsmap.data.formats import images as image_files
 from letsmap.data.formats.image_header import header_size
 from letsmap.data.image_fit import FitMode, ImageFit
+from letsmap.deploy.outputs import same_file
 from letsmap.deploy.predictor import BevPredictor, TrainingCamera
 from letsmap.engine.pictures import write_bev
 from letsmap.engine.progress import notice
+from letsmap.engine.run_folder import temporary_path
 
 Intrinsics = tuple[float, float, float, float]  # fx, fy, cx, cy
 
@@ -87,6 +90,16 @@ def read_rgb(path: Path, max_pixels: int = DEFAULT_MAX_PIXELS) -> np.ndarray:
     return decode_rgb(path, max_pixels)
 
 
+def write_renamed(target: Path, write: Callable[[Path], object]) -> None:
+    """``write(partial)`` to a temporary file beside ``target``, renamed into place (nothing half-written stays)."""
+    partial = temporary_path(target, keep_suffix=True)  # np.save and OpenCV pick the format by the suffix
+    try:
+        write(partial)
+        os.replace(partial, target)
+    finally:
+        partial.unlink(missing_ok=True)
+
+
 def infer_images(
     predictor: BevPredictor,
     images: Sequence[Path],
@@ -104,6 +117,9 @@ def infer_images(
         raise ValueError(f"input images must have distinct file names, got {stems}")
     for path in images:  # every image before any output
         check_image_header(path, max_pixels)
+        for output in (out / f"{path.stem}_bev.npy", out / f"{path.stem}_bev.png"):
+            if any(same_file(output, source) for source in images):
+                raise ValueError(f"--out {out}: {output.name} would replace an input image; write to another folder")
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     for path in images:
@@ -113,7 +129,7 @@ def infer_images(
         image, k = fit_to_camera(rgb, predictor.camera, intrinsics, fit)
         classes = predictor.bev_logits(image, k).argmax(0).astype(np.uint8)  # [R, C]
         array_path, picture_path = out / f"{path.stem}_bev.npy", out / f"{path.stem}_bev.png"
-        np.save(array_path, classes)
-        write_bev(picture_path, classes)
+        write_renamed(array_path, lambda partial, classes=classes: np.save(partial, classes))
+        write_renamed(picture_path, lambda partial, classes=classes: write_bev(partial, classes))
         written += [picture_path, array_path]
     return written

@@ -695,6 +695,17 @@ CHECKPOINT_CASES = [
         "w.pth",
     ),
     Case(
+        "convert-onto-its-source",
+        lambda tmp: ["weights", "convert", str(tmp / "checkpoint.safetensors"), str(tmp / "checkpoint.safetensors")],
+        "checkpoint.safetensors: is also an input of this command",
+    ),
+    Case(
+        "convert-onto-an-unrelated-file",
+        lambda tmp: ["weights", "convert", str(tmp / "checkpoint.safetensors"),
+                     str(written("mine.safetensors", b"not a conversion")(tmp)[0])],  # fmt: skip
+        "mine.safetensors: exists and was not written by this command",
+    ),
+    Case(
         "convert-target-suffix",
         lambda tmp: ["weights", "convert", str(written("w.pth", b"x")(tmp)[0]), str(tmp / RUN / "o.pt")],
         "o.pt",
@@ -851,6 +862,18 @@ def test_an_image_smaller_than_the_training_camera_is_upscaled_with_a_warning(
     assert result.exit_code == 0, result.output
     assert "front.png is 48 x 32 px, smaller than the training camera's 96 x 64: it is upscaled" in result.output
     assert (tmp_path / "bev" / "front_bev.npy").is_file()
+
+
+def test_infer_never_writes_a_map_over_one_of_its_input_images(
+    tmp_path: Path, checkpoint: Path, plugin_state: None
+) -> None:
+    """``a.png`` writes ``a_bev.png``: with ``a_bev.png`` among the inputs and --out their folder, it is refused."""
+    inputs = [image(tmp_path, "a.png"), image(tmp_path, "a_bev.png")]
+    before = {p: p.read_bytes() for p in inputs}
+    args = ["infer", "--checkpoint", str(checkpoint), *map(str, inputs), "--out", str(tmp_path)]
+    result = CliRunner().invoke(cli.app, ["--no-plugins", *args])
+    assert result.exit_code == 1 and "a_bev.png would replace an input image" in result.output, result.output
+    assert {p: p.read_bytes() for p in inputs} == before and not (tmp_path / "a_bev.npy").exists()
 
 
 def test_debug_shows_the_traceback_the_message_hides(tmp_path: Path) -> None:
