@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 from torch import Tensor
 
+from letsmap.data.formats.images import write_rgb
 from letsmap.engine.ceilings import GEOMETRIC_CEILING
 from letsmap.engine.evaluation import PictureMaterial
 from letsmap.engine.metrics import DepthRange
@@ -160,9 +161,8 @@ def enlarge(rgb: np.ndarray) -> np.ndarray:
 
 
 def write_png(path: Path, rgb: np.ndarray) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
-        raise OSError(f"{path}: could not write PNG")
+    """An RGB ``[H, W, 3]`` uint8 picture as PNG, through a temporary file renamed into place."""
+    write_rgb(path, np.ascontiguousarray(rgb))
 
 
 def write_bev(path: Path, classes: np.ndarray) -> None:

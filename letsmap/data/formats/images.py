@@ -7,6 +7,7 @@ boundary). Index masks are single-channel uint8/uint16 PNGs. KITTI depth PNGs ar
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import cv2
@@ -18,9 +19,16 @@ KITTI_DEPTH_SCALE = 256.0
 
 
 def _write(path: Path, array: np.ndarray) -> None:
+    """Encode ``array`` to a temporary file beside ``path`` (same suffix: OpenCV picks the format by it) and rename
+    it into place, so a failure or a kill never leaves a truncated image at ``path``."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), array):
-        raise DataFormatError(path, "OpenCV could not encode the image (unsupported extension or dtype?)")
+    partial = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
+    try:
+        if not cv2.imwrite(str(partial), array):
+            raise DataFormatError(path, "OpenCV could not encode the image (unsupported extension or dtype?)")
+        os.replace(partial, path)
+    finally:
+        partial.unlink(missing_ok=True)
 
 
 def read_rgb(path: Path, grayscale: bool = False) -> np.ndarray:
