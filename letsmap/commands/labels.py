@@ -46,12 +46,17 @@ def select(
     ] = None,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an --out it did not write.")] = False,
     set_: SetOption = None,  # type: ignore[assignment]
+    option: Annotated[
+        list[str] | None,
+        typer.Option("--option", "-o", help="A field of the strategy's config, e.g. -o pathway=geometric."),
+    ] = None,
 ) -> None:
     """Choose the windows to label from the training windows of a recipe's finetuning stage (no label read) and write
     the split a stage reads with labels = { mode = "file", path = "OUT" }."""
     check_output(out, [recipe, *([checkpoint] if checkpoint else [])], written_by_select, overwrite)
     loaded = load_or_exit(recipe, set_ or [])
-    split = select_labels(loaded.recipe, plugins_loaded(), strategy, budget, seed, checkpoint, stage)
+    split = select_labels(loaded.recipe, plugins_loaded(), strategy, budget, seed, checkpoint, stage,
+                          options=option or [])
     out.parent.mkdir(parents=True, exist_ok=True)
     partial = temporary_path(out)
     partial.write_text(split.to_json() + "\n", encoding="utf-8")

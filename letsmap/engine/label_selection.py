@@ -9,6 +9,7 @@ and read back by a finetuning stage with ``labels = { mode = "file", path = ... 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +33,7 @@ from letsmap.engine.offline import restore_model
 from letsmap.engine.progress import task_progress
 from letsmap.engine.runner import letsmap_builders
 from letsmap.plugin_manager import LoadedPlugins
-from letsmap.recipe import StageRecipe
+from letsmap.recipe import StageRecipe, apply_overrides
 
 ENCODE_BATCH = 8  # windows encoded at once
 
@@ -96,11 +97,18 @@ def select_labels(
     checkpoint: Path | None = None,
     stage_name: str | None = None,
     show_progress: bool = True,
+    options: Sequence[str] = (),
 ) -> LabelSplit:
-    """The split strategy ``kind`` chooses with ``budget`` (``'1%'`` or ``'15'``) and ``seed`` from the training
-    windows of the stage; ``checkpoint`` is read only by a strategy that reads features."""
+    """The split strategy ``kind`` (its config fields set by ``options``, ``key=value`` as ``--set`` reads them)
+    chooses with ``budget`` (``'1%'`` or ``'15'``) and ``seed`` from the training windows of the stage;
+    ``checkpoint`` is read only by a strategy that reads features."""
     registry = plugins.registry
-    strategy: LabelStrategy = registry.build("label_strategy", registry.spec("label_strategy", kind).config())
+    spec = registry.spec("label_strategy", kind)
+    try:
+        config = spec.config.model_validate(apply_overrides({"kind": kind}, list(options)))
+    except ValueError as error:  # a malformed option, or a value the strategy's config refuses (pydantic's too)
+        raise LabelSelectionError(f"--option for strategy '{kind}': {error}") from None
+    strategy: LabelStrategy = registry.build("label_strategy", config)
     if strategy.features is not None and checkpoint is None:
         raise LabelSelectionError(
             f"--strategy {kind} reads the {strategy.features} pathway's features: pass --checkpoint, a pretrained "

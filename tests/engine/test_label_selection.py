@@ -126,3 +126,9 @@ def test_a_feature_strategy_without_a_checkpoint_or_an_unknown_strategy_is_one_m
     assert code == 1 and "--strategy k_center reads the semantic pathway's features: pass --checkpoint" in output
     code, output = select(tiny_cache, tmp_path / "split.json", "--budget", "2", "--strategy", "sprad")
     assert code == 1 and "unknown label_strategy kind 'sprad'" in output and "did you mean 'spread'" in output
+    geometric = ("--budget", "2", "--strategy", "k_center", "-o", "pathway=geometric")
+    code, output = select(tiny_cache, tmp_path / "split.json", *geometric)  # the option reaches the strategy
+    assert code == 1 and "--strategy k_center reads the geometric pathway's features" in output
+    code, output = select(tiny_cache, tmp_path / "split.json", "--budget", "2", "--strategy", "k_center", "-o",
+                          "pathway=sideways")  # fmt: skip
+    assert code == 1 and "--option for strategy 'k_center'" in output and "Traceback" not in output
