@@ -190,7 +190,25 @@ def trace_to_onnx(module: nn.Module, image: np.ndarray, intrinsics: np.ndarray, 
             first_line = (str(error).strip() or type(error).__name__).splitlines()[0]
             raise ExportError(f"the captured graph cannot be translated to ONNX opset {OPSET}: {first_line}") from None
     fold_constants(onnx_program.model)
-    return onnx_program.model_proto
+    proto = onnx_program.model_proto
+    drop_zero_conv_biases(proto)
+    return proto
+
+
+def drop_zero_conv_biases(proto: Any) -> None:
+    """Remove the bias input of every Conv whose bias is an all-zero constant (in place).
+
+    The exporter gives a convolution without bias a zero bias of its own; for a 3D convolution its shape came out
+    ``[out_channels, 2]``, which ONNX Runtime refuses at run time ("bias must be a 1D tensor"). ONNX's bias is
+    optional, and a zero one adds nothing, so dropping it is exact for every convolution.
+    """
+    from onnx import numpy_helper
+
+    initializers = {tensor.name: tensor for tensor in proto.graph.initializer}
+    for node in proto.graph.node:
+        bias = initializers.get(node.input[2]) if node.op_type == "Conv" and len(node.input) == 3 else None
+        if bias is not None and not numpy_helper.to_array(bias).any():
+            del node.input[2]
 
 
 def fold_constants(model: Any) -> None:

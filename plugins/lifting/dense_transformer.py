@@ -302,9 +302,6 @@ def letsmap_liftings() -> list[PluginSpec]:
             capabilities={
                 "output": "BEV features repeated over the grid's height cells",
                 "reads_density": False,
-                "onnx_unsupported": "ONNX Runtime refuses the exported graph at a 3D conv of the vertical pathway's "
-                "lattice ('bias must be a 1D tensor of size output_channels'); a Conv3d + BatchNorm3d alone exports "
-                "and runs, the cause is not isolated yet",
             },
         )
     ]

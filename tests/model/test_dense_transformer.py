@@ -152,3 +152,10 @@ def test_the_synthetic_pobev_recipe_trains_one_step_through_the_cli(tmp_path: Pa
     assert result.exit_code == 0, result.output
     assert (out / "checkpoints" / "finetune" / "final.safetensors").is_file()
     assert "mIoU" in (out / "eval" / "finetune.md").read_text(encoding="utf-8")
+    pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnxscript")
+    checkpoint, model = out / "checkpoints" / "finetune" / "final.safetensors", tmp_path / "pobev.onnx"
+    exported = CliRunner().invoke(cli.app, ["--no-plugins", "export", "--checkpoint", str(checkpoint), "--out",
+                                            str(model)])  # fmt: skip
+    assert exported.exit_code == 0, exported.output  # the lattice's Conv3d runs in ONNX Runtime
+    assert "argmax agreement 100.00%" in exported.output and model.is_file()
