@@ -8,6 +8,7 @@ head predicts at another resolution.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from typing import Literal
 
 import torch
@@ -21,6 +22,11 @@ IGNORE = 255
 CLASS_WEIGHT_PRESETS = {  # SkyEye's kitti_defaults.ini, in the order road ... truck of BEV_CLASSES
     "skyeye_kitti360": (2.5539, 3.8968, 1.9405, 5.6612, 29.7894, 24.0978, 3.7109, 8.2586),
 }
+
+
+def resolve_weights(value: list[float] | str | None, presets: Mapping[str, Sequence[float]]) -> list[float] | None:
+    """A config's class weights: its own list, a preset's by name, or None (unweighted)."""
+    return list(presets[value]) if isinstance(value, str) else value
 
 
 def weighted_cross_entropy(
@@ -54,9 +60,7 @@ class BevCrossEntropyConfig(BaseModel):
     head: str = "bev"  # the head (a name in model.heads) whose BEV logits the loss reads
 
     def weights(self) -> list[float] | None:
-        if isinstance(self.class_weights, str):
-            return list(CLASS_WEIGHT_PRESETS[self.class_weights])
-        return self.class_weights
+        return resolve_weights(self.class_weights, CLASS_WEIGHT_PRESETS)
 
 
 class BevCrossEntropy(PretextTask):

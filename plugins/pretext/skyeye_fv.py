@@ -38,7 +38,7 @@ from letsmap.api import (
     transform_points,
 )
 
-from .bev_ce import IGNORE, weighted_cross_entropy
+from .bev_ce import IGNORE, resolve_weights, weighted_cross_entropy
 
 # SkyEye's kitti_defaults.ini fv_class_weights, in the order of its 10 FV classes (road ... truck)
 FV_CLASS_WEIGHT_PRESETS = {
@@ -63,9 +63,7 @@ class SkyEyeFvConfig(BaseModel):
     depth_samples: int | None = Field(None, ge=2, description="depths per ray; None: one per Z slice of the grid")
 
     def weights(self) -> list[float] | None:
-        if isinstance(self.class_weights, str):
-            return list(FV_CLASS_WEIGHT_PRESETS[self.class_weights])
-        return self.class_weights
+        return resolve_weights(self.class_weights, FV_CLASS_WEIGHT_PRESETS)
 
 
 def window_weights(first: float, last: float, frames: int) -> Tensor:

@@ -35,7 +35,7 @@ from letsmap.api import (
     transform_points,
 )
 
-from .bev_ce import CLASS_WEIGHT_PRESETS, IGNORE, weighted_cross_entropy
+from .bev_ce import CLASS_WEIGHT_PRESETS, IGNORE, resolve_weights, weighted_cross_entropy
 
 # FV class -> BEV class (255: none) for SkyEye's 10 FV classes (road, sidewalk, construction, vegetation, terrain,
 # sky, person, 2-wheeler, car, truck) into KITTI-360-BEV's 8 (road, sidewalk, building, terrain, person, 2-wheeler,
@@ -97,8 +97,7 @@ class SkyEyePseudoBev(PretextTask):
     def __init__(self, config: SkyEyePseudoBevConfig) -> None:
         super().__init__()
         self.config = config
-        weights = config.class_weights
-        weights = list(CLASS_WEIGHT_PRESETS[weights]) if isinstance(weights, str) else weights
+        weights = resolve_weights(config.class_weights, CLASS_WEIGHT_PRESETS)
         self.register_buffer("class_weights", None if weights is None else torch.tensor(weights), persistent=False)
         self.register_buffer("fv_to_bev", torch.tensor(config.lookup() + [IGNORE] * (256 - len(config.lookup()))),
                              persistent=False)
