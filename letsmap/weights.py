@@ -12,7 +12,6 @@ module's ``state_dict()`` as safetensors. Which foreign layouts a kind reads is 
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,7 +21,7 @@ from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 from torch import Tensor, nn
 
-from letsmap.engine.run_folder import temporary_path
+from letsmap.engine.run_folder import write_replacing
 from letsmap.errors import LetsMapError
 
 LETSMAP_FORMAT = "letsmap-backbone"
@@ -130,13 +129,7 @@ def write_state_dict(module: nn.Module, path: Path) -> None:
     """``module.state_dict()`` as safetensors (the LetsMap layout, which :func:`read_state_dict` reads back),
     written to a temporary file beside ``path`` and renamed into place: a failure leaves nothing half-written."""
     state = {k: v.detach().cpu().contiguous() for k, v in module.state_dict().items()}
-    path = Path(path)
-    partial = temporary_path(path)
-    try:
-        save_file(state, partial, metadata={"format": LETSMAP_FORMAT})
-        os.replace(partial, path)
-    finally:
-        partial.unlink(missing_ok=True)
+    write_replacing(Path(path), lambda partial: save_file(state, partial, metadata={"format": LETSMAP_FORMAT}))
 
 
 def is_letsmap_backbone_file(path: Path) -> bool:

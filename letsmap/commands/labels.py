@@ -7,7 +7,6 @@ split is written through a temporary file renamed into place; ``--out`` replaces
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Annotated
 
@@ -17,7 +16,7 @@ from letsmap.commands.context import SetOption, load_or_exit, plugins_loaded
 from letsmap.data.splits import LabelSplitError, read_split_file
 from letsmap.deploy.outputs import check_output
 from letsmap.engine.label_selection import select_labels
-from letsmap.engine.run_folder import temporary_path
+from letsmap.engine.run_folder import write_replacing
 
 app = typer.Typer(help="Label splits: which windows to send to the annotators.", no_args_is_help=True)
 
@@ -58,7 +57,5 @@ def select(
     split = select_labels(loaded.recipe, plugins_loaded(), strategy, budget, seed, checkpoint, stage,
                           options=option or [])
     out.parent.mkdir(parents=True, exist_ok=True)
-    partial = temporary_path(out)
-    partial.write_text(split.to_json() + "\n", encoding="utf-8")
-    os.replace(partial, out)
+    write_replacing(out, lambda partial: partial.write_text(split.to_json() + "\n", encoding="utf-8"))
     typer.echo(f"wrote {out}: {len(split.ids)} of {split.pool_size} training windows ({strategy}, seed {seed})")

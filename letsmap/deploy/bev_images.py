@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import math
-import os
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +15,7 @@ from letsmap.deploy.outputs import same_file
 from letsmap.deploy.predictor import BevPredictor, TrainingCamera
 from letsmap.engine.pictures import write_bev
 from letsmap.engine.progress import notice
-from letsmap.engine.run_folder import temporary_path
+from letsmap.engine.run_folder import write_replacing
 
 Intrinsics = tuple[float, float, float, float]  # fx, fy, cx, cy
 
@@ -90,16 +89,6 @@ def read_rgb(path: Path, max_pixels: int = DEFAULT_MAX_PIXELS) -> np.ndarray:
     return decode_rgb(path, max_pixels)
 
 
-def write_renamed(target: Path, write: Callable[[Path], object]) -> None:
-    """``write(partial)`` to a temporary file beside ``target``, renamed into place (nothing half-written stays)."""
-    partial = temporary_path(target, keep_suffix=True)  # np.save and OpenCV pick the format by the suffix
-    try:
-        write(partial)
-        os.replace(partial, target)
-    finally:
-        partial.unlink(missing_ok=True)
-
-
 def infer_images(
     predictor: BevPredictor,
     images: Sequence[Path],
@@ -129,7 +118,7 @@ def infer_images(
         image, k = fit_to_camera(rgb, predictor.camera, intrinsics, fit)
         classes = predictor.bev_logits(image, k).argmax(0).astype(np.uint8)  # [R, C]
         array_path, picture_path = out / f"{path.stem}_bev.npy", out / f"{path.stem}_bev.png"
-        write_renamed(array_path, lambda partial, classes=classes: np.save(partial, classes))
-        write_renamed(picture_path, lambda partial, classes=classes: write_bev(partial, classes))
+        write_replacing(array_path, lambda partial, classes=classes: np.save(partial, classes), keep_suffix=True)
+        write_replacing(picture_path, lambda partial, classes=classes: write_bev(partial, classes), keep_suffix=True)
         written += [picture_path, array_path]
     return written

@@ -30,6 +30,7 @@ import json
 import os
 import shutil
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -68,6 +69,17 @@ def temporary_path(target: Path, keep_suffix: bool = False) -> Path:
     ``keep_suffix`` ends it in the target's suffix too, for writers that pick the format by the name."""
     name = f".{target.name}.tmp-{os.getpid()}"
     return target.with_name(name + target.suffix if keep_suffix else name)
+
+
+def write_replacing(target: Path, write: Callable[[Path], object], keep_suffix: bool = False) -> None:
+    """``write(partial)`` to ``temporary_path(target)``, then rename it over ``target``: a failure or a kill leaves
+    the old file, or none, never a half-written one (the partial file is removed whatever happens)."""
+    partial = temporary_path(target, keep_suffix)
+    try:
+        write(partial)
+        os.replace(partial, target)
+    finally:
+        partial.unlink(missing_ok=True)
 
 
 def file_in_the_way(path: Path) -> Path | None:

@@ -7,13 +7,13 @@ boundary). Index masks are single-channel uint8/uint16 PNGs. KITTI depth PNGs ar
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from letsmap.data.formats.errors import DataFormatError, require_file
+from letsmap.engine.run_folder import write_replacing
 
 KITTI_DEPTH_SCALE = 256.0
 
@@ -22,13 +22,12 @@ def _write(path: Path, array: np.ndarray) -> None:
     """Encode ``array`` to a temporary file beside ``path`` (same suffix: OpenCV picks the format by it) and rename
     it into place, so a failure or a kill never leaves a truncated image at ``path``."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
-    try:
+
+    def encode(partial: Path) -> None:
         if not cv2.imwrite(str(partial), array):
             raise DataFormatError(path, "OpenCV could not encode the image (unsupported extension or dtype?)")
-        os.replace(partial, path)
-    finally:
-        partial.unlink(missing_ok=True)
+
+    write_replacing(path, encode, keep_suffix=True)
 
 
 def read_rgb(path: Path, grayscale: bool = False) -> np.ndarray:
