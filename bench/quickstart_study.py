@@ -11,10 +11,11 @@ same cells, car IoU, depth after pretraining and after finetuning beside the per
 probes of both pathways (pretrained and untrained) beside the per-pixel prior, and the issue's targets
 checked per seed from those numbers.
 
-``--loss NAME PRETEXT`` (repeatable) also finetunes each seed's pretrained checkpoint with another BEV loss
-(``recipes/synthetic/finetune.toml``: the quickstart's finetuning stage, same schedule, same trainable
-modules, same labelled windows), e.g. ``--loss "SkyEye class weights" '[{ kind = "bev_ce", class_weights =
-"skyeye_kitti360" }]'``, and adds a table of the losses, plain cross-entropy (the recipe's) first.
+``--variant NAME SETTING`` (repeatable) also finetunes each seed's pretrained checkpoint with one setting of
+``recipes/synthetic/finetune.toml`` changed (the quickstart's finetuning stage and data: same schedule, same
+trainable modules, same labelled windows), e.g. ``--variant "plain cross-entropy" 'stages.0.pretext=[{ kind =
+"bev_ce" }]'`` or ``--variant "no flip" data.augment.horizontal_flip=0``, and adds a table of the variants,
+the recipe's own finetuning first.
 """
 
 from __future__ import annotations
@@ -56,11 +57,11 @@ def seed_overrides(seed: int) -> list[str]:
     return [f"seed={seed}", f"stages.1.labels.set_index={seed}"]
 
 
-def loss_overrides(seed: int, pretext: str, pretrained: Path) -> list[str]:
-    """The quickstart's finetuning stage from one seed's pretraining checkpoint, with another BEV loss."""
+def variant_overrides(seed: int, setting: str, pretrained: Path) -> list[str]:
+    """The quickstart's finetuning stage from one seed's pretraining checkpoint, with one setting changed."""
     checkpoint = pretrained / "checkpoints" / "pretrain" / "final.safetensors"
     return [f"seed={seed}", f"stages.0.labels.set_index={seed}", f"stages.0.init_from={checkpoint}",
-            f"stages.0.trainable={FINETUNED}", f"stages.0.pretext={pretext}"]
+            f"stages.0.trainable={FINETUNED}", setting]
 
 
 def timed_run(recipe: Path, out: Path, overrides: list[str]) -> float:
@@ -154,19 +155,22 @@ def mean_std(values: list[float]) -> str:
     return f"{statistics.fmean(values):.2f} ± {std:.2f}"
 
 
-def loss_table(seeds: list[int], rows: list[dict[str, float]], losses: dict[str, list[dict[str, float]]]) -> list[str]:
-    """The BEV losses compared on the same pretrained checkpoints and labelled windows."""
-    lines = ["", f"BEV losses, each finetuning the same pretrained checkpoints on the same labelled windows (seeds "
-             f"{seeds}; mIoU and car IoU in %, mean ± std; final evaluation, and the best of its evaluations):", "",
-             "| Loss | mIoU | best | mIoU visible | Car |", "|---|:-:|:-:|:-:|:-:|"]
-    for name, results in {"plain cross-entropy (the recipe)": rows, **losses}.items():
+def variant_table(seeds: list[int], rows: list[dict[str, float]], variants: dict[str, list[dict[str, float]]],
+                  settings: dict[str, str]) -> list[str]:
+    """Finetuning variants compared on the same pretrained checkpoints and labelled windows."""
+    lines = ["", f"Finetuning variants, each finetuning the same pretrained checkpoints on the same labelled windows "
+             f"with one setting of `{FINETUNE}` changed (seeds {seeds}; mIoU and car IoU in %, mean ± std; final "
+             "evaluation, and the best of its evaluations):", "",
+             "| Variant | Setting | mIoU | best | mIoU visible | Car |", "|---|---|:-:|:-:|:-:|:-:|"]
+    for name, results in {"the recipe": rows, **variants}.items():
         col = lambda key, results=results: mean_std([100 * r[key] for r in results])  # noqa: E731
-        lines.append(f"| {name} | {col('miou')} | {col('best')} | {col('visible')} | {col('car')} |")
+        setting = f"`{settings[name]}`" if name in settings else "-"
+        lines.append(f"| {name} | {setting} | {col('miou')} | {col('best')} | {col('visible')} | {col('car')} |")
     return lines
 
 
 def page(seeds: list[int], rows: list[dict[str, float]], command: str,
-         losses: dict[str, list[dict[str, float]]]) -> str:
+         variants: dict[str, list[dict[str, float]]], settings: dict[str, str]) -> str:
     pct = lambda v: f"{100 * v:.2f}"  # noqa: E731
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True)
     lines = [
@@ -223,8 +227,8 @@ def page(seeds: list[int], rows: list[dict[str, float]], command: str,
     ]
     for seed, r in zip(seeds, rows, strict=True):
         lines.append(f"| {seed} | " + " | ".join(pct(r[name]) for name in PROBES) + f" | {pct(r['pixel_prior'])} |")
-    if losses:
-        lines += loss_table(seeds, rows, losses)
+    if variants:
+        lines += variant_table(seeds, rows, variants, settings)
     lines += ["", "Targets (issue: the semantic BEV map must be learnt), per seed:", "",
               "| Target | " + " | ".join(f"seed {s}" for s in seeds) + " |", "|---|" + ":-:|" * len(seeds)]
     checks = [targets(r) for r in rows]
@@ -239,8 +243,8 @@ def main() -> None:
     parser.add_argument("--runs", type=Path, default=Path("runs/quickstart_study"))
     parser.add_argument("--out", type=Path, default=Path("docs/results/quickstart_study.md"))
     parser.add_argument("--rerun", action="store_true", help="run every seed again, even if its run is complete")
-    parser.add_argument("--loss", nargs=2, action="append", default=[], metavar=("NAME", "PRETEXT"),
-                        help="another BEV loss: a name and the finetuning stage's pretext list (TOML)")
+    parser.add_argument("--variant", nargs=2, action="append", default=[], metavar=("NAME", "SETTING"),
+                        help="a finetuning variant: a name and one setting (key=value) of the finetuning recipe")
     args = parser.parse_args()
     rows = []
     for seed in args.seeds:
@@ -251,17 +255,17 @@ def main() -> None:
         rows.append(read_seed(ROOT / out))
         print(f"seed {seed}: mIoU {100 * rows[-1]['miou']:.2f} (prior {100 * rows[-1]['prior']:.2f}, "
               f"geometric ceiling {100 * rows[-1]['geometric']:.2f})", flush=True)
-    losses: dict[str, list[dict[str, float]]] = {}
-    for name, pretext in args.loss:
+    variants: dict[str, list[dict[str, float]]] = {}
+    for name, setting in args.variant:
         for seed in args.seeds:
-            out = ROOT / args.runs / ("loss_" + re.sub(r"[^A-Za-z0-9]+", "_", name).strip("_")) / f"seed{seed}"
-            overrides = loss_overrides(seed, pretext, args.runs / f"seed{seed}")
+            out = ROOT / args.runs / ("variant_" + re.sub(r"[^A-Za-z0-9]+", "_", name).strip("_")) / f"seed{seed}"
+            overrides = variant_overrides(seed, setting, args.runs / f"seed{seed}")
             if args.rerun or not is_current(out, FINETUNE, overrides):
                 print(f"{name}, seed {seed}: running", flush=True)
                 timed_run(FINETUNE, out, overrides)
-            losses.setdefault(name, []).append(read_finetune(out))
+            variants.setdefault(name, []).append(read_finetune(out))
     command = "python bench/quickstart_study.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-    (ROOT / args.out).write_text(page(args.seeds, rows, command, losses), encoding="utf-8")
+    (ROOT / args.out).write_text(page(args.seeds, rows, command, variants, dict(args.variant)), encoding="utf-8")
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ PROBE_PREFIX = "probe: "
 PIXEL_PRIOR = "prior: per-pixel majority FV class"
 PROBE_STEPS = 300
 PROBE_LR = 0.05
+PROBE_PIXELS = 65536  # labelled training pixels a probe is fitted on, at most
 
 
 def _features(model: nn.Module, batches: Iterable[Batch], device: torch.device) -> tuple[dict[str, Tensor], Tensor]:
@@ -44,24 +45,34 @@ def _features(model: nn.Module, batches: Iterable[Batch], device: torch.device) 
 
 
 def _fit(features: Tensor, classes: Tensor, num_classes: int) -> nn.Conv2d:
-    """A 1x1 conv fitted by full-batch Adam on features ``[N, C, h, w]`` against classes ``[N, H, W]``."""
+    """A 1x1 conv fitted by full-batch Adam on features ``[N, C, h, w]`` against classes ``[N, H, W]``.
+
+    A 1x1 conv is a linear classifier of each pixel's feature vector, so it is fitted as one on the labelled
+    pixels: at most ``PROBE_PIXELS`` of them, drawn with a fixed seed (the probe's cost stays bounded at any
+    feature stride; the score is on every validation pixel).
+    """
     target = F.interpolate(classes[:, None].float(), size=features.shape[-2:], mode="nearest")[:, 0].long()
-    target = torch.where((target >= 0) & (target < num_classes), target, IGNORE_INDEX)
-    mean = features.mean(dim=(0, 2, 3), keepdim=True)
-    std = features.std(dim=(0, 2, 3), keepdim=True).clamp(min=1e-6)
-    probe = nn.Conv2d(features.shape[1], num_classes, 1)
+    pixels = features.permute(0, 2, 3, 1).reshape(-1, features.shape[1])  # [N * h * w, C]
+    target = target.reshape(-1)
+    labelled = ((target >= 0) & (target < num_classes)).nonzero()[:, 0]
+    if len(labelled) > PROBE_PIXELS:
+        drawn = torch.randperm(len(labelled), generator=torch.Generator().manual_seed(0))[:PROBE_PIXELS]
+        labelled = labelled[drawn.sort().values]
+    pixels, target = pixels[labelled], target[labelled]  # [P, C], [P]
+    mean, std = pixels.mean(dim=0), pixels.std(dim=0).clamp(min=1e-6)
+    probe = nn.Linear(features.shape[1], num_classes)
     optimizer = torch.optim.Adam(probe.parameters(), lr=PROBE_LR)
-    normalised = (features - mean) / std
+    normalised = (pixels - mean) / std
     with torch.enable_grad():
         for _ in range(PROBE_STEPS):
             optimizer.zero_grad()
-            F.cross_entropy(probe(normalised), target, ignore_index=IGNORE_INDEX).backward()
+            F.cross_entropy(probe(normalised), target).backward()
             optimizer.step()
     fitted = nn.Conv2d(features.shape[1], num_classes, 1)  # normalisation folded in: probe((x - m) / s)
     with torch.no_grad():
-        weight = probe.weight / std.view(1, -1, 1, 1)
-        fitted.weight.copy_(weight)
-        fitted.bias.copy_(probe.bias - (weight * mean.view(1, -1, 1, 1)).sum(dim=(1, 2, 3)))
+        weight = probe.weight / std
+        fitted.weight.copy_(weight[:, :, None, None])
+        fitted.bias.copy_(probe.bias - weight @ mean)
     return fitted
 
 
