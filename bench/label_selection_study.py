@@ -54,13 +54,15 @@ def split_arguments(recipe: Path, checkpoint: Path, strategy: str, budget: str, 
     return arguments + [part for override in world for part in ("--set", override)]
 
 
-def run_overrides(checkpoint: Path, split: Path, seed: int | str, epochs: int | str | None) -> list[str]:
+def run_overrides(checkpoint: Path, split: Path, seed: int | str, epochs: int | str | None,
+                  eval_every: int | None = None) -> list[str]:  # fmt: skip
     """The finetuning stage from ``checkpoint`` on the split, seeded by K (initialisation and batch order), with
     the quickstart's trainable modules; ``epochs`` None keeps the recipe's length (the smoke run's one step), whose
-    one-window splits then take batches of one."""
+    one-window splits then take batches of one; ``eval_every`` None keeps the recipe's evaluation interval."""
     overrides = [f"seed={seed}", f"stages.finetune.labels={{ mode = \"file\", path = {json.dumps(str(split))} }}",
                  f"stages.finetune.init_from={checkpoint}", f"stages.finetune.trainable={FINETUNED}"]  # fmt: skip
-    return overrides + (["stages.finetune.batch_size=1"] if epochs is None else [f"stages.finetune.epochs={epochs}"])
+    overrides += ["stages.finetune.batch_size=1"] if epochs is None else [f"stages.finetune.epochs={epochs}"]
+    return overrides + ([f"stages.finetune.eval_every={eval_every}"] if eval_every is not None else [])
 
 
 def read_run(out: Path) -> dict[str, float]:
@@ -102,7 +104,7 @@ def verdicts(results: dict[tuple[str, float], list[dict[str, float]]], fractions
 
 
 def page(results: dict[tuple[str, float], list[dict[str, float]]], seeds: list[int], fractions: list[float],
-         recipe: Path, checkpoint: Path, command: str, smoke: bool) -> str:  # fmt: skip
+         recipe: Path, checkpoint: Path, command: str, smoke: bool, eval_every: int | None) -> str:  # fmt: skip
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True)
     epochs = None if smoke else "E"
     col = lambda rows, key: mean_std([100 * r[key] for r in rows]) if all(key in r for r in rows) else "-"  # noqa: E731
@@ -123,7 +125,8 @@ def page(results: dict[tuple[str, float], list[dict[str, float]]], seeds: list[i
         "```bash",
         shlex.join(["letsmap", *split_arguments(recipe, checkpoint, "S", "P%", "K", Path("SPLIT.json"), [])]),
         f"letsmap recipe run {recipe} --out RUN "
-        + " ".join(f"--set {shlex.quote(o)}" for o in run_overrides(checkpoint, Path("SPLIT.json"), "K", epochs)),
+        + " ".join(f"--set {shlex.quote(o)}"
+                   for o in run_overrides(checkpoint, Path("SPLIT.json"), "K", epochs, eval_every)),
         "```",
         "",
         "| Strategy | Labels | mIoU | best | prior: majority | ceiling: geometric | ceiling: lifting |",
@@ -153,6 +156,8 @@ def main() -> None:
     parser.add_argument("--runs", type=Path, default=Path("runs/label_selection_study"))
     parser.add_argument("--out", type=Path, default=Path("docs/results/label_selection_study.md"))
     parser.add_argument("--rerun", action="store_true", help="select and run every cell again")
+    parser.add_argument("--eval-every", type=int, help="the finetuning stage's evaluation interval (default: the "
+                        "recipe's); the table reads the final evaluation")
     parser.add_argument("--smoke", action="store_true",
                         help="the tiny recipe, seed 0, one step per stage, into RUNS/smoke (page there too)")
     args = parser.parse_args()
@@ -171,7 +176,7 @@ def main() -> None:
                 cell = args.runs / f"{strategy}_{percentage:g}pct_seed{seed}"
                 split = cell / "split.json"
                 epochs = None if args.smoke else EPOCHS[percentage]
-                overrides = [*world, *run_overrides(args.checkpoint, split, seed, epochs)]
+                overrides = [*world, *run_overrides(args.checkpoint, split, seed, epochs, args.eval_every)]
                 if args.rerun or not is_current(ROOT / cell / "run", recipe, overrides):
                     print(f"{strategy} {percentage:g} % seed {seed}: selecting and finetuning", flush=True)
                     budget = f"{percentage:g}%"
@@ -181,7 +186,7 @@ def main() -> None:
                 results.setdefault((strategy, percentage), []).append(read_run(ROOT / cell / "run"))
     command = "python bench/label_selection_study.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     (ROOT / args.out).parent.mkdir(parents=True, exist_ok=True)
-    text = page(results, seeds, args.fractions, recipe, args.checkpoint, command, args.smoke)
+    text = page(results, seeds, args.fractions, recipe, args.checkpoint, command, args.smoke, args.eval_every)
     (ROOT / args.out).write_text(text, encoding="utf-8")
     print(f"wrote {args.out}")
 

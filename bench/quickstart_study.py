@@ -69,6 +69,7 @@ def timed_run(recipe: Path, out: Path, overrides: list[str]) -> float:
     letsmap = str(Path(sys.executable).with_name("letsmap"))
     command = [letsmap, "recipe", "run", str(recipe), "--out", str(out), "--overwrite"]
     command += [part for override in overrides for part in ("--set", override)]
+    (out / "study_seconds.json").unlink(missing_ok=True)  # the study's own file: --overwrite keeps foreign entries
     started = time.perf_counter()
     subprocess.run(command, cwd=ROOT, check=True)
     seconds = time.perf_counter() - started

@@ -39,7 +39,7 @@ class PluginCommandsGroup(ErrorReportingGroup):
                 call(app=app)
                 added = app.registered_commands or app.registered_groups
                 commands = typer.main.get_group(app).commands if added else {}
-            except Exception as error:  # a broken plugin loses its commands, not the command line
+            except (Exception, SystemExit) as error:  # a broken plugin loses its commands, not the command line
                 _warn(plugin, f"hook letsmap_cli: {type(error).__name__}: {error}")
                 continue
             for name, command in commands.items():

@@ -20,7 +20,7 @@ from letsmap import cli
 from letsmap.engine.loggers import RunLogger
 from letsmap.engine.runner import run_recipe, stop_on_sigint
 from letsmap.hookspecs import hookimpl
-from letsmap.plugin_manager import PluginRunError, load_plugins, plugin_code
+from letsmap.plugin_manager import PluginLoadWarning, PluginRunError, load_plugins, plugin_code
 from letsmap.slots import PluginSpec
 from tests.engine import toy_engine
 from tests.engine.engine_fixtures import toy_recipe
@@ -146,3 +146,17 @@ def test_a_run_start_hook_calling_sys_exit_0_exits_1_naming_its_distribution(
     assert "plugin 'quits:quits' failed in hook letsmap_run_start (SystemExit: 0)" in result.output
     assert "letsmap --disable quits:quits" in result.output and "Traceback" not in result.output
     assert not (out / "checkpoints").exists()
+
+
+def test_a_cli_hook_calling_sys_exit_loses_its_commands_not_the_command_line(
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    plugin_state: None,  # noqa: F811
+) -> None:
+    source = "import sys\nfrom letsmap.api import hookimpl\n@hookimpl\ndef letsmap_cli(app):\n    sys.exit(0)\n"
+    install(tmp_path / "site", {"quits_cli": source})
+    monkeypatch.syspath_prepend(str(tmp_path / "site"))
+    with pytest.warns(PluginLoadWarning, match="'quits-cli:quits_cli' skipped: hook letsmap_cli: SystemExit: 0"):
+        result = CliRunner().invoke(cli.app, ["recipe", "validate", str(TINY)])
+    assert result.exit_code == 0, result.output
+    assert "ok" in result.output
