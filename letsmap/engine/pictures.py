@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 from torch import Tensor
 
-from letsmap.data.formats.images import write_rgb
+from letsmap.data.formats.images import read_rgb, write_rgb
 from letsmap.engine.ceilings import GEOMETRIC_CEILING
 from letsmap.engine.evaluation import PictureMaterial
 from letsmap.engine.metrics import DepthRange
@@ -198,7 +198,7 @@ def draw_evaluation_pictures(material: PictureMaterial, baseline: np.ndarray | N
         if material.bev_truth is not None:
             drawn[f"{i}_bev_truth"] = enlarge(colourise_bev(material.bev_truth[i]))
         if material.bev_prediction is not None and material.bev_truth is not None:
-            base = baseline[i] if baseline is not None else None
+            base = baseline[i] if baseline is not None and i < len(baseline) else None
             improvement = improvement_map(material.bev_prediction[i], material.bev_truth[i], base)
             drawn[f"{i}_improvement"] = enlarge(improvement)
             drawn[f"{i}_bev_panels"] = bev_panels(material, i, improvement)
@@ -258,6 +258,38 @@ def bev_panels(material: PictureMaterial, index: int, improvement: np.ndarray) -
     gap = np.zeros((height, 4, 3), dtype=np.uint8)
     row = [piece for panel in drawn for piece in (panel, gap)]
     return np.concatenate([*row, legend(height)], axis=1)
+
+
+def read_bev(path: Path, shape: tuple[int, int]) -> np.ndarray:
+    """The class map ``[R, C]`` (``shape``) that ``write_bev`` drew into ``path``: one pixel per enlarged cell,
+    its palette colour back to the class (any other colour: ``IGNORE_INDEX``)."""
+    rgb = read_rgb(path)
+    factor = rgb.shape[0] // shape[0]
+    if factor < 1 or rgb.shape[:2] != (shape[0] * factor, shape[1] * factor):
+        size = f"{rgb.shape[1]}x{rgb.shape[0]}"
+        raise ValueError(f"{path}: a {size} picture is no enlarged {shape[1]}x{shape[0]} BEV map")
+    cells = rgb[::factor, ::factor].astype(np.int32)  # [R, C, 3]
+    codes = (cells[..., 0] << 16) | (cells[..., 1] << 8) | cells[..., 2]
+    palette = np.asarray(BEV_PALETTE, dtype=np.int32)
+    palette_codes = (palette[:, 0] << 16) | (palette[:, 1] << 8) | palette[:, 2]
+    classes = np.full(shape, IGNORE_INDEX, dtype=np.uint8)
+    for index, code in enumerate(palette_codes):
+        classes[codes == code] = index
+    return classes
+
+
+def drawn_bev_predictions(stage_pictures: Path, step: int, shape: tuple[int, int]) -> np.ndarray | None:
+    """The BEV predictions ``[N, R, C]`` of the stage's latest evaluation before ``step`` whose pictures are in
+    ``stage_pictures`` (``<stage_pictures>/step_<N>/<i>_bev_prediction.png``), or None: the improvement map's
+    baseline, read back from the run folder so a resumed run draws against the evaluation before the stop."""
+    earlier = sorted(
+        (int(folder.name.removeprefix("step_")), folder) for folder in stage_pictures.glob("step_*")
+        if folder.name.removeprefix("step_").isdigit() and int(folder.name.removeprefix("step_")) < step
+    )  # fmt: skip
+    if not earlier:
+        return None
+    drawn = sorted(earlier[-1][1].glob("*_bev_prediction.png"), key=lambda path: int(path.name.split("_", 1)[0]))
+    return np.stack([read_bev(path, shape) for path in drawn]) if drawn else None
 
 
 def write_pictures(directory: Path, pictures: dict[str, np.ndarray]) -> list[Path]:

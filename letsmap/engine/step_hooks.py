@@ -11,12 +11,14 @@ final evaluation's metrics go into the final checkpoint.
 from __future__ import annotations
 
 import time
-from typing import TYPE_CHECKING, Any
+import warnings
+from typing import TYPE_CHECKING
 
+from letsmap.data.formats.errors import DataFormatError
 from letsmap.engine.distributed import any_rank, barrier
 from letsmap.engine.evaluation import EvalResult
 from letsmap.engine.metrics import write_tables
-from letsmap.engine.pictures import draw_evaluation_pictures, write_pictures
+from letsmap.engine.pictures import draw_evaluation_pictures, drawn_bev_predictions, write_pictures
 from letsmap.engine.progress import StageProgress
 from letsmap.engine.stage_loop import ForwardLoss, RunInterrupted, StepResult
 
@@ -154,20 +156,26 @@ class EvaluationTables(StepHook):
 
 class EvaluationPictures(StepHook):
     """Each evaluation's pictures (``pictures/<stage>/step_*``, and to the loggers), with the improvement map
-    against the stage's previous evaluation."""
+    against the stage's previous evaluation, read back from its pictures (so also after ``--resume``)."""
 
     def __init__(self, runner: Runner) -> None:
         self.runner = runner
-        self.previous_bev: Any = None  # the last evaluation's picture BEV maps: the improvement map's baseline
 
     def after_evaluation(self, loop: StageLoop, step: int, result: EvalResult) -> None:
         if result.pictures is None:
             return
         name = loop.stage.name
-        pictures = draw_evaluation_pictures(result.pictures, self.previous_bev)
+        prediction = result.pictures.bev_prediction  # [B, R, C] or None
+        baseline = None
+        if prediction is not None:
+            stage_pictures = self.runner.folder.pictures(name, step).parent
+            try:
+                baseline = drawn_bev_predictions(stage_pictures, step, prediction.shape[1:])
+            except (DataFormatError, ValueError) as error:  # a damaged picture costs the baseline, not the run
+                warnings.warn(f"improvement map drawn as an error map: {error}", stacklevel=2)
+        pictures = draw_evaluation_pictures(result.pictures, baseline)
         write_pictures(self.runner.folder.pictures(name, step), pictures)
         self.runner.log.pictures(name, step, pictures)
-        self.previous_bev = result.pictures.bev_prediction
 
 
 class PluginEvaluated(StepHook):

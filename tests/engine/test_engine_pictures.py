@@ -3,13 +3,25 @@
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
 import torch
 
-from letsmap.engine.evaluation import PictureMaterial
-from letsmap.engine.pictures import depth_rgb, scale_ticks, write_evaluation_pictures
+from letsmap.engine.evaluation import EvalResult, PictureMaterial
+from letsmap.engine.pictures import (
+    BLUE,
+    GREEN,
+    depth_rgb,
+    drawn_bev_predictions,
+    read_bev,
+    scale_ticks,
+    write_bev,
+    write_evaluation_pictures,
+)
+from letsmap.engine.run_folder import RunFolder
+from letsmap.engine.step_hooks import EvaluationPictures
 
 RANGE = (1.0, 40.0)
 
@@ -54,3 +66,44 @@ def test_sparse_depth_patches_are_drawn_over_the_greyed_input_beside_the_truth(t
     assert len(set(unrendered.tolist())) == 1  # grey: the input, not black
     assert len(set(rendered.tolist())) > 1  # coloured
     assert np.abs(picture[18 + 5 * factor : 18 + 7 * factor, 5 * factor].astype(int) - rendered).max() == 0
+
+
+def test_a_drawn_bev_map_reads_back_as_the_classes_it_was_drawn_from(tmp_path: Path) -> None:
+    classes = np.random.default_rng(0).integers(0, 8, size=(2, 20, 12)).astype(np.uint8)
+    classes[0, 0, 0] = 255  # void
+    for step, maps in ((2, classes), (4, classes[::-1])):
+        for i, cells in enumerate(maps):
+            write_bev(tmp_path / f"step_{step:08d}" / f"{i}_bev_prediction.png", cells)
+    assert (read_bev(tmp_path / "step_00000002" / "0_bev_prediction.png", (20, 12)) == classes[0]).all()
+    assert (drawn_bev_predictions(tmp_path, 5, (20, 12)) == classes[::-1]).all()  # the latest before step 5
+    assert (drawn_bev_predictions(tmp_path, 4, (20, 12)) == classes).all()
+    assert drawn_bev_predictions(tmp_path, 2, (20, 12)) is None  # nothing before the first
+
+
+def test_a_resumed_stage_draws_its_improvement_map_against_the_evaluation_before_the_stop(tmp_path: Path) -> None:
+    """A new EvaluationPictures hook (what a resumed run builds) reads its baseline from the run folder: its
+    improvement map equals the one the uninterrupted run's hook drew, not an error map."""
+    rng = np.random.default_rng(1)
+    truth = rng.integers(0, 8, size=(1, 8, 8)).astype(np.uint8)
+    before, after = truth.copy(), truth.copy()
+    before[0, :4] = (truth[0, :4] + 1) % 8  # wrong in the top half, right below
+    after[0, 4:] = (truth[0, 4:] + 1) % 8  # the other way round: green above, blue below
+
+    def evaluation(prediction: np.ndarray) -> EvalResult:
+        material = PictureMaterial(images=torch.rand(1, 3, 8, 8), bev_prediction=prediction, bev_truth=truth)
+        return EvalResult(metrics={}, confusion=None, pictures=material)
+
+    def improvement(out: Path, hooks: list[EvaluationPictures]) -> bytes:
+        for hook, (step, prediction) in zip(hooks, ((2, before), (4, after)), strict=True):
+            hook.after_evaluation(SimpleNamespace(stage=SimpleNamespace(name="finetune")), step, evaluation(prediction))
+        return (out / "pictures" / "finetune" / "step_00000004" / "0_improvement.png").read_bytes()
+
+    def runner(out: Path) -> SimpleNamespace:
+        return SimpleNamespace(folder=RunFolder(out), log=SimpleNamespace(pictures=lambda *args: None))
+
+    straight = improvement(tmp_path / "straight", [EvaluationPictures(runner(tmp_path / "straight"))] * 2)
+    resumed = [EvaluationPictures(runner(tmp_path / "resumed")), EvaluationPictures(runner(tmp_path / "resumed"))]
+    assert improvement(tmp_path / "resumed", resumed) == straight
+    drawn = cv2.cvtColor(cv2.imdecode(np.frombuffer(straight, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    colours = {tuple(int(v) for v in c) for c in drawn.reshape(-1, 3)}
+    assert {GREEN, BLUE} <= colours  # against the baseline; an error map has neither
