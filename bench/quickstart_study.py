@@ -15,7 +15,8 @@ checked per seed from those numbers.
 ``recipes/synthetic/finetune.toml`` changed (the quickstart's finetuning stage and data: same schedule, same
 trainable modules, same labelled windows), e.g. ``--variant "plain cross-entropy" 'stages.0.pretext=[{ kind =
 "bev_ce" }]'`` or ``--variant "no flip" data.augment.horizontal_flip=0``, and adds a table of the variants,
-the recipe's own finetuning first.
+the recipe's own finetuning first; ``--scratch`` adds the finetuning recipe as written, everything trained from
+scratch on the same labelled windows (the untrained baseline, the synthetic study's L1 arm).
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from timing import machine
@@ -38,6 +40,7 @@ ROOT = Path(__file__).resolve().parents[1]
 RECIPE = Path("recipes/quickstart.toml")
 FINETUNE = Path("recipes/synthetic/finetune.toml")  # the quickstart's finetuning stage alone
 FINETUNED = '["semantic", "heads.bev"]'  # the quickstart's finetuning stage's trainable modules
+SCRATCH = "no pretraining (L1)"
 MAJORITY = "prior: per-cell majority class"
 ROW_PRIOR = "prior: per-row median depth"
 GEOMETRIC = "ceiling: true FV classes lifted with true depth"
@@ -55,6 +58,11 @@ CLASSES = ("road", "sidewalk", "building", "terrain", "person", "two-wheeler", "
 def seed_overrides(seed: int) -> list[str]:
     """The quickstart for one seed: initialisation and the random 1 % label set."""
     return [f"seed={seed}", f"stages.1.labels.set_index={seed}"]
+
+
+def seed_finetune_overrides(seed: int) -> list[str]:
+    """The quickstart's finetuning stage alone, from scratch, on the seed's labelled windows (the L1 arm)."""
+    return [f"seed={seed}", f"stages.0.labels.set_index={seed}"]
 
 
 def variant_overrides(seed: int, setting: str, pretrained: Path) -> list[str]:
@@ -161,7 +169,9 @@ def variant_table(seeds: list[int], rows: list[dict[str, float]], variants: dict
     """Finetuning variants compared on the same pretrained checkpoints and labelled windows."""
     lines = ["", f"Finetuning variants, each finetuning the same pretrained checkpoints on the same labelled windows "
              f"with one setting of `{FINETUNE}` changed (seeds {seeds}; mIoU and car IoU in %, mean ± std; final "
-             "evaluation, and the best of its evaluations):", "",
+             "evaluation, and the best of its evaluations)"
+             + (f"; {SCRATCH} finetunes no checkpoint: every module trains from scratch on the same windows"
+                if SCRATCH in variants else "") + ":", "",
              "| Variant | Setting | mIoU | best | mIoU visible | Car |", "|---|---|:-:|:-:|:-:|:-:|"]
     for name, results in {"the recipe": rows, **variants}.items():
         col = lambda key, results=results: mean_std([100 * r[key] for r in results])  # noqa: E731
@@ -246,6 +256,8 @@ def main() -> None:
     parser.add_argument("--rerun", action="store_true", help="run every seed again, even if its run is complete")
     parser.add_argument("--variant", nargs=2, action="append", default=[], metavar=("NAME", "SETTING"),
                         help="a finetuning variant: a name and one setting (key=value) of the finetuning recipe")
+    parser.add_argument("--scratch", action="store_true",
+                        help=f"also the finetuning recipe as written, from scratch ({FINETUNE}: the L1 arm)")
     args = parser.parse_args()
     rows = []
     for seed in args.seeds:
@@ -256,17 +268,24 @@ def main() -> None:
         rows.append(read_seed(ROOT / out))
         print(f"seed {seed}: mIoU {100 * rows[-1]['miou']:.2f} (prior {100 * rows[-1]['prior']:.2f}, "
               f"geometric ceiling {100 * rows[-1]['geometric']:.2f})", flush=True)
+    def from_pretrained(setting: str) -> Callable[[int], list[str]]:
+        return lambda seed: variant_overrides(seed, setting, args.runs / f"seed{seed}")
+
+    planned = [(name, setting, from_pretrained(setting)) for name, setting in args.variant]
+    if args.scratch:
+        planned.append((SCRATCH, "no init_from: everything trains from scratch", seed_finetune_overrides))
     variants: dict[str, list[dict[str, float]]] = {}
-    for name, setting in args.variant:
+    for name, _, overrides_of in planned:
         for seed in args.seeds:
             out = ROOT / args.runs / ("variant_" + re.sub(r"[^A-Za-z0-9]+", "_", name).strip("_")) / f"seed{seed}"
-            overrides = variant_overrides(seed, setting, args.runs / f"seed{seed}")
+            overrides = overrides_of(seed)
             if args.rerun or not is_current(out, FINETUNE, overrides):
                 print(f"{name}, seed {seed}: running", flush=True)
                 timed_run(FINETUNE, out, overrides)
             variants.setdefault(name, []).append(read_finetune(out))
+    settings = {name: setting for name, setting, _ in planned}
     command = "python bench/quickstart_study.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-    (ROOT / args.out).write_text(page(args.seeds, rows, command, variants, dict(args.variant)), encoding="utf-8")
+    (ROOT / args.out).write_text(page(args.seeds, rows, command, variants, settings), encoding="utf-8")
 
 
 if __name__ == "__main__":
