@@ -169,7 +169,7 @@ def variant_table(seeds: list[int], rows: list[dict[str, float]], variants: dict
     """Finetuning variants compared on the same pretrained checkpoints and labelled windows."""
     lines = ["", f"Finetuning variants, each finetuning the same pretrained checkpoints on the same labelled windows "
              f"with one setting of `{FINETUNE}` changed (seeds {seeds}; mIoU and car IoU in %, mean ± std; final "
-             "evaluation, and the best of its evaluations)"
+             "evaluation, and the best of its evaluations; variant runs are not timed)"
              + (f"; {SCRATCH} finetunes no checkpoint: every module trains from scratch on the same windows"
                 if SCRATCH in variants else "") + ":", "",
              "| Variant | Setting | mIoU | best | mIoU visible | Car |", "|---|---|:-:|:-:|:-:|:-:|"]
