@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -218,8 +219,13 @@ def test_a_real_ctrl_c_while_loading_still_stops_the_program(tmp_path: Path, mon
     source = "import os, signal, time\nos.kill(os.getpid(), signal.SIGINT)\ntime.sleep(5)\n"
     write_distribution(tmp_path, "slow-plugin", {"s": "slow_plugin"}, {"slow_plugin": source})
     monkeypatch.syspath_prepend(str(tmp_path))
-    with pytest.raises(KeyboardInterrupt):
-        load_plugins(autoload=True)
+    # Python's own handler, as in a terminal: a program started in the background by a shell ignores SIGINT
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            load_plugins(autoload=True)
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 TYPO_PLUGIN = (
