@@ -16,7 +16,8 @@ checked per seed from those numbers.
 trainable modules, same labelled windows), e.g. ``--variant "plain cross-entropy" 'stages.0.pretext=[{ kind =
 "bev_ce" }]'`` or ``--variant "no flip" data.augment.horizontal_flip=0``, and adds a table of the variants,
 the recipe's own finetuning first; ``--scratch`` adds the finetuning recipe as written, everything trained from
-scratch on the same labelled windows (the untrained baseline, the synthetic study's L1 arm).
+scratch on the same labelled windows (the untrained baseline, the synthetic study's L1 arm); ``--geometric-only``
+adds the whole quickstart pretrained with the photometric loss alone (the L2 arm).
 """
 
 from __future__ import annotations
@@ -41,6 +42,8 @@ RECIPE = Path("recipes/quickstart.toml")
 FINETUNE = Path("recipes/synthetic/finetune.toml")  # the quickstart's finetuning stage alone
 FINETUNED = '["semantic", "heads.bev"]'  # the quickstart's finetuning stage's trainable modules
 SCRATCH = "no pretraining (L1)"
+GEOMETRIC_ONLY = "geometric pathway pretrained only (L2)"
+GEOMETRIC_PRETEXT = 'stages.0.pretext=[{ kind = "photometric", num_patches = 64 }]'  # the L2 sweep's pretraining
 MAJORITY = "prior: per-cell majority class"
 ROW_PRIOR = "prior: per-row median depth"
 GEOMETRIC = "ceiling: true FV classes lifted with true depth"
@@ -171,7 +174,9 @@ def variant_table(seeds: list[int], rows: list[dict[str, float]], variants: dict
              f"with one setting of `{FINETUNE}` changed (seeds {seeds}; mIoU and car IoU in %, mean ± std; final "
              "evaluation, and the best of its evaluations; variant runs are not timed)"
              + (f"; {SCRATCH} finetunes no checkpoint: every module trains from scratch on the same windows"
-                if SCRATCH in variants else "") + ":", "",
+                if SCRATCH in variants else "")
+             + (f"; {GEOMETRIC_ONLY} is the whole quickstart with the photometric loss alone in pretraining (no "
+                "T-MAE), then the same finetuning" if GEOMETRIC_ONLY in variants else "") + ":", "",
              "| Variant | Setting | mIoU | best | mIoU visible | Car |", "|---|---|:-:|:-:|:-:|:-:|"]
     for name, results in {"the recipe": rows, **variants}.items():
         col = lambda key, results=results: mean_std([100 * r[key] for r in results])  # noqa: E731
@@ -258,6 +263,8 @@ def main() -> None:
                         help="a finetuning variant: a name and one setting (key=value) of the finetuning recipe")
     parser.add_argument("--scratch", action="store_true",
                         help=f"also the finetuning recipe as written, from scratch ({FINETUNE}: the L1 arm)")
+    parser.add_argument("--geometric-only", action="store_true",
+                        help="also the quickstart pretrained with the photometric loss alone (no T-MAE: the L2 arm)")
     args = parser.parse_args()
     rows = []
     for seed in args.seeds:
@@ -271,19 +278,22 @@ def main() -> None:
     def from_pretrained(setting: str) -> Callable[[int], list[str]]:
         return lambda seed: variant_overrides(seed, setting, args.runs / f"seed{seed}")
 
-    planned = [(name, setting, from_pretrained(setting)) for name, setting in args.variant]
+    planned = [(name, setting, FINETUNE, from_pretrained(setting)) for name, setting in args.variant]
     if args.scratch:
-        planned.append((SCRATCH, "no init_from: everything trains from scratch", seed_finetune_overrides))
+        planned.append((SCRATCH, "no init_from: everything trains from scratch", FINETUNE, seed_finetune_overrides))
+    if args.geometric_only:
+        planned.append((GEOMETRIC_ONLY, f"{RECIPE}, {GEOMETRIC_PRETEXT}", RECIPE,
+                        lambda seed: [*seed_overrides(seed), GEOMETRIC_PRETEXT]))
     variants: dict[str, list[dict[str, float]]] = {}
-    for name, _, overrides_of in planned:
+    for name, _, recipe, overrides_of in planned:
         for seed in args.seeds:
             out = ROOT / args.runs / ("variant_" + re.sub(r"[^A-Za-z0-9]+", "_", name).strip("_")) / f"seed{seed}"
             overrides = overrides_of(seed)
-            if args.rerun or not is_current(out, FINETUNE, overrides):
+            if args.rerun or not is_current(out, recipe, overrides):
                 print(f"{name}, seed {seed}: running", flush=True)
-                timed_run(FINETUNE, out, overrides)
+                timed_run(recipe, out, overrides)
             variants.setdefault(name, []).append(read_finetune(out))
-    settings = {name: setting for name, setting, _ in planned}
+    settings = {name: setting for name, setting, _, _ in planned}
     command = "python bench/quickstart_study.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     (ROOT / args.out).write_text(page(args.seeds, rows, command, variants, settings), encoding="utf-8")
 
