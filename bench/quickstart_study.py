@@ -71,8 +71,8 @@ def seed_finetune_overrides(seed: int) -> list[str]:
 def variant_overrides(seed: int, setting: str, pretrained: Path) -> list[str]:
     """The quickstart's finetuning stage from one seed's pretraining checkpoint, with one setting changed."""
     checkpoint = pretrained / "checkpoints" / "pretrain" / "final.safetensors"
-    return [f"seed={seed}", f"stages.0.labels.set_index={seed}", f"stages.0.init_from={checkpoint}",
-            f"stages.0.trainable={FINETUNED}", setting]
+    return [*seed_finetune_overrides(seed), f"stages.0.init_from={checkpoint}", f"stages.0.trainable={FINETUNED}",
+            setting]
 
 
 def timed_run(recipe: Path, out: Path, overrides: list[str]) -> float:

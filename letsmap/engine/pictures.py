@@ -25,6 +25,7 @@ from letsmap.engine.ceilings import GEOMETRIC_CEILING
 from letsmap.engine.evaluation import PictureMaterial
 from letsmap.engine.metrics import DepthRange
 from letsmap.engine.priors import MAJORITY_CLASS
+from letsmap.engine.run_folder import RunFolder
 from letsmap.palette import BEV_CLASSES, BEV_PALETTE, IGNORE_INDEX, VOID_COLOUR, colourise_bev
 
 GREEN, BLUE, RED = (0, 166, 79), (40, 90, 230), (237, 27, 35)
@@ -260,6 +261,12 @@ def bev_panels(material: PictureMaterial, index: int, improvement: np.ndarray) -
     return np.concatenate([*row, legend(height)], axis=1)
 
 
+def _colour_codes(rgb: np.ndarray) -> np.ndarray:
+    """Each RGB colour ``[..., 3]`` as one integer ``[...]``, so colours compare as numbers."""
+    rgb = rgb.astype(np.int32)
+    return (rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2]
+
+
 def read_bev(path: Path, shape: tuple[int, int]) -> np.ndarray:
     """The class map ``[R, C]`` (``shape``) that ``write_bev`` drew into ``path``: one pixel per enlarged cell,
     its palette colour back to the class (any other colour: ``IGNORE_INDEX``)."""
@@ -268,27 +275,22 @@ def read_bev(path: Path, shape: tuple[int, int]) -> np.ndarray:
     if factor < 1 or rgb.shape[:2] != (shape[0] * factor, shape[1] * factor):
         size = f"{rgb.shape[1]}x{rgb.shape[0]}"
         raise ValueError(f"{path}: a {size} picture is no enlarged {shape[1]}x{shape[0]} BEV map")
-    cells = rgb[::factor, ::factor].astype(np.int32)  # [R, C, 3]
-    codes = (cells[..., 0] << 16) | (cells[..., 1] << 8) | cells[..., 2]
-    palette = np.asarray(BEV_PALETTE, dtype=np.int32)
-    palette_codes = (palette[:, 0] << 16) | (palette[:, 1] << 8) | palette[:, 2]
+    codes = _colour_codes(rgb[::factor, ::factor])  # [R, C]
     classes = np.full(shape, IGNORE_INDEX, dtype=np.uint8)
-    for index, code in enumerate(palette_codes):
+    for index, code in enumerate(_colour_codes(np.asarray(BEV_PALETTE))):
         classes[codes == code] = index
     return classes
 
 
-def drawn_bev_predictions(stage_pictures: Path, step: int, shape: tuple[int, int]) -> np.ndarray | None:
-    """The BEV predictions ``[N, R, C]`` of the stage's latest evaluation before ``step`` whose pictures are in
-    ``stage_pictures`` (``<stage_pictures>/step_<N>/<i>_bev_prediction.png``), or None: the improvement map's
-    baseline, read back from the run folder so a resumed run draws against the evaluation before the stop."""
-    earlier = sorted(
-        (int(folder.name.removeprefix("step_")), folder) for folder in stage_pictures.glob("step_*")
-        if folder.name.removeprefix("step_").isdigit() and int(folder.name.removeprefix("step_")) < step
-    )  # fmt: skip
+def drawn_bev_predictions(folder: RunFolder, stage: str, step: int, shape: tuple[int, int]) -> np.ndarray | None:
+    """The BEV predictions ``[N, R, C]`` of the stage's latest evaluation before ``step`` whose pictures the run
+    folder holds (``<i>_bev_prediction.png``), or None: the improvement map's baseline, read back from the run
+    folder so a resumed run draws against the evaluation before the stop."""
+    earlier = [s for s in folder.picture_steps(stage) if s < step]
     if not earlier:
         return None
-    drawn = sorted(earlier[-1][1].glob("*_bev_prediction.png"), key=lambda path: int(path.name.split("_", 1)[0]))
+    pictures = folder.pictures(stage, earlier[-1])
+    drawn = sorted(pictures.glob("*_bev_prediction.png"), key=lambda path: int(path.name.split("_", 1)[0]))
     return np.stack([read_bev(path, shape) for path in drawn]) if drawn else None
 
 

@@ -28,6 +28,7 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import re
 import shutil
 import uuid
 from collections.abc import Callable
@@ -128,6 +129,9 @@ class RunLock:
             self._descriptor = None
 
 
+_PICTURE_STEP = re.compile(r"step_(\d+)")  # pictures/<stage>/step_<n>/
+
+
 @dataclass(frozen=True)
 class RunFolder:
     root: Path
@@ -152,6 +156,13 @@ class RunFolder:
 
     def pictures(self, stage: str, step: int) -> Path:
         return self.root / "pictures" / stage / f"step_{step:08d}"
+
+    def picture_steps(self, stage: str) -> list[int]:
+        """Steps whose evaluation pictures of ``stage`` are in the folder, ascending."""
+        stage_pictures = self.root / "pictures" / stage
+        if not stage_pictures.is_dir():
+            return []
+        return sorted(int(m.group(1)) for p in stage_pictures.iterdir() if (m := _PICTURE_STEP.fullmatch(p.name)))
 
     @property
     def feature_cache(self) -> Path:

@@ -168,9 +168,8 @@ class EvaluationPictures(StepHook):
         prediction = result.pictures.bev_prediction  # [B, R, C] or None
         baseline = None
         if prediction is not None:
-            stage_pictures = self.runner.folder.pictures(name, step).parent
             try:
-                baseline = drawn_bev_predictions(stage_pictures, step, prediction.shape[1:])
+                baseline = drawn_bev_predictions(self.runner.folder, name, step, prediction.shape[1:])
             except (DataFormatError, ValueError) as error:  # a damaged picture costs the baseline, not the run
                 warnings.warn(f"improvement map drawn as an error map: {error}", stacklevel=2)
         pictures = draw_evaluation_pictures(result.pictures, baseline)

@@ -71,13 +71,15 @@ def test_sparse_depth_patches_are_drawn_over_the_greyed_input_beside_the_truth(t
 def test_a_drawn_bev_map_reads_back_as_the_classes_it_was_drawn_from(tmp_path: Path) -> None:
     classes = np.random.default_rng(0).integers(0, 8, size=(2, 20, 12)).astype(np.uint8)
     classes[0, 0, 0] = 255  # void
+    folder = RunFolder(tmp_path)
     for step, maps in ((2, classes), (4, classes[::-1])):
         for i, cells in enumerate(maps):
-            write_bev(tmp_path / f"step_{step:08d}" / f"{i}_bev_prediction.png", cells)
-    assert (read_bev(tmp_path / "step_00000002" / "0_bev_prediction.png", (20, 12)) == classes[0]).all()
-    assert (drawn_bev_predictions(tmp_path, 5, (20, 12)) == classes[::-1]).all()  # the latest before step 5
-    assert (drawn_bev_predictions(tmp_path, 4, (20, 12)) == classes).all()
-    assert drawn_bev_predictions(tmp_path, 2, (20, 12)) is None  # nothing before the first
+            write_bev(folder.pictures("finetune", step) / f"{i}_bev_prediction.png", cells)
+    assert (read_bev(folder.pictures("finetune", 2) / "0_bev_prediction.png", (20, 12)) == classes[0]).all()
+    assert (drawn_bev_predictions(folder, "finetune", 5, (20, 12)) == classes[::-1]).all()  # the latest before 5
+    assert (drawn_bev_predictions(folder, "finetune", 4, (20, 12)) == classes).all()
+    assert drawn_bev_predictions(folder, "finetune", 2, (20, 12)) is None  # nothing before the first
+    assert drawn_bev_predictions(folder, "pretrain", 5, (20, 12)) is None  # another stage's pictures are not read
 
 
 def test_a_resumed_stage_draws_its_improvement_map_against_the_evaluation_before_the_stop(tmp_path: Path) -> None:

@@ -130,15 +130,19 @@ def test_a_ctrl_c_during_plugin_code_goes_to_the_run_and_the_plugins_own_interru
             raise KeyboardInterrupt
 
 
+def install_exiting_hook(site: Path, monkeypatch: pytest.MonkeyPatch, module: str, hook: str) -> None:
+    """A distribution ``module`` on the path whose hook ``hook`` (its signature) calls ``sys.exit(0)``."""
+    install(site, {module: f"import sys\nfrom letsmap.api import hookimpl\n@hookimpl\ndef {hook}:\n    sys.exit(0)\n"})
+    monkeypatch.syspath_prepend(str(site))
+
+
 @pytest.mark.slow
 def test_a_run_start_hook_calling_sys_exit_0_exits_1_naming_its_distribution(
     tmp_path: Path,
     monkeypatch: pytest.MonkeyPatch,
     plugin_state: None,  # noqa: F811
 ) -> None:
-    source = "import sys\nfrom letsmap.api import hookimpl\n@hookimpl\ndef letsmap_run_start():\n    sys.exit(0)\n"
-    install(tmp_path / "site", {"quits": source})
-    monkeypatch.syspath_prepend(str(tmp_path / "site"))
+    install_exiting_hook(tmp_path / "site", monkeypatch, "quits", "letsmap_run_start()")
     out = tmp_path / "run"
     args = ["recipe", "run", str(TINY), f'--set=data.cache="{tmp_path / "cache"}"', "--out", str(out)]
     result = CliRunner().invoke(cli.app, args)
@@ -153,9 +157,7 @@ def test_a_cli_hook_calling_sys_exit_loses_its_commands_not_the_command_line(
     monkeypatch: pytest.MonkeyPatch,
     plugin_state: None,  # noqa: F811
 ) -> None:
-    source = "import sys\nfrom letsmap.api import hookimpl\n@hookimpl\ndef letsmap_cli(app):\n    sys.exit(0)\n"
-    install(tmp_path / "site", {"quits_cli": source})
-    monkeypatch.syspath_prepend(str(tmp_path / "site"))
+    install_exiting_hook(tmp_path / "site", monkeypatch, "quits_cli", "letsmap_cli(app)")
     with pytest.warns(PluginLoadWarning, match="'quits-cli:quits_cli' skipped: hook letsmap_cli: SystemExit: 0"):
         result = CliRunner().invoke(cli.app, ["recipe", "validate", str(TINY)])
     assert result.exit_code == 0, result.output
