@@ -155,14 +155,28 @@ def plan_runs(sweep: SweepConfig, out: Path) -> list[SweepRun]:
 
 
 def check_sweep(
-    sweep_path: Path, out: Path, check: CheckFunction | None = None
+    sweep_path: Path,
+    out: Path,
+    check: CheckFunction | None = None,
+    seeds: Sequence[int] | None = None,
+    arms: Sequence[str] | None = None,
 ) -> tuple[SweepConfig, list[SweepRun]]:
-    """The sweep and its planned runs, after the checks ``run_sweep`` makes before the first run: no result in
-    ``out`` made with other overrides, and (with ``check``) every pending run's recipe; one RecipeError lists
-    every problem."""
+    """The sweep and its planned runs (only those of ``seeds`` and ``arms`` where given), after the checks
+    ``run_sweep`` makes before the first run: no result in ``out`` made with other overrides, and (with
+    ``check``) every pending run's recipe; one RecipeError lists every problem, a seed or an arm the sweep
+    does not have included."""
     sweep = load_sweep(sweep_path)
     base = (sweep_path.parent / sweep.base).resolve()
-    runs = plan_runs(sweep, out)
+    planned = plan_runs(sweep, out)
+    problems = []
+    if seeds is not None and (unknown := sorted(set(seeds) - set(sweep.seeds))):
+        problems.append(f"seeds: {unknown} not among the sweep's seeds {sweep.seeds}")
+    names = list(dict.fromkeys(item.arm for item in planned))
+    if arms is not None and (unknown_arms := sorted(set(arms) - set(names))):
+        problems.append(f"arms: {unknown_arms} not among the sweep's arms {names}")
+    if problems:
+        raise RecipeError(sweep_path, problems)
+    runs = [item for item in planned if (seeds is None or item.seed in seeds) and (arms is None or item.arm in arms)]
     problems = [problem for item in runs if (problem := _foreign_result(item)) is not None]
     if problems:
         raise RecipeError(sweep_path, problems)
@@ -183,13 +197,16 @@ def run_sweep(
     run: RunFunction,
     log: Callable[[str], None] = print,
     check: CheckFunction | None = None,
+    seeds: Sequence[int] | None = None,
+    arms: Sequence[str] | None = None,
 ) -> Path:
-    """Run every pending run of a sweep, then write the comparison table; returns the Markdown path.
+    """Run every pending run of a sweep (of ``seeds`` and ``arms`` only, where given), then write the
+    comparison table over every run that finished; returns the Markdown path.
 
     With ``check``, every pending run is checked before the first one starts (a bad grid point
     found after hours of training the others wastes them); one RecipeError lists all problems.
     """
-    sweep, runs = check_sweep(sweep_path, out, check)
+    sweep, runs = check_sweep(sweep_path, out, check, seeds, arms)
     base = (sweep_path.parent / sweep.base).resolve()
     for i, item in enumerate(runs, 1):
         result_file = item.out / "result.json"
@@ -207,7 +224,7 @@ def run_sweep(
             continue
         failed_file.unlink(missing_ok=True)
         _write_json(result_file, record)
-    return write_table(sweep, runs, out)
+    return write_table(sweep, plan_runs(sweep, out), out)
 
 
 FAILED = "failed.json"
@@ -284,7 +301,8 @@ def write_table(sweep: SweepConfig, runs: Sequence[SweepRun], out: Path) -> Path
     first = next((s.mean for s in summaries if s.mean), {})
     columns = sweep.columns or [sweep.metric, *[k for k in first if k != sweep.metric]]
     header = ["arm", "seeds", *columns, "failed"]
-    lines = [f"# {sweep.name}", "", f"Mean ± std over seeds {sweep.seeds}; values ×100.", ""]
+    lines = [f"# {sweep.name}", "", f"Mean ± std over the finished runs of seeds {sweep.seeds} (column seeds: how "
+             "many); values ×100.", ""]
     lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     rows = []
     for s in summaries:

@@ -50,11 +50,15 @@ OutOption = Annotated[Path | None, typer.Option("--out", help="Output folder (de
 def run(
     sweep: Annotated[Path, typer.Argument(help="Sweep file (TOML or JSON), see letsmap.experiment.")],
     out: OutOption = None,
+    seeds: Annotated[list[int] | None, typer.Option("--seed", help="Run only this seed (repeatable).")] = None,
+    arms: Annotated[list[str] | None, typer.Option("--arm", help="Run only this arm, e.g. fraction=0.01 "
+                                                   "(repeatable).")] = None,
 ) -> None:
     """Run a sweep (finished runs are skipped) and write results.md / results.csv (exit 1 if a run failed)."""
     out = out or default_out(sweep)
     try:
-        table = run_sweep(sweep, out, run_one, log=typer.echo, check=check_one)
+        table = run_sweep(sweep, out, run_one, log=typer.echo, check=check_one, seeds=seeds or None,
+                          arms=arms or None)
     except RecipeError as error:
         typer.echo(str(error), err=True)
         raise typer.Exit(1) from None

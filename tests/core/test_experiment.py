@@ -44,6 +44,31 @@ def test_plan_has_every_arm_and_seed(tmp_path: Path) -> None:
     assert runs[5].out == tmp_path / "out" / "fraction=0.5" / "seed2"
 
 
+def test_a_subset_of_seeds_and_arms_runs_and_the_table_keeps_earlier_runs(tmp_path: Path) -> None:
+    (tmp_path / "sweep.toml").write_text(SWEEP)
+    (tmp_path / "base.toml").write_text("")
+    calls: list[list[str]] = []
+    run_sweep(tmp_path / "sweep.toml", tmp_path / "out", fake_run(calls), log=lambda _: None, seeds=[1])
+    assert [dict(o.split("=", 1) for o in c)["seed"] for c in calls] == ["1", "1"]
+    markdown = run_sweep(tmp_path / "sweep.toml", tmp_path / "out", fake_run(calls), log=lambda _: None,
+                         seeds=[0, 1], arms=["fraction=0.5"])  # fmt: skip
+    assert len(calls) == 3  # only fraction=0.5 seed 0 was left to run
+    text = markdown.read_text()
+    assert "| fraction=0.01 | 1 | 2.00 ± 0.00 |" in text  # seed 1 (0.01 + 0.01), run by the first call
+    assert "| fraction=0.5 | 2 | 50.50 ± 0.71 |" in text  # seeds 0 and 1
+
+
+def test_a_seed_or_an_arm_the_sweep_lacks_is_refused_by_name(tmp_path: Path) -> None:
+    (tmp_path / "sweep.toml").write_text(SWEEP)
+    (tmp_path / "base.toml").write_text("")
+    calls: list[list[str]] = []
+    with pytest.raises(RecipeError) as error:
+        run_sweep(tmp_path / "sweep.toml", tmp_path / "out", fake_run(calls), log=lambda _: None,
+                  seeds=[7], arms=["fraction=0.2"])  # fmt: skip
+    assert "seeds: [7] not among" in str(error.value) and "arms: ['fraction=0.2'] not among" in str(error.value)
+    assert calls == []
+
+
 def test_sweep_runs_skips_finished_and_tabulates(tmp_path: Path) -> None:
     (tmp_path / "sweep.toml").write_text(SWEEP)
     (tmp_path / "base.toml").write_text("")
