@@ -1,13 +1,15 @@
-"""Tables and plot of the synthetic study from its run folders (recipes/synthetic/*.sweep.toml).
+"""The synthetic study and the baselines' comparison: run the sweeps, then write one page.
 
-    python bench/synthetic_study.py [--runs runs/synthetic] [--out docs/results] [--seeds 0 1 2]
+    python bench/synthetic_study.py --run [--seeds 0 1 2] [--runs runs/synthetic] [--out docs/results]
 
-Reads the ``result.json`` (final finetuning metrics) of the chosen seeds and, for the pretraining
-runs, ``eval/pretrain.json`` (depth after pretraining) and ``metrics.jsonl`` (losses). Every pretrained
-arm, 1 % included, is finetuned from its seed's pretraining checkpoint by the labels_l2 / labels_l3
-sweeps (the same runs for every fraction); the pretraining runs give depth and pretraining losses. Writes
-the study's one page, ``synthetic_study.md``, and its plot ``synthetic_study.png`` (drawn with OpenCV), replacing
-any earlier ones.
+``--run`` runs, for the chosen seeds, every sweep of ``recipes/synthetic`` the page reads, in the order
+their checkpoints need (a finished run is skipped, so an interrupted study resumes): the L3 and L2
+pretraining runs, LetsMap (L3), L2 at 1 %, no pretraining (L1), SkyEye-style pretraining and
+finetuning, PoBEV-style. Without ``--run`` the page is written from the runs on disk. Each labelled
+cell is one finetuning run at 1 / 5 / 10 / 100 % of the labels for the paper's 100 / 80 / 50 / 20
+epochs; its score is its best evaluation (the one that picks ``best.safetensors``), and the final
+one is tabulated too. The majority prior is each seed's, on its own labelled windows; the ceilings
+are the validation town's. Writes ``synthetic_study.md`` and ``synthetic_study.png`` (OpenCV).
 """
 
 from __future__ import annotations
@@ -15,8 +17,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import platform
 import statistics
-from dataclasses import dataclass, field
+import subprocess
+import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -24,27 +30,113 @@ import numpy as np
 
 FRACTIONS = (0.01, 0.05, 0.1, 1.0)
 CLASSES = ("road", "sidewalk", "building", "terrain", "person", "two-wheeler", "car", "truck")
+SWEEPS = Path("recipes/synthetic")
+RUNS = Path("runs/synthetic")  # where the sweeps' init_from paths point
+PRIOR = "prior: per-cell majority class"
+CEILINGS = ("ceiling: true FV classes lifted with true depth",
+            "ceiling: this model's lifting, true classes and true density")  # fmt: skip
 
 
 @dataclass(frozen=True)
 class Arm:
-    """The seed runs of one arm: their folders, final finetuning metrics and the pretraining runs they start from."""
+    """One row of the study: its label sweep, the fractions it runs, and the pretraining sweep before it."""
 
-    folders: list[Path]
-    metrics: list[dict[str, float]]
-    pretraining: list[Path] = field(default_factory=list)  # seed by seed; empty without pretraining
+    name: str
+    sweep: str  # file stem in recipes/synthetic; its runs in <runs>/<sweep>
+    fractions: tuple[float, ...] = FRACTIONS
+    pretraining: str | None = None  # the pretraining sweep whose checkpoints the label sweep starts from
+    colour: tuple[int, int, int] = (0, 0, 0)  # BGR in the plot
 
-    def values(self, key: str) -> list[float]:
-        return [m[key] for m in self.metrics]
+
+ARMS = (
+    Arm("LetsMap (L3)", "labels_l3", pretraining="pretrain_l3", colour=(200, 120, 30)),
+    Arm("geometric pathway only (L2)", "labels_l2", (0.01,), "pretrain_l2", (40, 160, 40)),
+    Arm("no pretraining (L1)", "labels_scratch", colour=(60, 60, 220)),
+    Arm("SkyEye-style", "labels_skyeye", pretraining="pretrain_skyeye", colour=(160, 40, 160)),
+    Arm("PoBEV-style", "labels_pobev", colour=(40, 140, 200)),
+)
+L3, L2, L1, SKYEYE, POBEV = (arm.name for arm in ARMS)
 
 
-def read_arm(folder: Path, seeds: list[int], pretraining: Path | None = None) -> Arm:
-    """The ``seed<k>/result.json`` of the chosen seeds that finished, in seed order, and their
-    ``pretraining/seed<k>`` runs."""
+def arm_folder(fraction: float) -> str:
+    return f"fraction={fraction}"
+
+
+def run_study(runs: Path, seeds: list[int]) -> None:
+    """Every sweep for the chosen seeds, pretraining before the label sweeps that start from it."""
+    order = [arm.pretraining for arm in ARMS if arm.pretraining] + [arm.sweep for arm in ARMS]
+    fractions = {arm.sweep: arm.fractions for arm in ARMS}
+    for sweep in dict.fromkeys(order):
+        letsmap = str(Path(sys.executable).with_name("letsmap"))  # the CLI installed beside this Python
+        command = [letsmap, "experiment", "run", str(SWEEPS / f"{sweep}.sweep.toml"), "--out", str(runs / sweep),
+                   *[f"--seed={k}" for k in seeds]]  # fmt: skip
+        if sweep in fractions and fractions[sweep] != FRACTIONS:
+            command += [f"--arm={arm_folder(f)}" for f in fractions[sweep]]
+        print("$", " ".join(command), flush=True)
+        subprocess.run(command, check=True)
+
+
+# --- reading the runs -----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Cell:
+    """The finished seed runs of one arm at one fraction."""
+
+    seeds: list[int]
+    best: list[dict[str, float]]  # per seed: the evaluation with the highest mIoU
+    final: list[dict[str, float]]  # per seed: the last evaluation
+    curves: list[list[tuple[int, float]]]  # per seed: (step, mIoU) of every evaluation
+    references: list[dict[str, dict[str, float]]]  # per seed: prior and ceiling rows
+    seconds: list[float]  # per seed: wall time of the run, from its training log
+
+    def values(self, key: str, which: str = "best") -> list[float]:
+        rows = self.best if which == "best" else self.final
+        return [row[key] for row in rows if key in row]
+
+    def reference(self, label: str, key: str = "miou") -> list[float]:
+        return [rows[label][key] for rows in self.references if label in rows and key in rows[label]]
+
+
+def model_rows(evaluations: dict[str, dict[str, float]], stage: str) -> list[tuple[int, dict[str, float]]]:
+    """(step, metrics) of the stage's evaluations of the model, in step order."""
+    rows = [(int(label.rsplit(" ", 1)[-1]), metrics) for label, metrics in evaluations.items()
+            if label.startswith(f"{stage} @ step ")]  # fmt: skip
+    return sorted(rows, key=lambda row: row[0])
+
+
+def wall_seconds(run: Path) -> float:
+    times = [json.loads(line)["time"] for line in (run / "metrics.jsonl").read_text().splitlines() if '"time"' in line]
+    return times[-1] - times[0] if len(times) > 1 else math.nan
+
+
+def read_cell(folder: Path, seeds: list[int]) -> Cell:
+    """The runs of ``folder/seed<k>`` that finished (``result.json``), read from their ``eval/finetune.json``."""
     done = [k for k in seeds if (folder / f"seed{k}" / "result.json").is_file()]
-    metrics = [json.loads((folder / f"seed{k}" / "result.json").read_text())["metrics"] for k in done]
-    started_from = [pretraining / f"seed{k}" for k in done] if pretraining is not None else []
-    return Arm([folder / f"seed{k}" for k in done], metrics, started_from)
+    best, final, curves, references, seconds = [], [], [], [], []
+    for k in done:
+        run = folder / f"seed{k}"
+        evaluations = json.loads((run / "eval" / "finetune.json").read_text())
+        rows = model_rows(evaluations, "finetune")
+        best.append(max((metrics for _, metrics in rows), key=lambda m: m["miou"]))
+        final.append(rows[-1][1])
+        curves.append([(step, metrics["miou"]) for step, metrics in rows])
+        references.append({label: m for label, m in evaluations.items() if label.startswith(("prior: ", "ceiling: "))})
+        seconds.append(wall_seconds(run))
+    return Cell(done, best, final, curves, references, seconds)
+
+
+def pretraining_eval(run: Path) -> dict[str, dict[str, float]]:
+    """The pretraining stage's last evaluation of the model and its priors / probes (empty if absent)."""
+    path = run / "eval" / "pretrain.json"
+    if not path.is_file():
+        return {}
+    evaluations = json.loads(path.read_text())
+    rows = model_rows(evaluations, "pretrain")
+    return {"model": rows[-1][1], **{k: v for k, v in evaluations.items() if " @ step " not in k}} if rows else {}
+
+
+# --- numbers to text ------------------------------------------------------------------------------
 
 
 def mean_std(values: list[float]) -> tuple[float, float]:
@@ -61,104 +153,164 @@ def cell(values: list[float], scale: float = 100.0, digits: int = 2, count: bool
     return f"{mean:.{digits}f} ± {std:.{digits}f}" + (f" (n={len(values)})" if count else "")
 
 
-def last_pretrain_eval(run: Path) -> dict[str, float]:
-    """Depth metrics of the pretraining stage's last evaluation of the model (not a prior's row)."""
-    evaluations = json.loads((run / "eval" / "pretrain.json").read_text())
-    return [metrics for label, metrics in evaluations.items() if not label.startswith("prior: ")][-1]
+def table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|---|" + ":-:|" * (len(header) - 1),
+            *["| " + " | ".join(row) + " |" for row in rows]]  # fmt: skip
 
 
-def logged(run: Path, stage: str, key: str) -> list[tuple[int, float]]:
-    """(step, value) of one logged training quantity of a stage."""
-    points = []
-    for line in (run / "metrics.jsonl").read_text().splitlines():
-        record = json.loads(line)
-        if record.get("stage") == stage and key in record and "step" in record:
-            points.append((int(record["step"]), float(record[key])))
-    return points
+# --- the tables -----------------------------------------------------------------------------------
 
 
-def window_mean(points: list[tuple[int, float]], first: bool, count: int = 5) -> float:
-    chosen = points[:count] if first else points[-count:]
-    return statistics.fmean(v for _, v in chosen) if chosen else math.nan
+def fractions_table(cells: dict[str, dict[float, Cell]]) -> list[str]:
+    """mIoU (best evaluation) per arm and fraction, the prior and the ceilings beside."""
+    header = ["", *[f"{100 * f:g} %" for f in FRACTIONS]]
+    rows = [[name, *[cell(cells[name][f].values("miou"), count=True) if f in cells[name] else "-" for f in FRACTIONS]]
+            for name in cells]  # fmt: skip
+    reference = cells[L1]
+    rows.append([PRIOR + " (each seed's labelled windows)", *[cell(reference[f].reference(PRIOR)) for f in FRACTIONS]])
+    rows += [[label, *[cell(reference[f].reference(label)) for f in FRACTIONS]] for label in CEILINGS]
+    return table(header, rows)
 
 
-def components_table(arms: dict[str, Arm]) -> list[str]:
-    lines = [
-        "| Arm | mIoU | Road | Sidewalk | Building | Terrain | Car | depth AbsRel after pretraining | "
-        "δ<1.25 after pretraining |",
-        "|---|:-:|:-:|:-:|:-:|:-:|:-:|:-:|:-:|",
-    ]
-    for name, arm in arms.items():
-        depth = [last_pretrain_eval(f) for f in arm.pretraining if (f / "eval" / "pretrain.json").is_file()]
-        abs_rel = cell([d["depth/abs_rel"] for d in depth], 1.0, 3) if depth else "- (no pretraining)"
-        delta = cell([d["depth/delta1"] for d in depth]) if depth else "-"
-        classes = [cell(arm.values(f"iou/{c}")) for c in ("road", "sidewalk", "building", "terrain", "car")]
-        miou = cell(arm.values("miou"), count=True)
-        lines.append(f"| {name} | {miou} | {' | '.join(classes)} | {abs_rel} | {delta} |")
-    return lines
+def final_table(cells: dict[str, dict[float, Cell]]) -> list[str]:
+    """mIoU of the last evaluation, and the wall time of a run."""
+    header = ["", *[f"{100 * f:g} % final" for f in FRACTIONS], *[f"{100 * f:g} % minutes" for f in FRACTIONS]]
+    rows = []
+    for name, by_fraction in cells.items():
+        finals = [cell(by_fraction[f].values("miou", "final")) if f in by_fraction else "-" for f in FRACTIONS]
+        minutes = [cell(by_fraction[f].seconds, 1 / 60, 1) if f in by_fraction else "-" for f in FRACTIONS]
+        rows.append([name, *finals, *minutes])
+    return table(header, rows)
 
 
-def fractions_table(scratch: dict[float, Arm], pretrained: dict[float, Arm]) -> list[str]:
-    lines = ["| Labels | No pretraining (L1) | Pretrained (L3) | Δ mean | clear margin? |", "|---|:-:|:-:|:-:|:-:|"]
-    for fraction in FRACTIONS:
-        a, b = scratch[fraction].values("miou"), pretrained[fraction].values("miou")
-        (ma, sa), (mb, sb) = mean_std(a), mean_std(b)
-        margin = "n/a" if not (a and b) else ("yes" if mb - sb > ma else ("no (L1 ahead)" if ma - sa > mb else "no"))
-        cells = [cell(a, count=True), cell(b, count=True), f"{100 * (mb - ma):+.2f}", margin]
-        lines.append(f"| {100 * fraction:g} % | {' | '.join(cells)} |")
-    return lines
+def classes_table(cells: dict[str, dict[float, Cell]], fraction: float) -> list[str]:
+    header = ["", "mIoU", *CLASSES, "mIoU visible"]
+    rows = [[name, cell(c.values("miou")), *[cell(c.values(f"iou/{k}")) for k in CLASSES],
+             cell(c.values("bev/visible_miou"))]
+            for name, by_fraction in cells.items() if (c := by_fraction.get(fraction)) is not None]  # fmt: skip
+    reference = cells[L1][fraction]
+    for label in (PRIOR, *CEILINGS):
+        per_class = [cell(reference.reference(label, f"iou/{k}")) for k in CLASSES]
+        rows.append([label, cell(reference.reference(label)), *per_class,
+                     cell(reference.reference(label, "bev/visible_miou"))])  # fmt: skip
+    return table(header, rows)
 
 
-def training_table(arms: dict[str, Arm]) -> list[str]:
-    """Overfitting check: finetuning loss at the start and the end (mean of the first/last 5 logs)."""
-    lines = ["| Arm | finetune loss, first 50 steps | finetune loss, last 50 steps | val mIoU |", "|---|:-:|:-:|:-:|"]
-    for name, arm in arms.items():
-        start = [window_mean(logged(f, "finetune", "loss"), True) for f in arm.folders]
-        end = [window_mean(logged(f, "finetune", "loss"), False) for f in arm.folders]
-        lines.append(f"| {name} | {cell(start, 1.0, 3)} | {cell(end, 1.0, 3)} | {cell(arm.values('miou'))} |")
-    return lines
+def depth_table(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int]) -> list[str]:
+    """Depth AbsRel after pretraining and after finetuning at each fraction (the per-row prior beside)."""
+    header = ["", "after pretraining", *[f"after finetuning, {100 * f:g} %" for f in FRACTIONS]]
+    rows = []
+    for arm in ARMS:
+        if arm.name not in cells:
+            continue
+        pre = [pretraining_eval(runs / arm.pretraining / "base" / f"seed{k}") for k in seeds] if arm.pretraining else []
+        before = cell([p["model"]["depth/abs_rel"] for p in pre if "depth/abs_rel" in p.get("model", {})], 1.0, 3)
+        after = [cell(cells[arm.name][f].values("depth/abs_rel", "final"), 1.0, 3) if f in cells[arm.name] else "-"
+                 for f in FRACTIONS]  # fmt: skip
+        rows.append([arm.name, before if pre else "- (no pretraining)", *after])
+    prior = cells[L1][FRACTIONS[0]].reference("prior: per-row median depth", "depth/abs_rel")
+    rows.append(["prior: per-row median depth", cell(prior, 1.0, 3), *["" for _ in FRACTIONS]])
+    return table(header, rows)
 
 
-def pretraining_table(arms: dict[str, Arm]) -> list[str]:
-    """Pretraining losses and the depth of the training batches, first vs last 50 steps."""
-    keys = ("loss/photometric", "loss/tmae", "photometric/depth_abs_rel")
-    lines = [
-        "| Arm | " + " | ".join(f"{k} first → last 50 steps" for k in keys) + " |",
-        "|---|" + ":-:|" * len(keys),
-    ]
-    for name, arm in arms.items():
-        cells = []
-        for key in keys:
-            first = [window_mean(logged(f, "pretrain", key), True) for f in arm.pretraining]
-            last = [window_mean(logged(f, "pretrain", key), False) for f in arm.pretraining]
-            first, last = [v for v in first if not math.isnan(v)], [v for v in last if not math.isnan(v)]
-            cells.append(f"{cell(first, 1.0, 3)} → {cell(last, 1.0, 3)}" if first else "-")
-        lines.append(f"| {name} | {' | '.join(cells)} |")
+def probe_table(runs: Path, seeds: list[int]) -> list[str]:
+    """Front-view linear probes after pretraining (each pretraining run's own untrained twin beside)."""
+    labels = ("probe: semantic pathway, this model", "probe: semantic pathway, untrained",
+              "probe: geometric pathway, this model", "probe: geometric pathway, untrained",
+              "prior: per-pixel majority FV class")  # fmt: skip
+    rows = []
+    for arm in ARMS:
+        if arm.pretraining is None or arm.name == SKYEYE:
+            continue
+        evaluations = [pretraining_eval(runs / arm.pretraining / "base" / f"seed{k}") for k in seeds]
+        rows.append([arm.name, *[cell([e[label]["probe/fv_miou"] for e in evaluations if label in e])
+                                 for label in labels]])  # fmt: skip
+    return table(["pretraining", *labels], rows)
+
+
+def convergence_table(cells: dict[str, dict[float, Cell]], fraction: float) -> list[str]:
+    """Validation mIoU at each evaluation of the arms at ``fraction`` (mean over seeds)."""
+    header = ["evaluation step", *[name for name in cells if fraction in cells[name]]]
+    steps = sorted({step for name in header[1:] for curve in cells[name][fraction].curves for step, _ in curve})
+    rows = []
+    for step in steps:
+        values = []
+        for name in header[1:]:
+            at = [v for curve in cells[name][fraction].curves for s, v in curve if s == step]
+            values.append(cell(at) if at else "-")
+        rows.append([str(step), *values])
+    return table(header, rows)
+
+
+# --- the hypotheses -------------------------------------------------------------------------------
+
+
+def means(c: Cell) -> tuple[float, float]:
+    m, s = mean_std(c.values("miou"))
+    return 100 * m, 100 * s
+
+
+def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
+    """Each hypothesis of issues 23 and 24 with its numbers and whether it holds (n/a where a run is missing)."""
+    lines = []
+
+    def say(claim: str, holds: bool | None, numbers: str) -> None:
+        mark = "n/a (runs missing)" if holds is None else ("holds" if holds else "**does not hold**")
+        lines.append(f"- {claim}: {mark}. {numbers}")
+
+    def ready(*pairs: tuple[str, float]) -> bool:
+        return all(cells.get(name, {}).get(f) is not None and cells[name][f].best for name, f in pairs)
+
+    if ready((L3, 0.01), (L1, 1.0)):
+        (m3, _), (m1, _) = means(cells[L3][0.01]), means(cells[L1][1.0])
+        say("L3 at 1 % >= 80 % of L1 at 100 %", m3 >= 0.8 * m1, f"{m3:.2f} / {m1:.2f} = {m3 / m1:.0%}")
+    if ready((L3, 0.01), (L1, 0.01)):
+        (m3, s3), (m1, s1) = means(cells[L3][0.01]), means(cells[L1][0.01])
+        say("L3 - L1 at 1 % >= 3 pp and above one std (the larger of the two)", m3 - m1 >= 3 and m3 - m1 > max(s1, s3),
+            f"{m3 - m1:+.2f} pp; std L3 {s3:.2f}, L1 {s1:.2f}")  # fmt: skip
+    if ready((L1, 0.01), (L2, 0.01), (L3, 0.01)):
+        m1, m2, m3 = (means(cells[name][0.01])[0] for name in (L1, L2, L3))
+        say("L1 <= L2 <= L3 at 1 % (means)", m1 <= m2 <= m3, f"{m1:.2f} / {m2:.2f} / {m3:.2f}")
+    below = [f"{name} {100 * f:g} % seed {k}: {100 * run['miou']:.2f} <= {100 * refs[PRIOR]['miou']:.2f}"
+             for name, by_fraction in cells.items() for f, c in by_fraction.items()
+             for k, run, refs in zip(c.seeds, c.best, c.references, strict=True)
+             if PRIOR in refs and run["miou"] <= refs[PRIOR]["miou"]]  # fmt: skip
+    runs = sum(len(c.seeds) for by_fraction in cells.values() for c in by_fraction.values())
+    say("every run above its own seed's majority prior", not below if runs else None,
+        f"{runs} runs; below: {'; '.join(below) or 'none'}")
+    if ready((L3, 0.01), (SKYEYE, 0.01), (POBEV, 0.01)):
+        m3, ms, mp = (means(cells[name][0.01])[0] for name in (L3, SKYEYE, POBEV))
+        say("LetsMap 1 % > SkyEye-style 1 % > PoBEV-style 1 % (the paper's order)", m3 > ms > mp,
+            f"{m3:.2f} / {ms:.2f} / {mp:.2f}")
+    if ready((L3, 0.05), (POBEV, 1.0)):
+        m3, mp = means(cells[L3][0.05])[0], means(cells[POBEV][1.0])[0]
+        say("LetsMap 5 % >= PoBEV-style 100 %", m3 >= mp, f"{m3:.2f} / {mp:.2f}")
+    if ready((L1, 1.0)):
+        curves = cells[L1][1.0].curves
+        gains = [100 * (curve[-1][1] - curve[-3][1]) for curve in curves if len(curve) >= 3]
+        say("L1 at 100 % converged: val mIoU flat over its last 4 epochs (|gain| < 1 pp, mean over seeds)",
+            abs(statistics.fmean(gains)) < 1 if gains else None,
+            f"gain over the last two evaluations per seed: {', '.join(f'{g:+.2f}' for g in gains)} pp")
     return lines
 
 
 # --- the plot (OpenCV) ----------------------------------------------------------------------------
 
 WHITE, BLACK, GREY = (255, 255, 255), (0, 0, 0), (200, 200, 200)
-COLOURS = {"No pretraining (L1)": (60, 60, 220), "Pretrained (L3)": (200, 120, 30), "L2": (40, 160, 40)}
 
 
 def draw_text(image: np.ndarray, text: str, origin: tuple[int, int], scale: float = 0.45) -> None:
     cv2.putText(image, text, origin, cv2.FONT_HERSHEY_SIMPLEX, scale, BLACK, 1, cv2.LINE_AA)
 
 
-def plot(
-    scratch: dict[float, Arm], pretrained: dict[float, Arm], components: dict[str, Arm], seeds: list[int], path: Path
-) -> None:
-    """Left: mIoU vs label fraction (log x, mean ± std over seeds). Right: L1 / L2 / L3 at 1 %."""
-    height, width = 420, 900
+def plot(cells: dict[str, dict[float, Cell]], seeds: list[int], path: Path) -> None:
+    """mIoU vs label fraction (log x, mean ± std over seeds) per arm; the prior and the geometric ceiling dashed."""
+    height, width = 440, 760
     image = np.full((height, width, 3), 255, np.uint8)
-    series = {"No pretraining (L1)": scratch, "Pretrained (L3)": pretrained}
-    means = [mean_std(a.values("miou")) for s in series.values() for a in s.values() if a.metrics]
-    means += [mean_std(a.values("miou")) for a in components.values() if a.metrics]
-    top = max((m + s for m, s in means), default=0.5) * 100 * 1.15
-    left, right, y0, y1 = 70, 560, 40, 360  # left panel box
-    cv2.rectangle(image, (left, y0), (right, y1), BLACK, 1)
+    left, right, y0, y1 = 60, 520, 40, 390
+    geometric = mean_std(cells[L1][FRACTIONS[0]].reference(CEILINGS[0]))[0]
+    tops = [sum(mean_std(c.values("miou"))) for by_fraction in cells.values() for c in by_fraction.values() if c.best]
+    top = max([*tops, geometric if not math.isnan(geometric) else 0.0, 0.3]) * 100 * 1.1
 
     def y_of(value: float) -> int:
         return int(y1 - (y1 - y0) * value * 100 / top)
@@ -167,75 +319,88 @@ def plot(
         lo, hi = math.log10(FRACTIONS[0]), math.log10(FRACTIONS[-1])
         return int(left + 30 + (right - left - 60) * (math.log10(fraction) - lo) / (hi - lo))
 
+    cv2.rectangle(image, (left, y0), (right, y1), BLACK, 1)
     for k in range(0, int(top) + 1, 5):
-        yy = int(y1 - (y1 - y0) * k / top)
-        cv2.line(image, (left, yy), (right, yy), GREY, 1)
-        draw_text(image, f"{k}", (left - 28, yy + 4))
+        cv2.line(image, (left, y_of(k / 100)), (right, y_of(k / 100)), GREY, 1)
+        draw_text(image, f"{k}", (left - 28, y_of(k / 100) + 4))
     for fraction in FRACTIONS:
         draw_text(image, f"{100 * fraction:g}%", (x_of(fraction) - 12, y1 + 20))
-    for offset, (name, arms) in zip((-4, 4), series.items(), strict=True):
+    prior = [mean_std(cells[L1][f].reference(PRIOR))[0] for f in FRACTIONS]
+    for reference, shade in ((prior, (120, 120, 120)), ([geometric] * len(FRACTIONS), (0, 0, 0))):
+        points = [(x_of(f), y_of(v)) for f, v in zip(FRACTIONS, reference, strict=True) if not math.isnan(v)]
+        for a, b in zip(points, points[1:], strict=False):
+            dashes = [(a[0] + (b[0] - a[0]) * t // 10, a[1] + (b[1] - a[1]) * t // 10) for t in range(11)]
+            for start, end in zip(dashes[0::2], dashes[1::2], strict=False):
+                cv2.line(image, start, end, shade, 1)
+    for offset, arm in zip(range(-6, 7, 3), ARMS, strict=False):
         points = []
-        for fraction in FRACTIONS:
-            values = arms[fraction].values("miou")
-            if not values:
+        for fraction, c in sorted(cells.get(arm.name, {}).items()):
+            if not c.best:
                 continue
-            mean, std = mean_std(values)
+            mean, std = mean_std(c.values("miou"))
             x = x_of(fraction) + offset
-            cv2.line(image, (x, y_of(mean - std)), (x, y_of(mean + std)), COLOURS[name], 2)
-            cv2.circle(image, (x, y_of(mean)), 4, COLOURS[name], -1)
+            cv2.line(image, (x, y_of(mean - std)), (x, y_of(mean + std)), arm.colour, 2)
+            cv2.circle(image, (x, y_of(mean)), 4, arm.colour, -1)
             points.append((x, y_of(mean)))
         for a, b in zip(points, points[1:], strict=False):
-            cv2.line(image, a, b, COLOURS[name], 2, cv2.LINE_AA)
-    draw_text(image, f"val mIoU [%] vs BEV labels used (mean +- std, seeds {seeds})", (left, y0 - 15), 0.5)
-    for i, name in enumerate(series):
-        cv2.line(image, (left + 15, y0 + 20 + 18 * i), (left + 40, y0 + 20 + 18 * i), COLOURS[name], 3)
-        draw_text(image, name, (left + 48, y0 + 25 + 18 * i))
-
-    bl, br = 620, 870  # right panel: components at 1 %
-    cv2.rectangle(image, (bl, y0), (br, y1), BLACK, 1)
-    draw_text(image, "components at 1 % labels", (bl, y0 - 15), 0.5)
-    for k in range(0, int(top) + 1, 5):
-        cv2.line(image, (bl, y_of(k / 100)), (br, y_of(k / 100)), GREY, 1)
-    bar_colours = [COLOURS["No pretraining (L1)"], COLOURS["L2"], COLOURS["Pretrained (L3)"]]
-    for i, ((name, arm), colour) in enumerate(zip(components.items(), bar_colours, strict=True)):
-        x = bl + 30 + 75 * i
-        if arm.metrics:
-            mean, std = mean_std(arm.values("miou"))
-            cv2.rectangle(image, (x, y_of(mean)), (x + 45, y1), colour, -1)
-            cv2.line(image, (x + 22, y_of(mean - std)), (x + 22, y_of(mean + std)), BLACK, 2)
-        draw_text(image, name.split(" ")[0], (x + 10, y1 + 20))
+            cv2.line(image, a, b, arm.colour, 2, cv2.LINE_AA)
+    draw_text(image, f"val mIoU [%] vs BEV labels (best evaluation, mean +- std, seeds {seeds})", (left, y0 - 15), 0.5)
+    legend = [(arm.name, arm.colour) for arm in ARMS] + [("prior: majority (dashed)", (120, 120, 120)),
+                                                         ("ceiling: geometric (dashed)", BLACK)]  # fmt: skip
+    for i, (name, colour) in enumerate(legend):
+        y = y0 + 20 + 20 * i
+        cv2.line(image, (right + 15, y), (right + 40, y), colour, 3)
+        draw_text(image, name, (right + 46, y + 5), 0.4)
     cv2.imwrite(str(path), image)
+
+
+# --- the page -------------------------------------------------------------------------------------
+
+
+def provenance(seeds: list[int]) -> list[str]:
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    threads = os.environ.get("OMP_NUM_THREADS", "all")
+    return [f"Seeds {seeds}; code at commit {commit or 'unknown'}; page written on {platform.node() or 'this host'} "
+            f"({os.cpu_count()} CPU cores, {platform.machine()}, OMP_NUM_THREADS={threads} for this command; the runs' "
+            f"own thread count is in their commands), Python {platform.python_version()}."]  # fmt: skip
+
+
+def write_page(runs: Path, out: Path, seeds: list[int]) -> list[str]:
+    cells = {arm.name: {f: read_cell(runs / arm.sweep / arm_folder(f), seeds) for f in arm.fractions} for arm in ARMS}
+    lines = ["# Synthetic study and baselines (generated by bench/synthetic_study.py)", "",
+             f"`python bench/synthetic_study.py --run --seeds {' '.join(map(str, seeds))}` ran (or found) every run.",
+             *provenance(seeds), "",
+             "mIoU / IoU in %, mean ± std over seeds (n = finished seeds). Each cell finetunes for the paper's epochs "
+             "(100 / 80 / 50 / 20 at 1 / 5 / 10 / 100 %) and scores its best validation evaluation, the one "
+             "`best.safetensors` holds (selected and scored on the same validation towns: an upper reading; the final "
+             "evaluation is in the second table). Every arm of a seed sees the same labelled windows.", "",
+             "## mIoU against label fraction", "", *fractions_table(cells), "",
+             "## Hypotheses", "", *verdicts(cells), "",
+             "## Final evaluation and cost", "", *final_table(cells), "",
+             "## Per class at 1 %", "", *classes_table(cells, 0.01), "",
+             "## Per class at 100 %", "", *classes_table(cells, 1.0), "",
+             "## Depth (AbsRel) before and after finetuning", "", *depth_table(cells, runs, seeds), "",
+             "## Front-view linear probes after pretraining (FV mIoU)", "", *probe_table(runs, seeds), "",
+             "## Convergence at 100 %: validation mIoU at each evaluation", "", *convergence_table(cells, 1.0), "",
+             "![mIoU against label fraction](synthetic_study.png)", ""]  # fmt: skip
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "synthetic_study.md").write_text("\n".join(lines))
+    plot(cells, seeds, out / "synthetic_study.png")
+    return lines
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=Path, default=Path("runs/synthetic"))
+    parser.add_argument("--run", action="store_true", help="run the sweeps (finished runs are skipped) first")
+    parser.add_argument("--runs", type=Path, default=RUNS, help="where the runs are read (--run: only the default)")
     parser.add_argument("--out", type=Path, default=Path("docs/results"))
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     args = parser.parse_args()
-    runs: Path = args.runs
-    seeds: list[int] = args.seeds
-    scratch = {f: read_arm(runs / "labels_scratch" / f"fraction={f}", seeds) for f in FRACTIONS}
-    both = runs / "pretrain_l3" / "base"
-    pretrained = {f: read_arm(runs / "labels_l3" / f"fraction={f}", seeds, both) for f in FRACTIONS}
-    geometric = read_arm(runs / "labels_l2" / "fraction=0.01", seeds, runs / "pretrain_l2" / "base")
-    components = {
-        "L1 (no pretraining)": scratch[0.01],
-        "L2 (geometric pathway pretrained)": geometric,
-        "L3 (both pathways pretrained)": pretrained[0.01],
-    }
-    lines = [f"# Synthetic study, seeds {seeds}: tables (generated by bench/synthetic_study.py)", ""]
-    lines += ["mIoU / IoU / δ in %, mean ± std over seeds (n = finished seeds).", ""]
-    lines += ["## Components at 1 % labels", "", *components_table(components), ""]
-    lines += ["## Label fraction, with and without pretraining (val mIoU)", ""]
-    lines += ["'clear margin' = pretrained mean minus one std above the other's mean.", ""]
-    lines += fractions_table(scratch, pretrained) + [""]
-    lines += ["## Pretraining diagnostics (training batches)", "", *pretraining_table(components), ""]
-    lines += ["## Finetuning at 1 %: does it overfit the labelled frames?", "", *training_table(components), ""]
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "synthetic_study.md").write_text("\n".join(lines) + "\n")
-    plot(scratch, pretrained, components, seeds, args.out / "synthetic_study.png")
-    print("\n".join(lines))
+    if args.run:
+        if args.runs != RUNS:
+            parser.error(f"--run writes into {RUNS} (the label sweeps start from the checkpoints there); drop --runs")
+        run_study(args.runs, args.seeds)
+    print("\n".join(write_page(args.runs, args.out, args.seeds)))
 
 
 if __name__ == "__main__":

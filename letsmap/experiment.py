@@ -44,6 +44,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from letsmap.engine.run_folder import temporary_path
 from letsmap.recipe import RecipeError, read_recipe_file
+from letsmap.recipe.overrides import override_value
 
 RunFunction = Callable[[Path, list[str], Path], Mapping[str, float]]  # (recipe, overrides, out) -> metrics
 CheckFunction = Callable[[Path, list[str]], None]  # (recipe, overrides); raises RecipeError
@@ -138,7 +139,7 @@ def plan_runs(sweep: SweepConfig, out: Path) -> list[SweepRun]:
         arm = _arm_name(assignment)
         followers = [(key, values[i]) for k, i in zip(keys, indices, strict=True)
                      for key, values in sweep.linked.get(k, {}).items()]  # fmt: skip
-        arm_overrides = tuple(f"{k}={json.dumps(v)}" for k, v in (*assignment, *followers))
+        arm_overrides = tuple(f"{k}={override_value(v)}" for k, v in (*assignment, *followers))
         for index, seed in enumerate(sweep.seeds):
             seed_overrides = (f"seed={seed}", *(f"{k}={index}" for k in sweep.seed_keys))
             shared = tuple(entry.replace("{seed}", str(seed)) for entry in sweep.set)

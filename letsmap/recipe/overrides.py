@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -33,6 +34,17 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     except tomllib.TOMLDecodeError:
         value = raw.strip()
     return parts, value
+
+
+def override_value(value: Any) -> str:
+    """``value`` written so that ``parse_override`` reads it back: JSON for scalars and lists (JSON's numbers,
+    strings, booleans and arrays are TOML's), a TOML inline table for a mapping (JSON's object is not TOML)."""
+    if isinstance(value, Mapping):
+        entries = ", ".join(f"{json.dumps(str(k))} = {override_value(v)}" for k, v in value.items())
+        return "{ " + entries + " }" if entries else "{}"
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(override_value(v) for v in value) + "]"
+    return json.dumps(value)
 
 
 def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:

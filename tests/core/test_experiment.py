@@ -10,6 +10,7 @@ import pytest
 
 from letsmap.experiment import failed_runs, load_sweep, plan_runs, run_sweep
 from letsmap.recipe import RecipeError
+from letsmap.recipe.overrides import parse_override
 
 SWEEP = """
 name = "toy sweep"
@@ -67,6 +68,17 @@ def test_a_seed_or_an_arm_the_sweep_lacks_is_refused_by_name(tmp_path: Path) -> 
                   seeds=[7], arms=["fraction=0.2"])  # fmt: skip
     assert "seeds: [7] not among" in str(error.value) and "arms: ['fraction=0.2'] not among" in str(error.value)
     assert calls == []
+
+
+def test_a_linked_table_value_reaches_the_recipe_as_a_table(tmp_path: Path) -> None:
+    (tmp_path / "sweep.toml").write_text(
+        'name = "t"\nbase = "base.toml"\n[grid]\n"data.world.rig.side_yaw_deg" = [90.0, 45.0]\n'
+        '[linked."data.world.rig.side_yaw_deg"]\n"data.camera_frame_offsets" = [{ image_02 = 10 }, {}]\n'
+    )
+    runs = plan_runs(load_sweep(tmp_path / "sweep.toml"), tmp_path / "out")
+    offsets = [[parse_override(o) for o in run.overrides if o.startswith("data.camera")] for run in runs]
+    assert offsets == [[(["data", "camera_frame_offsets"], {"image_02": 10})], [(["data", "camera_frame_offsets"], {})]]
+    assert [run.arm for run in runs] == ["side_yaw_deg=90.0", "side_yaw_deg=45.0"]
 
 
 def test_sweep_runs_skips_finished_and_tabulates(tmp_path: Path) -> None:
