@@ -5,14 +5,18 @@
 front at the same frame. For each (yaw, pitch, frame offset) this measures the share of image_00's street points at
 3-40 m (the street of ``tests/data/kitti360_rig.py``: flat ground 1.55 m below image_00, facades 8 m left and right,
 a straight drive of 1 m per frame) that land on an imaged pixel of image_02's and image_03's virtual views, read by
-the kitti360 plugin with ``fit = "stretch"``. Prints the table and writes a generated page.
-Run: ``python bench/fisheye_overlap.py [--out docs/results/fisheye_overlap.md]``.
+the kitti360 plugin with ``fit = "stretch"``. Prints the table and writes a generated page. With ``--depth-runs``,
+the page adds the other half of the comparison: depth after pretraining on the synthetic rig with each reading,
+read from the runs of ``recipes/synthetic/side_cameras.sweep.toml`` (run that first).
+Run: ``python bench/fisheye_overlap.py [--out docs/results/fisheye_overlap.md] [--depth-runs DIR]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import platform
+import statistics
 import sys
 import tempfile
 from datetime import date
@@ -112,16 +116,57 @@ def page(rows: list[tuple[float, float, int, float, float, float, float]], comma
                      f"{100 * left_imaged:.1f} % | {100 * right_imaged:.1f} % |")
     best = max(rows, key=lambda row: row[3] + row[4])
     lines += ["", f"Largest mean overlap: yaw {best[0]:g}, pitch {best[1]:g}, offset {best[2]} "
-              f"({50 * (best[3] + best[4]):.1f} %). Overlap is one half of the issue's comparison: the other, "
-              "pretraining depth on the synthetic rig with each reading, is not measured here.", ""]
+              f"({50 * (best[3] + best[4]):.1f} %).", ""]
     return "\n".join(lines)
+
+
+READINGS = {  # arm of side_cameras.sweep.toml -> the reading it stands for
+    "side_yaw_deg=90.0": "sideways (90 deg off forward, pitch -15), 10 frames later: today's recipe",
+    "side_yaw_deg=45.0": "yawed 45 deg toward the front (pitch -15), same frame",
+}
+DEPTH_KEYS = ("depth/abs_rel", "depth/delta1", "depth/rmse")
+
+
+def spread(values: list[float], digits: int = 3) -> str:
+    if not values:
+        return "n/a"
+    std = statistics.stdev(values) if len(values) > 1 else 0.0
+    return f"{statistics.fmean(values):.{digits}f} ± {std:.{digits}f} (n={len(values)})"
+
+
+def depth_section(runs: Path) -> str:
+    """Camera 0's depth on the validation towns after pretraining with image_00 + the side views, per reading."""
+    lines = ["## Pretraining depth on the synthetic rig", "",
+             f"Runs of `recipes/synthetic/side_cameras.sweep.toml` in `{runs}`: the quickstart's pretraining with "
+             "image_00, image_02 and image_03 (no stereo partner), the side cameras of the synthetic rig (pinhole "
+             "views) sideways and paired 10 frames later, or yawed toward the front at the same frame; the world is "
+             "otherwise the same. Camera 0's depth on the validation towns after 1200 steps, mean ± std over seeds.",
+             "", "| Reading | AbsRel | δ<1.25 | RMSE [m] | prior: per-row median depth, AbsRel |",
+             "|---|:-:|:-:|:-:|:-:|"]
+    means = {}
+    for arm, reading in READINGS.items():
+        folders = sorted((runs / arm).glob("seed*/result.json"))
+        metrics = [json.loads(f.read_text())["metrics"] for f in folders]
+        priors = [json.loads((f.parent / "eval" / "pretrain.json").read_text())["prior: per-row median depth"]
+                  ["depth/abs_rel"] for f in folders]  # fmt: skip
+        cells = [spread([m[k] for m in metrics]) for k in DEPTH_KEYS]
+        lines.append(f"| {reading} | {' | '.join(cells)} | {spread(priors)} |")
+        if metrics:
+            means[reading] = statistics.fmean(m["depth/abs_rel"] for m in metrics)
+    if len(means) == len(READINGS):
+        better = min(means, key=means.get)
+        lines += ["", f"Lower AbsRel: {better}."]
+    return "\n".join([*lines, ""])
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("docs/results/fisheye_overlap.md"))
+    parser.add_argument("--depth-runs", type=Path, help="runs of recipes/synthetic/side_cameras.sweep.toml")
     args = parser.parse_args()
-    text = page(measure(), f"python bench/fisheye_overlap.py --out {args.out}")
+    command = f"python bench/fisheye_overlap.py --out {args.out}" + (f" --depth-runs {args.depth_runs}"
+                                                                     if args.depth_runs else "")  # fmt: skip
+    text = page(measure(), command) + ("\n" + depth_section(args.depth_runs) if args.depth_runs else "")
     print(text)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text, encoding="utf-8")

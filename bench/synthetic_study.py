@@ -374,6 +374,10 @@ def write_page(runs: Path, out: Path, seeds: list[int]) -> list[str]:
              "(100 / 80 / 50 / 20 at 1 / 5 / 10 / 100 %) and scores its best validation evaluation, the one "
              "`best.safetensors` holds (selected and scored on the same validation towns: an upper reading; the final "
              "evaluation is in the second table). Every arm of a seed sees the same labelled windows.", "",
+             "The ceilings lift the validation frames' true front-view classes of visible pixels (with true depth; "
+             "through this model's lifting with the true density), so they bound what lifting the visible image "
+             "can give, not what a model can score: one trained on BEV labels also fills occluded and unobserved "
+             "cells from what it has learnt, and with enough labels it passes them.", "",
              "## mIoU against label fraction", "", *fractions_table(cells), "",
              "## Hypotheses", "", *verdicts(cells), "",
              "## Final evaluation and cost", "", *final_table(cells), "",
