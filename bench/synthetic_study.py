@@ -294,6 +294,30 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
     return lines
 
 
+def pretraining_verdicts(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int]) -> list[str]:
+    """Issue 23's checks on LetsMap's pretraining runs: depth kept through finetuning, the probe over untrained."""
+    evaluations = {k: pretraining_eval(runs / "pretrain_l3" / "base" / f"seed{k}") for k in seeds}
+    evaluations = {k: e for k, e in evaluations.items() if e}
+    lines = []
+    kept = [(f, k, run["depth/abs_rel"] / evaluations[k]["model"]["depth/abs_rel"])
+            for f, c in cells[L3].items() for k, run in zip(c.seeds, c.final, strict=True) if k in evaluations]
+    if kept:
+        worst = max(kept, key=lambda item: abs(item[2] - 1))
+        holds = all(abs(ratio - 1) <= 0.10 for _, _, ratio in kept)
+        lines.append(f"- L3's depth AbsRel after finetuning within 10 % of its pretraining AbsRel, every run: "
+                     f"{'holds' if holds else '**does not hold**'}. {len(kept)} runs; largest change "
+                     f"{100 * (worst[2] - 1):+.1f} % ({100 * worst[0]:g} %, seed {worst[1]}).")
+    semantic, untrained = "probe: semantic pathway, this model", "probe: semantic pathway, untrained"
+    pairs = [(k, e[semantic]["probe/fv_miou"], e[untrained]["probe/fv_miou"]) for k, e in evaluations.items()
+             if semantic in e and untrained in e]  # fmt: skip
+    if pairs:
+        holds = all(a > b for _, a, b in pairs)
+        lines.append(f"- L3's FV probe on the pretrained semantic pathway beats the untrained one on every seed: "
+                     f"{'holds' if holds else '**does not hold**'}. "
+                     + ", ".join(f"seed {k}: {100 * a:.2f} vs {100 * b:.2f}" for k, a, b in pairs) + ".")
+    return lines
+
+
 # --- the plot (OpenCV) ----------------------------------------------------------------------------
 
 WHITE, BLACK, GREY = (255, 255, 255), (0, 0, 0), (200, 200, 200)
@@ -379,7 +403,7 @@ def write_page(runs: Path, out: Path, seeds: list[int]) -> list[str]:
              "can give, not what a model can score: one trained on BEV labels also fills occluded and unobserved "
              "cells from what it has learnt, and with enough labels it passes them.", "",
              "## mIoU against label fraction", "", *fractions_table(cells), "",
-             "## Hypotheses", "", *verdicts(cells), "",
+             "## Hypotheses", "", *verdicts(cells), *pretraining_verdicts(cells, runs, seeds), "",
              "## Final evaluation and cost", "", *final_table(cells), "",
              "## Per class at 1 %", "", *classes_table(cells, 0.01), "",
              "## Per class at 100 %", "", *classes_table(cells, 1.0), "",
