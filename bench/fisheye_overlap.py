@@ -1,13 +1,13 @@
 """How much of image_00's view each reading of the paper's fisheye sentence sees, on KITTI-360's rig.
 
-"We sample one forward-facing perspective image from either fisheye camera": today's virtual views look sideways
-(yaw 0, pitch -15 deg, BehindTheScenes) and pair with the frame 10 later; the other reading yaws them toward the
-front at the same frame. For each (yaw, pitch, frame offset) this measures the share of image_00's street points at
-3-40 m (the street of ``tests/data/kitti360_rig.py``: flat ground 1.55 m below image_00, facades 8 m left and right,
-a straight drive of 1 m per frame) that land on an imaged pixel of image_02's and image_03's virtual views, read by
-the kitti360 plugin with ``fit = "stretch"``. Prints the table and writes a generated page. With ``--depth-runs``,
-the page adds the other half of the comparison: depth after pretraining on the synthetic rig with each reading,
-read from the runs of ``recipes/synthetic/side_cameras.sweep.toml`` (run that first).
+"We sample one forward-facing perspective image from either fisheye camera": one reading takes sideways virtual views
+(yaw 0, pitch -15 deg, BehindTheScenes) paired with the frame 10 later; the other yaws them toward the front at the
+same frame (the paper recipe's, since this comparison). For each (yaw, pitch, frame offset) this measures the share of
+image_00's street points at 3-40 m (the street of ``tests/data/kitti360_rig.py``: flat ground 1.55 m below image_00,
+facades 8 m left and right, a straight drive of 1 m per frame) that land on an imaged pixel of image_02's and
+image_03's virtual views, read by the kitti360 plugin with ``fit = "stretch"``. Prints the table and writes a
+generated page. With ``--depth-runs``, the page adds the other half of the comparison: depth after pretraining on the
+synthetic rig with each reading, read from the runs of ``recipes/synthetic/side_cameras.sweep.toml`` (run that first).
 Run: ``python bench/fisheye_overlap.py [--out docs/results/fisheye_overlap.md] [--depth-runs DIR]``.
 """
 
@@ -41,7 +41,7 @@ VIEW = (112, 336)  # the paper's 448 x 1344 / 4: the shares barely depend on the
 NEAR, FAR = 3.0, 40.0
 FRAMES = 14  # the rig tree's drive: offsets up to 10 frames, a window of one
 SETTINGS = [  # (yaw toward the front, pitch, frame offset); image_03 mirrors the yaw
-    (0.0, -15.0, 10),  # today's paper recipe
+    (0.0, -15.0, 10),  # BehindTheScenes' pairing
     (0.0, -15.0, 0),
     (0.0, 0.0, 10),
     *[(yaw, pitch, 0) for pitch in (-15.0, 0.0) for yaw in (30.0, 45.0, 60.0, 75.0, 90.0)],
@@ -111,7 +111,7 @@ def page(rows: list[tuple[float, float, int, float, float, float, float]], comma
         "|:-:|:-:|:-:|:-:|:-:|:-:|:-:|",
     ]
     for yaw, pitch, offset, left, right, left_imaged, right_imaged in rows:
-        note = " (today's recipe)" if (yaw, pitch, offset) == SETTINGS[0] else ""
+        note = " (BehindTheScenes)" if (yaw, pitch, offset) == SETTINGS[0] else ""
         lines.append(f"| {yaw:g} | {pitch:g} | {offset}{note} | {100 * left:.1f} % | {100 * right:.1f} % | "
                      f"{100 * left_imaged:.1f} % | {100 * right_imaged:.1f} % |")
     best = max(rows, key=lambda row: row[3] + row[4])
@@ -121,8 +121,8 @@ def page(rows: list[tuple[float, float, int, float, float, float, float]], comma
 
 
 READINGS = {  # arm of side_cameras.sweep.toml -> the reading it stands for
-    "side_yaw_deg=90.0": "sideways (90 deg off forward, pitch -15), 10 frames later: today's recipe",
-    "side_yaw_deg=45.0": "yawed 45 deg toward the front (pitch -15), same frame",
+    "side_yaw_deg=90.0": "sideways (90 deg off forward, pitch -15), 10 frames later (BehindTheScenes)",
+    "side_yaw_deg=45.0": "yawed 45 deg toward the front (pitch -15), same frame (the paper recipe)",
 }
 DEPTH_KEYS = ("depth/abs_rel", "depth/delta1", "depth/rmse")
 
@@ -140,7 +140,9 @@ def depth_section(runs: Path) -> str:
              f"Runs of `recipes/synthetic/side_cameras.sweep.toml` in `{runs}`: the quickstart's pretraining with "
              "image_00, image_02 and image_03 (no stereo partner), the side cameras of the synthetic rig (pinhole "
              "views) sideways and paired 10 frames later, or yawed toward the front at the same frame; the world is "
-             "otherwise the same. Camera 0's depth on the validation towns after 1200 steps, mean ± std over seeds.",
+             "otherwise the same. Camera 0's depth on the validation towns after 1200 steps, mean ± std over seeds. "
+             "The 10-frame offset drops the windows whose frame + 10 is missing, so the readings are scored on "
+             "slightly different windows: read each beside its own prior.",
              "", "| Reading | AbsRel | δ<1.25 | RMSE [m] | prior: per-row median depth, AbsRel |",
              "|---|:-:|:-:|:-:|:-:|"]
     means = {}

@@ -1,8 +1,8 @@
 """Per-camera frame offsets: every image of a window at its own frame, with that frame's pose.
 
 On the real KITTI-360 rig (``kitti360_rig``) the side fisheyes' virtual views see almost nothing of
-image_00's reference view at the same frame and a sizeable share of it 10 frames later; the paper
-recipes take them 10 frames later.
+image_00's reference view at the same frame and a sizeable share of it 10 frames later; views yawed toward
+the front see more of it at the same frame, and the paper recipes take those.
 """
 
 from __future__ import annotations
@@ -62,9 +62,9 @@ def test_side_cameras_see_the_reference_view_only_frames_later(rig_root: Path) -
         assert reference_overlap(later, 0, camera) > 0.15  # measured 20.1 % (image_02), 17.8 % (image_03)
 
 
-def test_paper_recipe_takes_the_side_cameras_at_the_frame_and_pose_it_promises(rig_root: Path) -> None:
+def test_paper_recipe_takes_the_side_views_yawed_forward_at_the_frame_and_pose_it_promises(rig_root: Path) -> None:
     data = load_recipe(PAPER_PRETRAIN, load_plugins(autoload=False).registry).recipe.data
-    assert data.camera_frame_offsets == dict.fromkeys(SIDE_CAMERAS, 10)
+    assert data.camera_frame_offsets == {} and data.fisheye_rotation_deg == (45.0, -15.0)
     config = data.model_copy(update={"root": rig_root, "bev_root": None, "image_size": SMALL_VIEW})
     sample = build_kitti360(config).window(kitti360_layout.sample_id_of(SEQUENCE, 0))
     poses = read_poses(kitti360_layout.poses_path(rig_root, SEQUENCE))
@@ -72,8 +72,8 @@ def test_paper_recipe_takes_the_side_cameras_at_the_frame_and_pose_it_promises(r
         for c, camera in enumerate(data.cameras):
             frame = step + data.camera_frame_offsets.get(camera, 0)
             np.testing.assert_array_equal(sample.ego_poses[t, c].numpy(), poses[frame])
-    for camera in (1, 2):  # the full view (fit 'stretch') at +10 frames: 25.6 % (image_02), 24.0 % (image_03)
-        assert reference_overlap(sample, 0, camera) > 0.2
+    for camera in (1, 2):  # yawed 45 deg forward, the same frame: 43.9 % (image_02), 43.7 % (image_03)
+        assert reference_overlap(sample, 0, camera) > 0.35  # sideways 10 frames later: 25.5 % / 24.0 %
 
 
 @pytest.fixture(scope="module")
