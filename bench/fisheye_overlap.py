@@ -27,6 +27,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root: tests.data
 
+from bench.synthetic_study import cell, pretraining_eval  # noqa: E402
 from letsmap.builtins.datasets import formats  # noqa: E402
 from letsmap.builtins.datasets.formats import kitti360_layout  # noqa: E402
 from letsmap.builtins.datasets.kitti360 import Kitti360Config, build_kitti360  # noqa: E402
@@ -127,13 +128,6 @@ READINGS = {  # arm of side_cameras.sweep.toml -> the reading it stands for
 DEPTH_KEYS = ("depth/abs_rel", "depth/delta1", "depth/rmse")
 
 
-def spread(values: list[float], digits: int = 3) -> str:
-    if not values:
-        return "n/a"
-    std = statistics.stdev(values) if len(values) > 1 else 0.0
-    return f"{statistics.fmean(values):.{digits}f} ± {std:.{digits}f} (n={len(values)})"
-
-
 def depth_section(runs: Path) -> str:
     """Camera 0's depth on the validation towns after pretraining with image_00 + the side views, per reading."""
     lines = ["## Pretraining depth on the synthetic rig", "",
@@ -149,10 +143,9 @@ def depth_section(runs: Path) -> str:
     for arm, reading in READINGS.items():
         folders = sorted((runs / arm).glob("seed*/result.json"))
         metrics = [json.loads(f.read_text())["metrics"] for f in folders]
-        priors = [json.loads((f.parent / "eval" / "pretrain.json").read_text())["prior: per-row median depth"]
-                  ["depth/abs_rel"] for f in folders]  # fmt: skip
-        cells = [spread([m[k] for m in metrics]) for k in DEPTH_KEYS]
-        lines.append(f"| {reading} | {' | '.join(cells)} | {spread(priors)} |")
+        priors = [pretraining_eval(f.parent)["prior: per-row median depth"]["depth/abs_rel"] for f in folders]
+        cells = [cell([m[k] for m in metrics], 1.0, 3, count=True) for k in DEPTH_KEYS]
+        lines.append(f"| {reading} | {' | '.join(cells)} | {cell(priors, 1.0, 3, count=True)} |")
         if metrics:
             means[reading] = statistics.fmean(m["depth/abs_rel"] for m in metrics)
     if len(means) == len(READINGS):

@@ -84,11 +84,23 @@ class Cell:
     """The finished seed runs of one arm at one fraction."""
 
     seeds: list[int]
-    best: list[dict[str, float]]  # per seed: the evaluation with the highest mIoU
-    final: list[dict[str, float]]  # per seed: the last evaluation
-    curves: list[list[tuple[int, float]]]  # per seed: (step, mIoU) of every evaluation
+    evaluations: list[list[tuple[int, dict[str, float]]]]  # per seed: (step, metrics) of the model, in step order
     references: list[dict[str, dict[str, float]]]  # per seed: prior and ceiling rows
     seconds: list[float]  # per seed: wall time of the run, from its training log
+
+    @property
+    def best(self) -> list[dict[str, float]]:
+        """Per seed: the evaluation with the highest mIoU (the one ``best.safetensors`` holds)."""
+        return [max((metrics for _, metrics in rows), key=lambda m: m["miou"]) for rows in self.evaluations]
+
+    @property
+    def final(self) -> list[dict[str, float]]:
+        return [rows[-1][1] for rows in self.evaluations]
+
+    @property
+    def curves(self) -> list[list[tuple[int, float]]]:
+        """Per seed: (step, mIoU) of every evaluation."""
+        return [[(step, metrics["miou"]) for step, metrics in rows] for rows in self.evaluations]
 
     def values(self, key: str, which: str = "best") -> list[float]:
         rows = self.best if which == "best" else self.final
@@ -113,17 +125,12 @@ def wall_seconds(run: Path) -> float:
 def read_cell(folder: Path, seeds: list[int]) -> Cell:
     """The runs of ``folder/seed<k>`` that finished (``result.json``), read from their ``eval/finetune.json``."""
     done = [k for k in seeds if (folder / f"seed{k}" / "result.json").is_file()]
-    best, final, curves, references, seconds = [], [], [], [], []
+    rows, references = [], []
     for k in done:
-        run = folder / f"seed{k}"
-        evaluations = json.loads((run / "eval" / "finetune.json").read_text())
-        rows = model_rows(evaluations, "finetune")
-        best.append(max((metrics for _, metrics in rows), key=lambda m: m["miou"]))
-        final.append(rows[-1][1])
-        curves.append([(step, metrics["miou"]) for step, metrics in rows])
+        evaluations = json.loads((folder / f"seed{k}" / "eval" / "finetune.json").read_text())
+        rows.append(model_rows(evaluations, "finetune"))
         references.append({label: m for label, m in evaluations.items() if label.startswith(("prior: ", "ceiling: "))})
-        seconds.append(wall_seconds(run))
-    return Cell(done, best, final, curves, references, seconds)
+    return Cell(done, rows, references, [wall_seconds(folder / f"seed{k}") for k in done])
 
 
 def pretraining_eval(run: Path) -> dict[str, dict[str, float]]:
