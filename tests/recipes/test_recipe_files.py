@@ -6,6 +6,7 @@ overrides of every planned run (each grid point x seed), so a grid key that name
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -40,6 +41,18 @@ def test_first_line_is_the_exact_run_command(path: Path) -> None:
     assert first == command or first.startswith(command + " "), f"{label(path)}: first line must be '{command}'"
 
 
+def test_every_file_the_paper_readme_names_exists() -> None:
+    """recipes/paper/README.md maps the paper's rows to files: each named recipe or sweep is on disk (paths are
+    relative to recipes/paper/, its kitti360/, kitti360/baselines/ or kitti360/ablations/, as the README's sections
+    write them, or to the repository)."""
+    text = (PAPER / "README.md").read_text(encoding="utf-8")
+    named = set(re.findall(r"`([\w/.-]+\.toml)`", text))
+    kitti360 = PAPER / "kitti360"
+    folders = (PAPER, kitti360, kitti360 / "baselines", kitti360 / "ablations", PAPER.parent.parent)
+    missing = sorted(name for name in named if not any((folder / name).is_file() for folder in folders))
+    assert len(named) > 30 and not missing, missing
+
+
 @pytest.mark.parametrize("path", RECIPES, ids=label)
 def test_recipe_validates(path: Path, registry: Registry) -> None:
     load_recipe(path, registry)  # raises RecipeError listing every problem
@@ -55,6 +68,23 @@ def test_sweep_and_every_run_of_its_grid_validate(path: Path, registry: Registry
     for run in runs:
         recipe = load_recipe(base, registry, run.overrides).recipe
         assert recipe.seed == run.seed
+
+
+@pytest.mark.parametrize(
+    "name",
+    ["skyeye_split", "skyeye_split_no_pretraining", "baselines/pobev_skyeye_split", "baselines/skyeye_skyeye_split"],
+)
+def test_the_fixed_split_sweeps_tie_tab_s4_epochs_to_each_split(name: str, registry: Registry) -> None:
+    """Tab. S4: SkyEye's fixed sets train_1 / train_10 / train_50, 100 / 50 / 30 epochs, for every model row."""
+    path = PAPER / "kitti360" / f"{name}.sweep.toml"
+    sweep = load_sweep(path)
+    base = (path.parent / sweep.base).resolve()
+    epochs = {}
+    for run in plan_runs(sweep, Path("unused")):
+        stage = load_recipe(base, registry, run.overrides).recipe.stages[0]
+        assert stage.labels.mode == "fixed"
+        epochs[stage.labels.fixed_name] = (stage.epochs, stage.schedule.milestones)
+    assert epochs == {"train_1": (100, [75, 90]), "train_10": (50, [40, 45]), "train_50": (30, [23, 27])}
 
 
 def _grid_size(grid: dict[str, list[object]]) -> int:
