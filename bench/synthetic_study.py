@@ -4,8 +4,9 @@
 
 ``--run`` runs, for the chosen seeds, every sweep of ``recipes/synthetic`` the page reads, in the order
 their checkpoints need (a finished run is skipped, so an interrupted study resumes): the L3 and L2
-pretraining runs, LetsMap (L3), L2 at 1 %, no pretraining (L1), SkyEye-style pretraining and
-finetuning, PoBEV-style. Without ``--run`` the page is written from the runs on disk. Each labelled
+pretraining runs, LetsMap (L3), L3 with everything trainable at 1 and 5 %, L3 with T-MAE training the
+encoder too (its pretraining runs' own 1 % stage), L2 at 1 %, no pretraining (L1), SkyEye-style
+pretraining and finetuning, PoBEV-style. Without ``--run`` the page is written from the runs on disk. Each labelled
 cell is one finetuning run at 1 / 5 / 10 / 100 % of the labels for the paper's 100 / 80 / 50 / 20
 epochs; its score is its best evaluation (the one that picks ``best.safetensors``), and the final
 one is tabulated too. The majority prior is each seed's, on its own labelled windows; the ceilings
@@ -46,16 +47,23 @@ class Arm:
     fractions: tuple[float, ...] = FRACTIONS
     pretraining: str | None = None  # the pretraining sweep whose checkpoints the label sweep starts from
     colour: tuple[int, int, int] = (0, 0, 0)  # BGR in the plot
+    folder: str | None = None  # the sweep's arm holding every fraction (a pretraining run's own 1 % stage)
+
+    def cell_folder(self, runs: Path, fraction: float) -> Path:
+        return runs / self.sweep / (self.folder or arm_folder(fraction))
 
 
 ARMS = (
     Arm("LetsMap (L3)", "labels_l3", pretraining="pretrain_l3", colour=(200, 120, 30)),
+    Arm("L3, everything trains", "labels_l3_all", (0.01, 0.05), "pretrain_l3", (200, 200, 40)),
+    Arm("L3, encoder pretrained by both pathways", "pretrain_l3_both", (0.01,), "pretrain_l3_both", (120, 60, 0),
+        folder="base"),
     Arm("geometric pathway only (L2)", "labels_l2", (0.01,), "pretrain_l2", (40, 160, 40)),
     Arm("no pretraining (L1)", "labels_scratch", colour=(60, 60, 220)),
     Arm("SkyEye-style", "labels_skyeye", pretraining="pretrain_skyeye", colour=(160, 40, 160)),
     Arm("PoBEV-style", "labels_pobev", colour=(40, 140, 200)),
 )
-L3, L2, L1, SKYEYE, POBEV = (arm.name for arm in ARMS)
+L3, L3_ALL, L3_BOTH, L2, L1, SKYEYE, POBEV = (arm.name for arm in ARMS)
 
 
 def arm_folder(fraction: float) -> str:
@@ -65,7 +73,7 @@ def arm_folder(fraction: float) -> str:
 def run_study(runs: Path, seeds: list[int]) -> None:
     """Every sweep for the chosen seeds, pretraining before the label sweeps that start from it."""
     order = [arm.pretraining for arm in ARMS if arm.pretraining] + [arm.sweep for arm in ARMS]
-    fractions = {arm.sweep: arm.fractions for arm in ARMS}
+    fractions = {arm.sweep: arm.fractions for arm in ARMS if arm.folder is None}  # an arm's folder holds them all
     for sweep in dict.fromkeys(order):
         letsmap = str(Path(sys.executable).with_name("letsmap"))  # the CLI installed beside this Python
         command = [letsmap, "experiment", "run", str(SWEEPS / f"{sweep}.sweep.toml"), "--out", str(runs / sweep),
@@ -227,7 +235,7 @@ def probe_table(runs: Path, seeds: list[int]) -> list[str]:
               "prior: per-pixel majority FV class")  # fmt: skip
     rows = []
     for arm in ARMS:
-        if arm.pretraining is None or arm.name == SKYEYE:
+        if arm.pretraining is None or arm.name in (SKYEYE, L3_ALL):  # SkyEye has no probe; L3_ALL shares L3's runs
             continue
         evaluations = [pretraining_eval(runs / arm.pretraining / "base" / f"seed{k}") for k in seeds]
         rows.append([arm.name, *[cell([e[label]["probe/fv_miou"] for e in evaluations if label in e])
@@ -257,6 +265,12 @@ def means(c: Cell) -> tuple[float, float]:
     return 100 * m, 100 * s
 
 
+def paired(a: Cell, b: Cell) -> str:
+    """Per seed both cells ran: a's mIoU minus b's (each seed is one label set, so the pairs share windows)."""
+    ours, theirs = dict(zip(a.seeds, a.values("miou"), strict=True)), dict(zip(b.seeds, b.values("miou"), strict=True))
+    return ", ".join(f"seed {k} {100 * (ours[k] - theirs[k]):+.2f}" for k in ours if k in theirs) or "no common seed"
+
+
 def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
     """Each hypothesis of issues 23 and 24 with its numbers and whether it holds (n/a where a run is missing)."""
     lines = []
@@ -274,7 +288,7 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
     if ready((L3, 0.01), (L1, 0.01)):
         (m3, s3), (m1, s1) = means(cells[L3][0.01]), means(cells[L1][0.01])
         say("L3 - L1 at 1 % >= 3 pp and above one std (the larger of the two)", m3 - m1 >= 3 and m3 - m1 > max(s1, s3),
-            f"{m3 - m1:+.2f} pp; std L3 {s3:.2f}, L1 {s1:.2f}")  # fmt: skip
+            f"{m3 - m1:+.2f} pp; std L3 {s3:.2f}, L1 {s1:.2f}; per seed: {paired(cells[L3][0.01], cells[L1][0.01])} pp")
     if ready((L1, 0.01), (L2, 0.01), (L3, 0.01)):
         m1, m2, m3 = (means(cells[name][0.01])[0] for name in (L1, L2, L3))
         say("L1 <= L2 <= L3 at 1 % (means)", m1 <= m2 <= m3, f"{m1:.2f} / {m2:.2f} / {m3:.2f}")
@@ -285,6 +299,19 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
     runs = sum(len(c.seeds) for by_fraction in cells.values() for c in by_fraction.values())
     say("every run above its own seed's majority prior", not below if runs else None,
         f"{runs} runs; below: {'; '.join(below) or 'none'}")
+    if ready((L3_BOTH, 0.01), (L3, 0.01), (L1, 0.01)):
+        mb, m3, m1 = (means(cells[name][0.01])[0] for name in (L3_BOTH, L3, L1))
+        say("a frozen encoder that T-MAE trained too serves L3 better: L3 with both pathways training the encoder >= "
+            "L3 at 1 % (L1 beside)", mb >= m3,
+            f"{mb:.2f} vs L3 {m3:.2f} (L1 {m1:.2f}); per seed against L3: "
+            f"{paired(cells[L3_BOTH][0.01], cells[L3][0.01])} pp")
+    for f in (0.01, 0.05):
+        if ready((L3_ALL, f), (L3, f), (L1, f)):
+            ma, m3, m1 = (means(cells[name][f])[0] for name in (L3_ALL, L3, L1))
+            say(f"L1's lead comes from training the encoder and the geometric pathway: L3 with everything trainable "
+                f">= L1 at {100 * f:g} % (L3 as in the recipe beside)", ma >= m1,
+                f"{ma:.2f} vs L1 {m1:.2f} (L3 {m3:.2f}); per seed against L1: "
+                f"{paired(cells[L3_ALL][f], cells[L1][f])} pp")
     if ready((L3, 0.01), (SKYEYE, 0.01), (POBEV, 0.01)):
         m3, ms, mp = (means(cells[name][0.01])[0] for name in (L3, SKYEYE, POBEV))
         say("LetsMap 1 % > SkyEye-style 1 % > PoBEV-style 1 % (the paper's order)", m3 > ms > mp,
@@ -363,7 +390,7 @@ def plot(cells: dict[str, dict[float, Cell]], seeds: list[int], path: Path) -> N
             dashes = [(a[0] + (b[0] - a[0]) * t // 10, a[1] + (b[1] - a[1]) * t // 10) for t in range(11)]
             for start, end in zip(dashes[0::2], dashes[1::2], strict=False):
                 cv2.line(image, start, end, shade, 1)
-    for offset, arm in zip(range(-6, 7, 3), ARMS, strict=False):
+    for offset, arm in zip(range(-3 * (len(ARMS) // 2), 3 * len(ARMS), 3), ARMS, strict=False):
         points = []
         for fraction, c in sorted(cells.get(arm.name, {}).items()):
             if not c.best:
@@ -397,7 +424,7 @@ def provenance(seeds: list[int]) -> list[str]:
 
 
 def write_page(runs: Path, out: Path, seeds: list[int]) -> list[str]:
-    cells = {arm.name: {f: read_cell(runs / arm.sweep / arm_folder(f), seeds) for f in arm.fractions} for arm in ARMS}
+    cells = {arm.name: {f: read_cell(arm.cell_folder(runs, f), seeds) for f in arm.fractions} for arm in ARMS}
     lines = ["# Synthetic study and baselines (generated by bench/synthetic_study.py)", "",
              f"`python bench/synthetic_study.py --run --seeds {' '.join(map(str, seeds))}` ran (or found) every run.",
              *provenance(seeds), "",
