@@ -187,6 +187,25 @@ def fractions_table(cells: dict[str, dict[float, Cell]]) -> list[str]:
     return table(header, rows)
 
 
+def arms_table(cells: dict[str, dict[float, Cell]], runs: Path) -> list[str]:
+    """What each arm is, read from its first finished run's recipe.json: the differences its rows come from."""
+    rows = []
+    for arm in ARMS:
+        done = [(f, c.seeds[0]) for f, c in cells[arm.name].items() if c.seeds]
+        if not done:
+            rows.append([arm.name, f"`{arm.sweep}`", "no finished run", "", "", ""])
+            continue
+        fraction, seed = done[0]
+        recipe = json.loads((arm.cell_folder(runs, fraction) / f"seed{seed}" / "recipe.json").read_text())
+        stage, model = recipe["stages"][-1], recipe["model"]
+        start = stage.get("init_from")
+        start = "its own pretraining stage" if start == "pretrain" else (f"`{start}`" if start else "random weights")
+        trains = ", ".join(stage["trainable"]) if stage.get("trainable") is not None else "everything"
+        rows.append([arm.name, f"`{arm.sweep}`", start.replace(f"seed{seed}", "seed{k}"), trains,
+                     model["lifting"]["kind"], model["backbone"]["kind"]])  # fmt: skip
+    return table(["arm", "sweep", "finetuning starts from", "trains in finetuning", "lifting", "backbone"], rows)
+
+
 def final_table(cells: dict[str, dict[float, Cell]]) -> list[str]:
     """mIoU of the last evaluation, and the wall time of a run."""
     header = ["", *[f"{100 * f:g} % final" for f in FRACTIONS], *[f"{100 * f:g} % minutes" for f in FRACTIONS]]
@@ -437,6 +456,10 @@ def write_page(runs: Path, out: Path, seeds: list[int]) -> list[str]:
              "can give, not what a model can score: one trained on BEV labels also fills occluded and unobserved "
              "cells from what it has learnt, and with enough labels it passes them.", "",
              "## mIoU against label fraction", "", *fractions_table(cells), "",
+             "## The arms", "", "Each arm as its runs' recipes have it (seed k's run starts from seed k's "
+             "pretraining): where a row disagrees with the paper, these differences are where to look, and the hypotheses "
+             "below test two of them.", "",
+             *arms_table(cells, runs), "",
              "## Hypotheses", "", *verdicts(cells), *pretraining_verdicts(cells, runs, seeds), "",
              "## Final evaluation and cost", "", *final_table(cells), "",
              "## Per class at 1 %", "", *classes_table(cells, 0.01), "",
