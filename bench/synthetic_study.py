@@ -457,8 +457,8 @@ def write_page(runs: Path, out: Path, seeds: list[int]) -> list[str]:
              "cells from what it has learnt, and with enough labels it passes them.", "",
              "## mIoU against label fraction", "", *fractions_table(cells), "",
              "## The arms", "", "Each arm as its runs' recipes have it (seed k's run starts from seed k's "
-             "pretraining): where a row disagrees with the paper, these differences are where to look, and the hypotheses "
-             "below test two of them.", "",
+             "pretraining): where a row disagrees with the paper, these differences are where to look, and the "
+             "hypotheses below test two of them.", "",
              *arms_table(cells, runs), "",
              "## Hypotheses", "", *verdicts(cells), *pretraining_verdicts(cells, runs, seeds), "",
              "## Final evaluation and cost", "", *final_table(cells), "",
