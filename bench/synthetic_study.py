@@ -327,10 +327,10 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
     for f in (0.01, 0.05):
         if ready((L3_ALL, f), (L3, f), (L1, f)):
             ma, m3, m1 = (means(cells[name][f])[0] for name in (L3_ALL, L3, L1))
-            say(f"L1's lead comes from training the encoder and the geometric pathway: L3 with everything trainable "
-                f">= L1 at {100 * f:g} % (L3 as in the recipe beside)", ma >= m1,
-                f"{ma:.2f} vs L1 {m1:.2f} (L3 {m3:.2f}); per seed against L1: "
-                f"{paired(cells[L3_ALL][f], cells[L1][f])} pp")
+            say(f"training the encoder and the geometric pathway too closes L1's lead over L3 at {100 * f:g} %: "
+                "L3 with everything trainable >= L1", ma >= m1,
+                f"{ma:.2f} vs L1 {m1:.2f}, L3 {m3:.2f} (L1 - L3 {m1 - m3:+.2f} pp, everything trainable - L3 "
+                f"{ma - m3:+.2f} pp); per seed against L1: {paired(cells[L3_ALL][f], cells[L1][f])} pp")
     if ready((L3, 0.01), (SKYEYE, 0.01), (POBEV, 0.01)):
         m3, ms, mp = (means(cells[name][0.01])[0] for name in (L3, SKYEYE, POBEV))
         say("LetsMap 1 % > SkyEye-style 1 % > PoBEV-style 1 % (the paper's order)", m3 > ms > mp,
