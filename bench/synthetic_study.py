@@ -4,10 +4,11 @@
 
 ``--run`` runs, for the chosen seeds, every sweep of ``recipes/synthetic`` the page reads, in the order
 their checkpoints need (a finished run is skipped, so an interrupted study resumes): the L3 and L2
-pretraining runs, LetsMap (L3), L3 with everything trainable at 1 and 5 %, L3 with T-MAE training the
-encoder too (its pretraining runs' own 1 % stage), L2 at 1 %, no pretraining (L1), SkyEye-style
-pretraining and finetuning, PoBEV-style. Without ``--run`` the page is written from the runs on disk. Each labelled
-cell is one finetuning run at 1 / 5 / 10 / 100 % of the labels for the paper's 100 / 80 / 50 / 20
+pretraining runs (the L3 runs' own 1 % stage is a row too), LetsMap (L3), L3 with everything trainable
+at 1 and 5 %, L3 with T-MAE training the encoder too (its pretraining runs' own 1 % stage), L2 at 1 %,
+no pretraining (L1), SkyEye-style pretraining and finetuning, PoBEV-style. Without ``--run`` the page
+is written from the runs on disk. Each labelled cell is one finetuning run at 1 / 5 / 10 / 100 % of the
+labels for the paper's 100 / 80 / 50 / 20
 epochs; its score is its best evaluation (the one that picks ``best.safetensors``), and the final
 one is tabulated too. The majority prior is each seed's, on its own labelled windows; the ceilings
 are the validation town's. Writes ``synthetic_study.md`` and ``synthetic_study.png`` (OpenCV).
@@ -55,6 +56,8 @@ class Arm:
 
 ARMS = (
     Arm("LetsMap (L3)", "labels_l3", pretraining="pretrain_l3", colour=(200, 120, 30)),
+    Arm("L3, its pretraining runs' own 1 % stage", "pretrain_l3", (0.01,), "pretrain_l3", (230, 170, 90),
+        folder="base"),
     Arm("L3, everything trains", "labels_l3_all", (0.01, 0.05), "pretrain_l3", (200, 200, 40)),
     Arm("L3, encoder pretrained by both pathways", "pretrain_l3_both", (0.01,), "pretrain_l3_both", (120, 60, 0),
         folder="base"),
@@ -63,7 +66,7 @@ ARMS = (
     Arm("SkyEye-style", "labels_skyeye", pretraining="pretrain_skyeye", colour=(160, 40, 160)),
     Arm("PoBEV-style", "labels_pobev", colour=(40, 140, 200)),
 )
-L3, L3_ALL, L3_BOTH, L2, L1, SKYEYE, POBEV = (arm.name for arm in ARMS)
+L3, L3_OWN, L3_ALL, L3_BOTH, L2, L1, SKYEYE, POBEV = (arm.name for arm in ARMS)
 
 
 def arm_folder(fraction: float) -> str:
@@ -254,7 +257,7 @@ def probe_table(runs: Path, seeds: list[int]) -> list[str]:
               "prior: per-pixel majority FV class")  # fmt: skip
     rows = []
     for arm in ARMS:
-        if arm.pretraining is None or arm.name in (SKYEYE, L3_ALL):  # SkyEye has no probe; L3_ALL shares L3's runs
+        if arm.pretraining is None or arm.name in (SKYEYE, L3_OWN, L3_ALL):  # SkyEye has no probe; L3's runs once
             continue
         evaluations = [pretraining_eval(runs / arm.pretraining / "base" / f"seed{k}") for k in seeds]
         rows.append([arm.name, *[cell([e[label]["probe/fv_miou"] for e in evaluations if label in e])
@@ -318,12 +321,12 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
     runs = sum(len(c.seeds) for by_fraction in cells.values() for c in by_fraction.values())
     say("every run above its own seed's majority prior", not below if runs else None,
         f"{runs} runs; below: {'; '.join(below) or 'none'}")
-    if ready((L3_BOTH, 0.01), (L3, 0.01), (L1, 0.01)):
-        mb, m3, m1 = (means(cells[name][0.01])[0] for name in (L3_BOTH, L3, L1))
+    if ready((L3_BOTH, 0.01), (L3_OWN, 0.01), (L1, 0.01)):
+        mb, m3, m1 = (means(cells[name][0.01])[0] for name in (L3_BOTH, L3_OWN, L1))
         say("a frozen encoder that T-MAE trained too serves L3 better: L3 with both pathways training the encoder >= "
-            "L3 at 1 % (L1 beside)", mb >= m3,
+            "L3 at 1 %, each its pretraining runs' own 1 % stage (L1 beside)", mb >= m3,
             f"{mb:.2f} vs L3 {m3:.2f} (L1 {m1:.2f}); per seed against L3: "
-            f"{paired(cells[L3_BOTH][0.01], cells[L3][0.01])} pp")
+            f"{paired(cells[L3_BOTH][0.01], cells[L3_OWN][0.01])} pp")
     for f in (0.01, 0.05):
         if ready((L3_ALL, f), (L3, f), (L1, f)):
             ma, m3, m1 = (means(cells[name][f])[0] for name in (L3_ALL, L3, L1))
