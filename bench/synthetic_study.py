@@ -5,7 +5,7 @@
 ``--run`` runs, for the chosen seeds, every sweep of ``recipes/synthetic`` the page reads, in the order
 their checkpoints need (a finished run is skipped, so an interrupted study resumes): the L3 and L2
 pretraining runs (the L3 runs' own 1 % stage is a row too), LetsMap (L3), L3 with everything trainable
-at 1 and 5 %, L3 with T-MAE training the encoder too (its pretraining runs' own 1 % stage), L2 at 1 %,
+at 1 and 5 %, L3 with T-MAE training the encoder too at 1 and 5 % (pretraining first), L2 at 1 %,
 no pretraining (L1), SkyEye-style pretraining and finetuning, PoBEV-style. Without ``--run`` the page
 is written from the runs on disk. Each labelled cell is one finetuning run at 1 / 5 / 10 / 100 % of the
 labels for the paper's 100 / 80 / 50 / 20
@@ -59,8 +59,7 @@ ARMS = (
     Arm("L3, its pretraining runs' own 1 % stage", "pretrain_l3", (0.01,), "pretrain_l3", (230, 170, 90),
         folder="base"),
     Arm("L3, everything trains", "labels_l3_all", (0.01, 0.05), "pretrain_l3", (200, 200, 40)),
-    Arm("L3, encoder pretrained by both pathways", "pretrain_l3_both", (0.01,), "pretrain_l3_both", (120, 60, 0),
-        folder="base"),
+    Arm("L3, encoder pretrained by both pathways", "labels_l3_both", (0.01, 0.05), "pretrain_l3_both", (120, 60, 0)),
     Arm("geometric pathway only (L2)", "labels_l2", (0.01,), "pretrain_l2", (40, 160, 40)),
     Arm("no pretraining (L1)", "labels_scratch", colour=(60, 60, 220)),
     Arm("SkyEye-style", "labels_skyeye", pretraining="pretrain_skyeye", colour=(160, 40, 160)),
@@ -321,12 +320,14 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
     runs = sum(len(c.seeds) for by_fraction in cells.values() for c in by_fraction.values())
     say("every run above its own seed's majority prior", not below if runs else None,
         f"{runs} runs; below: {'; '.join(below) or 'none'}")
-    if ready((L3_BOTH, 0.01), (L3_OWN, 0.01), (L1, 0.01)):
-        mb, m3, m1 = (means(cells[name][0.01])[0] for name in (L3_BOTH, L3_OWN, L1))
-        say("a frozen encoder that T-MAE trained too serves L3 better: L3 with both pathways training the encoder >= "
-            "L3 at 1 %, each its pretraining runs' own 1 % stage (L1 beside)", mb >= m3,
-            f"{mb:.2f} vs L3 {m3:.2f} (L1 {m1:.2f}); per seed against L3: "
-            f"{paired(cells[L3_BOTH][0.01], cells[L3_OWN][0.01])} pp")
+    for f in (0.01, 0.05):
+        if ready((L3_BOTH, f), (L3, f), (L1, f)):
+            mb, m3, m1 = (means(cells[name][f])[0] for name in (L3_BOTH, L3, L1))
+            say(f"a frozen encoder that T-MAE trained too serves L3 better at {100 * f:g} %: L3 with both pathways "
+                "training the encoder in pretraining >= L3", mb >= m3,
+                f"{mb:.2f} vs L3 {m3:.2f} (L1 {m1:.2f}); per seed against L3: "
+                f"{paired(cells[L3_BOTH][f], cells[L3][f])} pp, against L1: "
+                f"{paired(cells[L3_BOTH][f], cells[L1][f])} pp")
     for f in (0.01, 0.05):
         if ready((L3_ALL, f), (L3, f), (L1, f)):
             ma, m3, m1 = (means(cells[name][f])[0] for name in (L3_ALL, L3, L1))
@@ -461,7 +462,7 @@ def write_page(runs: Path, out: Path, seeds: list[int]) -> list[str]:
              "## mIoU against label fraction", "", *fractions_table(cells), "",
              "## The arms", "", "Each arm as its runs' recipes have it (seed k's run starts from seed k's "
              "pretraining): where a row disagrees with the paper, these differences are where to look, and the "
-             "hypotheses below test two of them.", "",
+             "hypotheses below test some of them.", "",
              *arms_table(cells, runs), "",
              "## Hypotheses", "", *verdicts(cells), *pretraining_verdicts(cells, runs, seeds), "",
              "## Final evaluation and cost", "", *final_table(cells), "",
