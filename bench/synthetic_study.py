@@ -8,10 +8,10 @@ pretraining runs (the L3 runs' own 1 % stage is a row too), LetsMap (L3), L3 wit
 at 1 and 5 %, L3 with T-MAE training the encoder too at 1 and 5 % (pretraining first), L2 at 1 %,
 no pretraining (L1), SkyEye-style pretraining and finetuning, PoBEV-style. Without ``--run`` the page
 is written from the runs on disk. Each labelled cell is one finetuning run at 1 / 5 / 10 / 100 % of the
-labels for the paper's 100 / 80 / 50 / 20
-epochs; its score is its best evaluation (the one that picks ``best.safetensors``), and the final
-one is tabulated too. The majority prior is each seed's, on its own labelled windows; the ceilings
-are the validation town's. Writes ``synthetic_study.md`` and ``synthetic_study.png`` (OpenCV).
+labels for the paper's 100 / 80 / 50 / 20 epochs; its score is its best evaluation (the one that picks
+``best.safetensors``), and the final one is tabulated too. The majority prior is each seed's, on its own
+labelled windows; the ceilings are the validation town's. Writes ``synthetic_study.md`` and
+``synthetic_study.png`` (OpenCV).
 """
 
 from __future__ import annotations
