@@ -386,7 +386,7 @@ def draw_text(image: np.ndarray, text: str, origin: tuple[int, int], scale: floa
 
 def plot(cells: dict[str, dict[float, Cell]], seeds: list[int], path: Path) -> None:
     """mIoU vs label fraction (log x, mean ± std over seeds) per arm; the prior and the geometric ceiling dashed."""
-    height, width = 440, 760
+    height, width = 440, 900
     image = np.full((height, width, 3), 255, np.uint8)
     left, right, y0, y1 = 60, 520, 40, 390
     geometric = mean_std(cells[L1][FRACTIONS[0]].reference(CEILINGS[0]))[0]
