@@ -48,7 +48,7 @@ class Arm:
     fractions: tuple[float, ...] = FRACTIONS
     pretraining: str | None = None  # the pretraining sweep whose checkpoints the label sweep starts from
     colour: tuple[int, int, int] = (0, 0, 0)  # BGR in the plot
-    folder: str | None = None  # the sweep's arm holding every fraction (a pretraining run's own 1 % stage)
+    folder: str | None = None  # the arm of a sweep without a fraction grid (a pretraining run's own 1 % stage)
 
     def cell_folder(self, runs: Path, fraction: float) -> Path:
         return runs / self.sweep / (self.folder or arm_folder(fraction))
@@ -75,7 +75,7 @@ def arm_folder(fraction: float) -> str:
 def run_study(runs: Path, seeds: list[int]) -> None:
     """Every sweep for the chosen seeds, pretraining before the label sweeps that start from it."""
     order = [arm.pretraining for arm in ARMS if arm.pretraining] + [arm.sweep for arm in ARMS]
-    fractions = {arm.sweep: arm.fractions for arm in ARMS if arm.folder is None}  # an arm's folder holds them all
+    fractions = {arm.sweep: arm.fractions for arm in ARMS if arm.folder is None}  # a folder arm: no fraction grid
     for sweep in dict.fromkeys(order):
         letsmap = str(Path(sys.executable).with_name("letsmap"))  # the CLI installed beside this Python
         command = [letsmap, "experiment", "run", str(SWEEPS / f"{sweep}.sweep.toml"), "--out", str(runs / sweep),
@@ -195,7 +195,7 @@ def arms_table(cells: dict[str, dict[float, Cell]], runs: Path) -> list[str]:
     for arm in ARMS:
         done = [(f, c.seeds[0]) for f, c in cells[arm.name].items() if c.seeds]
         if not done:
-            rows.append([arm.name, f"`{arm.sweep}`", "no finished run", "", "", ""])
+            rows.append([arm.name, f"`{arm.sweep}`", "no finished run", "", "", "", ""])
             continue
         fraction, seed = done[0]
         recipe = json.loads((arm.cell_folder(runs, fraction) / f"seed{seed}" / "recipe.json").read_text())
@@ -203,9 +203,15 @@ def arms_table(cells: dict[str, dict[float, Cell]], runs: Path) -> list[str]:
         start = stage.get("init_from")
         start = "its own pretraining stage" if start == "pretrain" else (f"`{start}`" if start else "random weights")
         trains = ", ".join(stage["trainable"]) if stage.get("trainable") is not None else "everything"
-        rows.append([arm.name, f"`{arm.sweep}`", start.replace(f"seed{seed}", "seed{k}"), trains,
+        pretraining = "-"
+        if arm.pretraining is not None:  # what trained the encoder there (the finetuning recipe has the default)
+            pretrained = json.loads((runs / arm.pretraining / "base" / f"seed{seed}" / "recipe.json").read_text())
+            pretraining = f"`{arm.pretraining}`: {pretrained['model']['pretrain_encoder_gradient']}"
+        rows.append([arm.name, f"`{arm.sweep}`", pretraining, start.replace(f"seed{seed}", "seed{k}"), trains,
                      model["lifting"]["kind"], model["backbone"]["kind"]])  # fmt: skip
-    return table(["arm", "sweep", "finetuning starts from", "trains in finetuning", "lifting", "backbone"], rows)
+    header = ["arm", "sweep", "pretraining: encoder learns from", "finetuning starts from", "trains in finetuning",
+              "lifting", "backbone"]  # fmt: skip
+    return table(header, rows)
 
 
 def final_table(cells: dict[str, dict[float, Cell]]) -> list[str]:
@@ -255,12 +261,14 @@ def probe_table(runs: Path, seeds: list[int]) -> list[str]:
               "probe: geometric pathway, this model", "probe: geometric pathway, untrained",
               "prior: per-pixel majority FV class")  # fmt: skip
     rows = []
+    first: dict[str, str] = {}  # each pretraining sweep once, under the first arm that reads it
     for arm in ARMS:
-        if arm.pretraining is None or arm.name in (SKYEYE, L3_OWN, L3_ALL):  # SkyEye has no probe; L3's runs once
-            continue
-        evaluations = [pretraining_eval(runs / arm.pretraining / "base" / f"seed{k}") for k in seeds]
-        rows.append([arm.name, *[cell([e[label]["probe/fv_miou"] for e in evaluations if label in e])
-                                 for label in labels]])  # fmt: skip
+        if arm.pretraining is not None and arm.name != SKYEYE:  # SkyEye's pretraining has no probe
+            first.setdefault(arm.pretraining, arm.name)
+    for pretraining, name in first.items():
+        evaluations = [pretraining_eval(runs / pretraining / "base" / f"seed{k}") for k in seeds]
+        rows.append([name, *[cell([e[label]["probe/fv_miou"] for e in evaluations if label in e])
+                             for label in labels]])  # fmt: skip
     return table(["pretraining", *labels], rows)
 
 
@@ -289,15 +297,15 @@ def means(c: Cell) -> tuple[float, float]:
 def paired(a: Cell, b: Cell) -> str:
     """Per seed both cells ran: a's mIoU minus b's (each seed is one label set, so the pairs share windows)."""
     ours, theirs = dict(zip(a.seeds, a.values("miou"), strict=True)), dict(zip(b.seeds, b.values("miou"), strict=True))
-    return ", ".join(f"seed {k} {100 * (ours[k] - theirs[k]):+.2f}" for k in ours if k in theirs) or "no common seed"
+    return ", ".join(f"seed {k} {100 * (ours[k] - theirs[k]):+.2f} pp" for k in ours if k in theirs) or "no common seed"
 
 
 def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
     """Each hypothesis of issues 23 and 24 with its numbers and whether it holds (n/a where a run is missing)."""
     lines = []
 
-    def say(claim: str, holds: bool | None, numbers: str) -> None:
-        mark = "n/a (runs missing)" if holds is None else ("holds" if holds else "**does not hold**")
+    def say(claim: str, holds: bool | None, numbers: str, moot: str = "runs missing") -> None:
+        mark = f"n/a ({moot})" if holds is None else ("holds" if holds else "**does not hold**")
         lines.append(f"- {claim}: {mark}. {numbers}")
 
     def ready(*pairs: tuple[str, float]) -> bool:
@@ -309,7 +317,7 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
     if ready((L3, 0.01), (L1, 0.01)):
         (m3, s3), (m1, s1) = means(cells[L3][0.01]), means(cells[L1][0.01])
         say("L3 - L1 at 1 % >= 3 pp and above one std (the larger of the two)", m3 - m1 >= 3 and m3 - m1 > max(s1, s3),
-            f"{m3 - m1:+.2f} pp; std L3 {s3:.2f}, L1 {s1:.2f}; per seed: {paired(cells[L3][0.01], cells[L1][0.01])} pp")
+            f"{m3 - m1:+.2f} pp; std L3 {s3:.2f}, L1 {s1:.2f}; per seed: {paired(cells[L3][0.01], cells[L1][0.01])}")
     if ready((L1, 0.01), (L2, 0.01), (L3, 0.01)):
         m1, m2, m3 = (means(cells[name][0.01])[0] for name in (L1, L2, L3))
         say("L1 <= L2 <= L3 at 1 % (means)", m1 <= m2 <= m3, f"{m1:.2f} / {m2:.2f} / {m3:.2f}")
@@ -320,21 +328,18 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
     runs = sum(len(c.seeds) for by_fraction in cells.values() for c in by_fraction.values())
     say("every run above its own seed's majority prior", not below if runs else None,
         f"{runs} runs; below: {'; '.join(below) or 'none'}")
-    for f in (0.01, 0.05):
-        if ready((L3_BOTH, f), (L3, f), (L1, f)):
-            mb, m3, m1 = (means(cells[name][f])[0] for name in (L3_BOTH, L3, L1))
-            say(f"a frozen encoder that T-MAE trained too serves L3 better at {100 * f:g} %: L3 with both pathways "
-                "training the encoder in pretraining >= L3", mb >= m3,
-                f"{mb:.2f} vs L3 {m3:.2f} (L1 {m1:.2f}); per seed against L3: "
-                f"{paired(cells[L3_BOTH][f], cells[L3][f])} pp, against L1: "
-                f"{paired(cells[L3_BOTH][f], cells[L1][f])} pp")
-    for f in (0.01, 0.05):
-        if ready((L3_ALL, f), (L3, f), (L1, f)):
-            ma, m3, m1 = (means(cells[name][f])[0] for name in (L3_ALL, L3, L1))
-            say(f"training the encoder and the geometric pathway too closes L1's lead over L3 at {100 * f:g} %: "
-                "L3 with everything trainable >= L1", ma >= m1,
-                f"{ma:.2f} vs L1 {m1:.2f}, L3 {m3:.2f} (L1 - L3 {m1 - m3:+.2f} pp, everything trainable - L3 "
-                f"{ma - m3:+.2f} pp); per seed against L1: {paired(cells[L3_ALL][f], cells[L1][f])} pp")
+    for f in (f for f in cells.get(L3_BOTH, {}) if ready((L3_BOTH, f), (L3, f), (L1, f))):
+        mb, m3, m1 = (means(cells[name][f])[0] for name in (L3_BOTH, L3, L1))
+        say(f"a frozen encoder that T-MAE trained too serves L3 better at {100 * f:g} %: L3 with both pathways "
+            "training the encoder in pretraining > L3", mb > m3,
+            f"{mb:.2f} vs L3 {m3:.2f} (L1 {m1:.2f}); per seed against L3: {paired(cells[L3_BOTH][f], cells[L3][f])}, "
+            f"against L1: {paired(cells[L3_BOTH][f], cells[L1][f])}")
+    for f in (f for f in cells.get(L3_ALL, {}) if ready((L3_ALL, f), (L3, f), (L1, f))):
+        ma, m3, m1 = (means(cells[name][f])[0] for name in (L3_ALL, L3, L1))
+        say(f"training the encoder and the geometric pathway too closes L1's lead over L3 at {100 * f:g} %: "
+            "L3 with everything trainable >= L1", ma >= m1 if m1 > m3 else None,
+            f"{ma:.2f} vs L1 {m1:.2f}, L3 {m3:.2f} (L1 - L3 {m1 - m3:+.2f} pp, everything trainable - L3 "
+            f"{ma - m3:+.2f} pp); per seed against L1: {paired(cells[L3_ALL][f], cells[L1][f])}", "L1 does not lead")
     if ready((L3, 0.01), (SKYEYE, 0.01), (POBEV, 0.01)):
         m3, ms, mp = (means(cells[name][0.01])[0] for name in (L3, SKYEYE, POBEV))
         say("LetsMap 1 % > SkyEye-style 1 % > PoBEV-style 1 % (the paper's order)", m3 > ms > mp,
@@ -413,7 +418,8 @@ def plot(cells: dict[str, dict[float, Cell]], seeds: list[int], path: Path) -> N
             dashes = [(a[0] + (b[0] - a[0]) * t // 10, a[1] + (b[1] - a[1]) * t // 10) for t in range(11)]
             for start, end in zip(dashes[0::2], dashes[1::2], strict=False):
                 cv2.line(image, start, end, shade, 1)
-    for offset, arm in zip(range(-3 * (len(ARMS) // 2), 3 * len(ARMS), 3), ARMS, strict=False):
+    for i, arm in enumerate(ARMS):
+        offset = 3 * i - 3 * (len(ARMS) - 1) // 2
         points = []
         for fraction, c in sorted(cells.get(arm.name, {}).items()):
             if not c.best:

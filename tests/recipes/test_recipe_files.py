@@ -70,13 +70,17 @@ def test_sweep_and_every_run_of_its_grid_validate(path: Path, registry: Registry
         assert recipe.seed == run.seed
 
 
-@pytest.mark.parametrize(
-    "name",
-    ["skyeye_split", "skyeye_split_no_pretraining", "baselines/pobev_skyeye_split", "baselines/skyeye_skyeye_split"],
-)
-def test_the_fixed_split_sweeps_tie_tab_s4_epochs_to_each_split(name: str, registry: Registry) -> None:
+FIXED_SPLIT_SWEEPS = sorted((PAPER / "kitti360").rglob("*skyeye_split*.sweep.toml"))
+
+
+def test_tab_s4_has_a_fixed_split_sweep_per_model_row() -> None:
+    """LetsMap with and without pretraining, PoBEV, SkyEye."""
+    assert len(FIXED_SPLIT_SWEEPS) == 4, FIXED_SPLIT_SWEEPS
+
+
+@pytest.mark.parametrize("path", FIXED_SPLIT_SWEEPS, ids=label)
+def test_the_fixed_split_sweeps_tie_tab_s4_epochs_to_each_split(path: Path, registry: Registry) -> None:
     """Tab. S4: SkyEye's fixed sets train_1 / train_10 / train_50, 100 / 50 / 30 epochs, for every model row."""
-    path = PAPER / "kitti360" / f"{name}.sweep.toml"
     sweep = load_sweep(path)
     base = (path.parent / sweep.base).resolve()
     epochs = {}
