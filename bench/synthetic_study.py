@@ -5,7 +5,7 @@
 ``--run`` runs, for the chosen seeds, every sweep of ``recipes/synthetic`` the page reads, in the order
 their checkpoints need (a finished run is skipped, so an interrupted study resumes): the L3 and L2
 pretraining runs (the L3 runs' own 1 % stage is a row too), LetsMap (L3), L3 with everything trainable
-at 1 and 5 %, L3 with T-MAE training the encoder too at 1 and 5 % (pretraining first), L2 at 1 %,
+at 1 / 5 / 10 %, L3 with T-MAE training the encoder too at 1 / 5 / 10 % (pretraining first), L2 at 1 %,
 no pretraining (L1), SkyEye-style pretraining and finetuning, PoBEV-style. Without ``--run`` the page
 is written from the runs on disk. Each labelled cell is one finetuning run at 1 / 5 / 10 / 100 % of the
 labels for the paper's 100 / 80 / 50 / 20 epochs; its score is its best evaluation (the one that picks
@@ -58,8 +58,9 @@ ARMS = (
     Arm("LetsMap (L3)", "labels_l3", pretraining="pretrain_l3", colour=(200, 120, 30)),
     Arm("L3, its pretraining runs' own 1 % stage", "pretrain_l3", (0.01,), "pretrain_l3", (230, 170, 90),
         folder="base"),
-    Arm("L3, everything trains", "labels_l3_all", (0.01, 0.05), "pretrain_l3", (200, 200, 40)),
-    Arm("L3, encoder pretrained by both pathways", "labels_l3_both", (0.01, 0.05), "pretrain_l3_both", (120, 60, 0)),
+    Arm("L3, everything trains", "labels_l3_all", (0.01, 0.05, 0.1), "pretrain_l3", (200, 200, 40)),
+    Arm("L3, encoder pretrained by both pathways", "labels_l3_both", (0.01, 0.05, 0.1), "pretrain_l3_both",
+        (120, 60, 0)),
     Arm("geometric pathway only (L2)", "labels_l2", (0.01,), "pretrain_l2", (40, 160, 40)),
     Arm("no pretraining (L1)", "labels_scratch", colour=(60, 60, 220)),
     Arm("SkyEye-style", "labels_skyeye", pretraining="pretrain_skyeye", colour=(160, 40, 160)),
