@@ -78,17 +78,25 @@ def test_tab_s4_has_a_fixed_split_sweep_per_model_row() -> None:
     assert len(FIXED_SPLIT_SWEEPS) == 4, FIXED_SPLIT_SWEEPS
 
 
+def schedules_by_label_set(path: Path, registry: Registry) -> dict[object, tuple[float | None, list[int]]]:
+    """(epochs, milestones) of the first stage of each run of the sweep at ``path``, keyed by its label set:
+    the fixed set's name, or the fraction."""
+    sweep = load_sweep(path)
+    base = (path.parent / sweep.base).resolve()
+    schedules = {}
+    for run in plan_runs(sweep, Path("unused")):
+        stage = load_recipe(base, registry, run.overrides).recipe.stages[0]
+        labels = stage.labels.fixed_name if stage.labels.mode == "fixed" else stage.labels.fraction
+        schedules[labels] = (stage.epochs, stage.schedule.milestones)
+    return schedules
+
+
 @pytest.mark.parametrize("path", FIXED_SPLIT_SWEEPS, ids=label)
 def test_the_fixed_split_sweeps_tie_tab_s4_epochs_to_each_split(path: Path, registry: Registry) -> None:
     """Tab. S4: SkyEye's fixed sets train_1 / train_10 / train_50, 100 / 50 / 30 epochs, for every model row."""
-    sweep = load_sweep(path)
-    base = (path.parent / sweep.base).resolve()
-    epochs = {}
-    for run in plan_runs(sweep, Path("unused")):
-        stage = load_recipe(base, registry, run.overrides).recipe.stages[0]
-        assert stage.labels.mode == "fixed"
-        epochs[stage.labels.fixed_name] = (stage.epochs, stage.schedule.milestones)
-    assert epochs == {"train_1": (100, [75, 90]), "train_10": (50, [40, 45]), "train_50": (30, [23, 27])}
+    assert schedules_by_label_set(path, registry) == {
+        "train_1": (100, [75, 90]), "train_10": (50, [40, 45]), "train_50": (30, [23, 27])
+    }
 
 
 def _grid_size(grid: dict[str, list[object]]) -> int:
@@ -117,15 +125,9 @@ def test_the_schema_rejects_what_validation_rejects(registry: Registry) -> None:
 
 def test_the_label_fraction_sweeps_tie_tab3_epochs_to_each_fraction(registry: Registry) -> None:
     """Tab. 3: 100 / 80 / 50 / 30 / 20 epochs for 1 / 5 / 10 / 50 / 100 % of the labels."""
-    path = PAPER / "kitti360" / "labels.sweep.toml"
-    sweep = load_sweep(path)
-    base = (path.parent / sweep.base).resolve()
-    epochs = {}
-    for run in plan_runs(sweep, Path("unused"))[::3]:
-        stage = load_recipe(base, registry, run.overrides).recipe.stages[0]
-        epochs[stage.labels.fraction] = (stage.epochs, stage.schedule.milestones)
-    assert epochs == {0.01: (100, [75, 90]), 0.05: (80, [60, 72]), 0.1: (50, [40, 45]), 0.5: (30, [23, 27]),
-                      1.0: (20, [15, 18])}
+    assert schedules_by_label_set(PAPER / "kitti360" / "labels.sweep.toml", registry) == {
+        0.01: (100, [75, 90]), 0.05: (80, [60, 72]), 0.1: (50, [40, 45]), 0.5: (30, [23, 27]), 1.0: (20, [15, 18])
+    }
 
 
 def test_paper_bev_losses_are_skyeyes_weighted_ce_with_ohem(registry: Registry) -> None:
