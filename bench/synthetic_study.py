@@ -17,6 +17,7 @@ labelled windows; the ceilings are the validation town's. Writes ``synthetic_stu
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import os
@@ -144,6 +145,7 @@ def read_cell(folder: Path, seeds: list[int]) -> Cell:
     return Cell(done, rows, references, [wall_seconds(folder / f"seed{k}") for k in done])
 
 
+@functools.cache  # the depth, probe and verdict sections all read the same runs
 def pretraining_eval(run: Path) -> dict[str, dict[str, float]]:
     """The pretraining stage's last evaluation of the model and its priors / probes (empty if absent)."""
     path = run / "eval" / "pretrain.json"
@@ -194,11 +196,11 @@ def arms_table(cells: dict[str, dict[float, Cell]], runs: Path) -> list[str]:
     """What each arm is, read from its first finished run's recipe.json: the differences its rows come from."""
     rows = []
     for arm in ARMS:
-        done = [(f, c.seeds[0]) for f, c in cells[arm.name].items() if c.seeds]
-        if not done:
+        done = next(((f, c.seeds[0]) for f, c in cells[arm.name].items() if c.seeds), None)
+        if done is None:
             rows.append([arm.name, f"`{arm.sweep}`", "no finished run", "", "", "", ""])
             continue
-        fraction, seed = done[0]
+        fraction, seed = done
         recipe = json.loads((arm.cell_folder(runs, fraction) / f"seed{seed}" / "recipe.json").read_text())
         stage, model = recipe["stages"][-1], recipe["model"]
         start = stage.get("init_from")
@@ -359,7 +361,8 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
 
 def pretraining_verdicts(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int]) -> list[str]:
     """Issue 23's checks on LetsMap's pretraining runs: depth kept through finetuning, the probe over untrained."""
-    evaluations = {k: pretraining_eval(runs / "pretrain_l3" / "base" / f"seed{k}") for k in seeds}
+    pretraining = next(arm.pretraining for arm in ARMS if arm.name == L3)
+    evaluations = {k: pretraining_eval(runs / pretraining / "base" / f"seed{k}") for k in seeds}
     evaluations = {k: e for k, e in evaluations.items() if e}
     lines = []
     kept = [(f, k, run["depth/abs_rel"] / evaluations[k]["model"]["depth/abs_rel"])
