@@ -5,7 +5,8 @@
 ``--run`` runs, for the chosen seeds, every sweep of ``recipes/synthetic`` the page reads, in the order
 their checkpoints need (a finished run is skipped, so an interrupted study resumes): the L3 and L2
 pretraining runs (the L3 runs' own 1 % stage is a row too), LetsMap (L3), L3 with everything trainable
-at 1 / 5 / 10 %, L3 with T-MAE training the encoder too at 1 / 5 / 10 % (pretraining first), L2 at 1 %,
+at 1 / 5 / 10 %, L3 with T-MAE training the encoder too and L3 whose semantic pathway has an encoder of its
+own, each at 1 / 5 / 10 % (pretraining first), L2 at 1 %,
 no pretraining (L1), SkyEye-style pretraining and finetuning, PoBEV-style. Without ``--run`` the page
 is written from the runs on disk. Each labelled cell is one finetuning run at 1 / 5 / 10 / 100 % of the
 labels for the paper's 100 / 80 / 50 / 20 epochs; its score is its best evaluation (the one that picks
@@ -62,12 +63,14 @@ ARMS = (
     Arm("L3, everything trains", "labels_l3_all", (0.01, 0.05, 0.1), "pretrain_l3", (200, 200, 40)),
     Arm("L3, encoder pretrained by both pathways", "labels_l3_both", (0.01, 0.05, 0.1), "pretrain_l3_both",
         (120, 60, 0)),
+    Arm("L3, semantic pathway with an encoder of its own", "labels_l3_own", (0.01, 0.05, 0.1), "pretrain_l3_own",
+        (0, 200, 255)),
     Arm("geometric pathway only (L2)", "labels_l2", (0.01,), "pretrain_l2", (40, 160, 40)),
     Arm("no pretraining (L1)", "labels_scratch", colour=(60, 60, 220)),
     Arm("SkyEye-style", "labels_skyeye", pretraining="pretrain_skyeye", colour=(160, 40, 160)),
     Arm("PoBEV-style", "labels_pobev", colour=(40, 140, 200)),
 )
-L3, L3_OWN, L3_ALL, L3_BOTH, L2, L1, SKYEYE, POBEV = (arm.name for arm in ARMS)
+L3, L3_STAGE, L3_ALL, L3_BOTH, L3_OWN, L2, L1, SKYEYE, POBEV = (arm.name for arm in ARMS)
 
 
 def arm_folder(fraction: float) -> str:
@@ -210,6 +213,8 @@ def arms_table(cells: dict[str, dict[float, Cell]], runs: Path) -> list[str]:
         if arm.pretraining is not None:  # what trained the encoder there (the finetuning recipe has the default)
             pretrained = json.loads((runs / arm.pretraining / "base" / f"seed{seed}" / "recipe.json").read_text())
             pretraining = f"`{arm.pretraining}`: {pretrained['model']['pretrain_encoder_gradient']}"
+            if pretrained["model"].get("pathway_encoders") == "per_pathway":
+                pretraining += "; the semantic pathway's own encoder: T-MAE"
         rows.append([arm.name, f"`{arm.sweep}`", pretraining, start.replace(f"seed{seed}", "seed{k}"), trains,
                      model["lifting"]["kind"], model["backbone"]["kind"]])  # fmt: skip
     header = ["arm", "sweep", "pretraining: encoder learns from", "finetuning starts from", "trains in finetuning",
@@ -337,6 +342,14 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
             "training the encoder in pretraining > L3", mb > m3,
             f"{mb:.2f} vs L3 {m3:.2f} (L1 {m1:.2f}); per seed against L3: {paired(cells[L3_BOTH][f], cells[L3][f])}, "
             f"against L1: {paired(cells[L3_BOTH][f], cells[L1][f])}")
+    for f in (f for f in cells.get(L3_OWN, {}) if ready((L3_OWN, f), (L3, f), (L1, f))):
+        (mo, s_own), (m3, _), (m1, s1) = (means(cells[name][f]) for name in (L3_OWN, L3, L1))
+        say(f"a semantic encoder of its own (T-MAE, then the BEV labels train it; the geometric one stays frozen) "
+            f"serves L3 better at {100 * f:g} %: > L3", mo > m3,
+            f"{mo:.2f} vs L3 {m3:.2f}; per seed against L3: {paired(cells[L3_OWN][f], cells[L3][f])}")
+        say(f"the same arm - L1 at {100 * f:g} % >= 3 pp and above one std (the larger of the two)",
+            mo - m1 >= 3 and mo - m1 > max(s1, s_own),
+            f"{mo - m1:+.2f} pp; std {s_own:.2f}, L1 {s1:.2f}; per seed: {paired(cells[L3_OWN][f], cells[L1][f])}")
     for f in (f for f in cells.get(L3_ALL, {}) if ready((L3_ALL, f), (L3, f), (L1, f))):
         ma, m3, m1 = (means(cells[name][f])[0] for name in (L3_ALL, L3, L1))
         say(f"training the encoder and the geometric pathway too closes L1's lead over L3 at {100 * f:g} %: "
@@ -359,18 +372,18 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
     return lines
 
 
-def pretraining_verdicts(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int]) -> list[str]:
-    """Issue 23's checks on LetsMap's pretraining runs: depth kept through finetuning, the probe over untrained."""
-    pretraining = next(arm.pretraining for arm in ARMS if arm.name == L3)
+def pretraining_verdicts(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int], name: str) -> list[str]:
+    """Issue 23's checks on an arm's pretraining runs: depth kept through finetuning, the probe over untrained."""
+    pretraining = next(arm.pretraining for arm in ARMS if arm.name == name)
     evaluations = {k: pretraining_eval(runs / pretraining / "base" / f"seed{k}") for k in seeds}
     evaluations = {k: e for k, e in evaluations.items() if e}
     lines = []
     kept = [(f, k, run["depth/abs_rel"] / evaluations[k]["model"]["depth/abs_rel"])
-            for f, c in cells[L3].items() for k, run in zip(c.seeds, c.final, strict=True) if k in evaluations]
+            for f, c in cells[name].items() for k, run in zip(c.seeds, c.final, strict=True) if k in evaluations]
     if kept:
         worst = max(kept, key=lambda item: abs(item[2] - 1))
         holds = all(abs(ratio - 1) <= 0.10 for _, _, ratio in kept)
-        lines.append(f"- L3's depth AbsRel after finetuning within 10 % of its pretraining AbsRel, every run: "
+        lines.append(f"- {name}: depth AbsRel after finetuning within 10 % of its pretraining AbsRel, every run: "
                      f"{'holds' if holds else '**does not hold**'}. {len(kept)} runs; largest change "
                      f"{100 * (worst[2] - 1):+.1f} % ({100 * worst[0]:g} %, seed {worst[1]}).")
     semantic, untrained = "probe: semantic pathway, this model", "probe: semantic pathway, untrained"
@@ -378,7 +391,7 @@ def pretraining_verdicts(cells: dict[str, dict[float, Cell]], runs: Path, seeds:
              if semantic in e and untrained in e]  # fmt: skip
     if pairs:
         holds = all(a > b for _, a, b in pairs)
-        lines.append(f"- L3's FV probe on the pretrained semantic pathway beats the untrained one on every seed: "
+        lines.append(f"- {name}: the FV probe on the pretrained semantic pathway beats the untrained one, every seed: "
                      f"{'holds' if holds else '**does not hold**'}. "
                      + ", ".join(f"seed {k}: {100 * a:.2f} vs {100 * b:.2f}" for k, a, b in pairs) + ".")
     return lines
@@ -474,7 +487,8 @@ def write_page(runs: Path, out: Path, seeds: list[int]) -> list[str]:
              "pretraining): where a row disagrees with the paper, these differences are where to look, and the "
              "hypotheses below test some of them.", "",
              *arms_table(cells, runs), "",
-             "## Hypotheses", "", *verdicts(cells), *pretraining_verdicts(cells, runs, seeds), "",
+             "## Hypotheses", "", *verdicts(cells),
+             *[line for name in (L3, L3_OWN) for line in pretraining_verdicts(cells, runs, seeds, name)], "",
              "## Final evaluation and cost", "", *final_table(cells), "",
              "## Per class at 1 %", "", *classes_table(cells, 0.01), "",
              "## Per class at 100 %", "", *classes_table(cells, 1.0), "",

@@ -7,7 +7,9 @@ Data flow (paper Sec. 3), for camera 0 at t0 of each window:
   depth and evaluated at voxel centres for the lifting;
 - semantic pathway: backbone(I_0 masked, in pretraining) -> adapter; with ``pathway_necks =
   "per_pathway"`` (default) it reads the frozen encoder through its own copy of the backbone's
-  trainable neck (e.g. DINOv2's reassembly), so no trained layer serves both pathways; without a semantic pathway
+  trainable neck (e.g. DINOv2's reassembly), so no trained layer serves both pathways; with
+  ``pathway_encoders = "per_pathway"`` a trainable backbone (no pretrained DINOv2) is copied whole for it
+  (``semantic.backbone``), so each pathway's losses train an encoder of its own; without a semantic pathway
   (the paper's geometric-only ablation) the lifting takes the geometric adapter's features;
 - lifting (optional: a geometry-only model has none, nor a grid, heads or BEV):
   2D features (x sigma) -> voxel features V_0 in the grid of camera 0 at t0. With an
@@ -112,11 +114,18 @@ class GeometricPathway(Pathway):
 
 
 class SemanticPathway(Pathway):
-    """The masked adapter ``semantic.adapter`` and, optionally, its own backbone neck ``semantic.neck``."""
+    """The masked adapter ``semantic.adapter`` and, optionally, its own backbone neck ``semantic.neck`` or its
+    own whole backbone ``semantic.backbone`` (a trainable encoder of its own, ``model.pathway_encoders``)."""
 
-    def __init__(self, adapter: Adapter, neck: nn.Module | None = None, levels: tuple[int, ...] | None = None) -> None:
+    def __init__(
+        self,
+        adapter: Adapter,
+        neck: nn.Module | None = None,
+        levels: tuple[int, ...] | None = None,
+        backbone: Backbone | None = None,
+    ) -> None:
         super().__init__(adapter, levels)
-        self.neck = neck
+        self.neck, self.backbone = neck, backbone
 
 
 def pathway_inputs(
@@ -254,7 +263,10 @@ class LetsMapModel(nn.Module):
         # a trainable encoder learns from the geometric pathway only: the semantic pass builds no graph through it
         hold = geometric is not None and self.mode == "pretrain" and self.pretrain_encoder_gradient == "geometric_only"
         features = semantic_maps = None  # backbone maps of the geometric and of the semantic pathway
-        if geometric is not None and semantic is not None and mask is None and not hold:  # one encoder pass
+        if semantic is not None and semantic.backbone is not None:  # each pathway's own encoder
+            features = self.backbone(images) if geometric is not None else None
+            semantic_maps = semantic.backbone(images, mask)
+        elif geometric is not None and semantic is not None and mask is None and not hold:  # one encoder pass
             necks = (None,) if semantic.neck is None else (None, semantic.neck)
             maps = self.backbone.forward_necks(images, necks)
             features, semantic_maps = maps[0], maps[-1]
@@ -349,9 +361,12 @@ class LetsMapModel(nn.Module):
         """Each pathway's adapter features ``[B, C, h, w]`` of unmasked images ``[B, 3, H, W]`` (what a probe
         reads), from one encoder pass as the unmasked forward takes them."""
         necks: list[nn.Module | None] = [None] if self.geometric is not None else []  # the geometric maps first
-        if self.semantic is not None and (self.semantic.neck is not None or not necks):
+        own_encoder = self.semantic is not None and self.semantic.backbone is not None
+        if self.semantic is not None and not own_encoder and (self.semantic.neck is not None or not necks):
             necks.append(self.semantic.neck)  # the semantic maps last (the same ones without a neck of its own)
-        maps = self.backbone.forward_necks(images, necks)
+        maps = self.backbone.forward_necks(images, necks) if necks else []
+        if own_encoder:
+            maps.append(self.semantic.backbone(images))
         out = {}
         if self.geometric is not None:
             out["geometric"] = self.geometric.adapter(self.geometric.read(maps[0])).features
@@ -406,11 +421,15 @@ def build_model(cfg: BaseModel, registry: Registry) -> LetsMapModel:
         field = registry.build("field", cfg.geometric.field)(adapter.out_channels)
         geometric = GeometricPathway(adapter, field, levels)
     if cfg.semantic is not None:
+        # the recipe has checked that a copy is trainable and that a geometric pathway reads the original
+        own_backbone = copy.deepcopy(backbone) if cfg.pathway_encoders == "per_pathway" else None
         shared_neck = backbone.trainable_neck()
         own_neck = cfg.pathway_necks == "per_pathway" and geometric is not None and shared_neck is not None
+        own_neck = own_neck and own_backbone is None  # a backbone of its own brings its own neck
         neck = copy.deepcopy(shared_neck) if own_neck else None
         inputs, levels = pathway_inputs(backbone, cfg.semantic.strides, "model.semantic.strides")
-        semantic = SemanticPathway(registry.build("adapter", cfg.semantic.adapter)(inputs), neck, levels)
+        adapter = registry.build("adapter", cfg.semantic.adapter)(inputs)
+        semantic = SemanticPathway(adapter, neck, levels, own_backbone)
     if cfg.lifting is None:  # geometry only: the recipe model has checked there is nothing to lift for
         return LetsMapModel(backbone, geometric, semantic, None, {}, None)
     lifted = semantic.adapter if semantic is not None else geometric.adapter

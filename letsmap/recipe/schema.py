@@ -101,6 +101,13 @@ class ModelRecipeBase(Strict):
         description="the backbone's trainable neck (e.g. DINOv2's reassembly): one copy per pathway on the shared "
         "encoder (the paper's disjoint pathways), or one neck both pathways train; CNN backbones have none",
     )
+    pathway_encoders: Literal["shared", "per_pathway"] = Field(
+        "shared",
+        description="the backbone: one encoder both pathways read (the paper's frozen DINOv2), or, for a trainable "
+        "backbone (frozen = false), a copy of it that the semantic pathway owns, so that each pathway's losses "
+        "train an encoder of its own (T-MAE the semantic copy, BEV finetuning it too while the geometric one "
+        "stays as the photometric loss left it); pretrain_encoder_gradient then concerns the geometric encoder",
+    )
 
     @model_validator(mode="after")
     def _parts_fit_together(self) -> ModelRecipeBase:
@@ -117,6 +124,21 @@ class ModelRecipeBase(Strict):
         )
         if problem is not None:
             raise ValueError(problem)
+        return self
+
+    @model_validator(mode="after")
+    def _own_encoder_has_a_trainable_backbone(self) -> ModelRecipeBase:
+        """``pathway_encoders = "per_pathway"`` copies a trainable encoder for the semantic pathway: a frozen one's
+        copy would learn nothing, and without both pathways there is nothing to keep apart."""
+        if self.pathway_encoders != "per_pathway":
+            return self
+        if getattr(self, "geometric", None) is None or getattr(self, "semantic", None) is None:
+            raise ValueError("model.pathway_encoders = 'per_pathway' needs both model.geometric and model.semantic")
+        if getattr(getattr(self, "backbone", None), "frozen", False):
+            raise ValueError(
+                "model.pathway_encoders = 'per_pathway' needs a trainable backbone (model.backbone.frozen = false): "
+                "a frozen encoder's copy would learn nothing"
+            )
         return self
 
     @model_validator(mode="after")

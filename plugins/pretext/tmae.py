@@ -16,7 +16,10 @@
    depends on how peaked sigma is, which kept T-MAE learning while the photometric loss sharpened
    the density (the plain mean stalled on the test street).
 4. L2 against per-patch normalised pixels (MAE's norm_pix: mean and variance over each
-   ``mask_patch`` square, all channels), summed over timesteps (each a mean over its pixels).
+   ``mask_patch`` square, all channels; the paper), or against the pixels themselves
+   (``target = "pixels"``), summed over timesteps (each a mean over its pixels). Normalising
+   removes each patch's mean colour from the target; where a patch spans much of a small image
+   (32 px of 64) that mean is most of what tells road from wall, and only texture is left to predict.
 
 Which pixels are supervised: at t0 only the masked patches (the visible ones are the input), and
 only where the pixel's ray meets a valid voxel of V_0 (a voxel inside the t0 view); at t_i > 0
@@ -59,6 +62,7 @@ class TmaeConfig(BaseModel):
     kind: Literal["tmae"] = "tmae"
     mask_ratio: float = Field(0.75, ge=0, lt=1)
     mask_patch: int = Field(28, ge=1)
+    target: Literal["patch_normalised", "pixels"] = "patch_normalised"  # the paper: normalised per mask patch
     timesteps: int | None = Field(None, ge=1)  # reconstruct t0..t_{n-1}; None = the whole window
     head: str = "rgb"
     collapse: Literal["density_normalised", "mean"] = "density_normalised"
@@ -166,16 +170,13 @@ class TemporalMae(PretextTask):
         return []
 
     def forward(self, outputs: ModelOutputs, batch: Batch) -> PretextOutput:
-        config = self.config
         if outputs.mask is None:
             raise ValueError("tmae: the model's outputs are not of a masked image (run it through run_pretexts)")
         reconstruction = self.reconstruct(outputs, batch)
         masked_pixels = mask_to_pixels(outputs.mask, batch.shape[-1] // outputs.mask.shape[-1])  # [B, 1, H, W]
         terms, logs = [], {}
         for t in range(reconstruction.images.shape[1]):
-            target = batch.images[:, t, 0]
-            mean, std = patch_statistics(target, config.mask_patch, config.norm_eps)
-            error = ((reconstruction.images[:, t] - (target - mean) / std) ** 2).mean(1, keepdim=True)
+            error = ((reconstruction.images[:, t] - self.normalised(batch.images[:, t, 0])) ** 2).mean(1, keepdim=True)
             supervised = reconstruction.covered[:, t] & (masked_pixels if t == 0 else True)
             if supervised.any():
                 term = (error * supervised).sum() / supervised.sum()
@@ -187,12 +188,25 @@ class TemporalMae(PretextTask):
         loss = torch.stack(terms).sum()
         logs["rgb"] = loss.item()
         first = batch.images[:, 0, 0]
-        mean, std = patch_statistics(first, config.mask_patch, config.norm_eps)
         visuals = {
             "masked_input": (first * ~masked_pixels).detach(),
-            "reconstruction": (reconstruction.images[:, 0] * std + mean).clamp(0, 1).detach(),
+            "reconstruction": self.denormalised(reconstruction.images[:, 0], first).clamp(0, 1).detach(),
         }
         return PretextOutput(loss=loss, logs=logs, visuals=visuals)
+
+    def normalised(self, images: Tensor) -> Tensor:
+        """The reconstruction target of images ``[B, 3, H, W]`` (``target``)."""
+        if self.config.target == "pixels":
+            return images
+        mean, std = patch_statistics(images, self.config.mask_patch, self.config.norm_eps)
+        return (images - mean) / std
+
+    def denormalised(self, predicted: Tensor, images: Tensor) -> Tensor:
+        """A predicted target ``[B, 3, H, W]`` as pixels, with the patch statistics of the true ``images``."""
+        if self.config.target == "pixels":
+            return predicted
+        mean, std = patch_statistics(images, self.config.mask_patch, self.config.norm_eps)
+        return predicted * std + mean
 
 
 def build_tmae(config: TmaeConfig) -> TemporalMae:

@@ -165,6 +165,44 @@ def test_a_trainable_encoder_learns_from_tmae_only_when_both_pathways_train_it(
     assert _module_has_grad(_grads(model), "backbone.encoder")  # the geometric pathway trains it either way
 
 
+def test_a_semantic_encoder_of_its_own_learns_from_tmae_and_the_geometric_one_from_the_photometric_loss(
+    registry: Registry, street: Batch
+) -> None:
+    backbone = {"kind": "resnet", "variant": "tiny", "frozen": False}
+    model = build_model(model_section(registry, backbone=backbone, pathway_encoders="per_pathway"), registry)
+    assert model.semantic.backbone is not None and model.semantic.backbone is not model.backbone
+    model.set_mode("pretrain")
+    photometric, tmae = build_pretexts([pretext_config(registry, p) for p in PRETRAIN], registry)
+    run_pretexts(model, [tmae], street)[0].loss.backward()
+    grads = _grads(model)
+    assert _module_has_grad(grads, "semantic.backbone.encoder") and _module_has_grad(grads, "semantic.adapter")
+    assert not _module_has_grad(grads, "backbone.encoder")
+    model.zero_grad(set_to_none=True)
+    run_pretexts(model, [photometric], street)[0].loss.backward()
+    grads = _grads(model)
+    assert _module_has_grad(grads, "backbone.encoder") and not _module_has_grad(grads, "semantic.backbone.encoder")
+    model.set_mode("finetune")
+    model.zero_grad(set_to_none=True)
+    bev = build_pretexts([pretext_config(registry, p) for p in FINETUNE], registry)
+    run_pretexts(model, bev, street)[0].loss.backward()
+    assert _module_has_grad(_grads(model), "semantic.backbone.encoder")  # the BEV labels reach the semantic copy
+    features = model.pathway_features(street.images[:, 0, 0])
+    assert features["semantic"].shape[1] == model.semantic.adapter.out_channels
+
+
+@pytest.mark.parametrize(
+    ("changes", "needs"),
+    [({"backbone": {"kind": "resnet", "variant": "tiny", "frozen": True}}, "frozen = false"),
+     ({"backbone": {"kind": "resnet", "variant": "tiny", "frozen": False}, "geometric": None}, "model.geometric")],
+    ids=["frozen-backbone", "no-geometric-pathway"],
+)
+def test_a_semantic_encoder_of_its_own_needs_a_trainable_backbone_and_both_pathways(
+    registry: Registry, changes: dict, needs: str
+) -> None:
+    with pytest.raises(ValueError, match=re.escape(needs)):
+        model_section(registry, pathway_encoders="per_pathway", **changes)
+
+
 def test_a_held_encoder_pass_builds_no_graph_and_leaves_batchnorm_statistics_alone(
     registry: Registry, street: Batch
 ) -> None:

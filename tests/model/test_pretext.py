@@ -7,11 +7,12 @@ from types import SimpleNamespace
 
 import pytest
 import torch
+import torch.nn.functional as F
 
 from letsmap.builtins.pretext.bev_ce import BevCrossEntropy, BevCrossEntropyConfig
 from letsmap.builtins.pretext.depth_supervised import draw_supervised_pixels
 from letsmap.builtins.pretext.photometric import edge_aware_smoothness, gaussian_blur, whole_windows
-from letsmap.builtins.pretext.tmae import patch_statistics, random_patch_mask
+from letsmap.builtins.pretext.tmae import TemporalMae, TmaeConfig, patch_statistics, random_patch_mask
 from letsmap.data.batch import Batch
 from letsmap.model import build_model, build_pretexts
 from letsmap.parts import BevPrediction, ModelOutputs, run_pretexts
@@ -33,6 +34,19 @@ def test_patch_statistics_match_a_direct_computation() -> None:
     patch = images[1, :, 4:8, 8:12]
     assert torch.allclose(mean[1, 0, 5, 9], patch.mean())
     assert torch.allclose(std[1, 0, 4, 8], (patch.var(unbiased=False) + 1e-6).sqrt(), atol=1e-6)
+
+
+@pytest.mark.parametrize("target", ["patch_normalised", "pixels"])
+def test_a_tmae_target_maps_back_to_the_pixels_it_came_from(target: str) -> None:
+    tmae = TemporalMae(TmaeConfig(mask_patch=4, target=target))
+    images = torch.rand(2, 3, 8, 12)
+    normalised = tmae.normalised(images)
+    assert torch.allclose(tmae.denormalised(normalised, images), images, atol=1e-5)
+    patch_means = F.avg_pool2d(normalised.mean(1, keepdim=True), 4)
+    if target == "pixels":
+        assert torch.equal(normalised, images)  # each patch keeps its own colour: the target says road or wall
+    else:
+        assert patch_means.abs().max() < 1e-5  # every patch's mean colour is gone from the target
 
 
 def test_tmae_refuses_to_mask_in_finetuning_and_checks_the_patch(registry: Registry, street: Batch) -> None:
