@@ -274,6 +274,6 @@ def letsmap_pretexts() -> list[PluginSpec]:
             PhotometricConfig,
             build_photometric,
             "photometric loss of inverse and forward warps with the rendered depth, min over views",
-            requires=Requires(pathways=("geometric",), stage="pretrain"),
+            requires=Requires(pathways=("geometric",)),  # in finetuning too: it can keep depth there
         )
     ]

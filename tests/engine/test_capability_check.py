@@ -106,3 +106,11 @@ def test_a_pretext_names_the_pathway_and_the_stage_mode_it_needs(registry: Regis
         "stages.0.pretext.0 ('tmae') requires model.semantic, which the recipe does not set",
         "stages.0.pretext.0 ('tmae') runs in pretrain stages, but stages.0.mode is 'finetune'",
     ]
+
+
+def test_the_photometric_loss_may_keep_depth_in_a_finetuning_stage(registry: Registry) -> None:
+    pretexts = [{"kind": "bev_ce"}, {"kind": "photometric"}]
+    finetune = {"name": "finetune", "mode": "finetune", "pretext": pretexts, "steps": 1}
+    assert problems(registry, stages=[finetune]) == []
+    found = problems(registry, model__geometric=None, model__lifting={"kind": "depth_distribution"}, stages=[finetune])
+    assert found == ["stages.0.pretext.1 ('photometric') requires model.geometric, which the recipe does not set"]

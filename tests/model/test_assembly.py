@@ -269,3 +269,16 @@ def test_a_pretraining_step_runs_the_backbone_twice_and_each_adapter_once(regist
     loss = _run(model, batch, registry, [*pretexts, {"kind": "tmae", "mask_patch": 28}])
     assert torch.isfinite(loss)
     assert calls == {"backbone.encoder": 2, "geometric.adapter": 1, "semantic.adapter": 1, "lifting": 1}
+
+
+def test_in_finetuning_the_photometric_loss_trains_the_geometric_pathway_beside_the_bev_labels(
+    registry: Registry, street: Batch
+) -> None:
+    backbone = {"kind": "resnet", "variant": "tiny", "frozen": False}
+    model = build_model(model_section(registry, backbone=backbone), registry)
+    model.set_mode("finetune")
+    photometric = build_pretexts([pretext_config(registry, PRETRAIN[0])], registry)
+    run_pretexts(model, photometric, street)[0].loss.backward()
+    grads = _grads(model)
+    assert _module_has_grad(grads, "geometric.field") and _module_has_grad(grads, "backbone.encoder")
+    assert not _module_has_grad(grads, "heads.bev")
