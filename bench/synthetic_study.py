@@ -65,12 +65,15 @@ ARMS = (
         (120, 60, 0)),
     Arm("L3, semantic pathway with an encoder of its own", "labels_l3_own", (0.01, 0.05, 0.1), "pretrain_l3_own",
         (0, 200, 255)),
+    Arm("L3, everything trains, photometric loss kept", "labels_l3_photometric", (0.01, 0.05, 0.1), "pretrain_l3",
+        (0, 120, 120)),
     Arm("geometric pathway only (L2)", "labels_l2", (0.01,), "pretrain_l2", (40, 160, 40)),
     Arm("no pretraining (L1)", "labels_scratch", colour=(60, 60, 220)),
     Arm("SkyEye-style", "labels_skyeye", pretraining="pretrain_skyeye", colour=(160, 40, 160)),
     Arm("PoBEV-style", "labels_pobev", colour=(40, 140, 200)),
 )
-L3, L3_STAGE, L3_ALL, L3_BOTH, L3_OWN, L2, L1, SKYEYE, POBEV = (arm.name for arm in ARMS)
+L3, L3_STAGE, L3_ALL, L3_BOTH, L3_OWN, L3_PHOTO, L2, L1, SKYEYE, POBEV = (arm.name for arm in ARMS)
+TARGETED = (L3, L3_OWN, L3_PHOTO)  # LetsMap and the variants that keep its depth: issue 23's targets for each
 
 
 def arm_folder(fraction: float) -> str:
@@ -201,7 +204,7 @@ def arms_table(cells: dict[str, dict[float, Cell]], runs: Path) -> list[str]:
     for arm in ARMS:
         done = next(((f, c.seeds[0]) for f, c in cells[arm.name].items() if c.seeds), None)
         if done is None:
-            rows.append([arm.name, f"`{arm.sweep}`", "no finished run", "", "", "", ""])
+            rows.append([arm.name, f"`{arm.sweep}`", "no finished run", "", "", "", "", ""])
             continue
         fraction, seed = done
         recipe = json.loads((arm.cell_folder(runs, fraction) / f"seed{seed}" / "recipe.json").read_text())
@@ -209,6 +212,9 @@ def arms_table(cells: dict[str, dict[float, Cell]], runs: Path) -> list[str]:
         start = stage.get("init_from")
         start = "its own pretraining stage" if start == "pretrain" else (f"`{start}`" if start else "random weights")
         trains = ", ".join(stage["trainable"]) if stage.get("trainable") is not None else "everything"
+        weights = stage.get("loss_weights") or {}
+        losses = ", ".join(p["kind"] + (f" x{weights[p['kind']]:g}" if p["kind"] in weights else "")
+                           for p in stage["pretext"])  # fmt: skip
         pretraining = "-"
         if arm.pretraining is not None:  # what trained the encoder there (the finetuning recipe has the default)
             pretrained = json.loads((runs / arm.pretraining / "base" / f"seed{seed}" / "recipe.json").read_text())
@@ -216,9 +222,9 @@ def arms_table(cells: dict[str, dict[float, Cell]], runs: Path) -> list[str]:
             if pretrained["model"].get("pathway_encoders") == "per_pathway":
                 pretraining += "; the semantic pathway's own encoder: T-MAE"
         rows.append([arm.name, f"`{arm.sweep}`", pretraining, start.replace(f"seed{seed}", "seed{k}"), trains,
-                     model["lifting"]["kind"], model["backbone"]["kind"]])  # fmt: skip
+                     losses, model["lifting"]["kind"], model["backbone"]["kind"]])  # fmt: skip
     header = ["arm", "sweep", "pretraining: encoder learns from", "finetuning starts from", "trains in finetuning",
-              "lifting", "backbone"]  # fmt: skip
+              "finetuning losses", "lifting", "backbone"]  # fmt: skip
     return table(header, rows)
 
 
@@ -319,16 +325,18 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
     def ready(*pairs: tuple[str, float]) -> bool:
         return all(cells.get(name, {}).get(f) is not None and cells[name][f].best for name, f in pairs)
 
-    if ready((L3, 0.01), (L1, 1.0)):
-        (m3, _), (m1, _) = means(cells[L3][0.01]), means(cells[L1][1.0])
-        say("L3 at 1 % >= 80 % of L1 at 100 %", m3 >= 0.8 * m1, f"{m3:.2f} / {m1:.2f} = {m3 / m1:.0%}")
-    if ready((L3, 0.01), (L1, 0.01)):
-        (m3, s3), (m1, s1) = means(cells[L3][0.01]), means(cells[L1][0.01])
-        say("L3 - L1 at 1 % >= 3 pp and above one std (the larger of the two)", m3 - m1 >= 3 and m3 - m1 > max(s1, s3),
-            f"{m3 - m1:+.2f} pp; std L3 {s3:.2f}, L1 {s1:.2f}; per seed: {paired(cells[L3][0.01], cells[L1][0.01])}")
-    if ready((L1, 0.01), (L2, 0.01), (L3, 0.01)):
-        m1, m2, m3 = (means(cells[name][0.01])[0] for name in (L1, L2, L3))
-        say("L1 <= L2 <= L3 at 1 % (means)", m1 <= m2 <= m3, f"{m1:.2f} / {m2:.2f} / {m3:.2f}")
+    for name in TARGETED:  # issue 23's 1 % targets, for LetsMap and for each variant that keeps depth
+        if ready((name, 0.01), (L1, 1.0)):
+            (m, _), (m1, _) = means(cells[name][0.01]), means(cells[L1][1.0])
+            say(f"{name} at 1 % >= 80 % of L1 at 100 %", m >= 0.8 * m1, f"{m:.2f} / {m1:.2f} = {m / m1:.0%}")
+        if ready((name, 0.01), (L1, 0.01)):
+            (m, s), (m1, s1) = means(cells[name][0.01]), means(cells[L1][0.01])
+            say(f"{name} - L1 at 1 % >= 3 pp and above one std (the larger of the two)",
+                m - m1 >= 3 and m - m1 > max(s1, s), f"{m - m1:+.2f} pp; std {s:.2f}, L1 {s1:.2f}; per seed: "
+                f"{paired(cells[name][0.01], cells[L1][0.01])}")  # fmt: skip
+        if ready((L1, 0.01), (L2, 0.01), (name, 0.01)):
+            m1, m2, m = (means(cells[arm][0.01])[0] for arm in (L1, L2, name))
+            say(f"L1 <= L2 <= {name} at 1 % (means)", m1 <= m2 <= m, f"{m1:.2f} / {m2:.2f} / {m:.2f}")
     below = [f"{name} {100 * f:g} % seed {k}: {100 * run['miou']:.2f} <= {100 * refs[PRIOR]['miou']:.2f}"
              for name, by_fraction in cells.items() for f, c in by_fraction.items()
              for k, run, refs in zip(c.seeds, c.best, c.references, strict=True)
@@ -342,14 +350,11 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
             "training the encoder in pretraining > L3", mb > m3,
             f"{mb:.2f} vs L3 {m3:.2f} (L1 {m1:.2f}); per seed against L3: {paired(cells[L3_BOTH][f], cells[L3][f])}, "
             f"against L1: {paired(cells[L3_BOTH][f], cells[L1][f])}")
-    for f in (f for f in cells.get(L3_OWN, {}) if ready((L3_OWN, f), (L3, f), (L1, f))):
-        (mo, s_own), (m3, _), (m1, s1) = (means(cells[name][f]) for name in (L3_OWN, L3, L1))
+    for f in (f for f in cells.get(L3_OWN, {}) if ready((L3_OWN, f), (L3, f))):
+        mo, m3 = means(cells[L3_OWN][f])[0], means(cells[L3][f])[0]
         say(f"a semantic encoder of its own (T-MAE, then the BEV labels train it; the geometric one stays frozen) "
             f"serves L3 better at {100 * f:g} %: > L3", mo > m3,
             f"{mo:.2f} vs L3 {m3:.2f}; per seed against L3: {paired(cells[L3_OWN][f], cells[L3][f])}")
-        say(f"the same arm - L1 at {100 * f:g} % >= 3 pp and above one std (the larger of the two)",
-            mo - m1 >= 3 and mo - m1 > max(s1, s_own),
-            f"{mo - m1:+.2f} pp; std {s_own:.2f}, L1 {s1:.2f}; per seed: {paired(cells[L3_OWN][f], cells[L1][f])}")
     for f in (f for f in cells.get(L3_ALL, {}) if ready((L3_ALL, f), (L3, f), (L1, f))):
         ma, m3, m1 = (means(cells[name][f])[0] for name in (L3_ALL, L3, L1))
         say(f"training the encoder and the geometric pathway too closes L1's lead over L3 at {100 * f:g} %: "
@@ -372,8 +377,11 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
     return lines
 
 
-def pretraining_verdicts(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int], name: str) -> list[str]:
-    """Issue 23's checks on an arm's pretraining runs: depth kept through finetuning, the probe over untrained."""
+def pretraining_verdicts(
+    cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int], name: str, probe: bool = True
+) -> list[str]:
+    """Issue 23's checks on an arm's pretraining runs: depth kept through finetuning, the probe over untrained
+    (``probe``: once per pretraining sweep)."""
     pretraining = next(arm.pretraining for arm in ARMS if arm.name == name)
     evaluations = {k: pretraining_eval(runs / pretraining / "base" / f"seed{k}") for k in seeds}
     evaluations = {k: e for k, e in evaluations.items() if e}
@@ -389,7 +397,7 @@ def pretraining_verdicts(cells: dict[str, dict[float, Cell]], runs: Path, seeds:
     semantic, untrained = "probe: semantic pathway, this model", "probe: semantic pathway, untrained"
     pairs = [(k, e[semantic]["probe/fv_miou"], e[untrained]["probe/fv_miou"]) for k, e in evaluations.items()
              if semantic in e and untrained in e]  # fmt: skip
-    if pairs:
+    if pairs and probe:
         holds = all(a > b for _, a, b in pairs)
         lines.append(f"- {name}: the FV probe on the pretrained semantic pathway beats the untrained one, every seed: "
                      f"{'holds' if holds else '**does not hold**'}. "
@@ -488,7 +496,8 @@ def write_page(runs: Path, out: Path, seeds: list[int]) -> list[str]:
              "hypotheses below test some of them.", "",
              *arms_table(cells, runs), "",
              "## Hypotheses", "", *verdicts(cells),
-             *[line for name in (L3, L3_OWN) for line in pretraining_verdicts(cells, runs, seeds, name)], "",
+             *[line for name in TARGETED
+               for line in pretraining_verdicts(cells, runs, seeds, name, probe=name != L3_PHOTO)], "",
              "## Final evaluation and cost", "", *final_table(cells), "",
              "## Per class at 1 %", "", *classes_table(cells, 0.01), "",
              "## Per class at 100 %", "", *classes_table(cells, 1.0), "",
