@@ -5,13 +5,13 @@
 ``--run`` runs, for the chosen seeds, every sweep of ``recipes/synthetic`` the page reads, in the order
 their checkpoints need (a finished run is skipped, so an interrupted study resumes): the L3 and L2
 pretraining runs (the L3 runs' own 1 % stage is a row too), LetsMap (L3), L3 with everything trainable
-at 1 / 5 / 10 %, L3 with T-MAE training the encoder too and L3 whose semantic pathway has an encoder of its
-own, each at 1 / 5 / 10 % (pretraining first), L2 at 1 %,
-no pretraining (L1), SkyEye-style pretraining and finetuning, PoBEV-style. Without ``--run`` the page
-is written from the runs on disk. Each labelled cell is one finetuning run at 1 / 5 / 10 / 100 % of the
-labels for the paper's 100 / 80 / 50 / 20 epochs; its score is its best evaluation (the one that picks
-``best.safetensors``), and the final one is tabulated too. The majority prior is each seed's, on its own
-labelled windows; the ceilings are the validation town's. Writes ``synthetic_study.md`` and
+at 1 / 5 / 10 %, L3 with T-MAE training the encoder too, L3 whose semantic pathway has an encoder of its
+own, and both L3s with everything trainable and the photometric loss kept in finetuning, each at 1 / 5 / 10 %
+(pretraining first), L2 at 1 %, no pretraining (L1), SkyEye-style pretraining and finetuning, PoBEV-style.
+Without ``--run`` the page is written from the runs on disk. Each labelled cell is one finetuning run at
+1 / 5 / 10 / 100 % of the labels for the paper's 100 / 80 / 50 / 20 epochs; its score is its best evaluation
+(the one that picks ``best.safetensors``), and the final one is tabulated too. The majority prior is each
+seed's, on its own labelled windows; the ceilings are the validation town's. Writes ``synthetic_study.md`` and
 ``synthetic_study.png`` (OpenCV).
 """
 
@@ -67,13 +67,15 @@ ARMS = (
         (0, 200, 255)),
     Arm("L3, everything trains, photometric loss kept", "labels_l3_photometric", (0.01, 0.05, 0.1), "pretrain_l3",
         (0, 120, 120)),
+    Arm("L3, own semantic encoder, everything trains, photometric loss kept", "labels_l3_own_photometric",
+        (0.01, 0.05, 0.1), "pretrain_l3_own", (0, 0, 160)),
     Arm("geometric pathway only (L2)", "labels_l2", (0.01,), "pretrain_l2", (40, 160, 40)),
     Arm("no pretraining (L1)", "labels_scratch", colour=(60, 60, 220)),
     Arm("SkyEye-style", "labels_skyeye", pretraining="pretrain_skyeye", colour=(160, 40, 160)),
     Arm("PoBEV-style", "labels_pobev", colour=(40, 140, 200)),
 )
-L3, L3_STAGE, L3_ALL, L3_BOTH, L3_OWN, L3_PHOTO, L2, L1, SKYEYE, POBEV = (arm.name for arm in ARMS)
-TARGETED = (L3, L3_OWN, L3_PHOTO)  # LetsMap and the variants that keep its depth: issue 23's targets for each
+L3, L3_STAGE, L3_ALL, L3_BOTH, L3_OWN, L3_PHOTO, L3_OWN_PHOTO, L2, L1, SKYEYE, POBEV = (arm.name for arm in ARMS)
+TARGETED = (L3, L3_OWN, L3_PHOTO, L3_OWN_PHOTO)  # LetsMap and the variants that keep its depth: issue 23's targets
 
 
 def arm_folder(fraction: float) -> str:
@@ -497,7 +499,7 @@ def write_page(runs: Path, out: Path, seeds: list[int]) -> list[str]:
              *arms_table(cells, runs), "",
              "## Hypotheses", "", *verdicts(cells),
              *[line for name in TARGETED
-               for line in pretraining_verdicts(cells, runs, seeds, name, probe=name != L3_PHOTO)], "",
+               for line in pretraining_verdicts(cells, runs, seeds, name, probe=name in (L3, L3_OWN))], "",
              "## Final evaluation and cost", "", *final_table(cells), "",
              "## Per class at 1 %", "", *classes_table(cells, 0.01), "",
              "## Per class at 100 %", "", *classes_table(cells, 1.0), "",
