@@ -6,8 +6,9 @@
 their checkpoints need (a finished run is skipped, so an interrupted study resumes): the L3 and L2
 pretraining runs (the L3 runs' own 1 % stage is a row too), LetsMap (L3), L3 with everything trainable
 at 1 / 5 / 10 %, L3 with T-MAE training the encoder too, L3 whose semantic pathway has an encoder of its
-own, and both L3s with everything trainable and the photometric loss kept in finetuning, each at 1 / 5 / 10 %
-(pretraining first), L2 at 1 %, no pretraining (L1), SkyEye-style pretraining and finetuning, PoBEV-style.
+own, and both L3s with everything trainable and the photometric loss kept in finetuning, each at
+1 / 5 / 10 % (pretraining first), the own-encoder pretraining with T-MAE on pixels (its own 1 % stage),
+L2 at 1 %, no pretraining (L1), SkyEye-style pretraining and finetuning, PoBEV-style.
 Without ``--run`` the page is written from the runs on disk. Each labelled cell is one finetuning run at
 1 / 5 / 10 / 100 % of the labels for the paper's 100 / 80 / 50 / 20 epochs; its score is its best evaluation
 (the one that picks ``best.safetensors``), and the final one is tabulated too. The majority prior is each
@@ -65,6 +66,8 @@ ARMS = (
         (120, 60, 0)),
     Arm("L3, semantic pathway with an encoder of its own", "labels_l3_own", (0.01, 0.05, 0.1), "pretrain_l3_own",
         (0, 200, 255)),
+    Arm("L3, own semantic encoder, T-MAE on pixels: its pretraining runs' own 1 % stage", "pretrain_l3_pixels",
+        (0.01,), "pretrain_l3_pixels", (150, 150, 150), folder="base"),
     Arm("L3, everything trains, photometric loss kept", "labels_l3_photometric", (0.01, 0.05, 0.1), "pretrain_l3",
         (0, 120, 120)),
     Arm("L3, own semantic encoder, everything trains, photometric loss kept", "labels_l3_own_photometric",
@@ -74,7 +77,9 @@ ARMS = (
     Arm("SkyEye-style", "labels_skyeye", pretraining="pretrain_skyeye", colour=(160, 40, 160)),
     Arm("PoBEV-style", "labels_pobev", colour=(40, 140, 200)),
 )
-L3, L3_STAGE, L3_ALL, L3_BOTH, L3_OWN, L3_PHOTO, L3_OWN_PHOTO, L2, L1, SKYEYE, POBEV = (arm.name for arm in ARMS)
+L3, L3_STAGE, L3_ALL, L3_BOTH, L3_OWN, L3_PIXELS, L3_PHOTO, L3_OWN_PHOTO, L2, L1, SKYEYE, POBEV = (
+    arm.name for arm in ARMS
+)
 TARGETED = (L3, L3_OWN, L3_PHOTO, L3_OWN_PHOTO)  # LetsMap and the variants that keep its depth: issue 23's targets
 
 
