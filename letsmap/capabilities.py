@@ -41,6 +41,7 @@ class Requires(_Record):
     stage: StageMode | None = None  # the stage mode it runs in (None: either)
     masking: bool = False  # it masks images: a masking semantic adapter and a lifting reporting visibility
     truth: tuple[Truth, ...] = ()  # ground truth the dataset must provide
+    images: int = 1  # images a window must hold (cameras x timesteps), e.g. 2 for a loss between views
 
 
 class Provides(_Record):

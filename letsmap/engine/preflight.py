@@ -237,22 +237,33 @@ def data_problems(recipe: Any, source: DatasetSource, registry: Registry) -> lis
             size = f"{stage.batch_size}" + (f" x accumulate {stage.accumulate}" if stage.accumulate > 1 else "")
             problems.append(f"{where}.batch_size: {size} is more than the {len(ids)} {what}: lower it or label more")
             continue
-        problems += missing_truth(index, stage, stage_source(source, stage).window(ids[0]), registry, recipe.data.kind)
+        first = stage_source(source, stage).window(ids[0])
+        problems += window_problems(index, stage, first, registry, recipe.data.kind)
     return problems
 
 
-def missing_truth(index: int, stage: StageRecipe, sample: Sample, registry: Registry, dataset: str) -> list[str]:
-    """The truths a stage's pretexts require (``Requires.truth``) that its first window lacks: a dataset kind
-    declares what it can provide, its settings decide what a window carries (e.g. ``data.fv_window``). Truths
-    that are no field of ``Sample`` are a plugin's own and are not checked here."""
+def window_problems(index: int, stage: StageRecipe, sample: Sample, registry: Registry, dataset: str) -> list[str]:
+    """What a stage's pretexts require of its first window that it lacks. The truths (``Requires.truth``): a
+    dataset kind declares what it can provide, its settings decide what a window carries (``data.fv_window``). Truths
+    that are no field of ``Sample`` are a plugin's own and are not checked here. Likewise the images a window
+    must hold (``Requires.images``): a finetuning stage's single labelled frames (``labels.pool = "frames"``)
+    have one, which a loss between views cannot use."""
     problems = []
+    held = sample.images.shape[0] * sample.images.shape[1]  # timesteps x cameras
     for position, config in enumerate(stage.pretext):
-        for truth in registry.spec("pretext", config.kind).requirements(config).truth:
+        needs = registry.spec("pretext", config.kind).requirements(config)
+        where = f"stages.{index}.pretext.{position} ('{config.kind}')"
+        for truth in needs.truth:
             if hasattr(sample, truth) and getattr(sample, truth) is None:
                 problems.append(
-                    f"stages.{index}.pretext.{position} ('{config.kind}') needs {truth} truth, but the windows of data "
-                    f"('{dataset}') carry none as configured (is data.{truth} off?)"
+                    f"{where} needs {truth} truth, but the windows of data ('{dataset}') carry none as configured "
+                    f"(is data.{truth} off?)"
                 )
+        if held < needs.images:
+            problems.append(
+                f"{where} needs windows of {needs.images} images, but this stage's hold {held} (data.cameras x "
+                f"data.timesteps; stages.{index}.labels.pool = 'frames' gives single frames)"
+            )
     return problems
 
 

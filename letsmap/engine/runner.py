@@ -153,6 +153,14 @@ def load_model_keys(model: nn.Module, checkpoint: Checkpoint, prefixes: Sequence
             f"{checkpoint.path}: {len(mismatched)} weights have other shapes than this recipe's model's (e.g. "
             f"{'; '.join(mismatched[:3])}); was it written by a run of another recipe?"
         )
+    own_encoder = "semantic.backbone."  # model.pathway_encoders = "per_pathway"
+    has_own = [any(k.startswith(own_encoder) for k in keys) for keys in (own, state)]
+    if not prefixes and has_own == [True, False]:
+        raise RecipeRunError(
+            f"{checkpoint.path}: this model's semantic pathway has an encoder of its own "
+            "(model.pathway_encoders = 'per_pathway'), but the checkpoint has none (written with 'shared'): it would "
+            "stay untrained; start from a checkpoint of a per_pathway run, or set init_keys to what it should load"
+        )
     result = model.load_state_dict(state, strict=False)
     if result.unexpected_keys:
         raise RecipeRunError(f"{checkpoint.path}: keys not in this model: {result.unexpected_keys[:10]}")

@@ -274,6 +274,6 @@ def letsmap_pretexts() -> list[PluginSpec]:
             PhotometricConfig,
             build_photometric,
             "photometric loss of inverse and forward warps with the rendered depth, min over views",
-            requires=Requires(pathways=("geometric",)),  # in finetuning too: it can keep depth there
+            requires=Requires(pathways=("geometric",), images=2),  # in finetuning too: it can keep depth there
         )
     ]

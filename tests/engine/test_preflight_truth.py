@@ -1,4 +1,4 @@
-"""A stage whose pretext needs a truth its data is configured without is refused before it trains, naming both."""
+"""A stage whose pretext needs a truth or more images than its windows carry is refused before it trains."""
 
 from __future__ import annotations
 
@@ -7,18 +7,18 @@ from types import SimpleNamespace
 import torch
 
 from letsmap.data.batch import Sample
-from letsmap.engine.preflight import missing_truth
+from letsmap.engine.preflight import window_problems
 from letsmap.plugin_manager import load_plugins
 
 
-def _sample(fv_window: torch.Tensor | None) -> Sample:
+def _sample(fv_window: torch.Tensor | None, timesteps: int = 2) -> Sample:
     return Sample(
-        images=torch.zeros(2, 1, 3, 4, 6),
+        images=torch.zeros(timesteps, 1, 3, 4, 6),
         intrinsics=torch.eye(3)[None],
         cam_to_ego=torch.eye(4)[None],
-        ego_poses=torch.eye(4, dtype=torch.float64)[None, None].repeat(2, 1, 1, 1),
+        ego_poses=torch.eye(4, dtype=torch.float64)[None, None].repeat(timesteps, 1, 1, 1),
         sample_id="s;0000000000",
-        depth=torch.ones(2, 1, 4, 6),
+        depth=torch.ones(timesteps, 1, 4, 6),
         fv_window=fv_window,
     )
 
@@ -27,8 +27,18 @@ def test_a_pretext_reading_fv_classes_of_every_frame_needs_windows_that_carry_th
     registry = load_plugins(autoload=False).registry
     pretext = registry.spec("pretext", "skyeye_fv").config()
     stage = SimpleNamespace(pretext=[pretext])
-    assert missing_truth(2, stage, _sample(torch.zeros(2, 4, 6, dtype=torch.uint8)), registry, "synthetic") == []
-    assert missing_truth(2, stage, _sample(None), registry, "synthetic") == [
+    assert window_problems(2, stage, _sample(torch.zeros(2, 4, 6, dtype=torch.uint8)), registry, "synthetic") == []
+    assert window_problems(2, stage, _sample(None), registry, "synthetic") == [
         "stages.2.pretext.0 ('skyeye_fv') needs fv_window truth, but the windows of data ('synthetic') carry none "
         "as configured (is data.fv_window off?)"
+    ]
+
+
+def test_a_loss_between_views_needs_windows_of_two_images_not_single_labelled_frames() -> None:
+    registry = load_plugins(autoload=False).registry
+    stage = SimpleNamespace(pretext=[registry.spec("pretext", "photometric").config()])
+    assert window_problems(1, stage, _sample(None), registry, "kitti360") == []
+    assert window_problems(1, stage, _sample(None, timesteps=1), registry, "kitti360") == [
+        "stages.1.pretext.0 ('photometric') needs windows of 2 images, but this stage's hold 1 (data.cameras x "
+        "data.timesteps; stages.1.labels.pool = 'frames' gives single frames)"
     ]

@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import re
+from pathlib import Path
 from typing import Any
 
 import pytest
 import torch
 
 from letsmap.data.batch import Batch
+from letsmap.engine.checkpoint import Checkpoint
+from letsmap.engine.preflight import RecipeRunError
+from letsmap.engine.runner import load_model_keys
 from letsmap.model import LetsMapModel, build_model, build_pretexts
 from letsmap.parts import run_pretexts
 from letsmap.recipe import VoxelGridConfig
@@ -186,8 +190,25 @@ def test_a_semantic_encoder_of_its_own_learns_from_tmae_and_the_geometric_one_fr
     bev = build_pretexts([pretext_config(registry, p) for p in FINETUNE], registry)
     run_pretexts(model, bev, street)[0].loss.backward()
     assert _module_has_grad(_grads(model), "semantic.backbone.encoder")  # the BEV labels reach the semantic copy
-    features = model.pathway_features(street.images[:, 0, 0])
-    assert features["semantic"].shape[1] == model.semantic.adapter.out_channels
+    images = street.images[:, 0, 0]
+    before = model.pathway_features(images)
+    with torch.no_grad():  # the probe reads the semantic copy: only the semantic features follow its weights
+        for parameter in model.semantic.backbone.parameters():
+            parameter.add_(torch.randn_like(parameter))
+    after = model.pathway_features(images)
+    assert torch.equal(before["geometric"], after["geometric"])
+    assert not torch.allclose(before["semantic"], after["semantic"])
+
+
+def test_a_semantic_encoder_of_its_own_is_refused_a_checkpoint_without_one(registry: Registry, tmp_path: Path) -> None:
+    backbone = {"kind": "resnet", "variant": "tiny", "frozen": False}
+    shared = build_model(model_section(registry, backbone=backbone), registry)
+    own = build_model(model_section(registry, backbone=backbone, pathway_encoders="per_pathway"), registry)
+    checkpoint = Checkpoint(path=tmp_path / "shared.safetensors", model=shared.state_dict(), meta={})
+    with pytest.raises(RecipeRunError, match=r"model.pathway_encoders = 'per_pathway'.*would stay untrained"):
+        load_model_keys(own, checkpoint, [])
+    taken = load_model_keys(own, Checkpoint(path=tmp_path / "own.safetensors", model=own.state_dict(), meta={}), [])
+    assert any(key.startswith("semantic.backbone.") for key in taken)
 
 
 @pytest.mark.parametrize(
@@ -277,8 +298,13 @@ def test_in_finetuning_the_photometric_loss_trains_the_geometric_pathway_beside_
     backbone = {"kind": "resnet", "variant": "tiny", "frozen": False}
     model = build_model(model_section(registry, backbone=backbone), registry)
     model.set_mode("finetune")
-    photometric = build_pretexts([pretext_config(registry, PRETRAIN[0])], registry)
-    run_pretexts(model, photometric, street)[0].loss.backward()
-    grads = _grads(model)
-    assert _module_has_grad(grads, "geometric.field") and _module_has_grad(grads, "backbone.encoder")
-    assert not _module_has_grad(grads, "heads.bev")
+    bev, photometric = build_pretexts([pretext_config(registry, p) for p in (*FINETUNE, PRETRAIN[0])], registry)
+    outputs = run_pretexts(model, [bev, photometric], street)  # one forward for both, as a finetuning step runs
+    assert all(torch.isfinite(out.loss) for out in outputs)
+    for out, other_head in ((outputs[0], None), (outputs[1], "heads.bev")):
+        model.zero_grad(set_to_none=True)
+        out.loss.backward(retain_graph=True)
+        grads = _grads(model)
+        assert _module_has_grad(grads, "geometric.field") and _module_has_grad(grads, "backbone.encoder")
+        if other_head is not None:
+            assert not _module_has_grad(grads, other_head)  # the photometric loss reaches geometry only
