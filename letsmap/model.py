@@ -27,7 +27,7 @@ step's pretext tasks declare (``letsmap.parts.ModelOutputs``: geometric features
 bound to them as a ray renderer, voxels), each once, and the tasks consume them
 (``letsmap.parts.run_pretexts``). A pretraining step runs the backbone twice (unmasked for the
 geometric pathway, masked for the semantic one) and each adapter once; an unmasked forward runs
-the encoder once for both necks.
+the encoder once for both necks (with an encoder of the semantic pathway's own, each encoder once).
 
 ``mode`` ("pretrain" or "finetune", ``set_mode``) selects what trains by default
 (``default_trainable``) and whether masking is allowed: T-MAE draws a mask in pretraining; in
@@ -359,7 +359,7 @@ class LetsMapModel(nn.Module):
     @torch.no_grad()
     def pathway_features(self, images: Tensor) -> dict[str, Tensor]:
         """Each pathway's adapter features ``[B, C, h, w]`` of unmasked images ``[B, 3, H, W]`` (what a probe
-        reads), from one encoder pass as the unmasked forward takes them."""
+        reads), from the encoder passes the unmasked forward takes (one, or one per pathway's own encoder)."""
         necks: list[nn.Module | None] = [None] if self.geometric is not None else []  # the geometric maps first
         own_encoder = self.semantic is not None and self.semantic.backbone is not None
         if self.semantic is not None and not own_encoder and (self.semantic.neck is not None or not necks):
@@ -424,9 +424,8 @@ def build_model(cfg: BaseModel, registry: Registry) -> LetsMapModel:
         # the recipe has checked that a copy is trainable and that a geometric pathway reads the original
         own_backbone = copy.deepcopy(backbone) if cfg.pathway_encoders == "per_pathway" else None
         shared_neck = backbone.trainable_neck()
-        own_neck = cfg.pathway_necks == "per_pathway" and geometric is not None and shared_neck is not None
-        own_neck = own_neck and own_backbone is None  # a backbone of its own brings its own neck
-        neck = copy.deepcopy(shared_neck) if own_neck else None
+        own_neck = cfg.pathway_necks == "per_pathway" and geometric is not None and own_backbone is None
+        neck = copy.deepcopy(shared_neck) if own_neck and shared_neck is not None else None  # a copy brings its own
         inputs, levels = pathway_inputs(backbone, cfg.semantic.strides, "model.semantic.strides")
         adapter = registry.build("adapter", cfg.semantic.adapter)(inputs)
         semantic = SemanticPathway(adapter, neck, levels, own_backbone)

@@ -68,7 +68,7 @@ class VoxelFeatures:
 class Reconstruction:
     """RGB images predicted from the voxel grid seen by camera 0 at each timestep."""
 
-    images: Tensor  # [B, T, 3, H, W] in the head's output space (per-patch normalised pixels for T-MAE)
+    images: Tensor  # [B, T, 3, H, W] in the head's output space (T-MAE: its target, by default norm_pix)
     covered: Tensor  # [B, T, 1, H, W] bool: the pixel's ray passes through valid voxels of V_0
 
 

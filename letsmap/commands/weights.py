@@ -92,6 +92,14 @@ def _run_checkpoint_backbone(source: Path) -> tuple[dict[str, Any], dict[str, Te
     except CheckpointError as error:
         typer.echo(str(error), err=True)
         raise typer.Exit(1) from None
+    if any(k.startswith("semantic.backbone.") for k in checkpoint.model):
+        typer.echo(
+            f"{source}: this run's semantic pathway has an encoder of its own (model.pathway_encoders = "
+            "'per_pathway') beside the geometric one; a backbone file holds one encoder, so which to write is "
+            "ambiguous: not converted",
+            err=True,
+        )
+        raise typer.Exit(1)
     state = {k[len(BACKBONE) :]: v for k, v in checkpoint.model.items() if k.startswith(BACKBONE)}
     recorded = {k: v for k, v in checkpoint.meta["recipe"]["model"]["backbone"].items() if k != "weights"}
     return recorded, state

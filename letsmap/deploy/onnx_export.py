@@ -80,6 +80,9 @@ def inference_parts(model_recipe: Any, model: nn.Module, registry: Registry) -> 
         entries.append(("model.geometric.adapter", "adapter", model_recipe.geometric.adapter, model.geometric.adapter))
         entries.append(("model.geometric.field", "field", model_recipe.geometric.field, model.geometric.field))
     if model_recipe.semantic is not None:
+        if model.semantic.backbone is not None:  # model.pathway_encoders = "per_pathway"
+            entries.append(("model.backbone (the semantic pathway's copy)", "backbone", model_recipe.backbone,
+                            model.semantic.backbone))  # fmt: skip
         entries.append(("model.semantic.adapter", "adapter", model_recipe.semantic.adapter, model.semantic.adapter))
     entries.append(("model.lifting", "lifting", model_recipe.lifting, model.lifting))
     name = model_recipe.bev_head

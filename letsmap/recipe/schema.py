@@ -104,9 +104,10 @@ class ModelRecipeBase(Strict):
     pathway_encoders: Literal["shared", "per_pathway"] = Field(
         "shared",
         description="the backbone: one encoder both pathways read (the paper's frozen DINOv2), or, for a trainable "
-        "backbone (frozen = false), a copy of it that the semantic pathway owns, so that each pathway's losses "
-        "train an encoder of its own (T-MAE the semantic copy, BEV finetuning it too while the geometric one "
-        "stays as the photometric loss left it); pretrain_encoder_gradient then concerns the geometric encoder",
+        "backbone (frozen = false), a copy of it that the semantic pathway owns, so that T-MAE and the BEV labels "
+        "train the copy and the geometric encoder need not serve semantics (a finetuning stage may then freeze it "
+        "with its depth); pretrain_encoder_gradient has no effect then: no semantic pass reads the geometric "
+        "encoder, though with pretrain_lifting_gradient = both_pathways T-MAE reaches it through the density",
     )
 
     @model_validator(mode="after")

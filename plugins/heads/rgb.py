@@ -8,7 +8,7 @@ so a coarser one renders fewer rays from the same grid). The receptive field is
 40 px at stride 8, less than two 28 px mask patches, so a masked patch at t0 holds little but the
 mask token; ``few_patches`` (dilations 1, 2, 4, 2, 1) sees 21 cells, 168 px, six patches, so it can
 fill a masked patch from its visible neighbours. The output is unbounded: T-MAE trains it against
-per-patch normalised pixels (MAE's norm_pix).
+per-patch normalised pixels (MAE's norm_pix) by default, or the pixels themselves (its ``target``).
 """
 
 from __future__ import annotations

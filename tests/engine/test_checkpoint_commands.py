@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from letsmap import cli
 from letsmap.commands import context
-from letsmap.engine.checkpoint import load_checkpoint
+from letsmap.engine.checkpoint import load_checkpoint, save_checkpoint
 from tests.engine.engine_fixtures import TINY_REAL, tiny_real_run
 
 runner = CliRunner()
@@ -67,3 +67,15 @@ def test_weights_convert_takes_the_backbone_of_a_run_checkpoint(tiny_run: Path, 
     other_kind = runner.invoke(cli.app, [*convert, "--kind", "dinov2"])
     assert other_kind.exit_code == 1 and "backbone is of kind 'resnet', not 'dinov2'" in other_kind.output
     assert other_kind.output.count("\n") <= 2  # one message, not a list of every key
+
+
+def test_weights_convert_refuses_a_run_whose_semantic_pathway_has_an_encoder_of_its_own(
+    tiny_run: Path, tmp_path: Path
+) -> None:
+    final = load_checkpoint(tiny_run / "checkpoints" / "finetune" / "final.safetensors")
+    own = {**final.model, **{f"semantic.{k}": v for k, v in final.model.items() if k.startswith("backbone.")}}
+    source = save_checkpoint(tmp_path / "own.safetensors", own, final.meta)
+    target = tmp_path / "backbone.safetensors"
+    result = runner.invoke(cli.app, ["--no-plugins", "weights", "convert", str(source), str(target)])
+    assert result.exit_code == 1 and "an encoder of its own" in result.output and "not converted" in result.output
+    assert not target.exists()

@@ -15,7 +15,7 @@ from letsmap.builtins.pretext.photometric import edge_aware_smoothness, gaussian
 from letsmap.builtins.pretext.tmae import TemporalMae, TmaeConfig, patch_statistics, random_patch_mask
 from letsmap.data.batch import Batch
 from letsmap.model import build_model, build_pretexts
-from letsmap.parts import BevPrediction, ModelOutputs, run_pretexts
+from letsmap.parts import BevPrediction, ModelOutputs, Reconstruction, run_pretexts
 from letsmap.registry import Registry
 from tests.model.tiny import model_section, pretext_config
 
@@ -47,6 +47,24 @@ def test_a_tmae_target_maps_back_to_the_pixels_it_came_from(target: str) -> None
         assert torch.equal(normalised, images)  # each patch keeps its own colour: the target says road or wall
     else:
         assert patch_means.abs().max() < 1e-5  # every patch's mean colour is gone from the target
+
+
+@pytest.mark.parametrize("target", ["patch_normalised", "pixels"])
+def test_tmae_scores_its_reconstruction_against_the_target_it_is_set_to(
+    street: Batch, target: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    tmae = TemporalMae(TmaeConfig(mask_patch=32, target=target))
+    opposite = "pixels" if target == "patch_normalised" else "patch_normalised"
+    other = TemporalMae(TmaeConfig(mask_patch=32, target=opposite))
+    images = street.images[:, :, 0]  # [B, T, 3, H, W] camera 0
+    covered = torch.ones(*images.shape[:2], 1, *images.shape[-2:], dtype=torch.bool)
+    mask = torch.ones(images.shape[0], images.shape[-2] // 32, images.shape[-1] // 32, dtype=torch.bool)
+    outputs = SimpleNamespace(mask=mask)
+    for predictor, exact in ((tmae, True), (other, False)):
+        predicted = torch.stack([predictor.normalised(images[:, t]) for t in range(images.shape[1])], 1)
+        monkeypatch.setattr(tmae, "reconstruct", lambda *_, p=predicted: Reconstruction(images=p, covered=covered))
+        loss = tmae(outputs, street).loss
+        assert (loss < 1e-8) == exact  # only its own target scores zero
 
 
 def test_tmae_refuses_to_mask_in_finetuning_and_checks_the_patch(registry: Registry, street: Batch) -> None:
