@@ -7,7 +7,7 @@ their checkpoints need (a finished run is skipped, so an interrupted study resum
 pretraining runs (the L3 runs' own 1 % stage is a row too), LetsMap (L3), L3 with everything trainable
 at 1 / 5 / 10 %, L3 with T-MAE training the encoder too, L3 whose semantic pathway has an encoder of its
 own, and both L3s with everything trainable and the photometric loss kept in finetuning, each at
-1 / 5 / 10 % (pretraining first), the own-encoder pretraining with T-MAE on pixels (its own 1 % stage),
+1 / 5 / 10 % (pretraining first), the own-encoder pretraining runs' own 1 % stage and that with T-MAE on pixels,
 L2 at 1 %, no pretraining (L1), SkyEye-style pretraining and finetuning, PoBEV-style.
 Without ``--run`` the page is written from the runs on disk. Each labelled cell is one finetuning run at
 1 / 5 / 10 / 100 % of the labels for the paper's 100 / 80 / 50 / 20 epochs; its score is its best evaluation
@@ -57,28 +57,29 @@ class Arm:
         return runs / self.sweep / (self.folder or arm_folder(fraction))
 
 
+L3, L3_STAGE, L3_ALL, L3_BOTH = ("LetsMap (L3)", "L3, its pretraining runs' own 1 % stage", "L3, everything trains",
+                                 "L3, encoder pretrained by both pathways")  # fmt: skip
+L3_OWN, L3_OWN_STAGE = ("L3, semantic pathway with an encoder of its own",
+                        "L3, own semantic encoder: its pretraining runs' own 1 % stage")  # fmt: skip
+L3_PIXELS = "L3, own semantic encoder, T-MAE on pixels: its pretraining runs' own 1 % stage"
+L3_PHOTO, L3_OWN_PHOTO = ("L3, everything trains, photometric loss kept",
+                          "L3, own semantic encoder, everything trains, photometric loss kept")  # fmt: skip
+L2, L1, SKYEYE, POBEV = "geometric pathway only (L2)", "no pretraining (L1)", "SkyEye-style", "PoBEV-style"
+LOW = (0.01, 0.05, 0.1)  # the variants' fractions
 ARMS = (
-    Arm("LetsMap (L3)", "labels_l3", pretraining="pretrain_l3", colour=(200, 120, 30)),
-    Arm("L3, its pretraining runs' own 1 % stage", "pretrain_l3", (0.01,), "pretrain_l3", (230, 170, 90),
-        folder="base"),
-    Arm("L3, everything trains", "labels_l3_all", (0.01, 0.05, 0.1), "pretrain_l3", (200, 200, 40)),
-    Arm("L3, encoder pretrained by both pathways", "labels_l3_both", (0.01, 0.05, 0.1), "pretrain_l3_both",
-        (120, 60, 0)),
-    Arm("L3, semantic pathway with an encoder of its own", "labels_l3_own", (0.01, 0.05, 0.1), "pretrain_l3_own",
-        (0, 200, 255)),
-    Arm("L3, own semantic encoder, T-MAE on pixels: its pretraining runs' own 1 % stage", "pretrain_l3_pixels",
-        (0.01,), "pretrain_l3_pixels", (150, 150, 150), folder="base"),
-    Arm("L3, everything trains, photometric loss kept", "labels_l3_photometric", (0.01, 0.05, 0.1), "pretrain_l3",
-        (0, 120, 120)),
-    Arm("L3, own semantic encoder, everything trains, photometric loss kept", "labels_l3_own_photometric",
-        (0.01, 0.05, 0.1), "pretrain_l3_own", (0, 0, 160)),
-    Arm("geometric pathway only (L2)", "labels_l2", (0.01,), "pretrain_l2", (40, 160, 40)),
-    Arm("no pretraining (L1)", "labels_scratch", colour=(60, 60, 220)),
-    Arm("SkyEye-style", "labels_skyeye", pretraining="pretrain_skyeye", colour=(160, 40, 160)),
-    Arm("PoBEV-style", "labels_pobev", colour=(40, 140, 200)),
-)
-L3, L3_STAGE, L3_ALL, L3_BOTH, L3_OWN, L3_PIXELS, L3_PHOTO, L3_OWN_PHOTO, L2, L1, SKYEYE, POBEV = (
-    arm.name for arm in ARMS
+    Arm(L3, "labels_l3", pretraining="pretrain_l3", colour=(200, 120, 30)),
+    Arm(L3_STAGE, "pretrain_l3", (0.01,), "pretrain_l3", (230, 170, 90), folder="base"),
+    Arm(L3_ALL, "labels_l3_all", LOW, "pretrain_l3", (200, 200, 40)),
+    Arm(L3_BOTH, "labels_l3_both", LOW, "pretrain_l3_both", (120, 60, 0)),
+    Arm(L3_OWN, "labels_l3_own", LOW, "pretrain_l3_own", (0, 200, 255)),
+    Arm(L3_OWN_STAGE, "pretrain_l3_own", (0.01,), "pretrain_l3_own", (120, 220, 255), folder="base"),
+    Arm(L3_PIXELS, "pretrain_l3_pixels", (0.01,), "pretrain_l3_pixels", (180, 105, 255), folder="base"),
+    Arm(L3_PHOTO, "labels_l3_photometric", LOW, "pretrain_l3", (0, 120, 120)),
+    Arm(L3_OWN_PHOTO, "labels_l3_own_photometric", LOW, "pretrain_l3_own", (0, 0, 160)),
+    Arm(L2, "labels_l2", (0.01,), "pretrain_l2", (40, 160, 40)),
+    Arm(L1, "labels_scratch", colour=(60, 60, 220)),
+    Arm(SKYEYE, "labels_skyeye", pretraining="pretrain_skyeye", colour=(160, 40, 160)),
+    Arm(POBEV, "labels_pobev", colour=(40, 140, 200)),
 )
 TARGETED = (L3, L3_OWN, L3_PHOTO, L3_OWN_PHOTO)  # LetsMap and the variants that keep its depth: issue 23's targets
 
@@ -276,17 +277,22 @@ def depth_table(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int
     return table(header, rows)
 
 
+def probed_pretrainings() -> dict[str, str]:
+    """Each pretraining sweep with a probe, once, under the first arm that reads it (SkyEye's has no probe)."""
+    first: dict[str, str] = {}
+    for arm in ARMS:
+        if arm.pretraining is not None and arm.name != SKYEYE:
+            first.setdefault(arm.pretraining, arm.name)
+    return first
+
+
 def probe_table(runs: Path, seeds: list[int]) -> list[str]:
     """Front-view linear probes after pretraining (each pretraining run's own untrained twin beside)."""
     labels = ("probe: semantic pathway, this model", "probe: semantic pathway, untrained",
               "probe: geometric pathway, this model", "probe: geometric pathway, untrained",
               "prior: per-pixel majority FV class")  # fmt: skip
     rows = []
-    first: dict[str, str] = {}  # each pretraining sweep once, under the first arm that reads it
-    for arm in ARMS:
-        if arm.pretraining is not None and arm.name != SKYEYE:  # SkyEye's pretraining has no probe
-            first.setdefault(arm.pretraining, arm.name)
-    for pretraining, name in first.items():
+    for pretraining, name in probed_pretrainings().items():
         evaluations = [pretraining_eval(runs / pretraining / "base" / f"seed{k}") for k in seeds]
         rows.append([name, *[cell([e[label]["probe/fv_miou"] for e in evaluations if label in e])
                              for label in labels]])  # fmt: skip
@@ -412,6 +418,28 @@ def pretraining_verdicts(
     return lines
 
 
+def tmae_target_verdict(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int]) -> list[str]:
+    """T-MAE on pixels against per-patch normalised pixels, both with an encoder of the semantic pathway's own:
+    the semantic probe after pretraining and the pretraining runs' own 1 % stage, per seed."""
+    semantic = "probe: semantic pathway, this model"
+    probes = {}
+    for name in (L3_PIXELS, L3_OWN_STAGE):
+        pretraining = next(arm.pretraining for arm in ARMS if arm.name == name)
+        evaluations = {k: pretraining_eval(runs / pretraining / "base" / f"seed{k}") for k in seeds}
+        probes[name] = {k: e[semantic]["probe/fv_miou"] for k, e in evaluations.items() if semantic in e}
+    common = sorted(set(probes[L3_PIXELS]) & set(probes[L3_OWN_STAGE]))
+    pixels, normalised = cells[L3_PIXELS][0.01], cells[L3_OWN_STAGE][0.01]
+    if not common or not pixels.best or not normalised.best:
+        return []
+    better = all(probes[L3_PIXELS][k] > probes[L3_OWN_STAGE][k] for k in common)
+    per_seed = ", ".join(f"seed {k}: {100 * probes[L3_PIXELS][k]:.2f} vs {100 * probes[L3_OWN_STAGE][k]:.2f}"
+                         for k in common)  # fmt: skip
+    m_pixels, m_normalised = means(pixels)[0], means(normalised)[0]
+    return [f"- T-MAE on pixels teaches the own semantic encoder more than on per-patch normalised pixels (semantic "
+            f"probe higher on every seed): {'holds' if better else '**does not hold**'}. {per_seed}; its 1 % stage "
+            f"{m_pixels:.2f} vs {m_normalised:.2f} (per seed: {paired(pixels, normalised)})."]  # fmt: skip
+
+
 # --- the plot (OpenCV) ----------------------------------------------------------------------------
 
 WHITE, BLACK, GREY = (255, 255, 255), (0, 0, 0), (200, 200, 200)
@@ -423,9 +451,12 @@ def draw_text(image: np.ndarray, text: str, origin: tuple[int, int], scale: floa
 
 def plot(cells: dict[str, dict[float, Cell]], seeds: list[int], path: Path) -> None:
     """mIoU vs label fraction (log x, mean ± std over seeds) per arm; the prior and the geometric ceiling dashed."""
-    height, width = 440, 900
-    image = np.full((height, width, 3), 255, np.uint8)
+    legend = [(arm.name, arm.colour) for arm in ARMS] + [("prior: majority (dashed)", (120, 120, 120)),
+                                                         ("ceiling: geometric (dashed)", BLACK)]  # fmt: skip
     left, right, y0, y1 = 60, 520, 40, 390
+    names = max(cv2.getTextSize(name, cv2.FONT_HERSHEY_SIMPLEX, 0.4, 1)[0][0] for name, _ in legend)
+    height, width = max(440, y0 + 40 + 20 * len(legend)), right + 56 + names  # the legend fits beside the plot
+    image = np.full((height, width, 3), 255, np.uint8)
     geometric = mean_std(cells[L1][FRACTIONS[0]].reference(CEILINGS[0]))[0]
     tops = [sum(mean_std(c.values("miou"))) for by_fraction in cells.values() for c in by_fraction.values() if c.best]
     top = max([*tops, geometric if not math.isnan(geometric) else 0.0, 0.3]) * 100 * 1.1
@@ -464,8 +495,6 @@ def plot(cells: dict[str, dict[float, Cell]], seeds: list[int], path: Path) -> N
         for a, b in zip(points, points[1:], strict=False):
             cv2.line(image, a, b, arm.colour, 2, cv2.LINE_AA)
     draw_text(image, f"val mIoU [%] vs BEV labels (best evaluation, mean +- std, seeds {seeds})", (left, y0 - 15), 0.5)
-    legend = [(arm.name, arm.colour) for arm in ARMS] + [("prior: majority (dashed)", (120, 120, 120)),
-                                                         ("ceiling: geometric (dashed)", BLACK)]  # fmt: skip
     for i, (name, colour) in enumerate(legend):
         y = y0 + 20 + 20 * i
         cv2.line(image, (right + 15, y), (right + 40, y), colour, 3)
@@ -486,6 +515,7 @@ def provenance(seeds: list[int]) -> list[str]:
 
 def write_page(runs: Path, out: Path, seeds: list[int]) -> list[str]:
     cells = {arm.name: {f: read_cell(arm.cell_folder(runs, f), seeds) for f in arm.fractions} for arm in ARMS}
+    probed = probed_pretrainings().values()
     lines = ["# Synthetic study and baselines (generated by bench/synthetic_study.py)", "",
              f"`python bench/synthetic_study.py --run --seeds {' '.join(map(str, seeds))}` ran (or found) every run.",
              *provenance(seeds), "",
@@ -503,8 +533,8 @@ def write_page(runs: Path, out: Path, seeds: list[int]) -> list[str]:
              "hypotheses below test some of them.", "",
              *arms_table(cells, runs), "",
              "## Hypotheses", "", *verdicts(cells),
-             *[line for name in TARGETED
-               for line in pretraining_verdicts(cells, runs, seeds, name, probe=name in (L3, L3_OWN))], "",
+             *[line for name in TARGETED for line in pretraining_verdicts(cells, runs, seeds, name, name in probed)],
+             *tmae_target_verdict(cells, runs, seeds), "",
              "## Final evaluation and cost", "", *final_table(cells), "",
              "## Per class at 1 %", "", *classes_table(cells, 0.01), "",
              "## Per class at 100 %", "", *classes_table(cells, 1.0), "",
