@@ -374,6 +374,20 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
             "L3 with everything trainable >= L1", ma >= m1 if m1 > m3 else None,
             f"{ma:.2f} vs L1 {m1:.2f}, L3 {m3:.2f} (L1 - L3 {m1 - m3:+.2f} pp, everything trainable - L3 "
             f"{ma - m3:+.2f} pp); per seed against L1: {paired(cells[L3_ALL][f], cells[L1][f])}", "L1 does not lead")
+    for name in (L3_STAGE, L3_OWN_STAGE):  # these runs are the quickstart recipe (and it with an own encoder)
+        c = cells[name][0.01]
+        margins = [(k, 100 * (run["miou"] - refs[PRIOR]["miou"]), 100 * run["iou/car"])
+                   for k, run, refs in zip(c.seeds, c.final, c.references, strict=True) if PRIOR in refs]  # fmt: skip
+        say(f"{name}, the quickstart's target: final mIoU >= the majority prior + 8 pp and car IoU > 5, every seed",
+            all(m >= 8 and car > 5 for _, m, car in margins) if margins else None,
+            ", ".join(f"seed {k}: prior {m:+.2f} pp, car {car:.2f}" for k, m, car in margins))
+    if ready((L3_OWN_STAGE, 0.01), (L3_STAGE, 0.01)):
+        final = {name: dict(zip(cells[name][0.01].seeds, cells[name][0.01].final, strict=True))
+                 for name in (L3_OWN_STAGE, L3_STAGE)}  # fmt: skip
+        gains = {k: 100 * (run["miou"] - final[L3_STAGE][k]["miou"]) for k, run in final[L3_OWN_STAGE].items()
+                 if k in final[L3_STAGE]}  # fmt: skip
+        say("the quickstart with an encoder of the semantic pathway's own beats it at 1 % on every seed (final)",
+            all(g > 0 for g in gains.values()), ", ".join(f"seed {k} {g:+.2f} pp" for k, g in gains.items()))
     if ready((L3, 0.01), (SKYEYE, 0.01), (POBEV, 0.01)):
         m3, ms, mp = (means(cells[name][0.01])[0] for name in (L3, SKYEYE, POBEV))
         say("LetsMap 1 % > SkyEye-style 1 % > PoBEV-style 1 % (the paper's order)", m3 > ms > mp,
