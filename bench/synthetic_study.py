@@ -415,12 +415,13 @@ def pretraining_verdicts(
     lines = []
     kept = [(f, k, run["depth/abs_rel"] / evaluations[k]["model"]["depth/abs_rel"])
             for f, c in cells[name].items() for k, run in zip(c.seeds, c.final, strict=True) if k in evaluations]
-    if kept:
-        worst = max(kept, key=lambda item: abs(item[2] - 1))
-        holds = all(abs(ratio - 1) <= 0.10 for _, _, ratio in kept)
-        lines.append(f"- {name}: depth AbsRel after finetuning within 10 % of its pretraining AbsRel, every run: "
-                     f"{'holds' if holds else '**does not hold**'}. {len(kept)} runs; largest change "
-                     f"{100 * (worst[2] - 1):+.1f} % ({100 * worst[0]:g} %, seed {worst[1]}).")
+    if kept:  # the issue: depth must not fall (AbsRel rise) by more than 10 %; a lower AbsRel is kept depth
+        worst, best = max(kept, key=lambda item: item[2]), min(kept, key=lambda item: item[2])
+        holds = all(ratio <= 1.10 for _, _, ratio in kept)
+        lines.append(f"- {name}: depth AbsRel after finetuning at most 10 % above its pretraining AbsRel, every run: "
+                     f"{'holds' if holds else '**does not hold**'}. {len(kept)} runs; largest rise "
+                     f"{100 * (worst[2] - 1):+.1f} % ({100 * worst[0]:g} %, seed {worst[1]}), largest fall "
+                     f"{100 * (best[2] - 1):+.1f} % ({100 * best[0]:g} %, seed {best[1]}).")
     semantic, untrained = "probe: semantic pathway, this model", "probe: semantic pathway, untrained"
     pairs = [(k, e[semantic]["probe/fv_miou"], e[untrained]["probe/fv_miou"]) for k, e in evaluations.items()
              if semantic in e and untrained in e]  # fmt: skip
