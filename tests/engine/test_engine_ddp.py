@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import socket
@@ -110,6 +111,10 @@ def _rank0_disk_full_worker(rank: int, world_size: int, port: int, root: str) ->
     except Exception as error:  # noqa: BLE001 - the test reads what each rank stopped with
         (Path(root) / f"rank{rank}.txt").write_text(f"{type(error).__name__}: {error}")
     finally:
+        # the failed run's DDP wrapper (kept by the toy builders and by cycles) must go before its group: freed
+        # at exit after the group, its reducer aborted the process now and then (SIGABRT, "terminate called")
+        toy_engine.BUILT.clear()
+        gc.collect()
         torch.distributed.destroy_process_group()
 
 
