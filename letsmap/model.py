@@ -113,6 +113,9 @@ class GeometricPathway(Pathway):
         self.field = field
 
 
+OWN_ENCODER = "semantic.backbone."  # the state-dict prefix of the semantic pathway's own backbone (per_pathway)
+
+
 class SemanticPathway(Pathway):
     """The masked adapter ``semantic.adapter`` and, optionally, its own backbone neck ``semantic.neck`` or its
     own whole backbone ``semantic.backbone`` (a trainable encoder of its own, ``model.pathway_encoders``)."""

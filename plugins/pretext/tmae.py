@@ -176,7 +176,7 @@ class TemporalMae(PretextTask):
         masked_pixels = mask_to_pixels(outputs.mask, batch.shape[-1] // outputs.mask.shape[-1])  # [B, 1, H, W]
         terms, logs = [], {}
         for t in range(reconstruction.images.shape[1]):
-            error = ((reconstruction.images[:, t] - self.normalised(batch.images[:, t, 0])) ** 2).mean(1, keepdim=True)
+            error = ((reconstruction.images[:, t] - self.target_of(batch.images[:, t, 0])) ** 2).mean(1, keepdim=True)
             supervised = reconstruction.covered[:, t] & (masked_pixels if t == 0 else True)
             if supervised.any():
                 term = (error * supervised).sum() / supervised.sum()
@@ -190,18 +190,18 @@ class TemporalMae(PretextTask):
         first = batch.images[:, 0, 0]
         visuals = {
             "masked_input": (first * ~masked_pixels).detach(),
-            "reconstruction": self.denormalised(reconstruction.images[:, 0], first).clamp(0, 1).detach(),
+            "reconstruction": self.pixels_of(reconstruction.images[:, 0], first).clamp(0, 1).detach(),
         }
         return PretextOutput(loss=loss, logs=logs, visuals=visuals)
 
-    def normalised(self, images: Tensor) -> Tensor:
+    def target_of(self, images: Tensor) -> Tensor:
         """The reconstruction target of images ``[B, 3, H, W]`` (``target``)."""
         if self.config.target == "pixels":
             return images
         mean, std = patch_statistics(images, self.config.mask_patch, self.config.norm_eps)
         return (images - mean) / std
 
-    def denormalised(self, predicted: Tensor, images: Tensor) -> Tensor:
+    def pixels_of(self, predicted: Tensor, images: Tensor) -> Tensor:
         """A predicted target ``[B, 3, H, W]`` as pixels, with the patch statistics of the true ``images``."""
         if self.config.target == "pixels":
             return predicted

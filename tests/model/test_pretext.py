@@ -40,11 +40,11 @@ def test_patch_statistics_match_a_direct_computation() -> None:
 def test_a_tmae_target_maps_back_to_the_pixels_it_came_from(target: str) -> None:
     tmae = TemporalMae(TmaeConfig(mask_patch=4, target=target))
     images = torch.rand(2, 3, 8, 12)
-    normalised = tmae.normalised(images)
-    assert torch.allclose(tmae.denormalised(normalised, images), images, atol=1e-5)
-    patch_means = F.avg_pool2d(normalised.mean(1, keepdim=True), 4)
+    wanted = tmae.target_of(images)
+    assert torch.allclose(tmae.pixels_of(wanted, images), images, atol=1e-5)
+    patch_means = F.avg_pool2d(wanted.mean(1, keepdim=True), 4)
     if target == "pixels":
-        assert torch.equal(normalised, images)  # each patch keeps its own colour: the target says road or wall
+        assert torch.equal(wanted, images)  # each patch keeps its own colour: the target says road or wall
     else:
         assert patch_means.abs().max() < 1e-5  # every patch's mean colour is gone from the target
 
@@ -61,7 +61,7 @@ def test_tmae_scores_its_reconstruction_against_the_target_it_is_set_to(
     mask = torch.ones(images.shape[0], images.shape[-2] // 32, images.shape[-1] // 32, dtype=torch.bool)
     outputs = SimpleNamespace(mask=mask)
     for predictor, exact in ((tmae, True), (other, False)):
-        predicted = torch.stack([predictor.normalised(images[:, t]) for t in range(images.shape[1])], 1)
+        predicted = torch.stack([predictor.target_of(images[:, t]) for t in range(images.shape[1])], 1)
         monkeypatch.setattr(tmae, "reconstruct", lambda *_, p=predicted: Reconstruction(images=p, covered=covered))
         loss = tmae(outputs, street).loss
         assert (loss < 1e-8) == exact  # only its own target scores zero
