@@ -38,6 +38,7 @@ CLASSES = ("road", "sidewalk", "building", "terrain", "person", "two-wheeler", "
 SWEEPS = Path("recipes/synthetic")
 RUNS = Path("runs/synthetic")  # where the sweeps' init_from paths point
 PRIOR = "prior: per-cell majority class"
+SEMANTIC_PROBE, UNTRAINED_SEMANTIC_PROBE = "probe: semantic pathway, this model", "probe: semantic pathway, untrained"
 CEILINGS = ("ceiling: true FV classes lifted with true depth",
             "ceiling: this model's lifting, true classes and true density")  # fmt: skip
 
@@ -81,6 +82,7 @@ ARMS = (
     Arm(SKYEYE, "labels_skyeye", pretraining="pretrain_skyeye", colour=(160, 40, 160)),
     Arm(POBEV, "labels_pobev", colour=(40, 140, 200)),
 )
+ARM = {arm.name: arm for arm in ARMS}
 TARGETED = (L3, L3_OWN, L3_PHOTO, L3_OWN_PHOTO)  # LetsMap and the variants that keep its depth: issue 23's targets
 
 
@@ -168,6 +170,13 @@ def pretraining_eval(run: Path) -> dict[str, dict[str, float]]:
     evaluations = json.loads(path.read_text())
     rows = model_rows(evaluations, "pretrain")
     return {"model": rows[-1][1], **{k: v for k, v in evaluations.items() if " @ step " not in k}} if rows else {}
+
+
+def pretraining_evals(runs: Path, name: str, seeds: list[int]) -> dict[int, dict[str, dict[str, float]]]:
+    """Per seed, ``pretraining_eval`` of the pretraining run arm ``name`` starts from (seeds without one left out)."""
+    sweep = ARM[name].pretraining
+    evaluations = {k: pretraining_eval(runs / sweep / "base" / f"seed{k}") for k in seeds} if sweep else {}
+    return {k: e for k, e in evaluations.items() if e}
 
 
 # --- numbers to text ------------------------------------------------------------------------------
@@ -267,11 +276,11 @@ def depth_table(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int
     for arm in ARMS:
         if arm.name not in cells:
             continue
-        pre = [pretraining_eval(runs / arm.pretraining / "base" / f"seed{k}") for k in seeds] if arm.pretraining else []
-        before = cell([p["model"]["depth/abs_rel"] for p in pre if "depth/abs_rel" in p.get("model", {})], 1.0, 3)
+        pre = pretraining_evals(runs, arm.name, seeds).values()
+        before = cell([p["model"]["depth/abs_rel"] for p in pre if "depth/abs_rel" in p["model"]], 1.0, 3)
         after = [cell(cells[arm.name][f].values("depth/abs_rel", "final"), 1.0, 3) if f in cells[arm.name] else "-"
                  for f in FRACTIONS]  # fmt: skip
-        rows.append([arm.name, before if pre else "- (no pretraining)", *after])
+        rows.append([arm.name, before if arm.pretraining else "- (no pretraining)", *after])
     prior = cells[L1][FRACTIONS[0]].reference("prior: per-row median depth", "depth/abs_rel")
     rows.append(["prior: per-row median depth", cell(prior, 1.0, 3), *["" for _ in FRACTIONS]])
     return table(header, rows)
@@ -288,12 +297,11 @@ def probed_pretrainings() -> dict[str, str]:
 
 def probe_table(runs: Path, seeds: list[int]) -> list[str]:
     """Front-view linear probes after pretraining (each pretraining run's own untrained twin beside)."""
-    labels = ("probe: semantic pathway, this model", "probe: semantic pathway, untrained",
-              "probe: geometric pathway, this model", "probe: geometric pathway, untrained",
-              "prior: per-pixel majority FV class")  # fmt: skip
+    labels = (SEMANTIC_PROBE, UNTRAINED_SEMANTIC_PROBE, "probe: geometric pathway, this model",
+              "probe: geometric pathway, untrained", "prior: per-pixel majority FV class")  # fmt: skip
     rows = []
-    for pretraining, name in probed_pretrainings().items():
-        evaluations = [pretraining_eval(runs / pretraining / "base" / f"seed{k}") for k in seeds]
+    for name in probed_pretrainings().values():
+        evaluations = pretraining_evals(runs, name, seeds).values()
         rows.append([name, *[cell([e[label]["probe/fv_miou"] for e in evaluations if label in e])
                              for label in labels]])  # fmt: skip
     return table(["pretraining", *labels], rows)
@@ -409,9 +417,7 @@ def pretraining_verdicts(
 ) -> list[str]:
     """Issue 23's checks on an arm's pretraining runs: depth kept through finetuning, the probe over untrained
     (``probe``: once per pretraining sweep)."""
-    pretraining = next(arm.pretraining for arm in ARMS if arm.name == name)
-    evaluations = {k: pretraining_eval(runs / pretraining / "base" / f"seed{k}") for k in seeds}
-    evaluations = {k: e for k, e in evaluations.items() if e}
+    evaluations = pretraining_evals(runs, name, seeds)
     lines = []
     kept = [(f, k, run["depth/abs_rel"] / evaluations[k]["model"]["depth/abs_rel"])
             for f, c in cells[name].items() for k, run in zip(c.seeds, c.final, strict=True) if k in evaluations]
@@ -422,9 +428,8 @@ def pretraining_verdicts(
                      f"{'holds' if holds else '**does not hold**'}. {len(kept)} runs; largest rise "
                      f"{100 * (worst[2] - 1):+.1f} % ({100 * worst[0]:g} %, seed {worst[1]}), largest fall "
                      f"{100 * (best[2] - 1):+.1f} % ({100 * best[0]:g} %, seed {best[1]}).")
-    semantic, untrained = "probe: semantic pathway, this model", "probe: semantic pathway, untrained"
-    pairs = [(k, e[semantic]["probe/fv_miou"], e[untrained]["probe/fv_miou"]) for k, e in evaluations.items()
-             if semantic in e and untrained in e]  # fmt: skip
+    pairs = [(k, e[SEMANTIC_PROBE]["probe/fv_miou"], e[UNTRAINED_SEMANTIC_PROBE]["probe/fv_miou"])
+             for k, e in evaluations.items() if SEMANTIC_PROBE in e and UNTRAINED_SEMANTIC_PROBE in e]  # fmt: skip
     if pairs and probe:
         holds = all(a > b for _, a, b in pairs)
         lines.append(f"- {name}: the FV probe on the pretrained semantic pathway beats the untrained one, every seed: "
@@ -436,12 +441,9 @@ def pretraining_verdicts(
 def tmae_target_verdict(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int]) -> list[str]:
     """T-MAE on pixels against per-patch normalised pixels, both with an encoder of the semantic pathway's own:
     the semantic probe after pretraining and the pretraining runs' own 1 % stage, per seed."""
-    semantic = "probe: semantic pathway, this model"
-    probes = {}
-    for name in (L3_PIXELS, L3_OWN_STAGE):
-        pretraining = next(arm.pretraining for arm in ARMS if arm.name == name)
-        evaluations = {k: pretraining_eval(runs / pretraining / "base" / f"seed{k}") for k in seeds}
-        probes[name] = {k: e[semantic]["probe/fv_miou"] for k, e in evaluations.items() if semantic in e}
+    probes = {name: {k: e[SEMANTIC_PROBE]["probe/fv_miou"] for k, e in pretraining_evals(runs, name, seeds).items()
+                     if SEMANTIC_PROBE in e}
+              for name in (L3_PIXELS, L3_OWN_STAGE)}  # fmt: skip
     common = sorted(set(probes[L3_PIXELS]) & set(probes[L3_OWN_STAGE]))
     pixels, normalised = cells[L3_PIXELS][0.01], cells[L3_OWN_STAGE][0.01]
     if not common or not pixels.best or not normalised.best:
