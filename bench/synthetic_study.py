@@ -65,7 +65,12 @@ L3_OWN, L3_OWN_STAGE = ("L3, semantic pathway with an encoder of its own",
 L3_PIXELS = "L3, own semantic encoder, T-MAE on pixels: its pretraining runs' own 1 % stage"
 L3_PHOTO, L3_OWN_PHOTO = ("L3, everything trains, photometric loss kept",
                           "L3, own semantic encoder, everything trains, photometric loss kept")  # fmt: skip
+L3_R50 = "L3, own semantic encoder, T-MAE mask ratio 0.5"
+L3_R50_STAGE = f"{L3_R50}: its pretraining runs' own 1 % stage"
+L3_R50_PHOTO = f"{L3_R50}, everything trains, photometric loss kept"
+L3_P16_STAGE = "L3, own semantic encoder, T-MAE mask patch 16: its pretraining runs' own 1 % stage"
 L2, L1, SKYEYE, POBEV = "geometric pathway only (L2)", "no pretraining (L1)", "SkyEye-style", "PoBEV-style"
+L2_OWN = "L2, semantic pathway with an encoder of its own: its pretraining runs' own 1 % stage"
 LOW = (0.01, 0.05, 0.1)  # the variants' fractions
 ARMS = (
     Arm(L3, "labels_l3", pretraining="pretrain_l3", colour=(200, 120, 30)),
@@ -77,13 +82,25 @@ ARMS = (
     Arm(L3_PIXELS, "pretrain_l3_pixels", (0.01,), "pretrain_l3_pixels", (180, 105, 255), folder="base"),
     Arm(L3_PHOTO, "labels_l3_photometric", LOW, "pretrain_l3", (0, 120, 120)),
     Arm(L3_OWN_PHOTO, "labels_l3_own_photometric", LOW, "pretrain_l3_own", (0, 0, 160)),
+    Arm(L3_R50, "labels_l3_own_ratio50", LOW, "pretrain_l3_own_ratio50", (0, 140, 255)),
+    Arm(L3_R50_STAGE, "pretrain_l3_own_ratio50", (0.01,), "pretrain_l3_own_ratio50", (90, 180, 255), folder="base"),
+    Arm(L3_R50_PHOTO, "labels_l3_own_ratio50_photometric", (0.01,), "pretrain_l3_own_ratio50", (60, 0, 110)),
+    Arm(L3_P16_STAGE, "pretrain_l3_own_patch16", (0.01,), "pretrain_l3_own_patch16", (150, 150, 255), folder="base"),
     Arm(L2, "labels_l2", (0.01,), "pretrain_l2", (40, 160, 40)),
+    Arm(L2_OWN, "pretrain_l2_own", (0.01,), "pretrain_l2_own", (100, 200, 100), folder="base"),
     Arm(L1, "labels_scratch", colour=(60, 60, 220)),
     Arm(SKYEYE, "labels_skyeye", pretraining="pretrain_skyeye", colour=(160, 40, 160)),
     Arm(POBEV, "labels_pobev", colour=(40, 140, 200)),
 )
 ARM = {arm.name: arm for arm in ARMS}
-TARGETED = (L3, L3_OWN, L3_PHOTO, L3_OWN_PHOTO)  # LetsMap and the variants that keep its depth: issue 23's targets
+TARGETED = (L3, L3_OWN, L3_PHOTO, L3_OWN_PHOTO, L3_R50, L3_R50_PHOTO)  # LetsMap and variants: issue 23's targets
+# The pretraining runs' own 1 % stages of the own-encoder model with T-MAE, against L2_OWN: the same model and
+# schedule without T-MAE, so L2_OWN -> these isolates what T-MAE adds (the paper's L2 -> L3)
+OWN_STAGES = (L3_OWN_STAGE, L3_R50_STAGE, L3_P16_STAGE, L3_PIXELS)
+# T-MAE settings measured against the own-encoder quickstart's (the paper's: normalised pixels, 75 %, 32 px patches)
+TMAE_VARIANTS = ((L3_PIXELS, "on pixels", "on per-patch normalised pixels"),
+                 (L3_R50_STAGE, "hiding 50 % of the mask patches", "hiding 75 % (the paper's)"),
+                 (L3_P16_STAGE, "with 16 px mask patches", "with 32 px ones"))  # fmt: skip
 
 
 def arm_folder(fraction: float) -> str:
@@ -237,12 +254,21 @@ def arms_table(cells: dict[str, dict[float, Cell]], runs: Path) -> list[str]:
             pretrained = json.loads((runs / arm.pretraining / "base" / f"seed{seed}" / "recipe.json").read_text())
             pretraining = f"`{arm.pretraining}`: {pretrained['model']['pretrain_encoder_gradient']}"
             if pretrained["model"].get("pathway_encoders") == "per_pathway":
-                pretraining += "; the semantic pathway's own encoder: T-MAE"
+                pretraining += f"; the semantic pathway's own encoder: {tmae_setting(pretrained) or 'untrained'}"
         rows.append([arm.name, f"`{arm.sweep}`", pretraining, start.replace(f"seed{seed}", "seed{k}"), trains,
                      losses, model["lifting"]["kind"], model["backbone"]["kind"]])  # fmt: skip
     header = ["arm", "sweep", "pretraining: encoder learns from", "finetuning starts from", "trains in finetuning",
               "finetuning losses", "lifting", "backbone"]  # fmt: skip
     return table(header, rows)
+
+
+def tmae_setting(recipe: dict) -> str | None:
+    """T-MAE's settings in a pretraining recipe (None without T-MAE)."""
+    tmae = next((p for p in recipe["stages"][0]["pretext"] if p["kind"] == "tmae"), None)
+    if tmae is None:
+        return None
+    target = tmae.get("target", "patch_normalised")  # runs from before the field existed had only that target
+    return f"T-MAE ({target}, mask ratio {tmae['mask_ratio']:g}, patch {tmae['mask_patch']})"
 
 
 def final_table(cells: dict[str, dict[float, Cell]]) -> list[str]:
@@ -329,6 +355,12 @@ def means(c: Cell) -> tuple[float, float]:
     return 100 * m, 100 * s
 
 
+def differences(a: Cell, b: Cell) -> list[float]:
+    """a's mIoU minus b's in pp, per seed both cells ran (in a's seed order)."""
+    theirs = dict(zip(b.seeds, b.values("miou"), strict=True))
+    return [100 * (v - theirs[k]) for k, v in zip(a.seeds, a.values("miou"), strict=True) if k in theirs]
+
+
 def paired(a: Cell, b: Cell) -> str:
     """Per seed both cells ran: a's mIoU minus b's (each seed is one label set, so the pairs share windows)."""
     ours, theirs = dict(zip(a.seeds, a.values("miou"), strict=True)), dict(zip(b.seeds, b.values("miou"), strict=True))
@@ -355,9 +387,20 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
             say(f"{name} - L1 at 1 % >= 3 pp and above one std (the larger of the two)",
                 m - m1 >= 3 and m - m1 > max(s1, s), f"{m - m1:+.2f} pp; std {s:.2f}, L1 {s1:.2f}; per seed: "
                 f"{paired(cells[name][0.01], cells[L1][0.01])}")  # fmt: skip
+            gains = differences(cells[name][0.01], cells[L1][0.01])
+            if len(gains) > 1:  # the other reading: the seeds share label sets, so the spread of the differences
+                g, sg = mean_std(gains)
+                say(f"{name} - L1 at 1 %, paired: the mean per-seed difference >= 3 pp and above the differences' std",
+                    g >= 3 and g > sg, f"{g:+.2f} pp, std {sg:.2f} over {len(gains)} seeds")
         if ready((L1, 0.01), (L2, 0.01), (name, 0.01)):
             m1, m2, m = (means(cells[arm][0.01])[0] for arm in (L1, L2, name))
             say(f"L1 <= L2 <= {name} at 1 % (means)", m1 <= m2 <= m, f"{m1:.2f} / {m2:.2f} / {m:.2f}")
+    for name in OWN_STAGES:
+        if ready((L1, 0.01), (L2_OWN, 0.01), (name, 0.01)):
+            m1, m2, m = (means(cells[arm][0.01])[0] for arm in (L1, L2_OWN, name))
+            say(f"L1 <= L2 with an encoder of its own <= {name} at 1 % (means; the same model and schedule without "
+                f"T-MAE as L2)", m1 <= m2 <= m, f"{m1:.2f} / {m2:.2f} / {m:.2f}; against that L2 per seed: "
+                f"{paired(cells[name][0.01], cells[L2_OWN][0.01])}")  # fmt: skip
     below = [f"{name} {100 * f:g} % seed {k}: {100 * run['miou']:.2f} <= {100 * refs[PRIOR]['miou']:.2f}"
              for name, by_fraction in cells.items() for f, c in by_fraction.items()
              for k, run, refs in zip(c.seeds, c.best, c.references, strict=True)
@@ -438,23 +481,28 @@ def pretraining_verdicts(
     return lines
 
 
-def tmae_target_verdict(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int]) -> list[str]:
-    """T-MAE on pixels against per-patch normalised pixels, both with an encoder of the semantic pathway's own:
-    the semantic probe after pretraining and the pretraining runs' own 1 % stage, per seed."""
-    probes = {name: {k: e[SEMANTIC_PROBE]["probe/fv_miou"] for k, e in pretraining_evals(runs, name, seeds).items()
-                     if SEMANTIC_PROBE in e}
-              for name in (L3_PIXELS, L3_OWN_STAGE)}  # fmt: skip
-    common = sorted(set(probes[L3_PIXELS]) & set(probes[L3_OWN_STAGE]))
-    pixels, normalised = cells[L3_PIXELS][0.01], cells[L3_OWN_STAGE][0.01]
-    if not common or not pixels.best or not normalised.best:
-        return []
-    better = all(probes[L3_PIXELS][k] > probes[L3_OWN_STAGE][k] for k in common)
-    per_seed = ", ".join(f"seed {k}: {100 * probes[L3_PIXELS][k]:.2f} vs {100 * probes[L3_OWN_STAGE][k]:.2f}"
-                         for k in common)  # fmt: skip
-    m_pixels, m_normalised = means(pixels)[0], means(normalised)[0]
-    return [f"- T-MAE on pixels teaches the own semantic encoder more than on per-patch normalised pixels (semantic "
-            f"probe higher on every seed): {'holds' if better else '**does not hold**'}. {per_seed}; its 1 % stage "
-            f"{m_pixels:.2f} vs {m_normalised:.2f} (per seed: {paired(pixels, normalised)})."]  # fmt: skip
+def tmae_verdicts(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int]) -> list[str]:
+    """Each T-MAE setting of ``TMAE_VARIANTS`` against the own-encoder quickstart's (both with an encoder of the
+    semantic pathway's own): the semantic probe after pretraining, and the pretraining runs' own 1 % stage, per seed."""
+    lines = []
+    for variant, setting, baseline in TMAE_VARIANTS:
+        probes = {name: {k: e[SEMANTIC_PROBE]["probe/fv_miou"] for k, e in pretraining_evals(runs, name, seeds).items()
+                         if SEMANTIC_PROBE in e}
+                  for name in (variant, L3_OWN_STAGE)}  # fmt: skip
+        common = sorted(set(probes[variant]) & set(probes[L3_OWN_STAGE]))
+        ours, theirs = cells[variant][0.01], cells[L3_OWN_STAGE][0.01]
+        if not common or not ours.best or not theirs.best:
+            continue
+        probe_better = all(probes[variant][k] > probes[L3_OWN_STAGE][k] for k in common)
+        per_seed = ", ".join(f"seed {k}: {100 * probes[variant][k]:.2f} vs {100 * probes[L3_OWN_STAGE][k]:.2f}"
+                             for k in common)  # fmt: skip
+        gains = differences(ours, theirs)
+        lines += [f"- T-MAE {setting} teaches the own semantic encoder more than {baseline} (semantic probe higher on "
+                  f"every seed): {'holds' if probe_better else '**does not hold**'}. {per_seed}.",
+                  f"- T-MAE {setting} serves the 1 % stage better than {baseline} (higher on every seed): "
+                  f"{'holds' if all(g > 0 for g in gains) else '**does not hold**'}. {means(ours)[0]:.2f} vs "
+                  f"{means(theirs)[0]:.2f}; per seed: {paired(ours, theirs)}."]  # fmt: skip
+    return lines
 
 
 # --- the plot (OpenCV) ----------------------------------------------------------------------------
@@ -551,7 +599,7 @@ def write_page(runs: Path, out: Path, seeds: list[int]) -> list[str]:
              *arms_table(cells, runs), "",
              "## Hypotheses", "", *verdicts(cells),
              *[line for name in TARGETED for line in pretraining_verdicts(cells, runs, seeds, name, name in probed)],
-             *tmae_target_verdict(cells, runs, seeds), "",
+             *tmae_verdicts(cells, runs, seeds), "",
              "## Final evaluation and cost", "", *final_table(cells), "",
              "## Per class at 1 %", "", *classes_table(cells, 0.01), "",
              "## Per class at 100 %", "", *classes_table(cells, 1.0), "",

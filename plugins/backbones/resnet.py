@@ -25,7 +25,8 @@ from letsmap.api import Backbone, InputMaskedBackbone, PluginSpec, hookimpl, spe
 
 ResNetVariant = Literal["tiny", "resnet18", "resnet34", "resnet50", "resnet101"]
 VARIANTS: tuple[str, ...] = get_args(ResNetVariant)
-MASK_GRANULARITY = 32  # one mask cell per C5 position
+MASK_GRANULARITY = 32  # by default one mask cell per C5 position (SparK)
+MaskGranularity = Literal[8, 16, 32]
 
 
 @dataclass(frozen=True)
@@ -138,14 +139,19 @@ class ResNetConfig(BaseModel):
     strict: bool = True
     frozen: bool = False  # baselines fine-tune their native encoder; set True for the paper's protocol
     finest_stride: Literal[2, 4, 8] = 8  # 4: also return C2, 2: also C1, for adapters (and a lifting) at that stride
+    # Pixels per mask cell. Masking zeroes input pixels, so a cell finer than C5 leaks nothing; it gives a
+    # small image more mask cells (64x192 at 32: 12 cells, at 16: 48) for T-MAE's mask_patch to use.
+    mask_granularity: MaskGranularity = MASK_GRANULARITY
 
 
 class ResNetBackbone(InputMaskedBackbone):
     """A ResNet that also reads torchvision state dicts."""
 
-    def __init__(self, arch: ResNetArch, frozen: bool, finest_stride: int = 8) -> None:
+    def __init__(
+        self, arch: ResNetArch, frozen: bool, finest_stride: int = 8, mask_granularity: int = MASK_GRANULARITY
+    ) -> None:
         strides = LEVEL_STRIDES[LEVEL_STRIDES.index(finest_stride):]
-        super().__init__(ResNet(arch, finest_stride), arch.channels(finest_stride), MASK_GRANULARITY, frozen, strides)
+        super().__init__(ResNet(arch, finest_stride), arch.channels(finest_stride), mask_granularity, frozen, strides)
 
     def adapt_checkpoint(self, state: dict[str, Tensor]) -> tuple[nn.Module, dict[str, Tensor], str]:
         """A torchvision state dict (``conv1.weight`` at top level) loads into the encoder."""
@@ -155,7 +161,7 @@ class ResNetBackbone(InputMaskedBackbone):
 
 
 def build_resnet(config: ResNetConfig) -> Backbone:
-    backbone = ResNetBackbone(ARCHS[config.variant], config.frozen, config.finest_stride)
+    backbone = ResNetBackbone(ARCHS[config.variant], config.frozen, config.finest_stride, config.mask_granularity)
     return backbone.with_weights(config.weights, config.strict)
 
 
@@ -172,6 +178,7 @@ def letsmap_backbones() -> list[PluginSpec]:
                 "channels": ARCHS[ResNetConfig().variant].channels(),
                 "channels_by_variant": {v: ARCHS[v].channels() for v in VARIANTS},
                 "mask_granularity": MASK_GRANULARITY,
+                "mask_granularities": get_args(MaskGranularity),
                 "variants": VARIANTS,
                 "frozen_by_default": False,
             },
