@@ -7,8 +7,10 @@ their checkpoints need (a finished run is skipped, so an interrupted study resum
 pretraining runs (the L3 runs' own 1 % stage is a row too), LetsMap (L3), L3 with everything trainable
 at 1 / 5 / 10 %, L3 with T-MAE training the encoder too, L3 whose semantic pathway has an encoder of its
 own, and both L3s with everything trainable and the photometric loss kept in finetuning, each at
-1 / 5 / 10 % (pretraining first), the own-encoder pretraining runs' own 1 % stage and that with T-MAE on pixels,
-L2 at 1 %, no pretraining (L1), SkyEye-style pretraining and finetuning, PoBEV-style.
+1 / 5 / 10 % (pretraining first), the own-encoder pretraining runs' own 1 % stage and those with other T-MAE
+settings (pixels as the target; mask ratio 0.5, also finetuned at 1 / 5 / 10 % and with everything trainable at
+1 %; 16 px mask patches), L2 at 1 % (and with the own encoder), no pretraining (L1), SkyEye-style pretraining and
+finetuning, PoBEV-style.
 Without ``--run`` the page is written from the runs on disk. Each labelled cell is one finetuning run at
 1 / 5 / 10 / 100 % of the labels for the paper's 100 / 80 / 50 / 20 epochs; its score is its best evaluation
 (the one that picks ``best.safetensors``), and the final one is tabulated too. The majority prior is each
@@ -57,6 +59,13 @@ class Arm:
     def cell_folder(self, runs: Path, fraction: float) -> Path:
         return runs / self.sweep / (self.folder or arm_folder(fraction))
 
+    def pretraining_run(self, runs: Path, seed: int) -> Path:
+        """The pretraining run seed ``seed`` starts from: a stage arm's own run, else the sweep's ``base`` arm."""
+        if self.pretraining is None:
+            raise ValueError(f"{self.name} has no pretraining")
+        own = self.sweep == self.pretraining and self.folder is not None
+        return runs / self.pretraining / (self.folder if own else "base") / f"seed{seed}"
+
 
 L3, L3_STAGE, L3_ALL, L3_BOTH = ("LetsMap (L3)", "L3, its pretraining runs' own 1 % stage", "L3, everything trains",
                                  "L3, encoder pretrained by both pathways")  # fmt: skip
@@ -69,6 +78,8 @@ L3_R50 = "L3, own semantic encoder, T-MAE mask ratio 0.5"
 L3_R50_STAGE = f"{L3_R50}: its pretraining runs' own 1 % stage"
 L3_R50_PHOTO = f"{L3_R50}, everything trains, photometric loss kept"
 L3_P16_STAGE = "L3, own semantic encoder, T-MAE mask patch 16: its pretraining runs' own 1 % stage"
+L3_R25_STAGE, L3_R90_STAGE = (f"L3, own semantic encoder, T-MAE mask ratio {r}: its pretraining runs' own 1 % stage"
+                              for r in (0.25, 0.9))  # fmt: skip
 L2, L1, SKYEYE, POBEV = "geometric pathway only (L2)", "no pretraining (L1)", "SkyEye-style", "PoBEV-style"
 L2_OWN = "L2, semantic pathway with an encoder of its own: its pretraining runs' own 1 % stage"
 LOW = (0.01, 0.05, 0.1)  # the variants' fractions
@@ -86,6 +97,8 @@ ARMS = (
     Arm(L3_R50_STAGE, "pretrain_l3_own_ratio50", (0.01,), "pretrain_l3_own_ratio50", (90, 180, 255), folder="base"),
     Arm(L3_R50_PHOTO, "labels_l3_own_ratio50_photometric", (0.01,), "pretrain_l3_own_ratio50", (60, 0, 110)),
     Arm(L3_P16_STAGE, "pretrain_l3_own_patch16", (0.01,), "pretrain_l3_own_patch16", (150, 150, 255), folder="base"),
+    *(Arm(name, "pretrain_l3_own_mask_ratio", (0.01,), "pretrain_l3_own_mask_ratio", colour, folder=f"mask_ratio={r}")
+      for name, r, colour in ((L3_R25_STAGE, 0.25, (200, 220, 255)), (L3_R90_STAGE, 0.9, (0, 90, 180)))),
     Arm(L2, "labels_l2", (0.01,), "pretrain_l2", (40, 160, 40)),
     Arm(L2_OWN, "pretrain_l2_own", (0.01,), "pretrain_l2_own", (100, 200, 100), folder="base"),
     Arm(L1, "labels_scratch", colour=(60, 60, 220)),
@@ -96,10 +109,13 @@ ARM = {arm.name: arm for arm in ARMS}
 TARGETED = (L3, L3_OWN, L3_PHOTO, L3_OWN_PHOTO, L3_R50, L3_R50_PHOTO)  # LetsMap and variants: issue 23's targets
 # The pretraining runs' own 1 % stages of the own-encoder model with T-MAE, against L2_OWN: the same model and
 # schedule without T-MAE, so L2_OWN -> these isolates what T-MAE adds (the paper's L2 -> L3)
-OWN_STAGES = (L3_OWN_STAGE, L3_R50_STAGE, L3_P16_STAGE, L3_PIXELS)
+OWN_STAGES = (L3_OWN_STAGE, L3_R25_STAGE, L3_R50_STAGE, L3_R90_STAGE, L3_P16_STAGE, L3_PIXELS)
+# the paper's mask-ratio ablation (Tab. 5: KITTI-360, 1 % of the labels, DINOv2): ratio -> (arm, the paper's mIoU)
+MASK_RATIOS = {0.0: (L2_OWN, 27.75), 0.25: (L3_R25_STAGE, 27.87), 0.5: (L3_R50_STAGE, 28.22),
+               0.75: (L3_OWN_STAGE, 28.96), 0.9: (L3_R90_STAGE, 27.31)}  # fmt: skip
 # T-MAE settings measured against the own-encoder quickstart's (the paper's: normalised pixels, 75 %, 32 px patches)
 TMAE_VARIANTS = ((L3_PIXELS, "on pixels", "on per-patch normalised pixels"),
-                 (L3_R50_STAGE, "hiding 50 % of the mask patches", "hiding 75 % (the paper's)"),
+                 (L3_R50_STAGE, "hiding 50 % of the mask patches", "hiding 75 %, the paper's,"),
                  (L3_P16_STAGE, "with 16 px mask patches", "with 32 px ones"))  # fmt: skip
 
 
@@ -191,8 +207,8 @@ def pretraining_eval(run: Path) -> dict[str, dict[str, float]]:
 
 def pretraining_evals(runs: Path, name: str, seeds: list[int]) -> dict[int, dict[str, dict[str, float]]]:
     """Per seed, ``pretraining_eval`` of the pretraining run arm ``name`` starts from (seeds without one left out)."""
-    sweep = ARM[name].pretraining
-    evaluations = {k: pretraining_eval(runs / sweep / "base" / f"seed{k}") for k in seeds} if sweep else {}
+    arm = ARM[name]
+    evaluations = {k: pretraining_eval(arm.pretraining_run(runs, k)) for k in seeds} if arm.pretraining else {}
     return {k: e for k, e in evaluations.items() if e}
 
 
@@ -251,7 +267,7 @@ def arms_table(cells: dict[str, dict[float, Cell]], runs: Path) -> list[str]:
                            for p in stage["pretext"])  # fmt: skip
         pretraining = "-"
         if arm.pretraining is not None:  # what trained the encoder there (the finetuning recipe has the default)
-            pretrained = json.loads((runs / arm.pretraining / "base" / f"seed{seed}" / "recipe.json").read_text())
+            pretrained = json.loads((arm.pretraining_run(runs, seed) / "recipe.json").read_text())
             pretraining = f"`{arm.pretraining}`: {pretrained['model']['pretrain_encoder_gradient']}"
             if pretrained["model"].get("pathway_encoders") == "per_pathway":
                 pretraining += f"; the semantic pathway's own encoder: {tmae_setting(pretrained) or 'untrained'}"
@@ -331,6 +347,21 @@ def probe_table(runs: Path, seeds: list[int]) -> list[str]:
         rows.append([name, *[cell([e[label]["probe/fv_miou"] for e in evaluations if label in e])
                              for label in labels]])  # fmt: skip
     return table(["pretraining", *labels], rows)
+
+
+def mask_ratio_table(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int]) -> list[str]:
+    """The paper's mask-ratio ablation on this world: the own-encoder quickstart's 1 % stage per T-MAE mask ratio
+    (0: no T-MAE), the semantic probe after its pretraining, and the paper's number beside."""
+    rows = []
+    for ratio, (name, paper) in MASK_RATIOS.items():
+        c = cells[name][0.01]
+        per_seed = ", ".join(f"{k}: {100 * v:.2f}" for k, v in zip(c.seeds, c.values("miou"), strict=True))
+        probes = [e[SEMANTIC_PROBE]["probe/fv_miou"] for e in pretraining_evals(runs, name, seeds).values()
+                  if SEMANTIC_PROBE in e]  # fmt: skip
+        rows.append([f"{100 * ratio:g} %", cell(c.values("miou"), count=True), per_seed or "-", cell(probes),
+                     f"{paper:.2f}"])  # fmt: skip
+    return table(["T-MAE mask ratio", "1 % mIoU", "per seed", "semantic probe (FV mIoU)",
+                  "the paper (KITTI-360, 1 %)"], rows)  # fmt: skip
 
 
 def convergence_table(cells: dict[str, dict[float, Cell]], fraction: float) -> list[str]:
@@ -605,6 +636,10 @@ def write_page(runs: Path, out: Path, seeds: list[int]) -> list[str]:
              "## Per class at 100 %", "", *classes_table(cells, 1.0), "",
              "## Depth (AbsRel) before and after finetuning", "", *depth_table(cells, runs, seeds), "",
              "## Front-view linear probes after pretraining (FV mIoU)", "", *probe_table(runs, seeds), "",
+             "## T-MAE mask ratio (the paper's ablation), own semantic encoder, 1 %", "",
+             f"The quickstart with `model.pathway_encoders = \"per_pathway\"`; 0 % is {L2_OWN} (no T-MAE). The paper "
+             "scores with a frozen pretrained DINOv2 on KITTI-360; only the order is comparable.", "",
+             *mask_ratio_table(cells, runs, seeds), "",
              "## Convergence at 100 %: validation mIoU at each evaluation", "", *convergence_table(cells, 1.0), "",
              "![mIoU against label fraction](synthetic_study.png)", ""]  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
