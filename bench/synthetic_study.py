@@ -8,9 +8,9 @@ pretraining runs (the L3 runs' own 1 % stage is a row too), LetsMap (L3), L3 wit
 at 1 / 5 / 10 %, L3 with T-MAE training the encoder too, L3 whose semantic pathway has an encoder of its
 own, and both L3s with everything trainable and the photometric loss kept in finetuning, each at
 1 / 5 / 10 % (pretraining first), the own-encoder pretraining runs' own 1 % stage and those with other T-MAE
-settings (pixels as the target; mask ratio 0.5, also finetuned at 1 / 5 / 10 % and with everything trainable at
-1 %; 16 px mask patches), L2 at 1 % (and with the own encoder), no pretraining (L1), SkyEye-style pretraining and
-finetuning, PoBEV-style.
+settings (pixels as the target; the paper's mask ratios 0 / 0.25 / 0.5 / 0.9, 0.5 also finetuned at 1 / 5 / 10 %
+and with everything trainable at 1 %; 16 px mask patches), L2 at 1 % (and with the own encoder), no pretraining
+(L1), SkyEye-style pretraining and finetuning, PoBEV-style.
 Without ``--run`` the page is written from the runs on disk. Each labelled cell is one finetuning run at
 1 / 5 / 10 / 100 % of the labels for the paper's 100 / 80 / 50 / 20 epochs; its score is its best evaluation
 (the one that picks ``best.safetensors``), and the final one is tabulated too. The majority prior is each
@@ -78,8 +78,8 @@ L3_R50 = "L3, own semantic encoder, T-MAE mask ratio 0.5"
 L3_R50_STAGE = f"{L3_R50}: its pretraining runs' own 1 % stage"
 L3_R50_PHOTO = f"{L3_R50}, everything trains, photometric loss kept"
 L3_P16_STAGE = "L3, own semantic encoder, T-MAE mask patch 16: its pretraining runs' own 1 % stage"
-L3_R25_STAGE, L3_R90_STAGE = (f"L3, own semantic encoder, T-MAE mask ratio {r}: its pretraining runs' own 1 % stage"
-                              for r in (0.25, 0.9))  # fmt: skip
+L3_R0_STAGE, L3_R25_STAGE, L3_R90_STAGE = (f"L3, own semantic encoder, T-MAE mask ratio {r}: its pretraining runs' "
+                                           "own 1 % stage" for r in (0.0, 0.25, 0.9))  # fmt: skip
 L2, L1, SKYEYE, POBEV = "geometric pathway only (L2)", "no pretraining (L1)", "SkyEye-style", "PoBEV-style"
 L2_OWN = "L2, semantic pathway with an encoder of its own: its pretraining runs' own 1 % stage"
 LOW = (0.01, 0.05, 0.1)  # the variants' fractions
@@ -98,7 +98,8 @@ ARMS = (
     Arm(L3_R50_PHOTO, "labels_l3_own_ratio50_photometric", (0.01,), "pretrain_l3_own_ratio50", (60, 0, 110)),
     Arm(L3_P16_STAGE, "pretrain_l3_own_patch16", (0.01,), "pretrain_l3_own_patch16", (150, 150, 255), folder="base"),
     *(Arm(name, "pretrain_l3_own_mask_ratio", (0.01,), "pretrain_l3_own_mask_ratio", colour, folder=f"mask_ratio={r}")
-      for name, r, colour in ((L3_R25_STAGE, 0.25, (200, 220, 255)), (L3_R90_STAGE, 0.9, (0, 90, 180)))),
+      for name, r, colour in ((L3_R0_STAGE, 0.0, (230, 235, 255)), (L3_R25_STAGE, 0.25, (200, 220, 255)),
+                              (L3_R90_STAGE, 0.9, (0, 90, 180)))),
     Arm(L2, "labels_l2", (0.01,), "pretrain_l2", (40, 160, 40)),
     Arm(L2_OWN, "pretrain_l2_own", (0.01,), "pretrain_l2_own", (100, 200, 100), folder="base"),
     Arm(L1, "labels_scratch", colour=(60, 60, 220)),
@@ -107,15 +108,18 @@ ARMS = (
 )
 ARM = {arm.name: arm for arm in ARMS}
 TARGETED = (L3, L3_OWN, L3_PHOTO, L3_OWN_PHOTO, L3_R50, L3_R50_PHOTO)  # LetsMap and variants: issue 23's targets
+# The L2 each targeted arm is checked against: the own-encoder model without T-MAE where the arm finetunes as it
+# does (semantic pathway and head); the issue's L2 (one shared encoder) for the rest, which have no such twin
+MATCHED_L2 = {L3_OWN: L2_OWN, L3_R50: L2_OWN}
 # The pretraining runs' own 1 % stages of the own-encoder model with T-MAE, against L2_OWN: the same model and
 # schedule without T-MAE, so L2_OWN -> these isolates what T-MAE adds (the paper's L2 -> L3)
-OWN_STAGES = (L3_OWN_STAGE, L3_R25_STAGE, L3_R50_STAGE, L3_R90_STAGE, L3_P16_STAGE, L3_PIXELS)
+OWN_STAGES = (L3_OWN_STAGE, L3_R0_STAGE, L3_R25_STAGE, L3_R50_STAGE, L3_R90_STAGE, L3_P16_STAGE, L3_PIXELS)
 # the paper's mask-ratio ablation (Tab. 5: KITTI-360, 1 % of the labels, DINOv2): ratio -> (arm, the paper's mIoU)
-MASK_RATIOS = {0.0: (L2_OWN, 27.75), 0.25: (L3_R25_STAGE, 27.87), 0.5: (L3_R50_STAGE, 28.22),
-               0.75: (L3_OWN_STAGE, 28.96), 0.9: (L3_R90_STAGE, 27.31)}  # fmt: skip
+MASK_RATIOS = {"no T-MAE (L2)": (L2_OWN, 27.75), "0 %": (L3_R0_STAGE, 27.75), "25 %": (L3_R25_STAGE, 27.87),
+               "50 %": (L3_R50_STAGE, 28.22), "75 %": (L3_OWN_STAGE, 28.96), "90 %": (L3_R90_STAGE, 27.31)}  # fmt: skip
 # T-MAE settings measured against the own-encoder quickstart's (the paper's: normalised pixels, 75 %, 32 px patches)
 TMAE_VARIANTS = ((L3_PIXELS, "on pixels", "on per-patch normalised pixels"),
-                 (L3_R50_STAGE, "hiding 50 % of the mask patches", "hiding 75 %, the paper's,"),
+                 (L3_R50_STAGE, "hiding 50 % of the mask patches", "the paper's 75 %"),
                  (L3_P16_STAGE, "with 16 px mask patches", "with 32 px ones"))  # fmt: skip
 
 
@@ -328,13 +332,20 @@ def depth_table(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int
     return table(header, rows)
 
 
-def probed_pretrainings() -> dict[str, str]:
-    """Each pretraining sweep with a probe, once, under the first arm that reads it (SkyEye's has no probe)."""
-    first: dict[str, str] = {}
+def probed_pretrainings() -> dict[Path, str]:
+    """Each pretraining (a sweep's arm folder) with a probe, once, under the first arm that reads it (SkyEye's has
+    no probe)."""
+    first: dict[Path, str] = {}
     for arm in ARMS:
         if arm.pretraining is not None and arm.name != SKYEYE:
-            first.setdefault(arm.pretraining, arm.name)
+            first.setdefault(arm.pretraining_run(Path(), 0).parent, arm.name)
     return first
+
+
+def semantic_probes(runs: Path, name: str, seeds: list[int]) -> dict[int, float]:
+    """Per seed, the FV probe's mIoU on the semantic pathway after the pretraining arm ``name`` starts from."""
+    return {k: e[SEMANTIC_PROBE]["probe/fv_miou"] for k, e in pretraining_evals(runs, name, seeds).items()
+            if SEMANTIC_PROBE in e}  # fmt: skip
 
 
 def probe_table(runs: Path, seeds: list[int]) -> list[str]:
@@ -351,14 +362,13 @@ def probe_table(runs: Path, seeds: list[int]) -> list[str]:
 
 def mask_ratio_table(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int]) -> list[str]:
     """The paper's mask-ratio ablation on this world: the own-encoder quickstart's 1 % stage per T-MAE mask ratio
-    (0: no T-MAE), the semantic probe after its pretraining, and the paper's number beside."""
+    (and without T-MAE), the semantic probe after its pretraining, and the paper's number beside."""
     rows = []
-    for ratio, (name, paper) in MASK_RATIOS.items():
+    for ratio, (name, paper) in MASK_RATIOS.items():  # ratio: the row's label
         c = cells[name][0.01]
         per_seed = ", ".join(f"{k}: {100 * v:.2f}" for k, v in zip(c.seeds, c.values("miou"), strict=True))
-        probes = [e[SEMANTIC_PROBE]["probe/fv_miou"] for e in pretraining_evals(runs, name, seeds).values()
-                  if SEMANTIC_PROBE in e]  # fmt: skip
-        rows.append([f"{100 * ratio:g} %", cell(c.values("miou"), count=True), per_seed or "-", cell(probes),
+        probes = list(semantic_probes(runs, name, seeds).values())
+        rows.append([ratio, cell(c.values("miou"), count=True), per_seed or "-", cell(probes),
                      f"{paper:.2f}"])  # fmt: skip
     return table(["T-MAE mask ratio", "1 % mIoU", "per seed", "semantic probe (FV mIoU)",
                   "the paper (KITTI-360, 1 %)"], rows)  # fmt: skip
@@ -386,16 +396,15 @@ def means(c: Cell) -> tuple[float, float]:
     return 100 * m, 100 * s
 
 
-def differences(a: Cell, b: Cell) -> list[float]:
-    """a's mIoU minus b's in pp, per seed both cells ran (in a's seed order)."""
+def differences(a: Cell, b: Cell) -> dict[int, float]:
+    """Per seed both cells ran: a's mIoU minus b's in pp (each seed is one label set, so the pairs share windows)."""
     theirs = dict(zip(b.seeds, b.values("miou"), strict=True))
-    return [100 * (v - theirs[k]) for k, v in zip(a.seeds, a.values("miou"), strict=True) if k in theirs]
+    return {k: 100 * (v - theirs[k]) for k, v in zip(a.seeds, a.values("miou"), strict=True) if k in theirs}
 
 
 def paired(a: Cell, b: Cell) -> str:
-    """Per seed both cells ran: a's mIoU minus b's (each seed is one label set, so the pairs share windows)."""
-    ours, theirs = dict(zip(a.seeds, a.values("miou"), strict=True)), dict(zip(b.seeds, b.values("miou"), strict=True))
-    return ", ".join(f"seed {k} {100 * (ours[k] - theirs[k]):+.2f} pp" for k in ours if k in theirs) or "no common seed"
+    """``differences`` as text."""
+    return ", ".join(f"seed {k} {g:+.2f} pp" for k, g in differences(a, b).items()) or "no common seed"
 
 
 def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
@@ -418,14 +427,15 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
             say(f"{name} - L1 at 1 % >= 3 pp and above one std (the larger of the two)",
                 m - m1 >= 3 and m - m1 > max(s1, s), f"{m - m1:+.2f} pp; std {s:.2f}, L1 {s1:.2f}; per seed: "
                 f"{paired(cells[name][0.01], cells[L1][0.01])}")  # fmt: skip
-            gains = differences(cells[name][0.01], cells[L1][0.01])
+            gains = list(differences(cells[name][0.01], cells[L1][0.01]).values())
             if len(gains) > 1:  # the other reading: the seeds share label sets, so the spread of the differences
                 g, sg = mean_std(gains)
                 say(f"{name} - L1 at 1 %, paired: the mean per-seed difference >= 3 pp and above the differences' std",
                     g >= 3 and g > sg, f"{g:+.2f} pp, std {sg:.2f} over {len(gains)} seeds")
-        if ready((L1, 0.01), (L2, 0.01), (name, 0.01)):
-            m1, m2, m = (means(cells[arm][0.01])[0] for arm in (L1, L2, name))
-            say(f"L1 <= L2 <= {name} at 1 % (means)", m1 <= m2 <= m, f"{m1:.2f} / {m2:.2f} / {m:.2f}")
+        l2 = MATCHED_L2.get(name, L2)
+        if ready((L1, 0.01), (l2, 0.01), (name, 0.01)):
+            m1, m2, m = (means(cells[arm][0.01])[0] for arm in (L1, l2, name))
+            say(f"L1 <= L2 <= {name} at 1 % (means; L2: {l2})", m1 <= m2 <= m, f"{m1:.2f} / {m2:.2f} / {m:.2f}")
     for name in OWN_STAGES:
         if ready((L1, 0.01), (L2_OWN, 0.01), (name, 0.01)):
             m1, m2, m = (means(cells[arm][0.01])[0] for arm in (L1, L2_OWN, name))
@@ -517,9 +527,7 @@ def tmae_verdicts(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[i
     semantic pathway's own): the semantic probe after pretraining, and the pretraining runs' own 1 % stage, per seed."""
     lines = []
     for variant, setting, baseline in TMAE_VARIANTS:
-        probes = {name: {k: e[SEMANTIC_PROBE]["probe/fv_miou"] for k, e in pretraining_evals(runs, name, seeds).items()
-                         if SEMANTIC_PROBE in e}
-                  for name in (variant, L3_OWN_STAGE)}  # fmt: skip
+        probes = {name: semantic_probes(runs, name, seeds) for name in (variant, L3_OWN_STAGE)}
         common = sorted(set(probes[variant]) & set(probes[L3_OWN_STAGE]))
         ours, theirs = cells[variant][0.01], cells[L3_OWN_STAGE][0.01]
         if not common or not ours.best or not theirs.best:
@@ -527,7 +535,9 @@ def tmae_verdicts(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[i
         probe_better = all(probes[variant][k] > probes[L3_OWN_STAGE][k] for k in common)
         per_seed = ", ".join(f"seed {k}: {100 * probes[variant][k]:.2f} vs {100 * probes[L3_OWN_STAGE][k]:.2f}"
                              for k in common)  # fmt: skip
-        gains = differences(ours, theirs)
+        gains = differences(ours, theirs).values()
+        if not gains:
+            continue
         lines += [f"- T-MAE {setting} teaches the own semantic encoder more than {baseline} (semantic probe higher on "
                   f"every seed): {'holds' if probe_better else '**does not hold**'}. {per_seed}.",
                   f"- T-MAE {setting} serves the 1 % stage better than {baseline} (higher on every seed): "
@@ -637,8 +647,9 @@ def write_page(runs: Path, out: Path, seeds: list[int]) -> list[str]:
              "## Depth (AbsRel) before and after finetuning", "", *depth_table(cells, runs, seeds), "",
              "## Front-view linear probes after pretraining (FV mIoU)", "", *probe_table(runs, seeds), "",
              "## T-MAE mask ratio (the paper's ablation), own semantic encoder, 1 %", "",
-             f"The quickstart with `model.pathway_encoders = \"per_pathway\"`; 0 % is {L2_OWN} (no T-MAE). The paper "
-             "scores with a frozen pretrained DINOv2 on KITTI-360; only the order is comparable.", "",
+             "The quickstart with `model.pathway_encoders = \"per_pathway\"`; at 0 % T-MAE still reconstructs t1 and "
+             f"t2 from an unmasked t0, and the first row is {L2_OWN} (no T-MAE; the paper reports its L2 for both). "
+             "The paper scores with a frozen pretrained DINOv2 on KITTI-360; only the order is comparable.", "",
              *mask_ratio_table(cells, runs, seeds), "",
              "## Convergence at 100 %: validation mIoU at each evaluation", "", *convergence_table(cells, 1.0), "",
              "![mIoU against label fraction](synthetic_study.png)", ""]  # fmt: skip

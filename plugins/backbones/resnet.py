@@ -140,7 +140,8 @@ class ResNetConfig(BaseModel):
     frozen: bool = False  # baselines fine-tune their native encoder; set True for the paper's protocol
     finest_stride: Literal[2, 4, 8] = 8  # 4: also return C2, 2: also C1, for adapters (and a lifting) at that stride
     # Pixels per mask cell. Masking zeroes input pixels, so a cell finer than C5 leaks nothing; it gives a
-    # small image more mask cells (64x192 at 32: 12 cells, at 16: 48) for T-MAE's mask_patch to use.
+    # small image more mask cells (64x192 at 32: 12 cells, at 16: 48) for T-MAE's mask_patch to use. A masked
+    # adapter resizes the mask to coarser maps by nearest, so there a position follows one of its cells.
     mask_granularity: MaskGranularity = MASK_GRANULARITY
 
 
@@ -177,8 +178,8 @@ def letsmap_backbones() -> list[PluginSpec]:
                 "finest_strides": [2, 4, 8],
                 "channels": ARCHS[ResNetConfig().variant].channels(),
                 "channels_by_variant": {v: ARCHS[v].channels() for v in VARIANTS},
-                "mask_granularity": MASK_GRANULARITY,
-                "mask_granularities": get_args(MaskGranularity),
+                "mask_granularity": MASK_GRANULARITY,  # the default config's
+                "mask_granularities": get_args(MaskGranularity),  # what mask_granularity may be set to
                 "variants": VARIANTS,
                 "frozen_by_default": False,
             },
