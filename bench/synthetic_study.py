@@ -108,6 +108,9 @@ ARMS = (
 )
 ARM = {arm.name: arm for arm in ARMS}
 TARGETED = (L3, L3_OWN, L3_PHOTO, L3_OWN_PHOTO, L3_R50, L3_R50_PHOTO)  # LetsMap and variants: issue 23's targets
+# The same pretraining checkpoint finetuned twice at 1 % on the same labelled windows (label sweep, the pretraining
+# run's own stage): only the finetuning's random stream (batch order, flips) differs, so their gap is run noise
+TWICE = ((L3, L3_STAGE), (L3_OWN, L3_OWN_STAGE), (L3_R50, L3_R50_STAGE))
 # The L2 each targeted arm is checked against: the own-encoder model without T-MAE where the arm finetunes as it
 # does (semantic pathway and head); the issue's L2 (one shared encoder) for the rest, which have no such twin
 MATCHED_L2 = {L3_OWN: L2_OWN, L3_R50: L2_OWN}
@@ -372,6 +375,20 @@ def mask_ratio_table(cells: dict[str, dict[float, Cell]], runs: Path, seeds: lis
                      f"{paper:.2f}"])  # fmt: skip
     return table(["T-MAE mask ratio", "1 % mIoU", "per seed", "semantic probe (FV mIoU)",
                   "the paper (KITTI-360, 1 %)"], rows)  # fmt: skip
+
+
+def noise_table(cells: dict[str, dict[float, Cell]]) -> list[str]:
+    """``TWICE``: per seed, the gap between two finetunings of one checkpoint on one label set, and the std of one
+    run that the gaps imply (the RMS gap over sqrt 2)."""
+    rows, gaps = [], []
+    for sweep_arm, stage_arm in TWICE:
+        pair = differences(cells[sweep_arm][0.01], cells[stage_arm][0.01])
+        gaps += pair.values()
+        rows.append([sweep_arm, stage_arm, ", ".join(f"seed {k} {g:+.2f}" for k, g in pair.items()) or "-"])
+    if gaps:
+        noise = math.sqrt(statistics.fmean([g * g for g in gaps]) / 2)
+        rows.append(["one run's std, from every gap above", "", f"{noise:.2f} pp over {len(gaps)} pairs"])
+    return table(["label sweep run", "pretraining run's own stage", "gap (pp)"], rows)
 
 
 def convergence_table(cells: dict[str, dict[float, Cell]], fraction: float) -> list[str]:
@@ -646,6 +663,10 @@ def write_page(runs: Path, out: Path, seeds: list[int]) -> list[str]:
              "## Per class at 100 %", "", *classes_table(cells, 1.0), "",
              "## Depth (AbsRel) before and after finetuning", "", *depth_table(cells, runs, seeds), "",
              "## Front-view linear probes after pretraining (FV mIoU)", "", *probe_table(runs, seeds), "",
+             "## Run noise at 1 %: one checkpoint finetuned twice", "",
+             "The same pretraining checkpoint and labelled windows at 1 %, finetuned by its label sweep and by its "
+             "pretraining run's own stage, which differ only in the random stream (batch order, flips). A gap "
+             "between arms smaller than this noise is not resolved by three seeds.", "", *noise_table(cells), "",
              "## T-MAE mask ratio (the paper's ablation), own semantic encoder, 1 %", "",
              "The quickstart with `model.pathway_encoders = \"per_pathway\"`; at 0 % T-MAE still reconstructs t1 and "
              f"t2 from an unmasked t0, and the first row is {L2_OWN} (no T-MAE; the paper reports its L2 for both). "
