@@ -55,16 +55,17 @@ class Arm:
     pretraining: str | None = None  # the pretraining sweep whose checkpoints the label sweep starts from
     colour: tuple[int, int, int] = (0, 0, 0)  # BGR in the plot
     folder: str | None = None  # the arm of a sweep without a fraction grid (a pretraining run's own 1 % stage)
+    pretraining_folder: str = "base"  # the pretraining sweep's arm whose checkpoints a label sweep starts from
 
     def cell_folder(self, runs: Path, fraction: float) -> Path:
         return runs / self.sweep / (self.folder or arm_folder(fraction))
 
     def pretraining_run(self, runs: Path, seed: int) -> Path:
-        """The pretraining run seed ``seed`` starts from: a stage arm's own run, else the sweep's ``base`` arm."""
+        """The pretraining run seed ``seed`` starts from: a stage arm's own run, else ``pretraining_folder``'s."""
         if self.pretraining is None:
             raise ValueError(f"{self.name} has no pretraining")
         own = self.sweep == self.pretraining and self.folder is not None
-        return runs / self.pretraining / (self.folder if own else "base") / f"seed{seed}"
+        return runs / self.pretraining / (self.folder if own else self.pretraining_folder) / f"seed{seed}"
 
 
 L3, L3_STAGE, L3_ALL, L3_BOTH = ("LetsMap (L3)", "L3, its pretraining runs' own 1 % stage", "L3, everything trains",
@@ -77,8 +78,9 @@ L3_PHOTO, L3_OWN_PHOTO = ("L3, everything trains, photometric loss kept",
 L3_R50 = "L3, own semantic encoder, T-MAE mask ratio 0.5"
 L3_R50_STAGE = f"{L3_R50}: its pretraining runs' own 1 % stage"
 L3_R50_PHOTO = f"{L3_R50}, everything trains, photometric loss kept"
+L3_R0 = "L3, own semantic encoder, T-MAE mask ratio 0"
 L3_P16_STAGE = "L3, own semantic encoder, T-MAE mask patch 16: its pretraining runs' own 1 % stage"
-L3_R0_STAGE, L3_R25_STAGE, L3_R90_STAGE = (f"L3, own semantic encoder, T-MAE mask ratio {r}: its pretraining runs' "
+L3_R0_STAGE, L3_R25_STAGE, L3_R90_STAGE = (f"L3, own semantic encoder, T-MAE mask ratio {r:g}: its pretraining runs' "
                                            "own 1 % stage" for r in (0.0, 0.25, 0.9))  # fmt: skip
 L2, L1, SKYEYE, POBEV = "geometric pathway only (L2)", "no pretraining (L1)", "SkyEye-style", "PoBEV-style"
 L2_OWN = "L2, semantic pathway with an encoder of its own: its pretraining runs' own 1 % stage"
@@ -97,6 +99,8 @@ ARMS = (
     Arm(L3_R50_STAGE, "pretrain_l3_own_ratio50", (0.01,), "pretrain_l3_own_ratio50", (90, 180, 255), folder="base"),
     Arm(L3_R50_PHOTO, "labels_l3_own_ratio50_photometric", (0.01,), "pretrain_l3_own_ratio50", (60, 0, 110)),
     Arm(L3_P16_STAGE, "pretrain_l3_own_patch16", (0.01,), "pretrain_l3_own_patch16", (150, 150, 255), folder="base"),
+    Arm(L3_R0, "labels_l3_own_ratio0", LOW, "pretrain_l3_own_mask_ratio", (0, 60, 0),
+        pretraining_folder="mask_ratio=0.0"),
     *(Arm(name, "pretrain_l3_own_mask_ratio", (0.01,), "pretrain_l3_own_mask_ratio", colour, folder=f"mask_ratio={r}")
       for name, r, colour in ((L3_R0_STAGE, 0.0, (230, 235, 255)), (L3_R25_STAGE, 0.25, (200, 220, 255)),
                               (L3_R90_STAGE, 0.9, (0, 90, 180)))),
@@ -107,13 +111,14 @@ ARMS = (
     Arm(POBEV, "labels_pobev", colour=(40, 140, 200)),
 )
 ARM = {arm.name: arm for arm in ARMS}
-TARGETED = (L3, L3_OWN, L3_PHOTO, L3_OWN_PHOTO, L3_R50, L3_R50_PHOTO)  # LetsMap and variants: issue 23's targets
+# LetsMap and the variants checked against issue 23's targets
+TARGETED = (L3, L3_OWN, L3_PHOTO, L3_OWN_PHOTO, L3_R50, L3_R50_PHOTO, L3_R0, L3_R0_STAGE)
 # The same pretraining checkpoint finetuned twice at 1 % on the same labelled windows (label sweep, the pretraining
 # run's own stage): only the finetuning's random stream (batch order, flips) differs, so their gap is run noise
-TWICE = ((L3, L3_STAGE), (L3_OWN, L3_OWN_STAGE), (L3_R50, L3_R50_STAGE))
+TWICE = ((L3, L3_STAGE), (L3_OWN, L3_OWN_STAGE), (L3_R50, L3_R50_STAGE), (L3_R0, L3_R0_STAGE))
 # The L2 each targeted arm is checked against: the own-encoder model without T-MAE where the arm finetunes as it
 # does (semantic pathway and head); the issue's L2 (one shared encoder) for the rest, which have no such twin
-MATCHED_L2 = {L3_OWN: L2_OWN, L3_R50: L2_OWN}
+MATCHED_L2 = {L3_OWN: L2_OWN, L3_R50: L2_OWN, L3_R0: L2_OWN, L3_R0_STAGE: L2_OWN}
 # The pretraining runs' own 1 % stages of the own-encoder model with T-MAE, against L2_OWN: the same model and
 # schedule without T-MAE, so L2_OWN -> these isolates what T-MAE adds (the paper's L2 -> L3)
 OWN_STAGES = (L3_OWN_STAGE, L3_R0_STAGE, L3_R25_STAGE, L3_R50_STAGE, L3_R90_STAGE, L3_P16_STAGE, L3_PIXELS)
@@ -123,6 +128,7 @@ MASK_RATIOS = {"no T-MAE (L2)": (L2_OWN, 27.75), "0 %": (L3_R0_STAGE, 27.75), "2
 # T-MAE settings measured against the own-encoder quickstart's (the paper's: normalised pixels, 75 %, 32 px patches)
 TMAE_VARIANTS = ((L3_PIXELS, "on pixels", "on per-patch normalised pixels"),
                  (L3_R50_STAGE, "hiding 50 % of the mask patches", "the paper's 75 %"),
+                 (L3_R0_STAGE, "masking nothing (t1, t2 from an unmasked t0)", "the paper's 75 %"),
                  (L3_P16_STAGE, "with 16 px mask patches", "with 32 px ones"))  # fmt: skip
 
 
@@ -453,7 +459,7 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
         if ready((L1, 0.01), (l2, 0.01), (name, 0.01)):
             m1, m2, m = (means(cells[arm][0.01])[0] for arm in (L1, l2, name))
             say(f"L1 <= L2 <= {name} at 1 % (means; L2: {l2})", m1 <= m2 <= m, f"{m1:.2f} / {m2:.2f} / {m:.2f}")
-    for name in OWN_STAGES:
+    for name in (name for name in OWN_STAGES if name not in TARGETED):  # a targeted one was checked above
         if ready((L1, 0.01), (L2_OWN, 0.01), (name, 0.01)):
             m1, m2, m = (means(cells[arm][0.01])[0] for arm in (L1, L2_OWN, name))
             say(f"L1 <= L2 with an encoder of its own <= {name} at 1 % (means; the same model and schedule without "
