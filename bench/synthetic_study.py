@@ -489,7 +489,7 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
             "L3 with everything trainable >= L1", ma >= m1 if m1 > m3 else None,
             f"{ma:.2f} vs L1 {m1:.2f}, L3 {m3:.2f} (L1 - L3 {m1 - m3:+.2f} pp, everything trainable - L3 "
             f"{ma - m3:+.2f} pp); per seed against L1: {paired(cells[L3_ALL][f], cells[L1][f])}", "L1 does not lead")
-    for name in (L3_STAGE, L3_OWN_STAGE):  # these runs are the quickstart recipe (and it with an own encoder)
+    for name in (L3_STAGE, L3_OWN_STAGE, L3_R0_STAGE):  # the quickstart recipe (and it with an own encoder)
         c = cells[name][0.01]
         margins = [(k, 100 * (run["miou"] - refs[PRIOR]["miou"]), 100 * run["iou/car"])
                    for k, run, refs in zip(c.seeds, c.final, c.references, strict=True) if PRIOR in refs]  # fmt: skip
