@@ -8,9 +8,9 @@ pretraining runs (the L3 runs' own 1 % stage is a row too), LetsMap (L3), L3 wit
 at 1 / 5 / 10 %, L3 with T-MAE training the encoder too, L3 whose semantic pathway has an encoder of its
 own, and both L3s with everything trainable and the photometric loss kept in finetuning, each at
 1 / 5 / 10 % (pretraining first), the own-encoder pretraining runs' own 1 % stage and those with other T-MAE
-settings (pixels as the target; the paper's mask ratios 0 / 0.25 / 0.5 / 0.9, 0.5 also finetuned at 1 / 5 / 10 %
-and with everything trainable at 1 %; 16 px mask patches), L2 at 1 % (and with the own encoder), no pretraining
-(L1), SkyEye-style pretraining and finetuning, PoBEV-style.
+settings (pixels as the target; the paper's mask ratios 0 / 0.25 / 0.5 / 0.9, 0 and 0.5 also finetuned at
+1 / 5 / 10 %, 0.5 with everything trainable at 1 %, 0 with one shared encoder; 16 px mask patches), L2 at 1 %
+(and with the own encoder), no pretraining (L1), SkyEye-style pretraining and finetuning, PoBEV-style.
 Without ``--run`` the page is written from the runs on disk. Each labelled cell is one finetuning run at
 1 / 5 / 10 / 100 % of the labels for the paper's 100 / 80 / 50 / 20 epochs; its score is its best evaluation
 (the one that picks ``best.safetensors``), and the final one is tabulated too. The majority prior is each
@@ -79,6 +79,7 @@ L3_R50 = "L3, own semantic encoder, T-MAE mask ratio 0.5"
 L3_R50_STAGE = f"{L3_R50}: its pretraining runs' own 1 % stage"
 L3_R50_PHOTO = f"{L3_R50}, everything trains, photometric loss kept"
 L3_R0 = "L3, own semantic encoder, T-MAE mask ratio 0"
+L3_R0_SHARED_STAGE = "L3, T-MAE mask ratio 0: its pretraining runs' own 1 % stage"
 L3_P16_STAGE = "L3, own semantic encoder, T-MAE mask patch 16: its pretraining runs' own 1 % stage"
 L3_R0_STAGE, L3_R25_STAGE, L3_R90_STAGE = (f"L3, own semantic encoder, T-MAE mask ratio {r:g}: its pretraining runs' "
                                            "own 1 % stage" for r in (0.0, 0.25, 0.9))  # fmt: skip
@@ -99,6 +100,7 @@ ARMS = (
     Arm(L3_R50_STAGE, "pretrain_l3_own_ratio50", (0.01,), "pretrain_l3_own_ratio50", (90, 180, 255), folder="base"),
     Arm(L3_R50_PHOTO, "labels_l3_own_ratio50_photometric", (0.01,), "pretrain_l3_own_ratio50", (60, 0, 110)),
     Arm(L3_P16_STAGE, "pretrain_l3_own_patch16", (0.01,), "pretrain_l3_own_patch16", (150, 150, 255), folder="base"),
+    Arm(L3_R0_SHARED_STAGE, "pretrain_l3_ratio0", (0.01,), "pretrain_l3_ratio0", (255, 200, 120), folder="base"),
     Arm(L3_R0, "labels_l3_own_ratio0", LOW, "pretrain_l3_own_mask_ratio", (0, 60, 0),
         pretraining_folder="mask_ratio=0.0"),
     *(Arm(name, "pretrain_l3_own_mask_ratio", (0.01,), "pretrain_l3_own_mask_ratio", colour, folder=f"mask_ratio={r}")
@@ -125,11 +127,13 @@ OWN_STAGES = (L3_OWN_STAGE, L3_R0_STAGE, L3_R25_STAGE, L3_R50_STAGE, L3_R90_STAG
 # the paper's mask-ratio ablation (Tab. 5: KITTI-360, 1 % of the labels, DINOv2): ratio -> (arm, the paper's mIoU)
 MASK_RATIOS = {"no T-MAE (L2)": (L2_OWN, 27.75), "0 %": (L3_R0_STAGE, 27.75), "25 %": (L3_R25_STAGE, 27.87),
                "50 %": (L3_R50_STAGE, 28.22), "75 %": (L3_OWN_STAGE, 28.96), "90 %": (L3_R90_STAGE, 27.31)}  # fmt: skip
-# T-MAE settings measured against the own-encoder quickstart's (the paper's: normalised pixels, 75 %, 32 px patches)
-TMAE_VARIANTS = ((L3_PIXELS, "on pixels", "on per-patch normalised pixels"),
-                 (L3_R50_STAGE, "hiding 50 % of the mask patches", "the paper's 75 %"),
-                 (L3_R0_STAGE, "masking nothing (t1, t2 from an unmasked t0)", "the paper's 75 %"),
-                 (L3_P16_STAGE, "with 16 px mask patches", "with 32 px ones"))  # fmt: skip
+# T-MAE settings, each against the quickstart's (the paper's: normalised pixels, 75 %, 32 px patches) with the same
+# encoders: (arm, its setting, the quickstart arm, the quickstart's setting)
+TMAE_VARIANTS = ((L3_PIXELS, "on pixels", L3_OWN_STAGE, "on per-patch normalised pixels"),
+                 (L3_R50_STAGE, "hiding 50 % of the mask patches", L3_OWN_STAGE, "the paper's 75 %"),
+                 (L3_R0_STAGE, "masking nothing (t1, t2 from an unmasked t0)", L3_OWN_STAGE, "the paper's 75 %"),
+                 (L3_R0_SHARED_STAGE, "masking nothing, one shared encoder", L3_STAGE, "the paper's 75 %"),
+                 (L3_P16_STAGE, "with 16 px mask patches", L3_OWN_STAGE, "with 32 px ones"))  # fmt: skip
 
 
 def arm_folder(fraction: float) -> str:
@@ -546,22 +550,22 @@ def pretraining_verdicts(
 
 
 def tmae_verdicts(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int]) -> list[str]:
-    """Each T-MAE setting of ``TMAE_VARIANTS`` against the own-encoder quickstart's (both with an encoder of the
-    semantic pathway's own): the semantic probe after pretraining, and the pretraining runs' own 1 % stage, per seed."""
+    """Each T-MAE setting of ``TMAE_VARIANTS`` against the quickstart's with the same encoders: the semantic probe
+    after pretraining, and the pretraining runs' own 1 % stage, per seed."""
     lines = []
-    for variant, setting, baseline in TMAE_VARIANTS:
-        probes = {name: semantic_probes(runs, name, seeds) for name in (variant, L3_OWN_STAGE)}
-        common = sorted(set(probes[variant]) & set(probes[L3_OWN_STAGE]))
-        ours, theirs = cells[variant][0.01], cells[L3_OWN_STAGE][0.01]
+    for variant, setting, quickstart, baseline in TMAE_VARIANTS:
+        probes = {name: semantic_probes(runs, name, seeds) for name in (variant, quickstart)}
+        common = sorted(set(probes[variant]) & set(probes[quickstart]))
+        ours, theirs = cells[variant][0.01], cells[quickstart][0.01]
         if not common or not ours.best or not theirs.best:
             continue
-        probe_better = all(probes[variant][k] > probes[L3_OWN_STAGE][k] for k in common)
-        per_seed = ", ".join(f"seed {k}: {100 * probes[variant][k]:.2f} vs {100 * probes[L3_OWN_STAGE][k]:.2f}"
+        probe_better = all(probes[variant][k] > probes[quickstart][k] for k in common)
+        per_seed = ", ".join(f"seed {k}: {100 * probes[variant][k]:.2f} vs {100 * probes[quickstart][k]:.2f}"
                              for k in common)  # fmt: skip
         gains = differences(ours, theirs).values()
         if not gains:
             continue
-        lines += [f"- T-MAE {setting} teaches the own semantic encoder more than {baseline} (semantic probe higher on "
+        lines += [f"- T-MAE {setting} teaches the semantic pathway more than {baseline} (semantic probe higher on "
                   f"every seed): {'holds' if probe_better else '**does not hold**'}. {per_seed}.",
                   f"- T-MAE {setting} serves the 1 % stage better than {baseline} (higher on every seed): "
                   f"{'holds' if all(g > 0 for g in gains) else '**does not hold**'}. {means(ours)[0]:.2f} vs "
