@@ -104,7 +104,7 @@ ARMS = (
     Arm(L3_R0, "labels_l3_own_ratio0", LOW, "pretrain_l3_own_mask_ratio", (0, 60, 0),
         pretraining_folder="mask_ratio=0.0"),
     *(Arm(name, "pretrain_l3_own_mask_ratio", (0.01,), "pretrain_l3_own_mask_ratio", colour, folder=f"mask_ratio={r}")
-      for name, r, colour in ((L3_R0_STAGE, 0.0, (230, 235, 255)), (L3_R25_STAGE, 0.25, (200, 220, 255)),
+      for name, r, colour in ((L3_R0_STAGE, 0.0, (60, 130, 0)), (L3_R25_STAGE, 0.25, (130, 160, 230)),
                               (L3_R90_STAGE, 0.9, (0, 90, 180)))),
     Arm(L2, "labels_l2", (0.01,), "pretrain_l2", (40, 160, 40)),
     Arm(L2_OWN, "pretrain_l2_own", (0.01,), "pretrain_l2_own", (100, 200, 100), folder="base"),
