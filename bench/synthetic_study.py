@@ -8,9 +8,10 @@ pretraining runs (the L3 runs' own 1 % stage is a row too), LetsMap (L3), L3 wit
 at 1 / 5 / 10 %, L3 with T-MAE training the encoder too, L3 whose semantic pathway has an encoder of its
 own, and both L3s with everything trainable and the photometric loss kept in finetuning, each at
 1 / 5 / 10 % (pretraining first), the own-encoder pretraining runs' own 1 % stage and those with other T-MAE
-settings (pixels as the target; the paper's mask ratios 0 / 0.25 / 0.5 / 0.9, 0 and 0.5 also finetuned at
-1 / 5 / 10 %, 0.5 with everything trainable at 1 %, 0 with one shared encoder; 16 px mask patches), L2 at 1 %
-(and with the own encoder), no pretraining (L1), SkyEye-style pretraining and finetuning, PoBEV-style.
+settings (pixels as the target; the paper's mask ratios 0 / 0.25 / 0.5 / 0.9, 0 also finetuned at
+1 / 5 / 10 / 100 % and 0.5 at 1 / 5 / 10 %, 0.5 with everything trainable at 1 %, 0 with one shared encoder;
+16 px mask patches), L2 at 1 % (and with the own encoder), no pretraining (L1), SkyEye-style pretraining and
+finetuning, PoBEV-style.
 Without ``--run`` the page is written from the runs on disk. Each labelled cell is one finetuning run at
 1 / 5 / 10 / 100 % of the labels for the paper's 100 / 80 / 50 / 20 epochs; its score is its best evaluation
 (the one that picks ``best.safetensors``), and the final one is tabulated too. The majority prior is each
@@ -101,7 +102,7 @@ ARMS = (
     Arm(L3_R50_PHOTO, "labels_l3_own_ratio50_photometric", (0.01,), "pretrain_l3_own_ratio50", (60, 0, 110)),
     Arm(L3_P16_STAGE, "pretrain_l3_own_patch16", (0.01,), "pretrain_l3_own_patch16", (150, 150, 255), folder="base"),
     Arm(L3_R0_SHARED_STAGE, "pretrain_l3_ratio0", (0.01,), "pretrain_l3_ratio0", (255, 200, 120), folder="base"),
-    Arm(L3_R0, "labels_l3_own_ratio0", LOW, "pretrain_l3_own_mask_ratio", (0, 60, 0),
+    Arm(L3_R0, "labels_l3_own_ratio0", FRACTIONS, "pretrain_l3_own_mask_ratio", (0, 60, 0),
         pretraining_folder="mask_ratio=0.0"),
     *(Arm(name, "pretrain_l3_own_mask_ratio", (0.01,), "pretrain_l3_own_mask_ratio", colour, folder=f"mask_ratio={r}")
       for name, r, colour in ((L3_R0_STAGE, 0.0, (60, 130, 0)), (L3_R25_STAGE, 0.25, (130, 160, 230)),
