@@ -37,7 +37,7 @@ finetuning masking is off (the paper) and a mask is an error. ``predict_bev`` ne
 from __future__ import annotations
 
 import copy
-from collections.abc import Collection
+from collections.abc import Collection, Iterable
 from contextlib import nullcontext
 from dataclasses import replace
 from typing import Any, Literal
@@ -114,6 +114,11 @@ class GeometricPathway(Pathway):
 
 
 OWN_ENCODER = "semantic.backbone."  # the state-dict prefix of the semantic pathway's own backbone (per_pathway)
+
+
+def holds_own_encoder(keys: Iterable[str]) -> bool:
+    """Whether state-dict ``keys`` include the semantic pathway's own backbone (``OWN_ENCODER``)."""
+    return any(key.startswith(OWN_ENCODER) for key in keys)
 
 
 class SemanticPathway(Pathway):

@@ -17,7 +17,7 @@ from letsmap.backbone import Backbone
 from letsmap.commands.context import plugins_loaded
 from letsmap.deploy.outputs import check_output
 from letsmap.engine.checkpoint import CheckpointError, is_run_checkpoint, load_checkpoint
-from letsmap.model import OWN_ENCODER
+from letsmap.model import holds_own_encoder
 from letsmap.recipe import apply_overrides
 from letsmap.registry import UnknownKindError
 from letsmap.weights import CheckpointMismatchError, is_letsmap_backbone_file, load_matching
@@ -93,7 +93,7 @@ def _run_checkpoint_backbone(source: Path) -> tuple[dict[str, Any], dict[str, Te
     except CheckpointError as error:
         typer.echo(str(error), err=True)
         raise typer.Exit(1) from None
-    if any(k.startswith(OWN_ENCODER) for k in checkpoint.model):
+    if holds_own_encoder(checkpoint.model):
         typer.echo(
             f"{source}: this run's semantic pathway has an encoder of its own (model.pathway_encoders = "
             "'per_pathway') beside the geometric one; a backbone file holds one encoder, so which to write is "

@@ -76,7 +76,7 @@ from letsmap.engine.run_folder import RANK_CHECK, RunFolder, RunFolderError, Run
 from letsmap.engine.stage_loop import StageLoop, StageState
 from letsmap.engine.step_hooks import stage_hooks
 from letsmap.engine.sync_batchnorm import synchronise_batchnorm
-from letsmap.model import OWN_ENCODER
+from letsmap.model import holds_own_encoder
 from letsmap.parts import run_pretexts
 from letsmap.plugin_manager import LoadedPlugins
 from letsmap.recipe import StageRecipe
@@ -154,7 +154,7 @@ def load_model_keys(model: nn.Module, checkpoint: Checkpoint, prefixes: Sequence
             f"{checkpoint.path}: {len(mismatched)} weights have other shapes than this recipe's model's (e.g. "
             f"{'; '.join(mismatched[:3])}); was it written by a run of another recipe?"
         )
-    has_own = [any(k.startswith(OWN_ENCODER) for k in keys) for keys in (own, state)]
+    has_own = [holds_own_encoder(keys) for keys in (own, state)]
     if not prefixes and has_own == [True, False]:
         raise RecipeRunError(
             f"{checkpoint.path}: this model's semantic pathway has an encoder of its own "
