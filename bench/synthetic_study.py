@@ -61,12 +61,18 @@ class Arm:
     def cell_folder(self, runs: Path, fraction: float) -> Path:
         return runs / self.sweep / (self.folder or arm_folder(fraction))
 
-    def pretraining_run(self, runs: Path, seed: int) -> Path:
-        """The pretraining run seed ``seed`` starts from: a stage arm's own run, else ``pretraining_folder``'s."""
+    @property
+    def pretraining_arm(self) -> Path:
+        """The pretraining sweep's arm folder (relative to the runs) its seeds start from: a stage arm's own run,
+        else ``pretraining_folder``."""
         if self.pretraining is None:
             raise ValueError(f"{self.name} has no pretraining")
         own = self.sweep == self.pretraining and self.folder is not None
-        return runs / self.pretraining / (self.folder if own else self.pretraining_folder) / f"seed{seed}"
+        return Path(self.pretraining) / (self.folder if own else self.pretraining_folder)
+
+    def pretraining_run(self, runs: Path, seed: int) -> Path:
+        """The pretraining run seed ``seed`` starts from."""
+        return runs / self.pretraining_arm / f"seed{seed}"
 
 
 L3, L3_STAGE, L3_ALL, L3_BOTH = ("LetsMap (L3)", "L3, its pretraining runs' own 1 % stage", "L3, everything trains",
@@ -352,7 +358,7 @@ def probed_pretrainings() -> dict[Path, str]:
     first: dict[Path, str] = {}
     for arm in ARMS:
         if arm.pretraining is not None and arm.name != SKYEYE:
-            first.setdefault(arm.pretraining_run(Path(), 0).parent, arm.name)
+            first.setdefault(arm.pretraining_arm, arm.name)
     return first
 
 
@@ -424,10 +430,11 @@ def means(c: Cell) -> tuple[float, float]:
     return 100 * m, 100 * s
 
 
-def differences(a: Cell, b: Cell) -> dict[int, float]:
-    """Per seed both cells ran: a's mIoU minus b's in pp (each seed is one label set, so the pairs share windows)."""
-    theirs = dict(zip(b.seeds, b.values("miou"), strict=True))
-    return {k: 100 * (v - theirs[k]) for k, v in zip(a.seeds, a.values("miou"), strict=True) if k in theirs}
+def differences(a: Cell, b: Cell, which: str = "best") -> dict[int, float]:
+    """Per seed both cells ran: a's mIoU minus b's in pp, of the ``which`` evaluation (each seed is one label set,
+    so the pairs share windows)."""
+    theirs = dict(zip(b.seeds, b.values("miou", which), strict=True))
+    return {k: 100 * (v - theirs[k]) for k, v in zip(a.seeds, a.values("miou", which), strict=True) if k in theirs}
 
 
 def paired(a: Cell, b: Cell) -> str:
@@ -446,6 +453,13 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
     def ready(*pairs: tuple[str, float]) -> bool:
         return all(cells.get(name, {}).get(f) is not None and cells[name][f].best for name, f in pairs)
 
+    def ordered(name: str, l2: str, claim: str, per_seed: bool = False) -> None:
+        """L1 <= l2 <= name at 1 % (means), with ``name`` against ``l2`` per seed if asked."""
+        if ready((L1, 0.01), (l2, 0.01), (name, 0.01)):
+            m1, m2, m = (means(cells[arm][0.01])[0] for arm in (L1, l2, name))
+            against = f"; against that L2 per seed: {paired(cells[name][0.01], cells[l2][0.01])}" if per_seed else ""
+            say(claim, m1 <= m2 <= m, f"{m1:.2f} / {m2:.2f} / {m:.2f}{against}")
+
     for name in TARGETED:  # issue 23's 1 % targets, for LetsMap and for each variant that keeps depth
         if ready((name, 0.01), (L1, 1.0)):
             (m, _), (m1, _) = means(cells[name][0.01]), means(cells[L1][1.0])
@@ -461,15 +475,10 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
                 say(f"{name} - L1 at 1 %, paired: the mean per-seed difference >= 3 pp and above the differences' std",
                     g >= 3 and g > sg, f"{g:+.2f} pp, std {sg:.2f} over {len(gains)} seeds")
         l2 = MATCHED_L2.get(name, L2)
-        if ready((L1, 0.01), (l2, 0.01), (name, 0.01)):
-            m1, m2, m = (means(cells[arm][0.01])[0] for arm in (L1, l2, name))
-            say(f"L1 <= L2 <= {name} at 1 % (means; L2: {l2})", m1 <= m2 <= m, f"{m1:.2f} / {m2:.2f} / {m:.2f}")
+        ordered(name, l2, f"L1 <= L2 <= {name} at 1 % (means; L2: {l2})")
     for name in (name for name in OWN_STAGES if name not in TARGETED):  # a targeted one was checked above
-        if ready((L1, 0.01), (L2_OWN, 0.01), (name, 0.01)):
-            m1, m2, m = (means(cells[arm][0.01])[0] for arm in (L1, L2_OWN, name))
-            say(f"L1 <= L2 with an encoder of its own <= {name} at 1 % (means; the same model and schedule without "
-                f"T-MAE as L2)", m1 <= m2 <= m, f"{m1:.2f} / {m2:.2f} / {m:.2f}; against that L2 per seed: "
-                f"{paired(cells[name][0.01], cells[L2_OWN][0.01])}")  # fmt: skip
+        ordered(name, L2_OWN, f"L1 <= L2 with an encoder of its own <= {name} at 1 % (means; the same model and "
+                "schedule without T-MAE as L2)", per_seed=True)
     below = [f"{name} {100 * f:g} % seed {k}: {100 * run['miou']:.2f} <= {100 * refs[PRIOR]['miou']:.2f}"
              for name, by_fraction in cells.items() for f, c in by_fraction.items()
              for k, run, refs in zip(c.seeds, c.best, c.references, strict=True)
@@ -502,10 +511,7 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
             all(m >= 8 and car > 5 for _, m, car in margins) if margins else None,
             ", ".join(f"seed {k}: prior {m:+.2f} pp, car {car:.2f}" for k, m, car in margins))
     if ready((L3_OWN_STAGE, 0.01), (L3_STAGE, 0.01)):
-        final = {name: dict(zip(cells[name][0.01].seeds, cells[name][0.01].final, strict=True))
-                 for name in (L3_OWN_STAGE, L3_STAGE)}  # fmt: skip
-        gains = {k: 100 * (run["miou"] - final[L3_STAGE][k]["miou"]) for k, run in final[L3_OWN_STAGE].items()
-                 if k in final[L3_STAGE]}  # fmt: skip
+        gains = differences(cells[L3_OWN_STAGE][0.01], cells[L3_STAGE][0.01], "final")
         say("the quickstart with an encoder of the semantic pathway's own beats it at 1 % on every seed (final)",
             all(g > 0 for g in gains.values()), ", ".join(f"seed {k} {g:+.2f} pp" for k, g in gains.items()))
     if ready((L3, 0.01), (SKYEYE, 0.01), (POBEV, 0.01)):
@@ -558,14 +564,12 @@ def tmae_verdicts(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[i
         probes = {name: semantic_probes(runs, name, seeds) for name in (variant, quickstart)}
         common = sorted(set(probes[variant]) & set(probes[quickstart]))
         ours, theirs = cells[variant][0.01], cells[quickstart][0.01]
-        if not common or not ours.best or not theirs.best:
+        gains = differences(ours, theirs).values()
+        if not common or not gains:
             continue
         probe_better = all(probes[variant][k] > probes[quickstart][k] for k in common)
         per_seed = ", ".join(f"seed {k}: {100 * probes[variant][k]:.2f} vs {100 * probes[quickstart][k]:.2f}"
                              for k in common)  # fmt: skip
-        gains = differences(ours, theirs).values()
-        if not gains:
-            continue
         lines += [f"- T-MAE {setting} teaches the semantic pathway more than {baseline} (semantic probe higher on "
                   f"every seed): {'holds' if probe_better else '**does not hold**'}. {per_seed}.",
                   f"- T-MAE {setting} serves the 1 % stage better than {baseline} (higher on every seed): "
