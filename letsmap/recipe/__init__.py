@@ -10,11 +10,13 @@ replace; ``unset = ["stages.finetune.init_from"]`` removes inherited keys first.
 overrides are applied after merging, values parsed as TOML.
 
 The package is split by concern: ``schema`` (the sections and the recipe model), ``files`` (reading one
-file), ``composition`` (``extends``), ``overrides`` (``--set``) and ``validation`` (strict validation with
-one report); the names below are the ones the rest of LetsMap and plugins import.
+file), ``composition`` (``extends``), ``overrides`` (``--set``), ``validation`` (strict validation with
+one report) and ``drift`` (a finished run's recipe against the current one); the names below are the ones
+the rest of LetsMap and plugins import.
 """
 
 from letsmap.recipe.composition import deep_merge, load_raw, merge_stages, remove_inherited
+from letsmap.recipe.drift import describe_differences, recipe_differences
 from letsmap.recipe.files import RECIPE_SUFFIXES, RecipeError, read_recipe_file
 from letsmap.recipe.overrides import apply_overrides, list_index, parse_override
 from letsmap.recipe.schema import (
@@ -50,7 +52,7 @@ __all__ = [
     "BEST_METRICS", "LOWER_IS_BETTER", "MAX_LR", "MAX_NAME_LENGTH", "MAX_NESTING", "MAX_SEED", "PATHWAY_STRIDES",
     "RECIPE_SUFFIXES", "LabelsConfig", "LoadedRecipe", "ModelRecipeBase", "OptimizerConfig", "RecipeError",
     "RuntimeConfig", "ScheduleConfig", "StageRecipe", "Strict", "VoxelGridConfig", "apply_overrides", "deep_merge",
-    "describe_errors", "kind_shorthand", "list_index", "load_raw", "load_recipe", "merge_stages", "parse_override",
-    "read_recipe_file", "recipe_model", "recipe_schema", "recipe_value_problems", "remove_inherited", "slot_union",
-    "validate_recipe",
+    "describe_differences", "describe_errors", "kind_shorthand", "list_index", "load_raw", "load_recipe",
+    "merge_stages", "parse_override", "read_recipe_file", "recipe_differences", "recipe_model", "recipe_schema",
+    "recipe_value_problems", "remove_inherited", "slot_union", "validate_recipe",
 ]  # fmt: skip

@@ -1,0 +1,51 @@
+"""What differs between the recipe a finished run was made with and the one that would make it now.
+
+A sweep or a study reuses a finished run only while its recipe resolves as it did: a base recipe it
+extends may have changed since (the quickstart's defaults, say), and override strings alone cannot see
+that. The run's ``recipe.json`` is read through the current schema first, so a field added since with a
+default the run had is not a difference, while one whose value the run did not have is.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+from letsmap.recipe.files import RecipeError
+from letsmap.recipe.validation import validate_recipe
+from letsmap.registry import Registry
+
+MAX_LISTED = 6  # differences named in one message; the count says how many more
+
+
+def _leaves(data: Any, where: str = "") -> Iterator[tuple[str, Any]]:
+    """Every leaf value of a resolved recipe with its dotted path (lists indexed: ``stages.0.epochs``)."""
+    items = data.items() if isinstance(data, Mapping) else enumerate(data) if isinstance(data, list) else None
+    if items is None:
+        yield where, data
+        return
+    for key, child in items:
+        yield from _leaves(child, f"{where}.{key}".lstrip("."))
+
+
+def recipe_differences(stored: Mapping[str, Any], resolved: Mapping[str, Any], registry: Registry,
+                       source: Path | str = "recipe.json") -> list[str]:
+    """``"path: A (the run), B (now)"`` for each leaf where a run's stored recipe and ``resolved`` (a recipe's
+    ``model_dump(mode="json")``) differ, the stored one read through the current schema; empty when the same
+    recipe. A stored recipe the schema no longer takes is one difference naming why."""
+    try:
+        current = validate_recipe(dict(stored), registry, source).model_dump(mode="json")
+    except RecipeError as error:
+        return [f"{source} no longer validates: {'; '.join(error.problems)}"]
+    before, now = dict(_leaves(current)), dict(_leaves(dict(resolved)))
+    missing = object()
+    return [f"{path}: {before.get(path, '(absent)')!r} (the run), {now.get(path, '(absent)')!r} (now)"
+            for path in sorted({*before, *now}) if before.get(path, missing) != now.get(path, missing)]
+
+
+def describe_differences(differences: list[str]) -> str:
+    """The first ``MAX_LISTED`` differences joined, with how many more there are."""
+    shown = "; ".join(differences[:MAX_LISTED])
+    more = len(differences) - MAX_LISTED
+    return shown + (f"; and {more} more" if more > 0 else "")
