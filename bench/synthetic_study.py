@@ -3,15 +3,14 @@
     python bench/synthetic_study.py --run [--seeds 0 1 2] [--runs runs/synthetic] [--out docs/results]
 
 ``--run`` runs, for the chosen seeds, every sweep of ``recipes/synthetic`` the page reads, in the order
-their checkpoints need (a finished run is skipped, so an interrupted study resumes): the L3 and L2
-pretraining runs (the L3 runs' own 1 % stage is a row too), LetsMap (L3), L3 with everything trainable
-at 1 / 5 / 10 %, L3 with T-MAE training the encoder too, L3 whose semantic pathway has an encoder of its
-own, and both L3s with everything trainable and the photometric loss kept in finetuning, each at
-1 / 5 / 10 % (pretraining first), the own-encoder pretraining runs' own 1 % stage and those with other T-MAE
-settings (pixels as the target; the paper's mask ratios 0 / 0.25 / 0.5 / 0.9, 0 also finetuned at
-1 / 5 / 10 / 100 % and 0.5 at 1 / 5 / 10 %, 0.5 with everything trainable at 1 %, 0 with one shared encoder;
-16 px mask patches), L2 at 1 % (and with the own encoder), no pretraining (L1), SkyEye-style pretraining and
-finetuning, PoBEV-style.
+their checkpoints need (a finished run is skipped while its recipe is what the sweep resolves to now, so an
+interrupted study resumes): LetsMap (L3) as the quickstart has it (an encoder of the semantic pathway's own,
+T-MAE mask ratio 0) at 1 / 5 / 10 / 100 % and its pretraining runs' own 1 % stage, L2 (the same without T-MAE)
+and L1 (the same from scratch); L3 with the paper's T-MAE settings (one shared encoder, ratio 0.75) with its
+own L1 and L2, from its checkpoints everything trainable (and with the photometric loss kept), and pretrained
+with T-MAE training the encoder too, or at ratio 0; with the own encoder, the paper's ratio 0.75 (also
+everything trainable with the photometric loss kept), 0.25 / 0.5 / 0.9 (0.5 also at 1 / 5 / 10 % and everything
+trainable), pixels as the target and 16 px mask patches; SkyEye-style pretraining and finetuning, PoBEV-style.
 Without ``--run`` the page is written from the runs on disk. Each labelled cell is one finetuning run at
 1 / 5 / 10 / 100 % of the labels for the paper's 100 / 80 / 50 / 20 epochs; its score is its best evaluation
 (the one that picks ``best.safetensors``), and the final one is tabulated too. The majority prior is each
@@ -75,27 +74,33 @@ class Arm:
         return runs / self.pretraining_arm / f"seed{seed}"
 
 
-L3, L3_STAGE, L3_ALL, L3_BOTH = ("LetsMap (L3)", "L3, its pretraining runs' own 1 % stage", "L3, everything trains",
-                                 "L3, encoder pretrained by both pathways")  # fmt: skip
-L3_OWN, L3_OWN_STAGE = ("L3, semantic pathway with an encoder of its own",
-                        "L3, own semantic encoder: its pretraining runs' own 1 % stage")  # fmt: skip
-L3_PIXELS = "L3, own semantic encoder, T-MAE on pixels: its pretraining runs' own 1 % stage"
-L3_PHOTO, L3_OWN_PHOTO = ("L3, everything trains, photometric loss kept",
-                          "L3, own semantic encoder, everything trains, photometric loss kept")  # fmt: skip
-L3_R50 = "L3, own semantic encoder, T-MAE mask ratio 0.5"
+# LetsMap as the quickstart has it: the semantic pathway owns its encoder, T-MAE masks nothing (ratio 0)
+L3, L3_STAGE = "LetsMap (L3)", "L3, its pretraining runs' own 1 % stage"
+PAPER = "L3, the paper's T-MAE settings (one shared encoder, mask ratio 0.75)"  # the quickstart before
+L3_PAPER, L3_PAPER_STAGE = PAPER, f"{PAPER}: its pretraining runs' own 1 % stage"
+L3_ALL, L3_BOTH = f"{PAPER}, everything trains", f"{PAPER}, encoder pretrained by both pathways"
+L3_PHOTO = f"{PAPER}, everything trains, photometric loss kept"
+L3_OWN = "L3, T-MAE mask ratio 0.75 (the paper's)"
+L3_OWN_STAGE = f"{L3_OWN}: its pretraining runs' own 1 % stage"
+L3_OWN_PHOTO = f"{L3_OWN}, everything trains, photometric loss kept"
+L3_PIXELS = "L3, T-MAE mask ratio 0.75, on pixels: its pretraining runs' own 1 % stage"
+L3_R50 = "L3, T-MAE mask ratio 0.5"
 L3_R50_STAGE = f"{L3_R50}: its pretraining runs' own 1 % stage"
 L3_R50_PHOTO = f"{L3_R50}, everything trains, photometric loss kept"
-L3_R0 = "L3, own semantic encoder, T-MAE mask ratio 0"
-L3_R0_SHARED_STAGE = "L3, T-MAE mask ratio 0: its pretraining runs' own 1 % stage"
-L3_P16_STAGE = "L3, own semantic encoder, T-MAE mask patch 16: its pretraining runs' own 1 % stage"
-L3_R0_STAGE, L3_R25_STAGE, L3_R90_STAGE = (f"L3, own semantic encoder, T-MAE mask ratio {r:g}: its pretraining runs' "
-                                           "own 1 % stage" for r in (0.0, 0.25, 0.9))  # fmt: skip
+L3_R0_SHARED_STAGE = "L3, one shared encoder (T-MAE mask ratio 0): its pretraining runs' own 1 % stage"
+L3_P16_STAGE = "L3, T-MAE mask ratio 0.75, mask patch 16: its pretraining runs' own 1 % stage"
+L3_R25_STAGE, L3_R90_STAGE = (f"L3, T-MAE mask ratio {r:g}: its pretraining runs' own 1 % stage"
+                              for r in (0.25, 0.9))  # fmt: skip
 L2, L1, SKYEYE, POBEV = "geometric pathway only (L2)", "no pretraining (L1)", "SkyEye-style", "PoBEV-style"
-L2_OWN = "L2, semantic pathway with an encoder of its own: its pretraining runs' own 1 % stage"
+L2_SHARED, L1_SHARED = "L2, one shared encoder", "no pretraining (L1), one shared encoder"
 LOW = (0.01, 0.05, 0.1)  # the variants' fractions
 ARMS = (
-    Arm(L3, "labels_l3", pretraining="pretrain_l3", colour=(200, 120, 30)),
-    Arm(L3_STAGE, "pretrain_l3", (0.01,), "pretrain_l3", (230, 170, 90), folder="base"),
+    Arm(L3, "labels_l3_own_ratio0", FRACTIONS, "pretrain_l3_own_mask_ratio", (0, 60, 0),
+        pretraining_folder="mask_ratio=0.0"),
+    Arm(L3_STAGE, "pretrain_l3_own_mask_ratio", (0.01,), "pretrain_l3_own_mask_ratio", (60, 130, 0),
+        folder="mask_ratio=0.0"),
+    Arm(L3_PAPER, "labels_l3", pretraining="pretrain_l3", colour=(200, 120, 30)),
+    Arm(L3_PAPER_STAGE, "pretrain_l3", (0.01,), "pretrain_l3", (230, 170, 90), folder="base"),
     Arm(L3_ALL, "labels_l3_all", LOW, "pretrain_l3", (200, 200, 40)),
     Arm(L3_BOTH, "labels_l3_both", LOW, "pretrain_l3_both", (120, 60, 0)),
     Arm(L3_OWN, "labels_l3_own", LOW, "pretrain_l3_own", (0, 200, 255)),
@@ -108,38 +113,39 @@ ARMS = (
     Arm(L3_R50_PHOTO, "labels_l3_own_ratio50_photometric", (0.01,), "pretrain_l3_own_ratio50", (60, 0, 110)),
     Arm(L3_P16_STAGE, "pretrain_l3_own_patch16", (0.01,), "pretrain_l3_own_patch16", (150, 150, 255), folder="base"),
     Arm(L3_R0_SHARED_STAGE, "pretrain_l3_ratio0", (0.01,), "pretrain_l3_ratio0", (255, 200, 120), folder="base"),
-    Arm(L3_R0, "labels_l3_own_ratio0", FRACTIONS, "pretrain_l3_own_mask_ratio", (0, 60, 0),
-        pretraining_folder="mask_ratio=0.0"),
     *(Arm(name, "pretrain_l3_own_mask_ratio", (0.01,), "pretrain_l3_own_mask_ratio", colour, folder=f"mask_ratio={r}")
-      for name, r, colour in ((L3_R0_STAGE, 0.0, (60, 130, 0)), (L3_R25_STAGE, 0.25, (130, 160, 230)),
-                              (L3_R90_STAGE, 0.9, (0, 90, 180)))),
-    Arm(L2, "labels_l2", (0.01,), "pretrain_l2", (40, 160, 40)),
-    Arm(L2_OWN, "pretrain_l2_own", (0.01,), "pretrain_l2_own", (100, 200, 100), folder="base"),
+      for name, r, colour in ((L3_R25_STAGE, 0.25, (130, 160, 230)), (L3_R90_STAGE, 0.9, (0, 90, 180)))),
+    Arm(L2, "pretrain_l2_own", (0.01,), "pretrain_l2_own", (40, 160, 40), folder="base"),
+    Arm(L2_SHARED, "labels_l2", (0.01,), "pretrain_l2", (100, 200, 100)),
     Arm(L1, "labels_scratch", colour=(60, 60, 220)),
+    Arm(L1_SHARED, "labels_scratch_shared", colour=(140, 140, 240)),
     Arm(SKYEYE, "labels_skyeye", pretraining="pretrain_skyeye", colour=(160, 40, 160)),
     Arm(POBEV, "labels_pobev", colour=(40, 140, 200)),
 )
 ARM = {arm.name: arm for arm in ARMS}
 # LetsMap and the variants checked against issue 23's targets
-TARGETED = (L3, L3_OWN, L3_PHOTO, L3_OWN_PHOTO, L3_R50, L3_R50_PHOTO, L3_R0, L3_R0_STAGE)
+TARGETED = (L3, L3_STAGE, L3_PAPER, L3_OWN, L3_PHOTO, L3_OWN_PHOTO, L3_R50, L3_R50_PHOTO)
 # The same pretraining checkpoint finetuned twice at 1 % on the same labelled windows (label sweep, the pretraining
 # run's own stage): only the finetuning's random stream (batch order, flips) differs, so their gap is run noise
-TWICE = ((L3, L3_STAGE), (L3_OWN, L3_OWN_STAGE), (L3_R50, L3_R50_STAGE), (L3_R0, L3_R0_STAGE))
-# The L2 each targeted arm is checked against: the own-encoder model without T-MAE where the arm finetunes as it
-# does (semantic pathway and head); the issue's L2 (one shared encoder) for the rest, which have no such twin
-MATCHED_L2 = {L3_OWN: L2_OWN, L3_R50: L2_OWN, L3_R0: L2_OWN, L3_R0_STAGE: L2_OWN}
-# The pretraining runs' own 1 % stages of the own-encoder model with T-MAE, against L2_OWN: the same model and
-# schedule without T-MAE, so L2_OWN -> these isolates what T-MAE adds (the paper's L2 -> L3)
-OWN_STAGES = (L3_OWN_STAGE, L3_R0_STAGE, L3_R25_STAGE, L3_R50_STAGE, L3_R90_STAGE, L3_P16_STAGE, L3_PIXELS)
+TWICE = ((L3, L3_STAGE), (L3_PAPER, L3_PAPER_STAGE), (L3_OWN, L3_OWN_STAGE), (L3_R50, L3_R50_STAGE))
+# The L1 and L2 a targeted arm is checked against: the quickstart's model (own semantic encoder) from scratch and
+# without T-MAE, except for the arms with one shared encoder, whose L1 and L2 have one too
+SHARED_ARMS = (L3_PAPER, L3_PAPER_STAGE, L3_ALL, L3_BOTH, L3_PHOTO)
+MATCHED_L1 = dict.fromkeys(SHARED_ARMS, L1_SHARED)
+MATCHED_L2 = dict.fromkeys(SHARED_ARMS, L2_SHARED)
+# The pretraining runs' own 1 % stages of the own-encoder model with T-MAE, against L2: the same model and
+# schedule without T-MAE, so L2 -> these isolates what T-MAE adds (the paper's L2 -> L3)
+OWN_STAGES = (L3_STAGE, L3_OWN_STAGE, L3_R25_STAGE, L3_R50_STAGE, L3_R90_STAGE, L3_P16_STAGE, L3_PIXELS)
 # the paper's mask-ratio ablation (Tab. 5: KITTI-360, 1 % of the labels, DINOv2): ratio -> (arm, the paper's mIoU)
-MASK_RATIOS = {"no T-MAE (L2)": (L2_OWN, 27.75), "0 %": (L3_R0_STAGE, 27.75), "25 %": (L3_R25_STAGE, 27.87),
+MASK_RATIOS = {"no T-MAE (L2)": (L2, 27.75), "0 % (the quickstart's)": (L3_STAGE, 27.75), "25 %": (L3_R25_STAGE, 27.87),
                "50 %": (L3_R50_STAGE, 28.22), "75 %": (L3_OWN_STAGE, 28.96), "90 %": (L3_R90_STAGE, 27.31)}  # fmt: skip
-# T-MAE settings, each against the quickstart's (the paper's: normalised pixels, 75 %, 32 px patches) with the same
-# encoders: (arm, its setting, the quickstart arm, the quickstart's setting)
+# T-MAE settings, each against the paper's (normalised pixels, 75 %, 32 px patches) with the same encoders:
+# (arm, its setting, the arm with the paper's setting, that setting)
 TMAE_VARIANTS = ((L3_PIXELS, "on pixels", L3_OWN_STAGE, "on per-patch normalised pixels"),
                  (L3_R50_STAGE, "hiding 50 % of the mask patches", L3_OWN_STAGE, "the paper's 75 %"),
-                 (L3_R0_STAGE, "masking nothing (t1, t2 from an unmasked t0)", L3_OWN_STAGE, "the paper's 75 %"),
-                 (L3_R0_SHARED_STAGE, "masking nothing, one shared encoder", L3_STAGE, "the paper's 75 %"),
+                 (L3_STAGE, "masking nothing (t1, t2 from an unmasked t0: the quickstart)", L3_OWN_STAGE,
+                  "the paper's 75 %"),
+                 (L3_R0_SHARED_STAGE, "masking nothing, one shared encoder", L3_PAPER_STAGE, "the paper's 75 %"),
                  (L3_P16_STAGE, "with 16 px mask patches", L3_OWN_STAGE, "with 32 px ones"))  # fmt: skip
 
 
@@ -453,32 +459,32 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
     def ready(*pairs: tuple[str, float]) -> bool:
         return all(cells.get(name, {}).get(f) is not None and cells[name][f].best for name, f in pairs)
 
-    def ordered(name: str, l2: str, claim: str, per_seed: bool = False) -> None:
-        """L1 <= l2 <= name at 1 % (means), with ``name`` against ``l2`` per seed if asked."""
-        if ready((L1, 0.01), (l2, 0.01), (name, 0.01)):
-            m1, m2, m = (means(cells[arm][0.01])[0] for arm in (L1, l2, name))
+    def ordered(name: str, l1: str, l2: str, claim: str, per_seed: bool = False) -> None:
+        """l1 <= l2 <= name at 1 % (means), with ``name`` against ``l2`` per seed if asked."""
+        if ready((l1, 0.01), (l2, 0.01), (name, 0.01)):
+            m1, m2, m = (means(cells[arm][0.01])[0] for arm in (l1, l2, name))
             against = f"; against that L2 per seed: {paired(cells[name][0.01], cells[l2][0.01])}" if per_seed else ""
             say(claim, m1 <= m2 <= m, f"{m1:.2f} / {m2:.2f} / {m:.2f}{against}")
 
     for name in TARGETED:  # issue 23's 1 % targets, for LetsMap and for each variant that keeps depth
-        if ready((name, 0.01), (L1, 1.0)):
-            (m, _), (m1, _) = means(cells[name][0.01]), means(cells[L1][1.0])
-            say(f"{name} at 1 % >= 80 % of L1 at 100 %", m >= 0.8 * m1, f"{m:.2f} / {m1:.2f} = {m / m1:.0%}")
-        if ready((name, 0.01), (L1, 0.01)):
-            (m, s), (m1, s1) = means(cells[name][0.01]), means(cells[L1][0.01])
-            say(f"{name} - L1 at 1 % >= 3 pp and above one std (the larger of the two)",
+        l1, l2 = MATCHED_L1.get(name, L1), MATCHED_L2.get(name, L2)
+        if ready((name, 0.01), (l1, 1.0)):
+            (m, _), (m1, _) = means(cells[name][0.01]), means(cells[l1][1.0])
+            say(f"{name} at 1 % >= 80 % of L1 at 100 % (L1: {l1})", m >= 0.8 * m1, f"{m:.2f} / {m1:.2f} = {m / m1:.0%}")
+        if ready((name, 0.01), (l1, 0.01)):
+            (m, s), (m1, s1) = means(cells[name][0.01]), means(cells[l1][0.01])
+            say(f"{name} - L1 at 1 % >= 3 pp and above one std (the larger of the two; L1: {l1})",
                 m - m1 >= 3 and m - m1 > max(s1, s), f"{m - m1:+.2f} pp; std {s:.2f}, L1 {s1:.2f}; per seed: "
-                f"{paired(cells[name][0.01], cells[L1][0.01])}")  # fmt: skip
-            gains = list(differences(cells[name][0.01], cells[L1][0.01]).values())
+                f"{paired(cells[name][0.01], cells[l1][0.01])}")  # fmt: skip
+            gains = list(differences(cells[name][0.01], cells[l1][0.01]).values())
             if len(gains) > 1:  # the other reading: the seeds share label sets, so the spread of the differences
                 g, sg = mean_std(gains)
                 say(f"{name} - L1 at 1 %, paired: the mean per-seed difference >= 3 pp and above the differences' std",
                     g >= 3 and g > sg, f"{g:+.2f} pp, std {sg:.2f} over {len(gains)} seeds")
-        l2 = MATCHED_L2.get(name, L2)
-        ordered(name, l2, f"L1 <= L2 <= {name} at 1 % (means; L2: {l2})")
+        ordered(name, l1, l2, f"L1 <= L2 <= {name} at 1 % (means; L1: {l1}; L2: {l2})", per_seed=True)
     for name in (name for name in OWN_STAGES if name not in TARGETED):  # a targeted one was checked above
-        ordered(name, L2_OWN, f"L1 <= L2 with an encoder of its own <= {name} at 1 % (means; the same model and "
-                "schedule without T-MAE as L2)", per_seed=True)
+        ordered(name, L1, L2, f"L1 <= L2 <= {name} at 1 % (means; L2: the same model and schedule without T-MAE)",
+                per_seed=True)
     below = [f"{name} {100 * f:g} % seed {k}: {100 * run['miou']:.2f} <= {100 * refs[PRIOR]['miou']:.2f}"
              for name, by_fraction in cells.items() for f, c in by_fraction.items()
              for k, run, refs in zip(c.seeds, c.best, c.references, strict=True)
@@ -486,33 +492,36 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
     runs = sum(len(c.seeds) for by_fraction in cells.values() for c in by_fraction.values())
     say("every run above its own seed's majority prior", not below if runs else None,
         f"{runs} runs; below: {'; '.join(below) or 'none'}")
-    for f in (f for f in cells.get(L3_BOTH, {}) if ready((L3_BOTH, f), (L3, f), (L1, f))):
-        mb, m3, m1 = (means(cells[name][f])[0] for name in (L3_BOTH, L3, L1))
-        say(f"a frozen encoder that T-MAE trained too serves L3 better at {100 * f:g} %: L3 with both pathways "
-            "training the encoder in pretraining > L3", mb > m3,
-            f"{mb:.2f} vs L3 {m3:.2f} (L1 {m1:.2f}); per seed against L3: {paired(cells[L3_BOTH][f], cells[L3][f])}, "
-            f"against L1: {paired(cells[L3_BOTH][f], cells[L1][f])}")
-    for f in (f for f in cells.get(L3_OWN, {}) if ready((L3_OWN, f), (L3, f))):
-        mo, m3 = means(cells[L3_OWN][f])[0], means(cells[L3][f])[0]
+    for f in (f for f in cells.get(L3_BOTH, {}) if ready((L3_BOTH, f), (L3_PAPER, f), (L1_SHARED, f))):
+        mb, m3, m1 = (means(cells[name][f])[0] for name in (L3_BOTH, L3_PAPER, L1_SHARED))
+        say(f"a frozen encoder that T-MAE trained too serves L3 (the paper's T-MAE settings) better at {100 * f:g} %: "
+            "L3 with both pathways training the encoder in pretraining > L3", mb > m3,
+            f"{mb:.2f} vs L3 {m3:.2f} (L1 {m1:.2f}); per seed against L3: "
+            f"{paired(cells[L3_BOTH][f], cells[L3_PAPER][f])}, against L1: "
+            f"{paired(cells[L3_BOTH][f], cells[L1_SHARED][f])}")
+    for f in (f for f in cells.get(L3_OWN, {}) if ready((L3_OWN, f), (L3_PAPER, f))):
+        mo, m3 = means(cells[L3_OWN][f])[0], means(cells[L3_PAPER][f])[0]
         say(f"a semantic encoder of its own (T-MAE, then the BEV labels train it; the geometric one stays frozen) "
-            f"serves L3 better at {100 * f:g} %: > L3", mo > m3,
-            f"{mo:.2f} vs L3 {m3:.2f}; per seed against L3: {paired(cells[L3_OWN][f], cells[L3][f])}")
-    for f in (f for f in cells.get(L3_ALL, {}) if ready((L3_ALL, f), (L3, f), (L1, f))):
-        ma, m3, m1 = (means(cells[name][f])[0] for name in (L3_ALL, L3, L1))
+            f"serves L3 with the paper's mask ratio better at {100 * f:g} % than one shared encoder", mo > m3,
+            f"{mo:.2f} vs {m3:.2f}; per seed: {paired(cells[L3_OWN][f], cells[L3_PAPER][f])}")
+    for f in (f for f in cells.get(L3_ALL, {}) if ready((L3_ALL, f), (L3_PAPER, f), (L1_SHARED, f))):
+        ma, m3, m1 = (means(cells[name][f])[0] for name in (L3_ALL, L3_PAPER, L1_SHARED))
         say(f"training the encoder and the geometric pathway too closes L1's lead over L3 at {100 * f:g} %: "
             "L3 with everything trainable >= L1", ma >= m1 if m1 > m3 else None,
             f"{ma:.2f} vs L1 {m1:.2f}, L3 {m3:.2f} (L1 - L3 {m1 - m3:+.2f} pp, everything trainable - L3 "
-            f"{ma - m3:+.2f} pp); per seed against L1: {paired(cells[L3_ALL][f], cells[L1][f])}", "L1 does not lead")
-    for name in (L3_STAGE, L3_OWN_STAGE, L3_R0_STAGE):  # the quickstart recipe (and it with an own encoder)
+            f"{ma - m3:+.2f} pp); per seed against L1: {paired(cells[L3_ALL][f], cells[L1_SHARED][f])}",
+            "L1 does not lead")
+    for name in (L3_STAGE, L3_PAPER_STAGE, L3_OWN_STAGE):  # the quickstart recipe, and with the paper's T-MAE
         c = cells[name][0.01]
         margins = [(k, 100 * (run["miou"] - refs[PRIOR]["miou"]), 100 * run["iou/car"])
                    for k, run, refs in zip(c.seeds, c.final, c.references, strict=True) if PRIOR in refs]  # fmt: skip
         say(f"{name}, the quickstart's target: final mIoU >= the majority prior + 8 pp and car IoU > 5, every seed",
             all(m >= 8 and car > 5 for _, m, car in margins) if margins else None,
             ", ".join(f"seed {k}: prior {m:+.2f} pp, car {car:.2f}" for k, m, car in margins))
-    if ready((L3_OWN_STAGE, 0.01), (L3_STAGE, 0.01)):
-        gains = differences(cells[L3_OWN_STAGE][0.01], cells[L3_STAGE][0.01], "final")
-        say("the quickstart with an encoder of the semantic pathway's own beats it at 1 % on every seed (final)",
+    if ready((L3_OWN_STAGE, 0.01), (L3_PAPER_STAGE, 0.01)):
+        gains = differences(cells[L3_OWN_STAGE][0.01], cells[L3_PAPER_STAGE][0.01], "final")
+        say("with the paper's mask ratio, an encoder of the semantic pathway's own beats one shared encoder at 1 % on "
+            "every seed (final)",
             all(g > 0 for g in gains.values()), ", ".join(f"seed {k} {g:+.2f} pp" for k, g in gains.items()))
     if ready((L3, 0.01), (SKYEYE, 0.01), (POBEV, 0.01)):
         m3, ms, mp = (means(cells[name][0.01])[0] for name in (L3, SKYEYE, POBEV))
@@ -521,12 +530,13 @@ def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
     if ready((L3, 0.05), (POBEV, 1.0)):
         m3, mp = means(cells[L3][0.05])[0], means(cells[POBEV][1.0])[0]
         say("LetsMap 5 % >= PoBEV-style 100 %", m3 >= mp, f"{m3:.2f} / {mp:.2f}")
-    if ready((L1, 1.0)):
-        curves = cells[L1][1.0].curves
-        gains = [100 * (curve[-1][1] - curve[-3][1]) for curve in curves if len(curve) >= 3]
-        say("L1 at 100 % converged: val mIoU flat over its last 4 epochs (|gain| < 1 pp, mean over seeds)",
-            abs(statistics.fmean(gains)) < 1 if gains else None,
-            f"gain over the last two evaluations per seed: {', '.join(f'{g:+.2f}' for g in gains)} pp")
+    for l1 in (L1, L1_SHARED):
+        if ready((l1, 1.0)):
+            curves = cells[l1][1.0].curves
+            gains = [100 * (curve[-1][1] - curve[-3][1]) for curve in curves if len(curve) >= 3]
+            say(f"{l1} at 100 % converged: val mIoU flat over its last 4 epochs (|gain| < 1 pp, mean over seeds)",
+                abs(statistics.fmean(gains)) < 1 if gains else None,
+                f"gain over the last two evaluations per seed: {', '.join(f'{g:+.2f}' for g in gains)} pp")
     return lines
 
 
@@ -683,8 +693,9 @@ def write_page(runs: Path, out: Path, seeds: list[int]) -> list[str]:
              "pretraining run's own stage, which differ only in the random stream (batch order, flips). A gap "
              "between arms smaller than this noise is not resolved by three seeds.", "", *noise_table(cells), "",
              "## T-MAE mask ratio (the paper's ablation), own semantic encoder, 1 %", "",
-             "The quickstart with `model.pathway_encoders = \"per_pathway\"`; at 0 % T-MAE still reconstructs t1 and "
-             f"t2 from an unmasked t0, and the first row is {L2_OWN} (no T-MAE; the paper reports its L2 for both). "
+             "The quickstart (`model.pathway_encoders = \"per_pathway\"`) at each ratio; at 0 % T-MAE still "
+             f"reconstructs t1 and t2 from an unmasked t0, and the first row is {L2} (no T-MAE; the paper reports its "
+             "L2 for both). "
              "The paper scores with a frozen pretrained DINOv2 on KITTI-360; only the order is comparable.", "",
              *mask_ratio_table(cells, runs, seeds), "",
              "## Convergence at 100 %: validation mIoU at each evaluation", "", *convergence_table(cells, 1.0), "",

@@ -16,9 +16,11 @@ A sweep file (TOML or JSON)::
 A ``linked`` key is set in every arm to the entry at the index of its axis' value, so one axis can
 carry several settings (Tab. 3's epochs per label fraction); arm names show the axis only.
 
-Each run writes into ``OUT/<arm>/seed<k>/``; a run whose ``result.json`` exists with the same resolved
-overrides is skipped, so an interrupted sweep resumes where it stopped; one made with other overrides
-(another sweep into the same folder) is refused before anything runs, naming the folder. Duplicate
+Each run writes into ``OUT/<arm>/seed<k>/``; a run whose ``result.json`` exists and whose ``recipe.json``
+is the recipe the sweep resolves to now is skipped, so an interrupted sweep resumes where it stopped; one
+made with another recipe (another sweep into the same folder, or a base recipe edited since) is refused
+before anything runs, naming the folder and the fields that differ (``letsmap.recipe.drift``). Without a
+``drift`` function (tests with fake runs) the check compares the overrides only. Duplicate
 seeds or grid values and empty grid lists are refused when the sweep is read. A run that fails (for
 instance a diverged loss) is recorded in ``failed.json`` beside it and in the table; the other runs go
 on, and ``letsmap experiment run`` exits 1. ``{seed}`` in a ``set`` entry is replaced by the run's seed,
@@ -43,11 +45,12 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from letsmap.engine.run_folder import temporary_path
-from letsmap.recipe import RecipeError, read_recipe_file
+from letsmap.recipe import RecipeError, describe_differences, read_recipe_file
 from letsmap.recipe.overrides import override_value
 
 RunFunction = Callable[[Path, list[str], Path], Mapping[str, float]]  # (recipe, overrides, out) -> metrics
 CheckFunction = Callable[[Path, list[str]], None]  # (recipe, overrides); raises RecipeError
+DriftFunction = Callable[[Path, list[str], Path], list[str]]  # (recipe, overrides, a run's recipe.json) -> differences
 
 
 class SweepConfig(BaseModel):
@@ -161,11 +164,12 @@ def check_sweep(
     check: CheckFunction | None = None,
     seeds: Sequence[int] | None = None,
     arms: Sequence[str] | None = None,
+    drift: DriftFunction | None = None,
 ) -> tuple[SweepConfig, list[SweepRun]]:
     """The sweep and its planned runs (only those of ``seeds`` and ``arms`` where given), after the checks
-    ``run_sweep`` makes before the first run: no result in ``out`` made with other overrides, and (with
-    ``check``) every pending run's recipe; one RecipeError lists every problem, a seed or an arm the sweep
-    does not have included."""
+    ``run_sweep`` makes before the first run: no result in ``out`` made with another recipe (``drift``) or
+    other overrides (without it), and (with ``check``) every pending run's recipe; one RecipeError lists
+    every problem, a seed or an arm the sweep does not have included."""
     sweep = load_sweep(sweep_path)
     base = (sweep_path.parent / sweep.base).resolve()
     planned = plan_runs(sweep, out)
@@ -178,7 +182,7 @@ def check_sweep(
     if problems:
         raise RecipeError(sweep_path, problems)
     runs = [item for item in planned if (seeds is None or item.seed in seeds) and (arms is None or item.arm in arms)]
-    problems = [problem for item in runs if (problem := _foreign_result(item)) is not None]
+    problems = [problem for item in runs if (problem := _foreign_result(item, base, drift)) is not None]
     if problems:
         raise RecipeError(sweep_path, problems)
     pending = [item for item in runs if not (item.out / "result.json").is_file()]
@@ -200,6 +204,7 @@ def run_sweep(
     check: CheckFunction | None = None,
     seeds: Sequence[int] | None = None,
     arms: Sequence[str] | None = None,
+    drift: DriftFunction | None = None,
 ) -> Path:
     """Run every pending run of a sweep (of ``seeds`` and ``arms`` only, where given), then write the
     comparison table over every run that finished; returns the Markdown path.
@@ -207,7 +212,7 @@ def run_sweep(
     With ``check``, every pending run is checked before the first one starts (a bad grid point
     found after hours of training the others wastes them); one RecipeError lists all problems.
     """
-    sweep, runs = check_sweep(sweep_path, out, check, seeds, arms)
+    sweep, runs = check_sweep(sweep_path, out, check, seeds, arms, drift)
     base = (sweep_path.parent / sweep.base).resolve()
     for i, item in enumerate(runs, 1):
         result_file = item.out / "result.json"
@@ -245,8 +250,9 @@ def _write_json(path: Path, record: Mapping[str, Any]) -> None:
     temporary.replace(path)
 
 
-def _foreign_result(item: SweepRun) -> str | None:
-    """A problem if the run's folder holds a result made with other overrides than this sweep's."""
+def _foreign_result(item: SweepRun, base: Path, drift: DriftFunction | None) -> str | None:
+    """A problem if the run's folder holds a result made with another recipe than this sweep's now (``drift``),
+    or with other overrides (without it)."""
     result_file = item.out / "result.json"
     if not result_file.is_file():
         return None
@@ -254,6 +260,15 @@ def _foreign_result(item: SweepRun) -> str | None:
         kept = json.loads(result_file.read_text()).get("overrides")
     except (json.JSONDecodeError, AttributeError, OSError) as error:
         return f"{result_file}: not a sweep result ({error}); delete it or use another --out"
+    if drift is not None:
+        stored = item.out / "recipe.json"
+        if not stored.is_file():
+            return f"{item.out}: holds a result but no recipe.json, so what made it is unknown; delete that folder"
+        differences = drift(base, list(item.overrides), stored)
+        if differences:
+            return (f"{item.out}: finished with another recipe than this sweep resolves to now "
+                    f"({describe_differences(differences)}); delete that folder to run it again, or use another --out")
+        return None
     if kept != list(item.overrides):
         return (f"{item.out}: holds a run with other overrides ({kept}) than this sweep's {list(item.overrides)}; "
                 "use another --out or delete that folder")

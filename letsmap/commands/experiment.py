@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping
 from functools import partial
 from pathlib import Path
@@ -16,7 +17,7 @@ from letsmap.engine.run_folder import RunFolder
 from letsmap.engine.runner import run_recipe
 from letsmap.experiment import check_sweep, failed_runs, run_sweep
 from letsmap.model import build_model
-from letsmap.recipe import RecipeError, load_recipe
+from letsmap.recipe import RecipeError, load_recipe, recipe_differences
 
 app = typer.Typer(help="Sweeps over recipes.", no_args_is_help=True)
 
@@ -39,6 +40,21 @@ def check_one(recipe: Path, overrides: list[str], with_data: bool = True) -> Non
         raise RecipeError(recipe, problems)
 
 
+def drift_of(recipe: Path, overrides: list[str], stored: Path) -> list[str]:
+    """How a finished run's ``recipe.json`` differs from what ``recipe`` with ``overrides`` resolves to now."""
+    registry = plugins_loaded().registry
+    try:
+        now = load_recipe(recipe, registry, overrides).recipe.model_dump(mode="json")
+        kept = json.loads(stored.read_text(encoding="utf-8"))
+    except RecipeError as error:
+        return error.problems
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError) as error:
+        return [f"{stored}: unreadable ({error})"]
+    if not isinstance(kept, dict):
+        return [f"{stored}: not a recipe (a JSON {type(kept).__name__})"]
+    return recipe_differences(kept, now, registry, stored)
+
+
 def default_out(sweep: Path) -> Path:
     return Path("runs") / "sweeps" / sweep.stem
 
@@ -58,7 +74,7 @@ def run(
     out = out or default_out(sweep)
     try:
         table = run_sweep(sweep, out, run_one, log=typer.echo, check=check_one, seeds=seeds or None,
-                          arms=arms or None)
+                          arms=arms or None, drift=drift_of)
     except RecipeError as error:
         typer.echo(str(error), err=True)
         raise typer.Exit(1) from None
@@ -78,9 +94,9 @@ def validate(
     data: Annotated[bool, typer.Option("--data", help="Also read (or generate) each grid point's dataset.")] = False,
 ) -> None:
     """Check a sweep as ``experiment run`` does before its first run: the file, every planned run's recipe
-    (``--data``: and its data), and results in ``--out`` left by another sweep; exit 1 listing every problem."""
+    (``--data``: and its data), and results in ``--out`` made with another recipe; exit 1 listing every problem."""
     try:
-        _, runs = check_sweep(sweep, out or default_out(sweep), partial(check_one, with_data=data))
+        _, runs = check_sweep(sweep, out or default_out(sweep), partial(check_one, with_data=data), drift=drift_of)
     except RecipeError as error:
         typer.echo(str(error), err=True)
         raise typer.Exit(1) from None
