@@ -1,7 +1,8 @@
 """The label selection study: which 1 % to label? Each label strategy against random splits, from one L3 checkpoint.
 
-    python bench/label_selection_study.py --checkpoint CK   # CK: an L3 pretraining checkpoint, e.g. seed 0's of
-                                                            # recipes/synthetic/pretrain_l3.sweep.toml
+    python bench/label_selection_study.py --checkpoint CK   # CK: an L3 pretraining checkpoint of the quickstart's
+                                                            # model, e.g. seed 0's of the 0 arm of
+                                                            # recipes/synthetic/pretrain_l3_own_mask_ratio.sweep.toml
     python bench/label_selection_study.py --smoke           # the tiny recipe, 1 seed, 1 step: that the script works
 
 For every strategy, label fraction and seed K it writes a split with ``letsmap labels select RECIPE --budget P%

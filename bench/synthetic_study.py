@@ -328,6 +328,30 @@ def final_table(cells: dict[str, dict[float, Cell]]) -> list[str]:
     return table(header, rows)
 
 
+VISIBLE_ARMS = (L3, L3_STAGE, L3_PAPER, L2, L2_SHARED, L1, L1_SHARED, SKYEYE, POBEV)
+
+
+def visible_table(cells: dict[str, dict[float, Cell]]) -> list[str]:
+    """mIoU over the cells camera 0 sees (of the best evaluation), beside the prior and ceilings on those cells."""
+    rows = [[name, *[cell(cells[name][f].values("bev/visible_miou"), count=True) if f in cells[name] else "-"
+                     for f in FRACTIONS]] for name in VISIBLE_ARMS]  # fmt: skip
+    reference = cells[L1]
+    for label in (PRIOR, *CEILINGS):
+        rows.append([label, *[cell(reference[f].reference(label, "bev/visible_miou")) for f in FRACTIONS]])
+    return table(["", *[f"{100 * f:g} %" for f in FRACTIONS]], rows)
+
+
+def visible_share(cells: dict[str, dict[float, Cell]]) -> list[str]:
+    """LetsMap at 1 % against L1 at 100 % on all scored cells and on the visible ones (a reading, not a target)."""
+    if not (cells[L3][0.01].seeds and cells[L1][1.0].seeds):
+        return []
+    shares = []
+    for key, where in (("miou", "all scored cells"), ("bev/visible_miou", "the visible cells")):
+        m3, m1 = (mean_std(c.values(key))[0] for c in (cells[L3][0.01], cells[L1][1.0]))
+        shares.append(f"{100 * m3:.2f} / {100 * m1:.2f} = {m3 / m1:.0%} on {where}")
+    return [f"{L3} at 1 % against {L1} at 100 %: " + "; ".join(shares) + "."]
+
+
 def classes_table(cells: dict[str, dict[float, Cell]], fraction: float) -> list[str]:
     header = ["", "mIoU", *CLASSES, "mIoU visible"]
     rows = [[name, cell(c.values("miou")), *[cell(c.values(f"iou/{k}")) for k in CLASSES],
@@ -684,6 +708,11 @@ def write_page(runs: Path, out: Path, seeds: list[int]) -> list[str]:
              *[line for name in TARGETED for line in pretraining_verdicts(cells, runs, seeds, name, name in probed)],
              *tmae_verdicts(cells, runs, seeds), "",
              "## Final evaluation and cost", "", *final_table(cells), "",
+             "## The cells camera 0 sees (mIoU, best evaluation)", "",
+             "The same evaluations over the scored cells that a pixel of camera 0 reaches unoccluded (the world's "
+             "visibility layer); the rest of the frustum is occluded. The ceilings lift visible pixels, so they are "
+             "reachable here; a model trained on many labels scores the occluded cells too, which the first table "
+             "counts.", "", *visible_table(cells), "", *visible_share(cells), "",
              "## Per class at 1 %", "", *classes_table(cells, 0.01), "",
              "## Per class at 100 %", "", *classes_table(cells, 1.0), "",
              "## Depth (AbsRel) before and after finetuning", "", *depth_table(cells, runs, seeds), "",
