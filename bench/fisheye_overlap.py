@@ -131,8 +131,9 @@ DEPTH_KEYS = ("depth/abs_rel", "depth/delta1", "depth/rmse")
 def depth_section(runs: Path) -> str:
     """Camera 0's depth on the validation towns after pretraining with image_00 + the side views, per reading."""
     lines = ["## Pretraining depth on the synthetic rig", "",
-             f"Runs of `recipes/synthetic/side_cameras.sweep.toml` in `{runs}`: the quickstart's pretraining with "
-             "image_00, image_02 and image_03 (no stereo partner), the side cameras of the synthetic rig (pinhole "
+             f"Runs of `recipes/synthetic/side_cameras.sweep.toml` in `{runs}`: the quickstart's pretraining (with one "
+             "shared encoder and T-MAE mask ratio 0.75, as the sweep pins) with image_00, image_02 and image_03 (no "
+             "stereo partner), the side cameras of the synthetic rig (pinhole "
              "views) sideways and paired 10 frames later, or yawed toward the front at the same frame; the world is "
              "otherwise the same. Camera 0's depth on the validation towns after 1200 steps, mean ± std over seeds. "
              "The 10-frame offset drops the windows whose frame + 10 is missing, so the readings are scored on "
