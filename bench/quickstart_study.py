@@ -2,14 +2,15 @@
 
     python bench/quickstart_study.py --seeds 0 1 2 --out docs/results/quickstart_study.md
 
-Runs ``letsmap recipe run recipes/quickstart.toml --set seed=K --set stages.1.labels.set_index=K`` for
-each seed, as a user runs it (one process, the recipe's threads), into ``RUNS/seedK``, timing each run
-end to end; a seed whose run folder already holds both evaluation tables is read, not rerun
-(``--rerun`` runs it again). Then it writes one page from the runs' ``eval/*.json``: per seed the
-finetuned model's BEV mIoU (final evaluation) beside the per-cell majority prior and both ceilings on the
-same cells, car IoU, depth after pretraining and after finetuning beside the per-row prior, the linear FV
-probes of both pathways (pretrained and untrained) beside the per-pixel prior, and the issue's targets
-checked per seed from those numbers.
+Runs ``letsmap recipe run recipes/quickstart.toml --set seed=K --set stages.1.labels.set_index=K`` for each seed,
+as a user runs it (one process, the recipe's threads), into ``RUNS/seedK``, timing each run end to end; a seed
+whose run folder already
+holds both evaluation tables, made with the recipe as it resolves now (``letsmap.recipe.drift``), is read, not
+rerun (``--rerun`` runs it again). Then it writes one page from the runs' ``eval/*.json``: per seed the
+finetuned model's BEV mIoU (final evaluation) beside the per-cell majority prior and both ceilings on the same
+cells, car IoU, depth after pretraining and after finetuning beside the per-row prior, the linear FV probes of
+both pathways (pretrained and untrained) beside the per-pixel prior, and the issue's targets checked per seed
+from those numbers.
 
 ``--variant NAME SETTING`` (repeatable) also finetunes each seed's pretrained checkpoint with one setting of
 ``recipes/synthetic/finetune.toml`` changed (the quickstart's finetuning stage and data: same schedule, same
@@ -39,7 +40,7 @@ from pathlib import Path
 from timing import machine
 
 from letsmap.plugin_manager import load_plugins
-from letsmap.recipe import load_recipe
+from letsmap.recipe import load_recipe, recipe_differences
 from letsmap.registry import Registry
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -99,24 +100,24 @@ def registry() -> Registry:
 
 
 def run_key(recipe: Path, overrides: list[str]) -> dict[str, object]:
-    """What a kept run must match to be read instead of rerun: the recipe as it resolves now (the files it
-    extends included, so a changed quickstart reruns the variants built on it) and the checkpoint it starts
-    from, by content (a rerun pretraining replaces the file under the same path)."""
+    """What a kept run records beside its recipe.json: the checkpoints its stages start from, by content (a rerun
+    pretraining replaces the file under the same path)."""
     loaded = load_recipe(ROOT / recipe, registry(), overrides)
-    resolved = json.dumps(loaded.recipe.model_dump(mode="json"), sort_keys=True)
     starts = [ROOT / s.init_from for s in loaded.recipe.stages if s.init_from and (ROOT / s.init_from).is_file()]
-    return {"resolved_sha256": hashlib.sha256(resolved.encode()).hexdigest(),
-            "init_sha256": [hashlib.sha256(path.read_bytes()).hexdigest() for path in starts]}
+    return {"init_sha256": [hashlib.sha256(path.read_bytes()).hexdigest() for path in starts]}
 
 
 def is_current(out: Path, recipe: Path, overrides: list[str], table: str = "finetune") -> bool:
-    """A finished run of this recipe with these overrides, its last stage's ``table`` written (else it is
-    run again)."""
-    done = out / "study_seconds.json"
-    if not done.is_file() or not (out / "eval" / f"{table}.json").is_file():
+    """A finished run, its last stage's ``table`` written, whose recipe.json is what this recipe with these
+    overrides resolves to now (the files it extends included: ``letsmap.recipe.drift``) and which started from
+    the same checkpoints (else it is run again)."""
+    done, stored = out / "study_seconds.json", out / "recipe.json"
+    if not (done.is_file() and stored.is_file() and (out / "eval" / f"{table}.json").is_file()):
         return False
-    kept = json.loads(done.read_text())
-    return all(kept.get(k) == v for k, v in run_key(recipe, overrides).items())
+    now = load_recipe(ROOT / recipe, registry(), overrides).recipe.model_dump(mode="json")
+    if recipe_differences(json.loads(stored.read_text()), now, registry()):
+        return False
+    return json.loads(done.read_text()).get("init_sha256") == run_key(recipe, overrides)["init_sha256"]
 
 
 def last_model_row(table: dict[str, dict[str, float]], stage: str) -> dict[str, float]:
