@@ -4,13 +4,12 @@
 
 Runs ``letsmap recipe run recipes/quickstart.toml --set seed=K --set stages.1.labels.set_index=K`` for each seed,
 as a user runs it (one process, the recipe's threads), into ``RUNS/seedK``, timing each run end to end; a seed
-whose run folder already
-holds both evaluation tables, made with the recipe as it resolves now (``letsmap.recipe.drift``), is read, not
-rerun (``--rerun`` runs it again). Then it writes one page from the runs' ``eval/*.json``: per seed the
-finetuned model's BEV mIoU (final evaluation) beside the per-cell majority prior and both ceilings on the same
-cells, car IoU, depth after pretraining and after finetuning beside the per-row prior, the linear FV probes of
-both pathways (pretrained and untrained) beside the per-pixel prior, and the issue's targets checked per seed
-from those numbers.
+whose run folder already holds both evaluation tables, made with the recipe as it resolves now
+(``letsmap.recipe.drift``), is read, not rerun (``--rerun`` runs it again). Then it writes one page from the runs'
+``eval/*.json``: per seed the finetuned model's BEV mIoU (final evaluation) beside the per-cell majority prior and
+both ceilings on the same cells, car IoU, depth after pretraining and after finetuning beside the per-row prior,
+the linear FV probes of both pathways (pretrained and untrained) beside the per-pixel prior, and the issue's
+targets checked per seed from those numbers.
 
 ``--variant NAME SETTING`` (repeatable) also finetunes each seed's pretrained checkpoint with one setting of
 ``recipes/synthetic/finetune.toml`` changed (the quickstart's finetuning stage and data: same schedule, same
