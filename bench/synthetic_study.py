@@ -710,9 +710,10 @@ def write_page(runs: Path, out: Path, seeds: list[int]) -> list[str]:
              "## Final evaluation and cost", "", *final_table(cells), "",
              "## The cells camera 0 sees (mIoU, best evaluation)", "",
              "The same evaluations over the scored cells that a pixel of camera 0 reaches unoccluded (the world's "
-             "visibility layer); the rest of the frustum is occluded. The ceilings lift visible pixels, so they are "
-             "reachable here; a model trained on many labels scores the occluded cells too, which the first table "
-             "counts.", "", *visible_table(cells), "", *visible_share(cells), "",
+             "visibility layer); the rest of the frustum is occluded, and the first table counts it too. The ceilings "
+             "feed true classes of visible pixels through a lifting with nothing learnt from labels; models trained "
+             "on many labels pass this model's lifting ceiling even on these cells.", "",
+             *visible_table(cells), "", *visible_share(cells), "",
              "## Per class at 1 %", "", *classes_table(cells, 0.01), "",
              "## Per class at 100 %", "", *classes_table(cells, 1.0), "",
              "## Depth (AbsRel) before and after finetuning", "", *depth_table(cells, runs, seeds), "",
