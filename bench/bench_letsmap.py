@@ -9,7 +9,7 @@ subprocess, so its peak memory (max RSS) is its own, and the script prints one t
   encoder's feature cache against one without (ratio);
 - quickstart: training throughput (samples/s) of ``recipes/quickstart.toml``'s pretraining and
   finetuning steps on its own synthetic data;
-- scaling: the quickstart pretraining step with windows of 1, 2 and 4 timesteps, and with its
+- scaling: the quickstart pretraining step (T-MAE at mask ratio 0.75) with windows of 1, 2 and 4 timesteps, and with its
   voxel grid at 1.0 m and at 0.5 m (8x the voxels), i.e. how the cost grows with the work;
 - allocator: the quickstart pretraining step with ``runtime.host_allocator = "system"`` against the
   default "keep_freed" (``letsmap.engine.host_memory``), each batch read in the loop as the runner reads
@@ -36,12 +36,13 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_PAGE = ROOT / "docs" / "results" / "bench.md"
 QUICKSTART = ROOT / "recipes" / "quickstart.toml"
+MASKED = "stages.0.pretext.1.mask_ratio=0.75"  # a window of one frame has no later one: T-MAE reconstructs masked t0
 SCALING = {
-    "window 1": ["data.timesteps=[0]"],
-    "window 2": ["data.timesteps=[0, 1]"],
-    "window 4": ["data.timesteps=[0, 1, 2, 3]"],
-    "voxels 1.0 m": ["data.timesteps=[0, 1, 2]", "model.voxel_grid.voxel_size=1.0"],
-    "voxels 0.5 m": ["data.timesteps=[0, 1, 2]", "model.voxel_grid.voxel_size=0.5"],
+    "window 1": ["data.timesteps=[0]", MASKED],
+    "window 2": ["data.timesteps=[0, 1]", MASKED],
+    "window 4": ["data.timesteps=[0, 1, 2, 3]", MASKED],
+    "voxels 1.0 m": ["data.timesteps=[0, 1, 2]", "model.voxel_grid.voxel_size=1.0", MASKED],
+    "voxels 0.5 m": ["data.timesteps=[0, 1, 2]", "model.voxel_grid.voxel_size=0.5", MASKED],
 }
 ALLOCATORS = {"keep_freed": [], "system": ['runtime.host_allocator="system"']}
 ALLOCATOR_PAIRS = 3

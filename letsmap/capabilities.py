@@ -42,6 +42,7 @@ class Requires(_Record):
     masking: bool = False  # it masks images: a masking semantic adapter and a lifting reporting visibility
     truth: tuple[Truth, ...] = ()  # ground truth the dataset must provide
     images: int = 1  # images a window must hold (cameras x timesteps), e.g. 2 for a loss between views
+    timesteps: int = 1  # timesteps a window must hold, e.g. 2 for a loss that predicts later frames
 
 
 class Provides(_Record):

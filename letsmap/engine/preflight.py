@@ -247,9 +247,10 @@ def window_problems(index: int, stage: StageRecipe, sample: Sample, registry: Re
     dataset kind declares what it can provide, its settings decide what a window carries (``data.fv_window``). Truths
     that are no field of ``Sample`` are a plugin's own and are not checked here. Likewise the images a window
     must hold (``Requires.images``): a finetuning stage's single labelled frames (``labels.pool = "frames"``)
-    have one, which a loss between views cannot use."""
+    have one, which a loss between views cannot use; and the timesteps (``Requires.timesteps``)."""
     problems = []
-    held = sample.images.shape[0] * sample.images.shape[1]  # timesteps x cameras
+    timesteps = sample.images.shape[0]
+    held = timesteps * sample.images.shape[1]  # timesteps x cameras
     for position, config in enumerate(stage.pretext):
         needs = registry.spec("pretext", config.kind).requirements(config)
         where = f"stages.{index}.pretext.{position} ('{config.kind}')"
@@ -264,6 +265,9 @@ def window_problems(index: int, stage: StageRecipe, sample: Sample, registry: Re
                 f"{where} needs windows of {needs.images} images, but this stage's hold {held} (data.cameras x "
                 f"data.timesteps; stages.{index}.labels.pool = 'frames' gives single frames)"
             )
+        if timesteps < needs.timesteps:
+            problems.append(f"{where} needs windows of {needs.timesteps} timesteps as configured, but this stage's "
+                            f"hold {timesteps} (data.timesteps)")
     return problems
 
 

@@ -215,7 +215,8 @@ def build_tmae(config: TmaeConfig) -> TemporalMae:
 
 def tmae_requires(config: TmaeConfig) -> Requires:
     """T-MAE masks I_0 in the semantic pathway and reconstructs it through the head it names."""
-    return Requires(pathways=("semantic",), heads={config.head: "rgb"}, stage="pretrain", masking=True)
+    return Requires(pathways=("semantic",), heads={config.head: "rgb"}, stage="pretrain", masking=True,
+                    timesteps=2 if config.mask_ratio == 0 else 1)  # unmasked t0: only later frames to reconstruct
 
 
 @hookimpl

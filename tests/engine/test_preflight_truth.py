@@ -42,3 +42,16 @@ def test_a_loss_between_views_needs_windows_of_two_images_not_single_labelled_fr
         "stages.1.pretext.0 ('photometric') needs windows of 2 images, but this stage's hold 1 (data.cameras x "
         "data.timesteps; stages.1.labels.pool = 'frames' gives single frames)"
     ]
+
+
+def test_tmae_that_masks_nothing_needs_a_later_frame_to_reconstruct() -> None:
+    registry = load_plugins(autoload=False).registry
+    spec = registry.spec("pretext", "tmae")
+    unmasked = SimpleNamespace(pretext=[spec.config(mask_ratio=0.0)])
+    assert window_problems(0, unmasked, _sample(None), registry, "synthetic") == []
+    assert window_problems(0, unmasked, _sample(None, timesteps=1), registry, "synthetic") == [
+        "stages.0.pretext.0 ('tmae') needs windows of 2 timesteps as configured, but this stage's hold 1 "
+        "(data.timesteps)"
+    ]
+    masked = SimpleNamespace(pretext=[spec.config(mask_ratio=0.75)])  # the masked patches of t0 are supervised
+    assert window_problems(0, masked, _sample(None, timesteps=1), registry, "synthetic") == []
