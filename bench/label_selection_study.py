@@ -43,7 +43,7 @@ from timing import machine
 
 RECIPE = Path("recipes/synthetic/finetune.toml")
 SMOKE_RECIPE = Path("tests/engine/tiny_real.toml")
-EPOCHS = {1.0: 100, 5.0: 80, 10.0: 50, 100.0: 20}  # per label %: recipes/synthetic/labels_l3.sweep.toml's link
+EPOCHS = {1.0: 100, 5.0: 80, 10.0: 50, 100.0: 20}  # per label %: the label sweeps' link (labels_l3_own_ratio0)
 STRATEGIES = ("random", "spread", "k_center")
 LETSMAP = str(Path(sys.executable).with_name("letsmap"))
 

@@ -130,7 +130,7 @@ TARGETED = (L3, L3_STAGE, L3_PAPER, L3_OWN, L3_PHOTO, L3_OWN_PHOTO, L3_R50, L3_R
 TWICE = ((L3, L3_STAGE), (L3_PAPER, L3_PAPER_STAGE), (L3_OWN, L3_OWN_STAGE), (L3_R50, L3_R50_STAGE))
 # The L1 and L2 a targeted arm is checked against: the quickstart's model (own semantic encoder) from scratch and
 # without T-MAE, except for the arms with one shared encoder, whose L1 and L2 have one too
-SHARED_ARMS = (L3_PAPER, L3_PAPER_STAGE, L3_ALL, L3_BOTH, L3_PHOTO)
+SHARED_ARMS = (L3_PAPER, L3_PHOTO)  # the targeted ones
 MATCHED_L1 = dict.fromkeys(SHARED_ARMS, L1_SHARED)
 MATCHED_L2 = dict.fromkeys(SHARED_ARMS, L2_SHARED)
 # The pretraining runs' own 1 % stages of the own-encoder model with T-MAE, against L2: the same model and
@@ -591,18 +591,18 @@ def pretraining_verdicts(
 
 
 def tmae_verdicts(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int]) -> list[str]:
-    """Each T-MAE setting of ``TMAE_VARIANTS`` against the quickstart's with the same encoders: the semantic probe
+    """Each T-MAE setting of ``TMAE_VARIANTS`` against the paper's with the same encoders: the semantic probe
     after pretraining, and the pretraining runs' own 1 % stage, per seed."""
     lines = []
-    for variant, setting, quickstart, baseline in TMAE_VARIANTS:
-        probes = {name: semantic_probes(runs, name, seeds) for name in (variant, quickstart)}
-        common = sorted(set(probes[variant]) & set(probes[quickstart]))
-        ours, theirs = cells[variant][0.01], cells[quickstart][0.01]
+    for variant, setting, reference, baseline in TMAE_VARIANTS:
+        probes = {name: semantic_probes(runs, name, seeds) for name in (variant, reference)}
+        common = sorted(set(probes[variant]) & set(probes[reference]))
+        ours, theirs = cells[variant][0.01], cells[reference][0.01]
         gains = differences(ours, theirs).values()
         if not common or not gains:
             continue
-        probe_better = all(probes[variant][k] > probes[quickstart][k] for k in common)
-        per_seed = ", ".join(f"seed {k}: {100 * probes[variant][k]:.2f} vs {100 * probes[quickstart][k]:.2f}"
+        probe_better = all(probes[variant][k] > probes[reference][k] for k in common)
+        per_seed = ", ".join(f"seed {k}: {100 * probes[variant][k]:.2f} vs {100 * probes[reference][k]:.2f}"
                              for k in common)  # fmt: skip
         lines += [f"- T-MAE {setting} teaches the semantic pathway more than {baseline} (semantic probe higher on "
                   f"every seed): {'holds' if probe_better else '**does not hold**'}. {per_seed}.",

@@ -257,7 +257,7 @@ def _foreign_result(item: SweepRun, base: Path, drift: DriftFunction | None) -> 
     if not result_file.is_file():
         return None
     try:
-        kept = json.loads(result_file.read_text()).get("overrides")
+        kept = json.loads(result_file.read_text()).get("overrides")  # read even with drift: a damaged result
     except (json.JSONDecodeError, AttributeError, OSError) as error:
         return f"{result_file}: not a sweep result ({error}); delete it or use another --out"
     if drift is not None:

@@ -3,7 +3,9 @@
 A sweep or a study reuses a finished run only while its recipe resolves as it did: a base recipe it
 extends may have changed since (the quickstart's defaults, say), and override strings alone cannot see
 that. The run's ``recipe.json`` is read through the current schema first, so a field added since with a
-default the run had is not a difference, while one whose value the run did not have is.
+default the run had is not a difference, while one whose value the run did not have is. A checkpoint a
+stage starts from (``init_from``) that was written after the run started is a difference too: what the run
+started from was rerun since, under the same path.
 """
 
 from __future__ import annotations
@@ -40,8 +42,17 @@ def recipe_differences(stored: Mapping[str, Any], resolved: Mapping[str, Any], r
         return [f"{source} no longer validates: {'; '.join(error.problems)}"]
     before, now = dict(_leaves(current)), dict(_leaves(dict(resolved)))
     missing = object()
-    return [f"{path}: {before.get(path, '(absent)')!r} (the run), {now.get(path, '(absent)')!r} (now)"
+    shown = lambda values, path: repr(values[path]) if path in values else "(absent)"  # noqa: E731
+    return [f"{path}: {shown(before, path)} (the run), {shown(now, path)} (now)"
             for path in sorted({*before, *now}) if before.get(path, missing) != now.get(path, missing)]
+
+
+def rewritten_starts(resolved: Mapping[str, Any], started: float) -> list[str]:
+    """The checkpoint files a resolved recipe's stages start from (``init_from``, relative to the working
+    directory) that were written after ``started`` (seconds since the epoch: when the run began)."""
+    starts = [(i, Path(s["init_from"])) for i, s in enumerate(resolved.get("stages", [])) if s.get("init_from")]
+    return [f"stages.{i}.init_from: {path} was written after this run started (what it starts from was run again)"
+            for i, path in starts if path.is_file() and path.stat().st_mtime > started]
 
 
 def describe_differences(differences: list[str]) -> str:

@@ -33,7 +33,7 @@ from typing import Literal
 
 import torch
 import torch.nn.functional as F
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import Tensor
 
 from letsmap.api import (
@@ -69,6 +69,14 @@ class TmaeConfig(BaseModel):
     collapse_samples: int | None = Field(None, ge=2)  # depths per ray; None = 2 per voxel of forward extent
     ray_chunk: int = Field(16384, ge=1)
     norm_eps: float = Field(1e-6, gt=0)
+
+    @model_validator(mode="after")
+    def _something_to_reconstruct(self) -> TmaeConfig:
+        """With nothing masked, t0 is no target: only later frames are, so one timestep reconstructs nothing."""
+        if self.mask_ratio == 0 and self.timesteps == 1:
+            raise ValueError("mask_ratio = 0 with timesteps = 1 reconstructs nothing (an unmasked t0 is no target): "
+                             "set timesteps >= 2 (or leave it unset) or mask_ratio > 0")
+        return self
 
 
 def random_patch_mask(

@@ -4,6 +4,7 @@ check built on it: an edited base recipe is seen, a same recipe spelt with other
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 from typer.testing import CliRunner
@@ -77,3 +78,21 @@ def test_a_sweep_refuses_runs_made_before_its_base_recipe_changed_and_keeps_equa
     assert result.exit_code == 1 and "Traceback" not in result.output
     assert f"{folder}: finished with another recipe than this sweep resolves to now" in result.output
     assert "description: '' (the run), 'edited since' (now)" in result.output
+
+
+def test_a_run_whose_starting_checkpoint_was_written_again_since_is_refused(tmp_path: Path) -> None:
+    checkpoint = tmp_path / "pretrained.safetensors"
+    checkpoint.write_bytes(b"weights")
+    sweep = tmp_path / "s.sweep.toml"
+    sweep.write_text(f'name = "s"\nbase = "{TINY_RECIPE}"\nseeds = [0]\nset = ["stages.1.init_from={checkpoint}"]\n'
+                     '[grid]\n"stages.1.optimizer.lr" = [0.01]\n')
+    out = tmp_path / "out"
+    (folder,) = _finished_run(sweep, out, TINY_RECIPE)
+    started = (folder / "recipe.json").stat().st_mtime
+    os.utime(checkpoint, (started - 60, started - 60))  # written before the run started: kept
+    command = ["--no-plugins", "experiment", "validate", str(sweep), "--out", str(out)]
+    assert CliRunner().invoke(app, command).exit_code == 0
+    os.utime(checkpoint, (started + 60, started + 60))  # its pretraining was run again afterwards
+    result = CliRunner().invoke(app, command)
+    assert result.exit_code == 1
+    assert f"stages.1.init_from: {checkpoint} was written after this run started" in result.output

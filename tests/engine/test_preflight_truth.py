@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
+import pytest
 import torch
+from pydantic import ValidationError
 
 from letsmap.data.batch import Sample
 from letsmap.engine.preflight import window_problems
@@ -55,3 +57,10 @@ def test_tmae_that_masks_nothing_needs_a_later_frame_to_reconstruct() -> None:
     ]
     masked = SimpleNamespace(pretext=[spec.config(mask_ratio=0.75)])  # the masked patches of t0 are supervised
     assert window_problems(0, masked, _sample(None, timesteps=1), registry, "synthetic") == []
+
+
+def test_tmae_refuses_to_reconstruct_only_an_unmasked_t0() -> None:
+    spec = load_plugins(autoload=False).registry.spec("pretext", "tmae")
+    with pytest.raises(ValidationError, match="mask_ratio = 0 with timesteps = 1 reconstructs nothing"):
+        spec.config(mask_ratio=0.0, timesteps=1)
+    assert spec.config(mask_ratio=0.0, timesteps=2).timesteps == 2
