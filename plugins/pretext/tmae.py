@@ -200,6 +200,12 @@ class TemporalMae(PretextTask):
             "masked_input": (first * ~masked_pixels).detach(),
             "reconstruction": self.pixels_of(reconstruction.images[:, 0], first).clamp(0, 1).detach(),
         }
+        last = reconstruction.images.shape[1] - 1
+        if last > 0:  # the latest frame rendered from t0's voxels: supervised wherever a ray meets the grid
+            frame = batch.images[:, last, 0]
+            visuals[f"t{last}"] = frame.detach()
+            drawn = self.pixels_of(reconstruction.images[:, last], frame)
+            visuals[f"t{last}_reconstruction"] = drawn.clamp(0, 1).detach()
         return PretextOutput(loss=loss, logs=logs, visuals=visuals)
 
     def target_of(self, images: Tensor) -> Tensor:

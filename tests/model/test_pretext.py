@@ -63,8 +63,11 @@ def test_tmae_scores_its_reconstruction_against_the_target_it_is_set_to(
     for predictor, exact in ((tmae, True), (other, False)):
         predicted = torch.stack([predictor.target_of(images[:, t]) for t in range(images.shape[1])], 1)
         monkeypatch.setattr(tmae, "reconstruct", lambda *_, p=predicted: Reconstruction(images=p, covered=covered))
-        loss = tmae(outputs, street).loss
-        assert (loss < 1e-8) == exact  # only its own target scores zero
+        scored = tmae(outputs, street)
+        assert (scored.loss < 1e-8) == exact  # only its own target scores zero
+        last = images.shape[1] - 1  # the latest frame and its reconstruction are drawn beside t0's
+        assert torch.equal(scored.visuals[f"t{last}"], images[:, last])
+        assert torch.allclose(scored.visuals[f"t{last}_reconstruction"], images[:, last], atol=1e-5) == exact
 
 
 def test_tmae_refuses_to_mask_in_finetuning_and_checks_the_patch(registry: Registry, street: Batch) -> None:
