@@ -11,8 +11,8 @@ checkpoint on it with ``letsmap recipe run RECIPE --set seed=K --set stages.fine
 (the synthetic study's finetuning stage, ``recipes/synthetic/finetune.toml``: the quickstart's, with its trainable
 modules and the sweeps' epochs per fraction) and reads the run's ``eval/finetune.json``: the final mIoU beside the
 per-cell majority prior (fitted on that split's labelled windows) and both ceilings (the same validation cells).
-A run whose folder is complete for the recipe as it resolves now, from the same checkpoint content, is read, not
-rerun (``--rerun`` reruns).
+A run whose folder is complete for the recipe as it resolves now, its checkpoint not written since it started, is
+read, not rerun (``--rerun`` reruns).
 One page is written: mIoU mean ± std per strategy and fraction, the priors and ceilings beside, and per fraction
 whether a strategy beats random by more than random's standard deviation and narrows the spread.
 """

@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import functools
-import hashlib
 import json
 import re
 import shlex
@@ -40,7 +39,7 @@ import torch
 from timing import machine
 
 from letsmap.plugin_manager import load_plugins
-from letsmap.recipe import load_recipe, recipe_differences
+from letsmap.recipe import run_differences
 from letsmap.registry import Registry
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -90,7 +89,7 @@ def timed_run(recipe: Path, out: Path, overrides: list[str]) -> float:
     started = time.perf_counter()
     subprocess.run(command, cwd=ROOT, check=True)
     seconds = time.perf_counter() - started
-    record = {"seconds": seconds, "threads": torch.get_num_threads(), **run_key(recipe, overrides)}  # the child's
+    record = {"seconds": seconds, "threads": torch.get_num_threads()}  # the child's threads: it inherits the env
     (out / "study_seconds.json").write_text(json.dumps(record))
     return seconds
 
@@ -100,25 +99,14 @@ def registry() -> Registry:
     return load_plugins().registry
 
 
-def run_key(recipe: Path, overrides: list[str]) -> dict[str, object]:
-    """What a kept run records beside its recipe.json: the checkpoints its stages start from, by content (a rerun
-    pretraining replaces the file under the same path)."""
-    loaded = load_recipe(ROOT / recipe, registry(), overrides)
-    starts = [ROOT / s.init_from for s in loaded.recipe.stages if s.init_from and (ROOT / s.init_from).is_file()]
-    return {"init_sha256": [hashlib.sha256(path.read_bytes()).hexdigest() for path in starts]}
-
-
 def is_current(out: Path, recipe: Path, overrides: list[str], table: str = "finetune") -> bool:
-    """A finished run, its last stage's ``table`` written, whose recipe.json is what this recipe with these
-    overrides resolves to now (the files it extends included: ``letsmap.recipe.drift``) and which started from
-    the same checkpoints (else it is run again)."""
+    """A finished run, its last stage's ``table`` written, that this recipe with these overrides would run again
+    now: the same resolved recipe (the files it extends included) and no checkpoint it starts from written since
+    it started (``letsmap.recipe.run_differences``, as sweeps check); else it is run again."""
     done, stored = out / "study_seconds.json", out / "recipe.json"
     if not (done.is_file() and stored.is_file() and (out / "eval" / f"{table}.json").is_file()):
         return False
-    now = load_recipe(ROOT / recipe, registry(), overrides).recipe.model_dump(mode="json")
-    if recipe_differences(json.loads(stored.read_text()), now, registry()):
-        return False
-    return json.loads(done.read_text()).get("init_sha256") == run_key(recipe, overrides)["init_sha256"]
+    return not run_differences(ROOT / recipe, overrides, stored, registry(), ROOT)
 
 
 def last_model_row(table: dict[str, dict[str, float]], stage: str) -> dict[str, float]:
@@ -140,9 +128,9 @@ def read_seed(out: Path) -> dict[str, float]:
     pretrain = json.loads((out / "eval" / "pretrain.json").read_text())
     finetune = json.loads((out / "eval" / "finetune.json").read_text())
     model, pre = last_model_row(finetune, "finetune"), last_model_row(pretrain, "pretrain")
+    timing = json.loads((out / "study_seconds.json").read_text())
     row: dict[str, float] = {
-        "seconds": json.loads((out / "study_seconds.json").read_text())["seconds"],
-        "threads": json.loads((out / "study_seconds.json").read_text()).get("threads"),
+        "seconds": timing["seconds"], "threads": timing.get("threads"),
         "miou": model["miou"], "visible": model["bev/visible_miou"], "car": model["iou/car"],
         "best": max(v["miou"] for k, v in finetune.items() if k.startswith("finetune @ step ")),
         "prior": finetune[MAJORITY]["miou"], "geometric": finetune[GEOMETRIC]["miou"],

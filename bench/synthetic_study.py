@@ -267,14 +267,17 @@ def table(header: list[str], rows: list[list[str]]) -> list[str]:
 # --- the tables -----------------------------------------------------------------------------------
 
 
-def fractions_table(cells: dict[str, dict[float, Cell]]) -> list[str]:
-    """mIoU (best evaluation) per arm and fraction, the prior and the ceilings beside."""
+def fractions_table(cells: dict[str, dict[float, Cell]], names: tuple[str, ...] | None = None,
+                    key: str = "miou") -> list[str]:
+    """``key`` (of the best evaluation: mIoU, or over the visible cells) per arm (``names``, else every arm) and
+    fraction, the prior and the ceilings beside on the same cells."""
     header = ["", *[f"{100 * f:g} %" for f in FRACTIONS]]
-    rows = [[name, *[cell(cells[name][f].values("miou"), count=True) if f in cells[name] else "-" for f in FRACTIONS]]
-            for name in cells]  # fmt: skip
+    rows = [[name, *[cell(cells[name][f].values(key), count=True) if f in cells[name] else "-" for f in FRACTIONS]]
+            for name in names or cells]  # fmt: skip
     reference = cells[L1]
-    rows.append([PRIOR + " (each seed's labelled windows)", *[cell(reference[f].reference(PRIOR)) for f in FRACTIONS]])
-    rows += [[label, *[cell(reference[f].reference(label)) for f in FRACTIONS]] for label in CEILINGS]
+    rows.append([PRIOR + " (each seed's labelled windows)",
+                 *[cell(reference[f].reference(PRIOR, key)) for f in FRACTIONS]])
+    rows += [[label, *[cell(reference[f].reference(label, key)) for f in FRACTIONS]] for label in CEILINGS]
     return table(header, rows)
 
 
@@ -329,16 +332,6 @@ def final_table(cells: dict[str, dict[float, Cell]]) -> list[str]:
 
 
 VISIBLE_ARMS = (L3, L3_STAGE, L3_PAPER, L2, L2_SHARED, L1, L1_SHARED, SKYEYE, POBEV)
-
-
-def visible_table(cells: dict[str, dict[float, Cell]]) -> list[str]:
-    """mIoU over the cells camera 0 sees (of the best evaluation), beside the prior and ceilings on those cells."""
-    rows = [[name, *[cell(cells[name][f].values("bev/visible_miou"), count=True) if f in cells[name] else "-"
-                     for f in FRACTIONS]] for name in VISIBLE_ARMS]  # fmt: skip
-    reference = cells[L1]
-    for label in (PRIOR, *CEILINGS):
-        rows.append([label, *[cell(reference[f].reference(label, "bev/visible_miou")) for f in FRACTIONS]])
-    return table(["", *[f"{100 * f:g} %" for f in FRACTIONS]], rows)
 
 
 def visible_share(cells: dict[str, dict[float, Cell]]) -> list[str]:
@@ -713,7 +706,7 @@ def write_page(runs: Path, out: Path, seeds: list[int]) -> list[str]:
              "visibility layer); the rest of the frustum is occluded, and the first table counts it too. The ceilings "
              "feed true classes of visible pixels through a lifting with nothing learnt from labels; models trained "
              "on many labels pass this model's lifting ceiling even on these cells.", "",
-             *visible_table(cells), "", *visible_share(cells), "",
+             *fractions_table(cells, VISIBLE_ARMS, "bev/visible_miou"), "", *visible_share(cells), "",
              "## Per class at 1 %", "", *classes_table(cells, 0.01), "",
              "## Per class at 100 %", "", *classes_table(cells, 1.0), "",
              "## Depth (AbsRel) before and after finetuning", "", *depth_table(cells, runs, seeds), "",

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from functools import partial
 from pathlib import Path
@@ -17,8 +16,7 @@ from letsmap.engine.run_folder import RunFolder
 from letsmap.engine.runner import run_recipe
 from letsmap.experiment import check_sweep, failed_runs, run_sweep
 from letsmap.model import build_model
-from letsmap.recipe import RecipeError, load_recipe, recipe_differences
-from letsmap.recipe.drift import rewritten_starts
+from letsmap.recipe import RecipeError, load_recipe, run_differences
 
 app = typer.Typer(help="Sweeps over recipes.", no_args_is_help=True)
 
@@ -42,20 +40,8 @@ def check_one(recipe: Path, overrides: list[str], with_data: bool = True) -> Non
 
 
 def drift_of(recipe: Path, overrides: list[str], stored: Path) -> list[str]:
-    """How a finished run's ``recipe.json`` differs from what ``recipe`` with ``overrides`` resolves to now, and
-    the checkpoints it started from that were written since it started."""
-    registry = plugins_loaded().registry
-    try:
-        now = load_recipe(recipe, registry, overrides).recipe.model_dump(mode="json")
-    except RecipeError as error:
-        return [f"the sweep's recipe does not load now: {problem}" for problem in error.problems]
-    try:
-        kept = json.loads(stored.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError, OSError) as error:
-        return [f"{stored}: unreadable ({error})"]
-    if not isinstance(kept, dict):
-        return [f"{stored}: not a recipe (a JSON {type(kept).__name__})"]
-    return recipe_differences(kept, now, registry, stored) + rewritten_starts(now, stored.stat().st_mtime)
+    """How a finished sweep run differs from what ``recipe`` with ``overrides`` runs now (``run_differences``)."""
+    return run_differences(recipe, overrides, stored, plugins_loaded().registry)
 
 
 def default_out(sweep: Path) -> Path:

@@ -16,7 +16,7 @@ the rest of LetsMap and plugins import.
 """
 
 from letsmap.recipe.composition import deep_merge, load_raw, merge_stages, remove_inherited
-from letsmap.recipe.drift import describe_differences, recipe_differences
+from letsmap.recipe.drift import describe_differences, recipe_differences, run_differences
 from letsmap.recipe.files import RECIPE_SUFFIXES, RecipeError, read_recipe_file
 from letsmap.recipe.overrides import apply_overrides, list_index, parse_override
 from letsmap.recipe.schema import (
@@ -54,5 +54,5 @@ __all__ = [
     "RuntimeConfig", "ScheduleConfig", "StageRecipe", "Strict", "VoxelGridConfig", "apply_overrides", "deep_merge",
     "describe_differences", "describe_errors", "kind_shorthand", "list_index", "load_raw", "load_recipe",
     "merge_stages", "parse_override", "read_recipe_file", "recipe_differences", "recipe_model", "recipe_schema",
-    "recipe_value_problems", "remove_inherited", "slot_union", "validate_recipe",
+    "recipe_value_problems", "remove_inherited", "run_differences", "slot_union", "validate_recipe",
 ]  # fmt: skip
