@@ -254,6 +254,11 @@ class PretextTask(nn.Module, ABC):
         """Why this task cannot run on ``model`` (asked before training, on the meta-device model); none here."""
         return []
 
+    def image_problems(self, size: tuple[int, int]) -> list[str]:
+        """Why this task cannot run on images of ``size`` (height, width), asked before training with a stage's
+        first window; none here."""
+        return []
+
 
 def run_pretexts(model: PretextModel, tasks: Sequence[PretextTask], batch: Batch) -> list[PretextOutput]:
     """Every task's output on ``batch`` from one model forward: what the tasks need, with the mask one of them draws."""

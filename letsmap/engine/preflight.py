@@ -247,7 +247,8 @@ def window_problems(index: int, stage: StageRecipe, sample: Sample, registry: Re
     dataset kind declares what it can provide, its settings decide what a window carries (``data.fv_window``). Truths
     that are no field of ``Sample`` are a plugin's own and are not checked here. Likewise the images a window
     must hold (``Requires.images``): a finetuning stage's single labelled frames (``labels.pool = "frames"``)
-    have one, which a loss between views cannot use; and the timesteps (``Requires.timesteps``)."""
+    have one, which a loss between views cannot use; the timesteps (``Requires.timesteps``); and what each task
+    says of the window's image size (``PretextTask.image_problems``)."""
     problems = []
     timesteps = sample.images.shape[0]
     held = timesteps * sample.images.shape[1]  # timesteps x cameras
@@ -268,6 +269,10 @@ def window_problems(index: int, stage: StageRecipe, sample: Sample, registry: Re
         if timesteps < needs.timesteps:
             problems.append(f"{where} needs windows of {needs.timesteps} timesteps as configured, but this stage's "
                             f"hold {timesteps} (data.timesteps)")
+        with torch.device("meta"):
+            task = registry.build("pretext", config)
+        size = (sample.images.shape[-2], sample.images.shape[-1])
+        problems += [f"{where}: {problem}" for problem in getattr(task, "image_problems", lambda size: [])(size)]
     return problems
 
 

@@ -82,14 +82,19 @@ class TmaeConfig(BaseModel):
 def random_patch_mask(
     batch: int, height: int, width: int, patch: int, ratio: float, granularity: int, device: torch.device
 ) -> Tensor:
-    """Mask ``[B, H/g, W/g]`` bool (True = masked) hiding ``round(ratio * P)`` of the P patches per image."""
+    """Mask ``[B, H/g, W/g]`` bool (True = masked) hiding ``hidden_count(ratio, P)`` of the P patches per image."""
     rows, cols = height // patch, width // patch
     count = rows * cols
     scores = torch.rand(batch, count, device=device)
-    hidden = scores.argsort(dim=1)[:, : round(ratio * count)]  # [B, M]
+    hidden = scores.argsort(dim=1)[:, : hidden_count(ratio, count)]  # [B, M]
     mask = torch.zeros(batch, count, dtype=torch.bool, device=device).scatter(1, hidden, True)
     cells = patch // granularity
     return mask.reshape(batch, rows, cols).repeat_interleave(cells, 1).repeat_interleave(cells, 2)
+
+
+def hidden_count(ratio: float, patches: int) -> int:
+    """How many of an image's ``patches`` mask patches a mask ratio hides."""
+    return round(ratio * patches)
 
 
 def patch_statistics(images: Tensor, patch: int, eps: float) -> tuple[Tensor, Tensor]:
@@ -118,11 +123,9 @@ class TemporalMae(PretextTask):
     def draw_mask(self, batch: Batch, granularity: int) -> Tensor:
         config = self.config
         batch_size, _, _, height, width = batch.shape
-        problems = self._patch_problems(granularity)
+        problems = self._patch_problems(granularity) + self.image_problems((height, width))
         if problems:
             raise ValueError(f"tmae: {problems[0]}")
-        if height % config.mask_patch or width % config.mask_patch:
-            raise ValueError(f"tmae: image size {height}x{width} must be a multiple of mask_patch {config.mask_patch}")
         return random_patch_mask(
             batch_size, height, width, config.mask_patch, config.mask_ratio, granularity, batch.images.device
         )
@@ -170,6 +173,18 @@ class TemporalMae(PretextTask):
 
     def problems(self, model: PretextModel) -> list[str]:
         return self._patch_problems(model.mask_granularity)
+
+    def image_problems(self, size: tuple[int, int]) -> list[str]:
+        """The mask patches must tile the image, and a mask ratio above 0 must hide at least one of them."""
+        height, width = size
+        patch, ratio = self.config.mask_patch, self.config.mask_ratio
+        if height % patch or width % patch:
+            return [f"image size {height}x{width} must be a multiple of mask_patch {patch}"]
+        patches = (height // patch) * (width // patch)
+        if ratio > 0 and hidden_count(ratio, patches) == 0:
+            return [f"mask_ratio {ratio} hides none of the {patches} mask patches of a {height}x{width} image "
+                    f"(mask_patch {patch}): raise it above {1 / (2 * patches):.3g}, or set 0 to mask nothing"]
+        return []
 
     def _patch_problems(self, granularity: int) -> list[str]:
         patch = self.config.mask_patch

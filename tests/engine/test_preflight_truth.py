@@ -49,13 +49,13 @@ def test_a_loss_between_views_needs_windows_of_two_images_not_single_labelled_fr
 def test_tmae_that_masks_nothing_needs_a_later_frame_to_reconstruct() -> None:
     registry = load_plugins(autoload=False).registry
     spec = registry.spec("pretext", "tmae")
-    unmasked = SimpleNamespace(pretext=[spec.config(mask_ratio=0.0)])
+    unmasked = SimpleNamespace(pretext=[spec.config(mask_ratio=0.0, mask_patch=2)])
     assert window_problems(0, unmasked, _sample(None), registry, "synthetic") == []
     assert window_problems(0, unmasked, _sample(None, timesteps=1), registry, "synthetic") == [
         "stages.0.pretext.0 ('tmae') needs windows of 2 timesteps as configured, but this stage's hold 1 "
         "(data.timesteps)"
     ]
-    masked = SimpleNamespace(pretext=[spec.config(mask_ratio=0.75)])  # the masked patches of t0 are supervised
+    masked = SimpleNamespace(pretext=[spec.config(mask_ratio=0.75, mask_patch=2)])  # t0's masked patches: supervised
     assert window_problems(0, masked, _sample(None, timesteps=1), registry, "synthetic") == []
 
 
@@ -64,3 +64,21 @@ def test_tmae_refuses_to_reconstruct_only_an_unmasked_t0() -> None:
     with pytest.raises(ValidationError, match="mask_ratio = 0 with timesteps = 1 reconstructs nothing"):
         spec.config(mask_ratio=0.0, timesteps=1)
     assert spec.config(mask_ratio=0.0, timesteps=2).timesteps == 2
+
+
+def test_tmae_refuses_images_its_mask_patches_do_not_tile_or_a_ratio_that_hides_no_patch() -> None:
+    registry = load_plugins(autoload=False).registry
+    spec = registry.spec("pretext", "tmae")
+
+    def problems(**settings: float) -> list[str]:
+        return window_problems(0, SimpleNamespace(pretext=[spec.config(**settings)]), _sample(None), registry, "x")
+
+    assert problems(mask_patch=2, mask_ratio=0.5) == []  # 4x6 images: 6 patches, 3 hidden
+    assert problems(mask_patch=2, mask_ratio=0.0) == []  # nothing masked, as asked
+    assert problems(mask_patch=2, mask_ratio=0.05) == [
+        "stages.0.pretext.0 ('tmae'): mask_ratio 0.05 hides none of the 6 mask patches of a 4x6 image "
+        "(mask_patch 2): raise it above 0.0833, or set 0 to mask nothing"
+    ]
+    assert problems(mask_patch=4, mask_ratio=0.5) == [
+        "stages.0.pretext.0 ('tmae'): image size 4x6 must be a multiple of mask_patch 4"
+    ]
