@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from letsmap.recipe.files import RecipeError
-from letsmap.recipe.validation import _values, load_recipe, validate_recipe
+from letsmap.recipe.validation import load_recipe, recipe_values, validate_recipe
 from letsmap.registry import Registry
 
 MAX_LISTED = 6  # differences named in one message; the count says how many more
@@ -24,7 +24,8 @@ MAX_LISTED = 6  # differences named in one message; the count says how many more
 
 def _leaves(data: Any) -> dict[str, Any]:
     """Every leaf of a resolved recipe (a scalar or an empty table or list) by its dotted path (``stages.0.epochs``)."""
-    return {where: value for where, value, _ in _values(data) if not (isinstance(value, Mapping | list) and value)}
+    values = recipe_values(data)
+    return {where: value for where, value, _ in values if not (isinstance(value, Mapping | list) and value)}
 
 
 def recipe_differences(stored: Mapping[str, Any], resolved: Mapping[str, Any], registry: Registry,

@@ -107,7 +107,7 @@ class LoadedRecipe:
 MAX_NESTING = 32  # a recipe is a few levels of tables; deeper is a damaged or crafted file
 
 
-def _values(data: Any) -> Iterator[tuple[str, Any, int]]:
+def recipe_values(data: Any) -> Iterator[tuple[str, Any, int]]:
     """Every value of a parsed recipe with its dotted path and nesting depth, in file order (no recursion, so a
     crafted depth cannot exhaust the stack)."""
     stack: list[tuple[str, Any, int]] = [("", data, 0)]
@@ -122,7 +122,7 @@ def _values(data: Any) -> Iterator[tuple[str, Any, int]]:
 def recipe_value_problems(data: Any) -> list[str]:
     """A nesting deeper than ``MAX_NESTING``, or the paths of every inf / nan (no setting means anything by them)."""
     problems = []
-    for where, value, depth in _values(data):
+    for where, value, depth in recipe_values(data):
         if depth > MAX_NESTING:
             section = where.split(".")[0]
             return [f"{section}: nested more than {MAX_NESTING} levels deep; a recipe is a few levels of tables"]
