@@ -1,6 +1,7 @@
 """The synthetic study and the baselines' comparison: run the sweeps, then write one page.
 
-    python bench/synthetic_study.py --run [--seeds 0 1 2] [--runs runs/synthetic] [--out docs/results]
+    python bench/synthetic_study.py --run [--seeds 0 1 2] [--extra-seeds 3 4 5] [--runs runs/synthetic]
+                                    [--out docs/results]
 
 ``--run`` runs, for the chosen seeds, every sweep of ``recipes/synthetic`` the page reads, in the order
 their checkpoints need (a finished run is skipped while its recipe is what the sweep resolves to now, so an
@@ -11,6 +12,9 @@ own L1 and L2, from its checkpoints everything trainable (and with the photometr
 with T-MAE training the encoder too, or at ratio 0; with the own encoder, the paper's ratio 0.75 (also
 everything trainable with the photometric loss kept), 0.25 / 0.5 / 0.9 (0.5 also at 1 / 5 / 10 % and everything
 trainable), pixels as the target and 16 px mask patches; SkyEye-style pretraining and finetuning, PoBEV-style.
+``--extra-seeds`` runs (and the page reads) more seeds for the arms issue 23's 1 % targets compare
+(``Arm.extra``: L3, L2 and L1 below 100 %, PoBEV at 1 %), whose spread three seeds leave wide; the
+page reads each hypothesis on every finished seed and, for the targeted arms, on ``--seeds`` alone too.
 Without ``--run`` the page is written from the runs on disk. Each labelled cell is one finetuning run at
 1 / 5 / 10 / 100 % of the labels for the paper's 100 / 80 / 50 / 20 epochs; its score is its best evaluation
 (the one that picks ``best.safetensors``), and the final one is tabulated too. The majority prior is each
@@ -56,6 +60,7 @@ class Arm:
     colour: tuple[int, int, int] = (0, 0, 0)  # BGR in the plot
     folder: str | None = None  # the arm of a sweep without a fraction grid (a pretraining run's own 1 % stage)
     pretraining_folder: str = "base"  # the pretraining sweep's arm whose checkpoints a label sweep starts from
+    extra: tuple[float, ...] = ()  # the fractions also run for --extra-seeds
 
     def cell_folder(self, runs: Path, fraction: float) -> Path:
         return runs / self.sweep / (self.folder or arm_folder(fraction))
@@ -68,6 +73,12 @@ class Arm:
             raise ValueError(f"{self.name} has no pretraining")
         own = self.sweep == self.pretraining and self.folder is not None
         return Path(self.pretraining) / (self.folder if own else self.pretraining_folder)
+
+    def folders(self, fractions: tuple[float, ...]) -> dict[str, set[str]]:
+        """Sweep -> the arm folders of it that ``fractions`` of this arm need run: its pretraining's, then its own."""
+        needed = {self.pretraining: {self.pretraining_arm.name}} if self.pretraining else {}
+        own = {self.folder} if self.folder else {arm_folder(f) for f in fractions}
+        return needed | {self.sweep: needed.get(self.sweep, set()) | own}
 
     def pretraining_run(self, runs: Path, seed: int) -> Path:
         """The pretraining run seed ``seed`` starts from."""
@@ -96,9 +107,9 @@ L2_SHARED, L1_SHARED = "L2, one shared encoder", "no pretraining (L1), one share
 LOW = (0.01, 0.05, 0.1)  # the variants' fractions
 ARMS = (
     Arm(L3, "labels_l3_own_ratio0", FRACTIONS, "pretrain_l3_own_mask_ratio", (0, 60, 0),
-        pretraining_folder="mask_ratio=0.0"),
+        pretraining_folder="mask_ratio=0.0", extra=LOW),
     Arm(L3_STAGE, "pretrain_l3_own_mask_ratio", (0.01,), "pretrain_l3_own_mask_ratio", (60, 130, 0),
-        folder="mask_ratio=0.0"),
+        folder="mask_ratio=0.0", extra=(0.01,)),
     Arm(L3_PAPER, "labels_l3", pretraining="pretrain_l3", colour=(200, 120, 30)),
     Arm(L3_PAPER_STAGE, "pretrain_l3", (0.01,), "pretrain_l3", (230, 170, 90), folder="base"),
     Arm(L3_ALL, "labels_l3_all", LOW, "pretrain_l3", (200, 200, 40)),
@@ -115,12 +126,12 @@ ARMS = (
     Arm(L3_R0_SHARED_STAGE, "pretrain_l3_ratio0", (0.01,), "pretrain_l3_ratio0", (255, 200, 120), folder="base"),
     *(Arm(name, "pretrain_l3_own_mask_ratio", (0.01,), "pretrain_l3_own_mask_ratio", colour, folder=f"mask_ratio={r}")
       for name, r, colour in ((L3_R25_STAGE, 0.25, (130, 160, 230)), (L3_R90_STAGE, 0.9, (0, 90, 180)))),
-    Arm(L2, "pretrain_l2_own", (0.01,), "pretrain_l2_own", (40, 160, 40), folder="base"),
+    Arm(L2, "pretrain_l2_own", (0.01,), "pretrain_l2_own", (40, 160, 40), folder="base", extra=(0.01,)),
     Arm(L2_SHARED, "labels_l2", (0.01,), "pretrain_l2", (100, 200, 100)),
-    Arm(L1, "labels_scratch", colour=(60, 60, 220)),
+    Arm(L1, "labels_scratch", colour=(60, 60, 220), extra=LOW),
     Arm(L1_SHARED, "labels_scratch_shared", colour=(140, 140, 240)),
     Arm(SKYEYE, "labels_skyeye", pretraining="pretrain_skyeye", colour=(160, 40, 160)),
-    Arm(POBEV, "labels_pobev", colour=(40, 140, 200)),
+    Arm(POBEV, "labels_pobev", colour=(40, 140, 200), extra=(0.01,)),
 )
 ARM = {arm.name: arm for arm in ARMS}
 # LetsMap and the variants checked against issue 23's targets
@@ -153,16 +164,24 @@ def arm_folder(fraction: float) -> str:
     return f"fraction={fraction}"
 
 
-def run_study(runs: Path, seeds: list[int]) -> None:
-    """Every sweep for the chosen seeds, pretraining before the label sweeps that start from it."""
-    order = [arm.pretraining for arm in ARMS if arm.pretraining] + [arm.sweep for arm in ARMS]
-    fractions = {arm.sweep: arm.fractions for arm in ARMS if arm.folder is None}  # a folder arm: no fraction grid
-    for sweep in dict.fromkeys(order):
-        letsmap = str(Path(sys.executable).with_name("letsmap"))  # the CLI installed beside this Python
+def run_study(runs: Path, seeds: list[int], extra_seeds: list[int]) -> None:
+    """Every arm's sweeps for ``seeds``, and the ``extra`` fractions' for ``extra_seeds``."""
+    run_sweeps(runs, seeds, {arm: arm.fractions for arm in ARMS})
+    if extra_seeds:
+        run_sweeps(runs, extra_seeds, {arm: arm.extra for arm in ARMS if arm.extra})
+
+
+def run_sweeps(runs: Path, seeds: list[int], fractions: dict[Arm, tuple[float, ...]]) -> None:
+    """The sweep arms that the arms' ``fractions`` need, for ``seeds``; pretraining before the label sweeps that
+    start from it. A sweep without a grid has the one folder ``base``, run whole."""
+    needed: dict[str, set[str]] = {arm.pretraining: set() for arm in fractions if arm.pretraining}  # run first
+    for arm, chosen in fractions.items():
+        for sweep, folders in arm.folders(chosen).items():
+            needed.setdefault(sweep, set()).update(folders)
+    letsmap = str(Path(sys.executable).with_name("letsmap"))  # the CLI installed beside this Python
+    for sweep, folders in needed.items():
         command = [letsmap, "experiment", "run", str(SWEEPS / f"{sweep}.sweep.toml"), "--out", str(runs / sweep),
-                   *[f"--seed={k}" for k in seeds]]  # fmt: skip
-        if sweep in fractions and fractions[sweep] != FRACTIONS:
-            command += [f"--arm={arm_folder(f)}" for f in fractions[sweep]]
+                   *[f"--seed={k}" for k in seeds], *[f"--arm={f}" for f in sorted(folders) if f != "base"]]
         print("$", " ".join(command), flush=True)
         subprocess.run(command, check=True)
 
@@ -196,6 +215,12 @@ class Cell:
     def values(self, key: str, which: str = "best") -> list[float]:
         rows = self.best if which == "best" else self.final
         return [row[key] for row in rows if key in row]
+
+    def only(self, seeds: list[int]) -> Cell:
+        """The runs of ``seeds`` alone."""
+        keep = [i for i, k in enumerate(self.seeds) if k in seeds]
+        return Cell(*([column[i] for i in keep] for column in (self.seeds, self.evaluations, self.references,
+                                                                 self.seconds)))  # fmt: skip
 
     def reference(self, label: str, key: str = "miou") -> list[float]:
         return [rows[label][key] for rows in self.references if label in rows and key in rows[label]]
@@ -465,40 +490,56 @@ def paired(a: Cell, b: Cell) -> str:
     return ", ".join(f"seed {k} {g:+.2f} pp" for k, g in differences(a, b).items()) or "no common seed"
 
 
-def verdicts(cells: dict[str, dict[float, Cell]]) -> list[str]:
-    """Each hypothesis of issues 23 and 24 with its numbers and whether it holds (n/a where a run is missing)."""
+def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int]) -> list[str]:
+    """Each hypothesis of issues 23 and 24 with its numbers and whether it holds (n/a where a run is missing); issue
+    23's targets also on the ``protocol`` seeds alone where an arm has more."""
     lines = []
 
     def say(claim: str, holds: bool | None, numbers: str, moot: str = "runs missing") -> None:
         mark = f"n/a ({moot})" if holds is None else ("holds" if holds else "**does not hold**")
         lines.append(f"- {claim}: {mark}. {numbers}")
 
-    def ready(*pairs: tuple[str, float]) -> bool:
-        return all(cells.get(name, {}).get(f) is not None and cells[name][f].best for name, f in pairs)
+    def ready(*pairs: tuple[str, float], view: dict[str, dict[float, Cell]] = cells) -> bool:
+        return all(view.get(name, {}).get(f) is not None and view[name][f].best for name, f in pairs)
 
-    def ordered(name: str, l1: str, l2: str, claim: str, per_seed: bool = False) -> None:
+    def ordered(name: str, l1: str, l2: str, claim: str, per_seed: bool = False,
+                view: dict[str, dict[float, Cell]] = cells) -> None:
         """l1 <= l2 <= name at 1 % (means), with ``name`` against ``l2`` per seed if asked."""
-        if ready((l1, 0.01), (l2, 0.01), (name, 0.01)):
-            m1, m2, m = (means(cells[arm][0.01])[0] for arm in (l1, l2, name))
-            against = f"; against that L2 per seed: {paired(cells[name][0.01], cells[l2][0.01])}" if per_seed else ""
+        if ready((l1, 0.01), (l2, 0.01), (name, 0.01), view=view):
+            m1, m2, m = (means(view[arm][0.01])[0] for arm in (l1, l2, name))
+            against = f"; against that L2 per seed: {paired(view[name][0.01], view[l2][0.01])}" if per_seed else ""
             say(claim, m1 <= m2 <= m, f"{m1:.2f} / {m2:.2f} / {m:.2f}{against}")
 
-    for name in TARGETED:  # issue 23's 1 % targets, for LetsMap and for each variant that keeps depth
+    def targets(name: str, view: dict[str, dict[float, Cell]], seeds: str) -> None:
+        """Issue 23's 1 % targets for ``name``, on the runs of ``view`` (``seeds`` names them)."""
         l1, l2 = MATCHED_L1.get(name, L1), MATCHED_L2.get(name, L2)
-        if ready((name, 0.01), (l1, 1.0)):
-            (m, _), (m1, _) = means(cells[name][0.01]), means(cells[l1][1.0])
-            say(f"{name} at 1 % >= 80 % of L1 at 100 % (L1: {l1})", m >= 0.8 * m1, f"{m:.2f} / {m1:.2f} = {m / m1:.0%}")
-        if ready((name, 0.01), (l1, 0.01)):
-            (m, s), (m1, s1) = means(cells[name][0.01]), means(cells[l1][0.01])
-            say(f"{name} - L1 at 1 % >= 3 pp and above one std (the larger of the two; L1: {l1})",
+        if ready((name, 0.01), (l1, 1.0), view=view):
+            (m, _), (m1, _) = means(view[name][0.01]), means(view[l1][1.0])
+            say(f"{name} at 1 % >= 80 % of L1 at 100 % (L1: {l1}){seeds}", m >= 0.8 * m1,
+                f"{m:.2f} / {m1:.2f} = {m / m1:.0%}")
+        if ready((name, 0.01), (l1, 0.01), view=view):
+            (m, s), (m1, s1) = means(view[name][0.01]), means(view[l1][0.01])
+            say(f"{name} - L1 at 1 % >= 3 pp and above one std (the larger of the two; L1: {l1}){seeds}",
                 m - m1 >= 3 and m - m1 > max(s1, s), f"{m - m1:+.2f} pp; std {s:.2f}, L1 {s1:.2f}; per seed: "
-                f"{paired(cells[name][0.01], cells[l1][0.01])}")  # fmt: skip
-            gains = list(differences(cells[name][0.01], cells[l1][0.01]).values())
+                f"{paired(view[name][0.01], view[l1][0.01])}")  # fmt: skip
+            gains = list(differences(view[name][0.01], view[l1][0.01]).values())
             if len(gains) > 1:  # the other reading: the seeds share label sets, so the spread of the differences
                 g, sg = mean_std(gains)
-                say(f"{name} - L1 at 1 %, paired: the mean per-seed difference >= 3 pp and above the differences' std",
-                    g >= 3 and g > sg, f"{g:+.2f} pp, std {sg:.2f} over {len(gains)} seeds")
-        ordered(name, l1, l2, f"L1 <= L2 <= {name} at 1 % (means; L1: {l1}; L2: {l2})", per_seed=True)
+                say(f"{name} - L1 at 1 %, paired: the mean per-seed difference >= 3 pp and above the differences' "
+                    f"std{seeds}", g >= 3 and g > sg, f"{g:+.2f} pp, std {sg:.2f} over {len(gains)} seeds")
+        ordered(name, l1, l2, f"L1 <= L2 <= {name} at 1 % (means; L1: {l1}; L2: {l2}){seeds}", per_seed=True,
+                view=view)
+
+    def seeds_of(name: str) -> set[int]:
+        return {k for c in cells[name].values() for k in c.seeds}
+
+    for name in TARGETED:  # issue 23's 1 % targets, for LetsMap and for each variant that keeps depth
+        compared = (name, MATCHED_L1.get(name, L1), MATCHED_L2.get(name, L2))
+        more = set().union(*map(seeds_of, compared)) - set(protocol)
+        targets(name, cells, f", seeds {sorted(set().union(*map(seeds_of, compared)))}" if more else "")
+        if more:
+            targets(name, {n: {f: c.only(protocol) for f, c in by.items()} for n, by in cells.items()},
+                    f", seeds {protocol} alone")
     for name in (name for name in OWN_STAGES if name not in TARGETED):  # a targeted one was checked above
         ordered(name, L1, L2, f"L1 <= L2 <= {name} at 1 % (means; L2: the same model and schedule without T-MAE)",
                 per_seed=True)
@@ -678,12 +719,19 @@ def provenance(seeds: list[int]) -> list[str]:
             f"own thread count is in their commands), Python {platform.python_version()}."]  # fmt: skip
 
 
-def write_page(runs: Path, out: Path, seeds: list[int]) -> list[str]:
-    cells = {arm.name: {f: read_cell(arm.cell_folder(runs, f), seeds) for f in arm.fractions} for arm in ARMS}
+def write_page(runs: Path, out: Path, seeds: list[int], extra_seeds: list[int]) -> list[str]:
+    cells = {arm.name: {f: read_cell(arm.cell_folder(runs, f), seeds + (extra_seeds if f in arm.extra else []))
+                        for f in arm.fractions} for arm in ARMS}  # fmt: skip
     probed = probed_pretrainings().values()
+    command = f"python bench/synthetic_study.py --run --seeds {' '.join(map(str, seeds))}"
+    extra = ", ".join(f"{name} at {', '.join(f'{100 * f:g} %' for f in ARM[name].extra)}"
+                      for name in ARM if ARM[name].extra)  # fmt: skip
     lines = ["# Synthetic study and baselines (generated by bench/synthetic_study.py)", "",
-             f"`python bench/synthetic_study.py --run --seeds {' '.join(map(str, seeds))}` ran (or found) every run.",
-             *provenance(seeds), "",
+             f"`{command}{' --extra-seeds ' + ' '.join(map(str, extra_seeds)) if extra_seeds else ''}` ran (or "
+             "found) every run.", *provenance(seeds), "",
+             *([f"Seeds {extra_seeds} also ran for {extra}: the arms issue 23's 1 % targets compare. The hypotheses "
+                "on those arms are read on every finished seed and, where a seed beyond "
+                f"{seeds} finished, on {seeds} alone as well (the issue's protocol).", ""] if extra_seeds else []),
              "mIoU / IoU in %, mean ± std over seeds (n = finished seeds). Each cell finetunes for the paper's epochs "
              "(100 / 80 / 50 / 20 at 1 / 5 / 10 / 100 %) and scores its best validation evaluation, the one "
              "`best.safetensors` holds (selected and scored on the same validation towns: an upper reading; the final "
@@ -697,7 +745,7 @@ def write_page(runs: Path, out: Path, seeds: list[int]) -> list[str]:
              "pretraining): where a row disagrees with the paper, these differences are where to look, and the "
              "hypotheses below test some of them.", "",
              *arms_table(cells, runs), "",
-             "## Hypotheses", "", *verdicts(cells),
+             "## Hypotheses", "", *verdicts(cells, seeds),
              *[line for name in TARGETED for line in pretraining_verdicts(cells, runs, seeds, name, name in probed)],
              *tmae_verdicts(cells, runs, seeds), "",
              "## Final evaluation and cost", "", *final_table(cells), "",
@@ -735,12 +783,14 @@ def main() -> None:
     parser.add_argument("--runs", type=Path, default=RUNS, help="where the runs are read (--run: only the default)")
     parser.add_argument("--out", type=Path, default=Path("docs/results"))
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--extra-seeds", type=int, nargs="*", default=[],
+                        help="more seeds for the arms the 1 %% targets compare (Arm.extra)")
     args = parser.parse_args()
     if args.run:
         if args.runs != RUNS:
             parser.error(f"--run writes into {RUNS} (the label sweeps start from the checkpoints there); drop --runs")
-        run_study(args.runs, args.seeds)
-    print("\n".join(write_page(args.runs, args.out, args.seeds)))
+        run_study(args.runs, args.seeds, args.extra_seeds)
+    print("\n".join(write_page(args.runs, args.out, args.seeds, args.extra_seeds)))
 
 
 if __name__ == "__main__":
