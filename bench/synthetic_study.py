@@ -18,8 +18,9 @@ page reads each hypothesis on every finished seed and, for the targeted arms, on
 Without ``--run`` the page is written from the runs on disk. Each labelled cell is one finetuning run at
 1 / 5 / 10 / 100 % of the labels for the paper's 100 / 80 / 50 / 20 epochs; its score is its best evaluation
 (the one that picks ``best.safetensors``), and the final one is tabulated too. The majority prior is each
-seed's, on its own labelled windows; the ceilings are the validation town's. Writes ``synthetic_study.md`` and
-``synthetic_study.png`` (OpenCV).
+seed's, on its own labelled windows; the ceilings are the validation town's. Writes ``synthetic_study.md``
+(LetsMap, its L2 and L1, the baselines), ``synthetic_study.png`` (OpenCV) and ``synthetic_tmae_study.md`` (the
+T-MAE settings and finetuning variants).
 """
 
 from __future__ import annotations
@@ -134,6 +135,11 @@ ARMS = (
     Arm(POBEV, "labels_pobev", colour=(40, 140, 200), extra=(0.01,)),
 )
 ARM = {arm.name: arm for arm in ARMS}
+# Two pages: synthetic_study.md (LetsMap, the paper's T-MAE settings, their L2 and L1, the baselines) and
+# synthetic_tmae_study.md (the T-MAE settings and finetuning variants, with the first page's arms as references)
+MAIN_ARMS = (L3, L3_STAGE, L3_PAPER, L2, L2_SHARED, L1, L1_SHARED, SKYEYE, POBEV)
+TMAE_ARMS = tuple(arm.name for arm in ARMS if arm.name not in (SKYEYE, POBEV))
+TMAE_OWN = tuple(name for name in TMAE_ARMS if name not in MAIN_ARMS)  # the arms the T-MAE page states claims of
 # LetsMap and the variants checked against issue 23's targets
 TARGETED = (L3, L3_STAGE, L3_PAPER, L3_OWN, L3_PHOTO, L3_OWN_PHOTO, L3_R50, L3_R50_PHOTO)
 # The same pretraining checkpoint finetuned twice at 1 % on the same labelled windows (label sweep, the pretraining
@@ -309,7 +315,7 @@ def fractions_table(cells: dict[str, dict[float, Cell]], names: tuple[str, ...] 
 def arms_table(cells: dict[str, dict[float, Cell]], runs: Path) -> list[str]:
     """What each arm is, read from its first finished run's recipe.json: the differences its rows come from."""
     rows = []
-    for arm in ARMS:
+    for arm in (arm for arm in ARMS if arm.name in cells):
         done = next(((f, c.seeds[0]) for f, c in cells[arm.name].items() if c.seeds), None)
         if done is None:
             rows.append([arm.name, f"`{arm.sweep}`", "no finished run", "", "", "", "", ""])
@@ -354,9 +360,6 @@ def final_table(cells: dict[str, dict[float, Cell]]) -> list[str]:
         minutes = [cell(by_fraction[f].seconds, 1 / 60, 1) if f in by_fraction else "-" for f in FRACTIONS]
         rows.append([name, *finals, *minutes])
     return table(header, rows)
-
-
-VISIBLE_ARMS = (L3, L3_STAGE, L3_PAPER, L2, L2_SHARED, L1, L1_SHARED, SKYEYE, POBEV)
 
 
 def visible_share(cells: dict[str, dict[float, Cell]]) -> list[str]:
@@ -416,12 +419,12 @@ def semantic_probes(runs: Path, name: str, seeds: list[int]) -> dict[int, float]
             if SEMANTIC_PROBE in e}  # fmt: skip
 
 
-def probe_table(runs: Path, seeds: list[int]) -> list[str]:
-    """Front-view linear probes after pretraining (each pretraining run's own untrained twin beside)."""
+def probe_table(runs: Path, seeds: list[int], own: tuple[str, ...]) -> list[str]:
+    """Front-view linear probes after the pretrainings ``own`` arms read first (each run's untrained twin beside)."""
     labels = (SEMANTIC_PROBE, UNTRAINED_SEMANTIC_PROBE, "probe: geometric pathway, this model",
               "probe: geometric pathway, untrained", "prior: per-pixel majority FV class")  # fmt: skip
     rows = []
-    for name in probed_pretrainings().values():
+    for name in (name for name in probed_pretrainings().values() if name in own):
         evaluations = pretraining_evals(runs, name, seeds).values()
         rows.append([name, *[cell([e[label]["probe/fv_miou"] for e in evaluations if label in e])
                              for label in labels]])  # fmt: skip
@@ -442,11 +445,11 @@ def mask_ratio_table(cells: dict[str, dict[float, Cell]], runs: Path, seeds: lis
                   "the paper (KITTI-360, 1 %)"], rows)  # fmt: skip
 
 
-def noise_table(cells: dict[str, dict[float, Cell]]) -> list[str]:
-    """``TWICE``: per seed, the gap between two finetunings of one checkpoint on one label set, and the std of one
-    run that the gaps imply (the RMS gap over sqrt 2)."""
+def noise_table(cells: dict[str, dict[float, Cell]], own: tuple[str, ...]) -> list[str]:
+    """``TWICE`` (the pairs whose stage arm is in ``own``): per seed, the gap between two finetunings of one
+    checkpoint on one label set, and the std of one run that the gaps imply (the RMS gap over sqrt 2)."""
     rows, gaps = [], []
-    for sweep_arm, stage_arm in TWICE:
+    for sweep_arm, stage_arm in ((a, b) for a, b in TWICE if b in own):
         pair = differences(cells[sweep_arm][0.01], cells[stage_arm][0.01])
         gaps += pair.values()
         rows.append([sweep_arm, stage_arm, ", ".join(f"seed {k} {g:+.2f}" for k, g in pair.items()) or "-"])
@@ -490,9 +493,9 @@ def paired(a: Cell, b: Cell) -> str:
     return ", ".join(f"seed {k} {g:+.2f} pp" for k, g in differences(a, b).items()) or "no common seed"
 
 
-def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int]) -> list[str]:
-    """Each hypothesis of issues 23 and 24 with its numbers and whether it holds (n/a where a run is missing); issue
-    23's targets also on the ``protocol`` seeds alone where an arm has more."""
+def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int], own: tuple[str, ...]) -> list[str]:
+    """Each hypothesis of issues 23 and 24 about the arms ``own`` (a page's) with its numbers and whether it holds
+    (n/a where a run is missing); issue 23's targets also on the ``protocol`` seeds alone where an arm has more."""
     lines = []
 
     def say(claim: str, holds: bool | None, numbers: str, moot: str = "runs missing") -> None:
@@ -533,62 +536,62 @@ def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int]) -> list[s
     def seeds_of(name: str) -> set[int]:
         return {k for c in cells[name].values() for k in c.seeds}
 
-    for name in TARGETED:  # issue 23's 1 % targets, for LetsMap and for each variant that keeps depth
+    for name in (name for name in TARGETED if name in own):  # issue 23's 1 % targets, LetsMap and the variants
         compared = (name, MATCHED_L1.get(name, L1), MATCHED_L2.get(name, L2))
         more = set().union(*map(seeds_of, compared)) - set(protocol)
         targets(name, cells, f", seeds {sorted(set().union(*map(seeds_of, compared)))}" if more else "")
         if more:
             targets(name, {n: {f: c.only(protocol) for f, c in by.items()} for n, by in cells.items()},
                     f", seeds {protocol} alone")
-    for name in (name for name in OWN_STAGES if name not in TARGETED):  # a targeted one was checked above
+    for name in (name for name in OWN_STAGES if name in own and name not in TARGETED):  # targeted: checked above
         ordered(name, L1, L2, f"L1 <= L2 <= {name} at 1 % (means; L2: the same model and schedule without T-MAE)",
                 per_seed=True)
     below = [f"{name} {100 * f:g} % seed {k}: {100 * run['miou']:.2f} <= {100 * refs[PRIOR]['miou']:.2f}"
-             for name, by_fraction in cells.items() for f, c in by_fraction.items()
+             for name in own for f, c in cells[name].items()
              for k, run, refs in zip(c.seeds, c.best, c.references, strict=True)
              if PRIOR in refs and run["miou"] <= refs[PRIOR]["miou"]]  # fmt: skip
-    runs = sum(len(c.seeds) for by_fraction in cells.values() for c in by_fraction.values())
+    runs = sum(len(c.seeds) for name in own for c in cells[name].values())
     say("every run above its own seed's majority prior", not below if runs else None,
         f"{runs} runs; below: {'; '.join(below) or 'none'}")
-    for f in (f for f in cells.get(L3_BOTH, {}) if ready((L3_BOTH, f), (L3_PAPER, f), (L1_SHARED, f))):
+    for f in (f for f in cells[L3_BOTH] if L3_BOTH in own and ready((L3_BOTH, f), (L3_PAPER, f), (L1_SHARED, f))):
         mb, m3, m1 = (means(cells[name][f])[0] for name in (L3_BOTH, L3_PAPER, L1_SHARED))
         say(f"a frozen encoder that T-MAE trained too serves L3 (the paper's T-MAE settings) better at {100 * f:g} %: "
             "L3 with both pathways training the encoder in pretraining > L3", mb > m3,
             f"{mb:.2f} vs L3 {m3:.2f} (L1 {m1:.2f}); per seed against L3: "
             f"{paired(cells[L3_BOTH][f], cells[L3_PAPER][f])}, against L1: "
             f"{paired(cells[L3_BOTH][f], cells[L1_SHARED][f])}")
-    for f in (f for f in cells.get(L3_OWN, {}) if ready((L3_OWN, f), (L3_PAPER, f))):
+    for f in (f for f in cells[L3_OWN] if L3_OWN in own and ready((L3_OWN, f), (L3_PAPER, f))):
         mo, m3 = means(cells[L3_OWN][f])[0], means(cells[L3_PAPER][f])[0]
         say(f"a semantic encoder of its own (T-MAE, then the BEV labels train it; the geometric one stays frozen) "
             f"serves L3 with the paper's mask ratio better at {100 * f:g} % than one shared encoder", mo > m3,
             f"{mo:.2f} vs {m3:.2f}; per seed: {paired(cells[L3_OWN][f], cells[L3_PAPER][f])}")
-    for f in (f for f in cells.get(L3_ALL, {}) if ready((L3_ALL, f), (L3_PAPER, f), (L1_SHARED, f))):
+    for f in (f for f in cells[L3_ALL] if L3_ALL in own and ready((L3_ALL, f), (L3_PAPER, f), (L1_SHARED, f))):
         ma, m3, m1 = (means(cells[name][f])[0] for name in (L3_ALL, L3_PAPER, L1_SHARED))
         say(f"training the encoder and the geometric pathway too closes L1's lead over L3 at {100 * f:g} %: "
             "L3 with everything trainable >= L1", ma >= m1 if m1 > m3 else None,
             f"{ma:.2f} vs L1 {m1:.2f}, L3 {m3:.2f} (L1 - L3 {m1 - m3:+.2f} pp, everything trainable - L3 "
             f"{ma - m3:+.2f} pp); per seed against L1: {paired(cells[L3_ALL][f], cells[L1_SHARED][f])}",
             "L1 does not lead")
-    for name in (L3_STAGE, L3_PAPER_STAGE, L3_OWN_STAGE):  # the quickstart recipe, and with the paper's T-MAE
+    for name in (n for n in (L3_STAGE, L3_PAPER_STAGE, L3_OWN_STAGE) if n in own):  # the quickstart; paper T-MAE
         c = cells[name][0.01]
         margins = [(k, 100 * (run["miou"] - refs[PRIOR]["miou"]), 100 * run["iou/car"])
                    for k, run, refs in zip(c.seeds, c.final, c.references, strict=True) if PRIOR in refs]  # fmt: skip
         say(f"{name}, the quickstart's target: final mIoU >= the majority prior + 8 pp and car IoU > 5, every seed",
             all(m >= 8 and car > 5 for _, m, car in margins) if margins else None,
             ", ".join(f"seed {k}: prior {m:+.2f} pp, car {car:.2f}" for k, m, car in margins))
-    if ready((L3_OWN_STAGE, 0.01), (L3_PAPER_STAGE, 0.01)):
+    if L3_OWN_STAGE in own and ready((L3_OWN_STAGE, 0.01), (L3_PAPER_STAGE, 0.01)):
         gains = differences(cells[L3_OWN_STAGE][0.01], cells[L3_PAPER_STAGE][0.01], "final")
         say("with the paper's mask ratio, an encoder of the semantic pathway's own beats one shared encoder at 1 % on "
             "every seed (final)",
             all(g > 0 for g in gains.values()), ", ".join(f"seed {k} {g:+.2f} pp" for k, g in gains.items()))
-    if ready((L3, 0.01), (SKYEYE, 0.01), (POBEV, 0.01)):
+    if POBEV in own and ready((L3, 0.01), (SKYEYE, 0.01), (POBEV, 0.01)):
         m3, ms, mp = (means(cells[name][0.01])[0] for name in (L3, SKYEYE, POBEV))
         say("LetsMap 1 % > SkyEye-style 1 % > PoBEV-style 1 % (the paper's order)", m3 > ms > mp,
             f"{m3:.2f} / {ms:.2f} / {mp:.2f}")
-    if ready((L3, 0.05), (POBEV, 1.0)):
+    if POBEV in own and ready((L3, 0.05), (POBEV, 1.0)):
         m3, mp = means(cells[L3][0.05])[0], means(cells[POBEV][1.0])[0]
         say("LetsMap 5 % >= PoBEV-style 100 %", m3 >= mp, f"{m3:.2f} / {mp:.2f}")
-    for l1 in (L1, L1_SHARED):
+    for l1 in (l1 for l1 in (L1, L1_SHARED) if l1 in own):
         if ready((l1, 1.0)):
             curves = cells[l1][1.0].curves
             gains = [100 * (curve[-1][1] - curve[-3][1]) for curve in curves if len(curve) >= 3]
@@ -628,7 +631,7 @@ def tmae_verdicts(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[i
     """Each T-MAE setting of ``TMAE_VARIANTS`` against the paper's with the same encoders: the semantic probe
     after pretraining, and the pretraining runs' own 1 % stage, per seed."""
     lines = []
-    for variant, setting, reference, baseline in TMAE_VARIANTS:
+    for variant, setting, reference, baseline in TMAE_VARIANTS:  # every variant is the T-MAE page's
         probes = {name: semantic_probes(runs, name, seeds) for name in (variant, reference)}
         common = sorted(set(probes[variant]) & set(probes[reference]))
         ours, theirs = cells[variant][0.01], cells[reference][0.01]
@@ -657,7 +660,8 @@ def draw_text(image: np.ndarray, text: str, origin: tuple[int, int], scale: floa
 
 def plot(cells: dict[str, dict[float, Cell]], seeds: list[int], path: Path) -> None:
     """mIoU vs label fraction (log x, mean ± std over seeds) per arm; the prior and the geometric ceiling dashed."""
-    legend = [(arm.name, arm.colour) for arm in ARMS] + [("prior: majority (dashed)", (120, 120, 120)),
+    arms = [arm for arm in ARMS if arm.name in cells]
+    legend = [(arm.name, arm.colour) for arm in arms] + [("prior: majority (dashed)", (120, 120, 120)),
                                                          ("ceiling: geometric (dashed)", BLACK)]  # fmt: skip
     left, right, y0, y1 = 60, 520, 40, 390
     names = max(cv2.getTextSize(name, cv2.FONT_HERSHEY_SIMPLEX, 0.4, 1)[0][0] for name, _ in legend)
@@ -687,8 +691,8 @@ def plot(cells: dict[str, dict[float, Cell]], seeds: list[int], path: Path) -> N
             dashes = [(a[0] + (b[0] - a[0]) * t // 10, a[1] + (b[1] - a[1]) * t // 10) for t in range(11)]
             for start, end in zip(dashes[0::2], dashes[1::2], strict=False):
                 cv2.line(image, start, end, shade, 1)
-    for i, arm in enumerate(ARMS):
-        offset = 3 * i - 3 * (len(ARMS) - 1) // 2
+    for i, arm in enumerate(arms):
+        offset = 3 * i - 3 * (len(arms) - 1) // 2
         points = []
         for fraction, c in sorted(cells.get(arm.name, {}).items()):
             if not c.best:
@@ -719,61 +723,98 @@ def provenance(seeds: list[int]) -> list[str]:
             f"own thread count is in their commands), Python {platform.python_version()}."]  # fmt: skip
 
 
-def write_page(runs: Path, out: Path, seeds: list[int], extra_seeds: list[int]) -> list[str]:
-    cells = {arm.name: {f: read_cell(arm.cell_folder(runs, f), seeds + (extra_seeds if f in arm.extra else []))
-                        for f in arm.fractions} for arm in ARMS}  # fmt: skip
-    probed = probed_pretrainings().values()
+NOISE = ("The same pretraining checkpoint and labelled windows at 1 %, finetuned by its label sweep and by its "
+         "pretraining run's own stage, which differ only in the random stream (batch order, flips). A gap between "
+         "arms smaller than this noise is not resolved by three seeds.")
+READING = ("mIoU / IoU in %, mean ± std over seeds (n = finished seeds). Each cell finetunes for the paper's epochs "
+           "(100 / 80 / 50 / 20 at 1 / 5 / 10 / 100 %) and scores its best validation evaluation, the one "
+           "`best.safetensors` holds (selected and scored on the same validation towns: an upper reading; the final "
+           "evaluation is in the cost table). Every arm of a seed sees the same labelled windows.")
+
+
+def header(title: str, seeds: list[int], extra_seeds: list[int]) -> list[str]:
+    """A page's title, the command that wrote it, its provenance and how to read its numbers."""
     command = f"python bench/synthetic_study.py --run --seeds {' '.join(map(str, seeds))}"
     extra = ", ".join(f"{name} at {', '.join(f'{100 * f:g} %' for f in ARM[name].extra)}"
                       for name in ARM if ARM[name].extra)  # fmt: skip
-    lines = ["# Synthetic study and baselines (generated by bench/synthetic_study.py)", "",
-             f"`{command}{' --extra-seeds ' + ' '.join(map(str, extra_seeds)) if extra_seeds else ''}` ran (or "
-             "found) every run.", *provenance(seeds), "",
-             *([f"Seeds {extra_seeds} also ran for {extra}: the arms issue 23's 1 % targets compare. The hypotheses "
-                "on those arms are read on every finished seed and, where a seed beyond "
-                f"{seeds} finished, on {seeds} alone as well (the issue's protocol).", ""] if extra_seeds else []),
-             "mIoU / IoU in %, mean ± std over seeds (n = finished seeds). Each cell finetunes for the paper's epochs "
-             "(100 / 80 / 50 / 20 at 1 / 5 / 10 / 100 %) and scores its best validation evaluation, the one "
-             "`best.safetensors` holds (selected and scored on the same validation towns: an upper reading; the final "
-             "evaluation is in the second table). Every arm of a seed sees the same labelled windows.", "",
-             "The ceilings lift the validation frames' true front-view classes of visible pixels (with true depth; "
-             "through this model's lifting with the true density), so they bound what lifting the visible image "
-             "can give, not what a model can score: one trained on BEV labels also fills occluded and unobserved "
-             "cells from what it has learnt, and with enough labels it passes them.", "",
-             "## mIoU against label fraction", "", *fractions_table(cells), "",
-             "## The arms", "", "Each arm as its runs' recipes have it (seed k's run starts from seed k's "
-             "pretraining): where a row disagrees with the paper, these differences are where to look, and the "
-             "hypotheses below test some of them.", "",
-             *arms_table(cells, runs), "",
-             "## Hypotheses", "", *verdicts(cells, seeds),
-             *[line for name in TARGETED for line in pretraining_verdicts(cells, runs, seeds, name, name in probed)],
-             *tmae_verdicts(cells, runs, seeds), "",
-             "## Final evaluation and cost", "", *final_table(cells), "",
-             "## The cells camera 0 sees (mIoU, best evaluation)", "",
-             "The same evaluations over the scored cells that a pixel of camera 0 reaches unoccluded (the world's "
-             "visibility layer); the rest of the frustum is occluded, and the first table counts it too. The ceilings "
-             "feed true classes of visible pixels through a lifting with nothing learnt from labels; models trained "
-             "on many labels pass this model's lifting ceiling even on these cells.", "",
-             *fractions_table(cells, VISIBLE_ARMS, "bev/visible_miou"), "", *visible_share(cells), "",
-             "## Per class at 1 %", "", *classes_table(cells, 0.01), "",
-             "## Per class at 100 %", "", *classes_table(cells, 1.0), "",
-             "## Depth (AbsRel) before and after finetuning", "", *depth_table(cells, runs, seeds), "",
-             "## Front-view linear probes after pretraining (FV mIoU)", "", *probe_table(runs, seeds), "",
-             "## Run noise at 1 %: one checkpoint finetuned twice", "",
-             "The same pretraining checkpoint and labelled windows at 1 %, finetuned by its label sweep and by its "
-             "pretraining run's own stage, which differ only in the random stream (batch order, flips). A gap "
-             "between arms smaller than this noise is not resolved by three seeds.", "", *noise_table(cells), "",
-             "## T-MAE mask ratio (the paper's ablation), own semantic encoder, 1 %", "",
-             "The quickstart (`model.pathway_encoders = \"per_pathway\"`) at each ratio; at 0 % T-MAE still "
-             f"reconstructs t1 and t2 from an unmasked t0, and the first row is {L2} (no T-MAE; the paper reports its "
-             "L2 for both). "
-             "The paper scores with a frozen pretrained DINOv2 on KITTI-360; only the order is comparable.", "",
-             *mask_ratio_table(cells, runs, seeds), "",
-             "## Convergence at 100 %: validation mIoU at each evaluation", "", *convergence_table(cells, 1.0), "",
-             "![mIoU against label fraction](synthetic_study.png)", ""]  # fmt: skip
+    return [f"# {title} (generated by bench/synthetic_study.py)", "",
+            f"`{command}{' --extra-seeds ' + ' '.join(map(str, extra_seeds)) if extra_seeds else ''}` ran (or found) "
+            "every run and wrote both pages of the study ([synthetic_study.md](synthetic_study.md): LetsMap, its L2 "
+            "and L1, the baselines; [synthetic_tmae_study.md](synthetic_tmae_study.md): the T-MAE settings and "
+            "finetuning variants).", *provenance(seeds), "",
+            *([f"Seeds {extra_seeds} also ran for {extra}: the arms issue 23's 1 % targets compare. The hypotheses "
+               f"on those arms are read on every finished seed and, where a seed beyond {seeds} finished, on {seeds} "
+               "alone as well (the issue's protocol).", ""] if extra_seeds else []),
+            READING, ""]  # fmt: skip
+
+
+def main_page(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int], extra_seeds: list[int]) -> list[str]:
+    """LetsMap, the paper's T-MAE settings, their L2 and L1, and the baselines."""
+    view = {name: cells[name] for name in MAIN_ARMS}
+    probed = probed_pretrainings().values()
+    return [*header("Synthetic study and baselines", seeds, extra_seeds),
+            "The ceilings lift the validation frames' true front-view classes of visible pixels (with true depth; "
+            "through this model's lifting with the true density), so they bound what lifting the visible image "
+            "can give, not what a model can score: one trained on BEV labels also fills occluded and unobserved "
+            "cells from what it has learnt, and with enough labels it passes them.", "",
+            "## mIoU against label fraction", "", *fractions_table(view), "",
+            "![mIoU against label fraction](synthetic_study.png)", "",
+            "## The arms", "", "Each arm as its runs' recipes have it (seed k's run starts from seed k's "
+            "pretraining): where a row disagrees with the paper, these differences are where to look; "
+            "[synthetic_tmae_study.md](synthetic_tmae_study.md) tests some of them.", "", *arms_table(view, runs), "",
+            "## Hypotheses", "", *verdicts(cells, seeds, MAIN_ARMS),
+            *[line for name in TARGETED if name in MAIN_ARMS
+              for line in pretraining_verdicts(cells, runs, seeds, name, name in probed)], "",
+            "## Final evaluation and cost", "", *final_table(view), "",
+            "## The cells camera 0 sees (mIoU, best evaluation)", "",
+            "The same evaluations over the scored cells that a pixel of camera 0 reaches unoccluded (the world's "
+            "visibility layer); the rest of the frustum is occluded, and the first table counts it too. The ceilings "
+            "feed true classes of visible pixels through a lifting with nothing learnt from labels; models trained "
+            "on many labels pass this model's lifting ceiling even on these cells.", "",
+            *fractions_table(view, key="bev/visible_miou"), "", *visible_share(view), "",
+            "## Per class at 1 %", "", *classes_table(view, 0.01), "",
+            "## Per class at 100 %", "", *classes_table(view, 1.0), "",
+            "## Depth (AbsRel) before and after finetuning", "", *depth_table(view, runs, seeds), "",
+            "## Front-view linear probes after pretraining (FV mIoU)", "", *probe_table(runs, seeds, MAIN_ARMS), "",
+            "## Run noise at 1 %: one checkpoint finetuned twice", "", NOISE, "", *noise_table(view, MAIN_ARMS), "",
+            "## Convergence at 100 %: validation mIoU at each evaluation", "", *convergence_table(view, 1.0), ""]
+
+
+def tmae_page(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int], extra_seeds: list[int]) -> list[str]:
+    """The T-MAE settings and finetuning variants, with LetsMap, L2 and L1 as references."""
+    view = {name: cells[name] for name in TMAE_ARMS}
+    probed = probed_pretrainings().values()
+    return [*header("Synthetic study: T-MAE settings and finetuning variants", seeds, extra_seeds),
+            "Each variant changes one setting of LetsMap (L3) or of L3 with the paper's T-MAE settings; both, their "
+            "L2 and L1 are rows here as references, and their own claims are on "
+            "[synthetic_study.md](synthetic_study.md).", "",
+            "## mIoU against label fraction", "", *fractions_table(view), "",
+            "## The arms", "", *arms_table(view, runs), "",
+            "## Hypotheses", "", *verdicts(cells, seeds, TMAE_OWN),
+            *[line for name in TARGETED if name in TMAE_OWN
+              for line in pretraining_verdicts(cells, runs, seeds, name, name in probed)],
+            *tmae_verdicts(cells, runs, seeds), "",
+            "## T-MAE mask ratio (the paper's ablation), own semantic encoder, 1 %", "",
+            "The quickstart (`model.pathway_encoders = \"per_pathway\"`) at each ratio; at 0 % T-MAE still "
+            f"reconstructs t1 and t2 from an unmasked t0, and the first row is {L2} (no T-MAE; the paper reports its "
+            "L2 for both). The paper scores with a frozen pretrained DINOv2 on KITTI-360; only the order is "
+            "comparable.", "", *mask_ratio_table(cells, runs, seeds), "",
+            "## Final evaluation and cost", "", *final_table(view), "",
+            "## Per class at 1 %", "", *classes_table(view, 0.01), "",
+            "## Depth (AbsRel) before and after finetuning", "", *depth_table(view, runs, seeds), "",
+            "## Front-view linear probes after pretraining (FV mIoU)", "", *probe_table(runs, seeds, TMAE_OWN), "",
+            "## Run noise at 1 %: one checkpoint finetuned twice", "", NOISE, "", *noise_table(view, TMAE_OWN), ""]
+
+
+def write_pages(runs: Path, out: Path, seeds: list[int], extra_seeds: list[int]) -> list[str]:
+    """Both pages and the plot; returns the main page's lines."""
+    cells = {arm.name: {f: read_cell(arm.cell_folder(runs, f), seeds + (extra_seeds if f in arm.extra else []))
+                        for f in arm.fractions} for arm in ARMS}  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
+    lines = main_page(cells, runs, seeds, extra_seeds)
     (out / "synthetic_study.md").write_text("\n".join(lines))
-    plot(cells, seeds, out / "synthetic_study.png")
+    (out / "synthetic_tmae_study.md").write_text("\n".join(tmae_page(cells, runs, seeds, extra_seeds)))
+    plot({name: cells[name] for name in MAIN_ARMS}, seeds, out / "synthetic_study.png")
     return lines
 
 
@@ -790,7 +831,7 @@ def main() -> None:
         if args.runs != RUNS:
             parser.error(f"--run writes into {RUNS} (the label sweeps start from the checkpoints there); drop --runs")
         run_study(args.runs, args.seeds, args.extra_seeds)
-    print("\n".join(write_page(args.runs, args.out, args.seeds, args.extra_seeds)))
+    print("\n".join(write_pages(args.runs, args.out, args.seeds, args.extra_seeds)))
 
 
 if __name__ == "__main__":
