@@ -13,7 +13,7 @@ with T-MAE training the encoder too, or at ratio 0; with the own encoder, the pa
 everything trainable with the photometric loss kept), 0.25 / 0.5 / 0.9 (0.5 also at 1 / 5 / 10 % and everything
 trainable), pixels as the target and 16 px mask patches; SkyEye-style pretraining and finetuning, PoBEV-style.
 ``--extra-seeds`` runs (and the page reads) more seeds for the arms issue 23's 1 % targets compare
-(``Arm.extra``: L3, L2 and L1 below 100 %, PoBEV at 1 %), whose spread three seeds leave wide; the
+(``Arm.extra``: L3 and L1 at every fraction, L2 and PoBEV at 1 %), whose spread three seeds leave wide; the
 page reads each hypothesis on every finished seed and, for the targeted arms, on ``--seeds`` alone too.
 Without ``--run`` the page is written from the runs on disk. Each labelled cell is one finetuning run at
 1 / 5 / 10 / 100 % of the labels for the paper's 100 / 80 / 50 / 20 epochs; its score is its best evaluation
@@ -108,7 +108,7 @@ L2_SHARED, L1_SHARED = "L2, one shared encoder", "no pretraining (L1), one share
 LOW = (0.01, 0.05, 0.1)  # the variants' fractions
 ARMS = (
     Arm(L3, "labels_l3_own_ratio0", FRACTIONS, "pretrain_l3_own_mask_ratio", (0, 60, 0),
-        pretraining_folder="mask_ratio=0.0", extra=LOW),
+        pretraining_folder="mask_ratio=0.0", extra=FRACTIONS),
     Arm(L3_STAGE, "pretrain_l3_own_mask_ratio", (0.01,), "pretrain_l3_own_mask_ratio", (60, 130, 0),
         folder="mask_ratio=0.0", extra=(0.01,)),
     Arm(L3_PAPER, "labels_l3", pretraining="pretrain_l3", colour=(200, 120, 30)),
@@ -129,7 +129,7 @@ ARMS = (
       for name, r, colour in ((L3_R25_STAGE, 0.25, (130, 160, 230)), (L3_R90_STAGE, 0.9, (0, 90, 180)))),
     Arm(L2, "pretrain_l2_own", (0.01,), "pretrain_l2_own", (40, 160, 40), folder="base", extra=(0.01,)),
     Arm(L2_SHARED, "labels_l2", (0.01,), "pretrain_l2", (100, 200, 100)),
-    Arm(L1, "labels_scratch", colour=(60, 60, 220), extra=LOW),
+    Arm(L1, "labels_scratch", colour=(60, 60, 220), extra=FRACTIONS),
     Arm(L1_SHARED, "labels_scratch_shared", colour=(140, 140, 240)),
     Arm(SKYEYE, "labels_skyeye", pretraining="pretrain_skyeye", colour=(160, 40, 160)),
     Arm(POBEV, "labels_pobev", colour=(40, 140, 200), extra=(0.01,)),
