@@ -751,7 +751,7 @@ def header(title: str, seeds: list[int], extra_seeds: list[int]) -> list[str]:
 def main_page(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int], extra_seeds: list[int]) -> list[str]:
     """LetsMap, the paper's T-MAE settings, their L2 and L1, and the baselines."""
     view = {name: cells[name] for name in MAIN_ARMS}
-    probed = probed_pretrainings().values()
+    probed, every = probed_pretrainings().values(), seeds + extra_seeds  # pretrainings: every finished seed
     return [*header("Synthetic study and baselines", seeds, extra_seeds),
             "The ceilings lift the validation frames' true front-view classes of visible pixels (with true depth; "
             "through this model's lifting with the true density), so they bound what lifting the visible image "
@@ -764,7 +764,7 @@ def main_page(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int],
             "[synthetic_tmae_study.md](synthetic_tmae_study.md) tests some of them.", "", *arms_table(view, runs), "",
             "## Hypotheses", "", *verdicts(cells, seeds, MAIN_ARMS),
             *[line for name in TARGETED if name in MAIN_ARMS
-              for line in pretraining_verdicts(cells, runs, seeds, name, name in probed)], "",
+              for line in pretraining_verdicts(cells, runs, every, name, name in probed)], "",
             "## Final evaluation and cost", "", *final_table(view), "",
             "## The cells camera 0 sees (mIoU, best evaluation)", "",
             "The same evaluations over the scored cells that a pixel of camera 0 reaches unoccluded (the world's "
@@ -774,8 +774,8 @@ def main_page(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int],
             *fractions_table(view, key="bev/visible_miou"), "", *visible_share(view), "",
             "## Per class at 1 %", "", *classes_table(view, 0.01), "",
             "## Per class at 100 %", "", *classes_table(view, 1.0), "",
-            "## Depth (AbsRel) before and after finetuning", "", *depth_table(view, runs, seeds), "",
-            "## Front-view linear probes after pretraining (FV mIoU)", "", *probe_table(runs, seeds, MAIN_ARMS), "",
+            "## Depth (AbsRel) before and after finetuning", "", *depth_table(view, runs, every), "",
+            "## Front-view linear probes after pretraining (FV mIoU)", "", *probe_table(runs, every, MAIN_ARMS), "",
             "## Run noise at 1 %: one checkpoint finetuned twice", "", NOISE, "", *noise_table(view, MAIN_ARMS), "",
             "## Convergence at 100 %: validation mIoU at each evaluation", "", *convergence_table(view, 1.0), ""]
 
@@ -783,7 +783,7 @@ def main_page(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int],
 def tmae_page(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int], extra_seeds: list[int]) -> list[str]:
     """The T-MAE settings and finetuning variants, with LetsMap, L2 and L1 as references."""
     view = {name: cells[name] for name in TMAE_ARMS}
-    probed = probed_pretrainings().values()
+    probed, every = probed_pretrainings().values(), seeds + extra_seeds  # pretrainings: every finished seed
     return [*header("Synthetic study: T-MAE settings and finetuning variants", seeds, extra_seeds),
             "Each variant changes one setting of LetsMap (L3) or of L3 with the paper's T-MAE settings; both, their "
             "L2 and L1 are rows here as references, and their own claims are on "
@@ -792,17 +792,17 @@ def tmae_page(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int],
             "## The arms", "", *arms_table(view, runs), "",
             "## Hypotheses", "", *verdicts(cells, seeds, TMAE_OWN),
             *[line for name in TARGETED if name in TMAE_OWN
-              for line in pretraining_verdicts(cells, runs, seeds, name, name in probed)],
-            *tmae_verdicts(cells, runs, seeds), "",
+              for line in pretraining_verdicts(cells, runs, every, name, name in probed)],
+            *tmae_verdicts(cells, runs, every), "",
             "## T-MAE mask ratio (the paper's ablation), own semantic encoder, 1 %", "",
             "The quickstart (`model.pathway_encoders = \"per_pathway\"`) at each ratio; at 0 % T-MAE still "
             f"reconstructs t1 and t2 from an unmasked t0, and the first row is {L2} (no T-MAE; the paper reports its "
             "L2 for both). The paper scores with a frozen pretrained DINOv2 on KITTI-360; only the order is "
-            "comparable.", "", *mask_ratio_table(cells, runs, seeds), "",
+            "comparable.", "", *mask_ratio_table(cells, runs, every), "",
             "## Final evaluation and cost", "", *final_table(view), "",
             "## Per class at 1 %", "", *classes_table(view, 0.01), "",
-            "## Depth (AbsRel) before and after finetuning", "", *depth_table(view, runs, seeds), "",
-            "## Front-view linear probes after pretraining (FV mIoU)", "", *probe_table(runs, seeds, TMAE_OWN), "",
+            "## Depth (AbsRel) before and after finetuning", "", *depth_table(view, runs, every), "",
+            "## Front-view linear probes after pretraining (FV mIoU)", "", *probe_table(runs, every, TMAE_OWN), "",
             "## Run noise at 1 %: one checkpoint finetuned twice", "", NOISE, "", *noise_table(view, TMAE_OWN), ""]
 
 
