@@ -298,16 +298,15 @@ def table(header: list[str], rows: list[list[str]]) -> list[str]:
 # --- the tables -----------------------------------------------------------------------------------
 
 
-def fractions_table(cells: dict[str, dict[float, Cell]], names: tuple[str, ...] | None = None,
-                    key: str = "miou") -> list[str]:
-    """``key`` (of the best evaluation: mIoU, or over the visible cells) per arm (``names``, else every arm) and
-    fraction, the prior and the ceilings beside on the same cells."""
+def fractions_table(cells: dict[str, dict[float, Cell]], key: str = "miou") -> list[str]:
+    """``key`` (of the best evaluation: mIoU, or over the visible cells) per arm and fraction, the prior and the
+    ceilings beside on the same cells."""
     header = ["", *[f"{100 * f:g} %" for f in FRACTIONS]]
     rows = [[name, *[cell(cells[name][f].values(key), count=True) if f in cells[name] else "-" for f in FRACTIONS]]
-            for name in names or cells]  # fmt: skip
+            for name in cells]  # fmt: skip
     reference = cells[L1]
     rows.append([PRIOR + " (each seed's labelled windows)",
-                 *[cell(reference[f].reference(PRIOR, key)) for f in FRACTIONS]])
+                 *[cell(reference[f].reference(PRIOR, key), count=True) for f in FRACTIONS]])
     rows += [[label, *[cell(reference[f].reference(label, key)) for f in FRACTIONS]] for label in CEILINGS]
     return table(header, rows)
 
@@ -433,12 +432,13 @@ def probe_table(runs: Path, seeds: list[int], own: tuple[str, ...]) -> list[str]
 
 def mask_ratio_table(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int]) -> list[str]:
     """The paper's mask-ratio ablation on this world: the own-encoder quickstart's 1 % stage per T-MAE mask ratio
-    (and without T-MAE), the semantic probe after its pretraining, and the paper's number beside."""
-    rows = []
+    (and without T-MAE), the semantic probe after its pretraining, and the paper's number beside; on the seeds
+    every row ran."""
+    rows, cells = [], common_seeds(cells, tuple(name for name, _ in MASK_RATIOS.values()))  # one set of label sets
     for ratio, (name, paper) in MASK_RATIOS.items():  # ratio: the row's label
         c = cells[name][0.01]
         per_seed = ", ".join(f"{k}: {100 * v:.2f}" for k, v in zip(c.seeds, c.values("miou"), strict=True))
-        probes = list(semantic_probes(runs, name, seeds).values())
+        probes = [v for k, v in semantic_probes(runs, name, seeds).items() if k in c.seeds]
         rows.append([ratio, cell(c.values("miou"), count=True), per_seed or "-", cell(probes),
                      f"{paper:.2f}"])  # fmt: skip
     return table(["T-MAE mask ratio", "1 % mIoU", "per seed", "semantic probe (FV mIoU)",
@@ -474,6 +474,21 @@ def convergence_table(cells: dict[str, dict[float, Cell]], fraction: float) -> l
 
 
 # --- the hypotheses -------------------------------------------------------------------------------
+
+
+def seeds_of(cells: dict[str, dict[float, Cell]], name: str) -> set[int]:
+    """The seeds arm ``name`` finished at any fraction."""
+    return {k for c in cells[name].values() for k in c.seeds}
+
+
+def on_seeds(cells: dict[str, dict[float, Cell]], seeds: set[int]) -> dict[str, dict[float, Cell]]:
+    """``cells`` with every arm cut to the runs of ``seeds``: means compared over one set of label sets."""
+    return {name: {f: c.only(sorted(seeds)) for f, c in by.items()} for name, by in cells.items()}
+
+
+def common_seeds(cells: dict[str, dict[float, Cell]], names: tuple[str, ...]) -> dict[str, dict[float, Cell]]:
+    """``on_seeds`` of the seeds every arm of ``names`` finished."""
+    return on_seeds(cells, set.intersection(*(seeds_of(cells, name) for name in names)))
 
 
 def means(c: Cell) -> tuple[float, float]:
@@ -533,19 +548,15 @@ def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int], own: tupl
         ordered(name, l1, l2, f"L1 <= L2 <= {name} at 1 % (means; L1: {l1}; L2: {l2}){seeds}", per_seed=True,
                 view=view)
 
-    def seeds_of(name: str) -> set[int]:
-        return {k for c in cells[name].values() for k in c.seeds}
-
     for name in (name for name in TARGETED if name in own):  # issue 23's 1 % targets, LetsMap and the variants
-        compared = (name, MATCHED_L1.get(name, L1), MATCHED_L2.get(name, L2))
-        more = set().union(*map(seeds_of, compared)) - set(protocol)
-        targets(name, cells, f", seeds {sorted(set().union(*map(seeds_of, compared)))}" if more else "")
+        mine = seeds_of(cells, name)  # its L1 and L2 on the same label sets
+        more = mine - set(protocol)
+        targets(name, on_seeds(cells, mine), f", seeds {sorted(mine)}" if more else "")
         if more:
-            targets(name, {n: {f: c.only(protocol) for f, c in by.items()} for n, by in cells.items()},
-                    f", seeds {protocol} alone")
+            targets(name, on_seeds(cells, set(protocol)), f", seeds {protocol} alone")
     for name in (name for name in OWN_STAGES if name in own and name not in TARGETED):  # targeted: checked above
         ordered(name, L1, L2, f"L1 <= L2 <= {name} at 1 % (means; L2: the same model and schedule without T-MAE)",
-                per_seed=True)
+                per_seed=True, view=on_seeds(cells, seeds_of(cells, name)))
     below = [f"{name} {100 * f:g} % seed {k}: {100 * run['miou']:.2f} <= {100 * refs[PRIOR]['miou']:.2f}"
              for name in own for f, c in cells[name].items()
              for k, run, refs in zip(c.seeds, c.best, c.references, strict=True)
@@ -584,13 +595,14 @@ def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int], own: tupl
         say("with the paper's mask ratio, an encoder of the semantic pathway's own beats one shared encoder at 1 % on "
             "every seed (final)",
             all(g > 0 for g in gains.values()), ", ".join(f"seed {k} {g:+.2f} pp" for k, g in gains.items()))
-    if POBEV in own and ready((L3, 0.01), (SKYEYE, 0.01), (POBEV, 0.01)):
-        m3, ms, mp = (means(cells[name][0.01])[0] for name in (L3, SKYEYE, POBEV))
-        say("LetsMap 1 % > SkyEye-style 1 % > PoBEV-style 1 % (the paper's order)", m3 > ms > mp,
-            f"{m3:.2f} / {ms:.2f} / {mp:.2f}")
-    if POBEV in own and ready((L3, 0.05), (POBEV, 1.0)):
-        m3, mp = means(cells[L3][0.05])[0], means(cells[POBEV][1.0])[0]
-        say("LetsMap 5 % >= PoBEV-style 100 %", m3 >= mp, f"{m3:.2f} / {mp:.2f}")
+    shared = common_seeds(cells, (L3, SKYEYE, POBEV))  # the seeds all three ran
+    if POBEV in own and ready((L3, 0.01), (SKYEYE, 0.01), (POBEV, 0.01), view=shared):
+        m3, ms, mp = (means(shared[name][0.01])[0] for name in (L3, SKYEYE, POBEV))
+        say("LetsMap 1 % > SkyEye-style 1 % > PoBEV-style 1 % (the paper's order; the seeds all three ran)",
+            m3 > ms > mp, f"{m3:.2f} / {ms:.2f} / {mp:.2f}")
+    if POBEV in own and ready((L3, 0.05), (POBEV, 1.0), view=shared):
+        m3, mp = means(shared[L3][0.05])[0], means(shared[POBEV][1.0])[0]
+        say("LetsMap 5 % >= PoBEV-style 100 % (the same seeds)", m3 >= mp, f"{m3:.2f} / {mp:.2f}")
     for l1 in (l1 for l1 in (L1, L1_SHARED) if l1 in own):
         if ready((l1, 1.0)):
             curves = cells[l1][1.0].curves
@@ -625,6 +637,14 @@ def pretraining_verdicts(
                      f"{'holds' if holds else '**does not hold**'}. "
                      + ", ".join(f"seed {k}: {100 * a:.2f} vs {100 * b:.2f}" for k, a, b in pairs) + ".")
     return lines
+
+
+def pretraining_lines(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int],
+                      own: tuple[str, ...]) -> list[str]:
+    """``pretraining_verdicts`` of the targeted arms of ``own``, a probe once per pretraining."""
+    probed = probed_pretrainings().values()
+    return [line for name in TARGETED if name in own
+            for line in pretraining_verdicts(cells, runs, seeds, name, name in probed)]  # fmt: skip
 
 
 def tmae_verdicts(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int]) -> list[str]:
@@ -704,7 +724,8 @@ def plot(cells: dict[str, dict[float, Cell]], seeds: list[int], path: Path) -> N
             points.append((x, y_of(mean)))
         for a, b in zip(points, points[1:], strict=False):
             cv2.line(image, a, b, arm.colour, 2, cv2.LINE_AA)
-    draw_text(image, f"val mIoU [%] vs BEV labels (best evaluation, mean +- std, seeds {seeds})", (left, y0 - 15), 0.5)
+    draw_text(image, f"val mIoU [%] vs BEV labels (best evaluation, mean +- std over seeds {seeds}, n as in the table)",
+              (left, y0 - 15), 0.5)
     for i, (name, colour) in enumerate(legend):
         y = y0 + 20 + 20 * i
         cv2.line(image, (right + 15, y), (right + 40, y), colour, 3)
@@ -716,16 +737,18 @@ def plot(cells: dict[str, dict[float, Cell]], seeds: list[int], path: Path) -> N
 
 
 def provenance(seeds: list[int]) -> list[str]:
+    """The seeds every arm ran, the commit, the host and the Python."""
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     threads = os.environ.get("OMP_NUM_THREADS", "all")
-    return [f"Seeds {seeds}; code at commit {commit or 'unknown'}; page written on {platform.node() or 'this host'} "
+    host = platform.node() or "this host"
+    return [f"Seeds {seeds} for every arm; code at commit {commit or 'unknown'}; page written on {host} "
             f"({os.cpu_count()} CPU cores, {platform.machine()}, OMP_NUM_THREADS={threads} for this command; the runs' "
             f"own thread count is in their commands), Python {platform.python_version()}."]  # fmt: skip
 
 
 NOISE = ("The same pretraining checkpoint and labelled windows at 1 %, finetuned by its label sweep and by its "
          "pretraining run's own stage, which differ only in the random stream (batch order, flips). A gap between "
-         "arms smaller than this noise is not resolved by three seeds.")
+         "arms smaller than this noise is not resolved by a handful of seeds.")
 READING = ("mIoU / IoU in %, mean ± std over seeds (n = finished seeds). Each cell finetunes for the paper's epochs "
            "(100 / 80 / 50 / 20 at 1 / 5 / 10 / 100 %) and scores its best validation evaluation, the one "
            "`best.safetensors` holds (selected and scored on the same validation towns: an upper reading; the final "
@@ -739,19 +762,22 @@ def header(title: str, seeds: list[int], extra_seeds: list[int]) -> list[str]:
                       for name in ARM if ARM[name].extra)  # fmt: skip
     return [f"# {title} (generated by bench/synthetic_study.py)", "",
             f"`{command}{' --extra-seeds ' + ' '.join(map(str, extra_seeds)) if extra_seeds else ''}` ran (or found) "
-            "every run and wrote both pages of the study ([synthetic_study.md](synthetic_study.md): LetsMap, its L2 "
-            "and L1, the baselines; [synthetic_tmae_study.md](synthetic_tmae_study.md): the T-MAE settings and "
-            "finetuning variants).", *provenance(seeds), "",
-            *([f"Seeds {extra_seeds} also ran for {extra}: the arms issue 23's 1 % targets compare. The hypotheses "
-               f"on those arms are read on every finished seed and, where a seed beyond {seeds} finished, on {seeds} "
-               "alone as well (the issue's protocol).", ""] if extra_seeds else []),
+            "every run and wrote both pages of the study ([synthetic_study.md](synthetic_study.md): LetsMap and L3 "
+            "with the paper's T-MAE settings, their L2 and L1, the baselines; "
+            "[synthetic_tmae_study.md](synthetic_tmae_study.md): the T-MAE settings and finetuning variants).",
+            *provenance(seeds), "",
+            *([f"Seeds {extra_seeds} were also asked of {extra}: LetsMap's L2 and L1 and the baselines it is ranked "
+               "against, whose spread three seeds leave wide (n in each cell counts the seeds that finished). A "
+               "comparison of means reads the seeds both sides ran; issue 23's targets are read on every seed the "
+               f"arm finished and, where that is more than {seeds}, on {seeds} alone too (the issue's protocol).", ""]
+              if extra_seeds else []),
             READING, ""]  # fmt: skip
 
 
 def main_page(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int], extra_seeds: list[int]) -> list[str]:
     """LetsMap, the paper's T-MAE settings, their L2 and L1, and the baselines."""
     view = {name: cells[name] for name in MAIN_ARMS}
-    probed, every = probed_pretrainings().values(), seeds + extra_seeds  # pretrainings: every finished seed
+    every = seeds + extra_seeds  # the pretraining readings: every finished seed
     return [*header("Synthetic study and baselines", seeds, extra_seeds),
             "The ceilings lift the validation frames' true front-view classes of visible pixels (with true depth; "
             "through this model's lifting with the true density), so they bound what lifting the visible image "
@@ -762,9 +788,8 @@ def main_page(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int],
             "## The arms", "", "Each arm as its runs' recipes have it (seed k's run starts from seed k's "
             "pretraining): where a row disagrees with the paper, these differences are where to look; "
             "[synthetic_tmae_study.md](synthetic_tmae_study.md) tests some of them.", "", *arms_table(view, runs), "",
-            "## Hypotheses", "", *verdicts(cells, seeds, MAIN_ARMS),
-            *[line for name in TARGETED if name in MAIN_ARMS
-              for line in pretraining_verdicts(cells, runs, every, name, name in probed)], "",
+            "## Hypotheses", "", *verdicts(cells, seeds, MAIN_ARMS), *pretraining_lines(cells, runs, every, MAIN_ARMS),
+            "",
             "## Final evaluation and cost", "", *final_table(view), "",
             "## The cells camera 0 sees (mIoU, best evaluation)", "",
             "The same evaluations over the scored cells that a pixel of camera 0 reaches unoccluded (the world's "
@@ -783,16 +808,15 @@ def main_page(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int],
 def tmae_page(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int], extra_seeds: list[int]) -> list[str]:
     """The T-MAE settings and finetuning variants, with LetsMap, L2 and L1 as references."""
     view = {name: cells[name] for name in TMAE_ARMS}
-    probed, every = probed_pretrainings().values(), seeds + extra_seeds  # pretrainings: every finished seed
+    every = seeds + extra_seeds  # the pretraining readings: every finished seed
     return [*header("Synthetic study: T-MAE settings and finetuning variants", seeds, extra_seeds),
             "Each variant changes one setting of LetsMap (L3) or of L3 with the paper's T-MAE settings; both, their "
-            "L2 and L1 are rows here as references, and their own claims are on "
-            "[synthetic_study.md](synthetic_study.md).", "",
+            "L2 and L1 are rows here as references. Their targets and the baselines' order are on "
+            "[synthetic_study.md](synthetic_study.md); the claims here are the variants', each against the "
+            "reference it changes.", "",
             "## mIoU against label fraction", "", *fractions_table(view), "",
             "## The arms", "", *arms_table(view, runs), "",
-            "## Hypotheses", "", *verdicts(cells, seeds, TMAE_OWN),
-            *[line for name in TARGETED if name in TMAE_OWN
-              for line in pretraining_verdicts(cells, runs, every, name, name in probed)],
+            "## Hypotheses", "", *verdicts(cells, seeds, TMAE_OWN), *pretraining_lines(cells, runs, every, TMAE_OWN),
             *tmae_verdicts(cells, runs, every), "",
             "## T-MAE mask ratio (the paper's ablation), own semantic encoder, 1 %", "",
             "The quickstart (`model.pathway_encoders = \"per_pathway\"`) at each ratio; at 0 % T-MAE still "
@@ -827,6 +851,8 @@ def main() -> None:
     parser.add_argument("--extra-seeds", type=int, nargs="*", default=[],
                         help="more seeds for the arms the 1 %% targets compare (Arm.extra)")
     args = parser.parse_args()
+    if set(args.seeds) & set(args.extra_seeds):
+        parser.error(f"--extra-seeds {args.extra_seeds} repeat --seeds {args.seeds}: name each seed once")
     if args.run:
         if args.runs != RUNS:
             parser.error(f"--run writes into {RUNS} (the label sweeps start from the checkpoints there); drop --runs")

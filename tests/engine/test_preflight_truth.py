@@ -79,6 +79,8 @@ def test_tmae_refuses_images_its_mask_patches_do_not_tile_or_a_ratio_that_hides_
         "stages.0.pretext.0 ('tmae'): mask_ratio 0.05 hides none of the 6 mask patches of a 4x6 image "
         "(mask_patch 2): raise it above 0.0833, or set 0 to mask nothing"
     ]
+    assert problems(mask_patch=2, mask_ratio=1 / 12)  # round(0.5) is 0: exactly half a patch hides none
+    assert problems(mask_patch=2, mask_ratio=0.0834) == []  # just above: one of the 6
     assert problems(mask_patch=4, mask_ratio=0.5) == [
         "stages.0.pretext.0 ('tmae'): image size 4x6 must be a multiple of mask_patch 4"
     ]

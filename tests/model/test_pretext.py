@@ -84,6 +84,14 @@ def test_tmae_refuses_to_mask_in_finetuning_and_checks_the_patch(registry: Regis
         run_pretexts(model, [tmae, tmae], street)
 
 
+def test_tmae_refuses_at_run_time_a_mask_ratio_that_hides_no_patch(registry: Registry, street: Batch) -> None:
+    model = build_model(model_section(registry), registry)
+    sparse = build_pretexts([pretext_config(registry, {"kind": "tmae", "mask_patch": 32, "mask_ratio": 0.001})],
+                            registry)[0]  # fmt: skip
+    with pytest.raises(ValueError, match="tmae: mask_ratio 0.001 hides none of the"):
+        run_pretexts(model, [sparse], street)
+
+
 def test_gaussian_blur_keeps_constants_and_mass_and_sigma_zero_is_identity() -> None:
     images = torch.rand(2, 3, 3, 12, 16)
     assert gaussian_blur(images, 0.0) is images
