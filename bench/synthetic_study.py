@@ -678,7 +678,7 @@ def draw_text(image: np.ndarray, text: str, origin: tuple[int, int], scale: floa
     cv2.putText(image, text, origin, cv2.FONT_HERSHEY_SIMPLEX, scale, BLACK, 1, cv2.LINE_AA)
 
 
-def plot(cells: dict[str, dict[float, Cell]], seeds: list[int], path: Path) -> None:
+def plot(cells: dict[str, dict[float, Cell]], path: Path) -> None:
     """mIoU vs label fraction (log x, mean ± std over seeds) per arm; the prior and the geometric ceiling dashed."""
     arms = [arm for arm in ARMS if arm.name in cells]
     legend = [(arm.name, arm.colour) for arm in arms] + [("prior: majority (dashed)", (120, 120, 120)),
@@ -724,7 +724,7 @@ def plot(cells: dict[str, dict[float, Cell]], seeds: list[int], path: Path) -> N
             points.append((x, y_of(mean)))
         for a, b in zip(points, points[1:], strict=False):
             cv2.line(image, a, b, arm.colour, 2, cv2.LINE_AA)
-    draw_text(image, f"val mIoU [%] vs BEV labels (best evaluation, mean +- std over seeds {seeds}, n as in the table)",
+    draw_text(image, "val mIoU [%] vs BEV labels (best evaluation, mean +- std over each arm's seeds, n in the table)",
               (left, y0 - 15), 0.5)
     for i, (name, colour) in enumerate(legend):
         y = y0 + 20 + 20 * i
@@ -838,7 +838,7 @@ def write_pages(runs: Path, out: Path, seeds: list[int], extra_seeds: list[int])
     lines = main_page(cells, runs, seeds, extra_seeds)
     (out / "synthetic_study.md").write_text("\n".join(lines))
     (out / "synthetic_tmae_study.md").write_text("\n".join(tmae_page(cells, runs, seeds, extra_seeds)))
-    plot({name: cells[name] for name in MAIN_ARMS}, seeds, out / "synthetic_study.png")
+    plot({name: cells[name] for name in MAIN_ARMS}, out / "synthetic_study.png")
     return lines
 
 
