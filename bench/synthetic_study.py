@@ -600,6 +600,11 @@ def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int], own: tupl
         m3, ms, mp = (means(shared[name][0.01])[0] for name in (L3, SKYEYE, POBEV))
         say("LetsMap 1 % > SkyEye-style 1 % > PoBEV-style 1 % (the paper's order; the seeds all three ran)",
             m3 > ms > mp, f"{m3:.2f} / {ms:.2f} / {mp:.2f}")
+    both = common_seeds(cells, (L3, POBEV))
+    if POBEV in own and ready((L3, 0.01), (POBEV, 0.01), view=both):
+        m3, mp = means(both[L3][0.01])[0], means(both[POBEV][0.01])[0]
+        say("LetsMap 1 % > PoBEV-style 1 % (the seeds both ran)", m3 > mp,
+            f"{m3:.2f} / {mp:.2f}; per seed: {paired(both[L3][0.01], both[POBEV][0.01])}")
     if POBEV in own and ready((L3, 0.05), (POBEV, 1.0), view=shared):
         m3, mp = means(shared[L3][0.05])[0], means(shared[POBEV][1.0])[0]
         say("LetsMap 5 % >= PoBEV-style 100 % (the same seeds)", m3 >= mp, f"{m3:.2f} / {mp:.2f}")
