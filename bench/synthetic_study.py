@@ -549,14 +549,14 @@ def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int], own: tupl
                 view=view)
 
     for name in (name for name in TARGETED if name in own):  # issue 23's 1 % targets, LetsMap and the variants
-        mine = seeds_of(cells, name)  # its L1 and L2 on the same label sets
-        more = mine - set(protocol)
-        targets(name, on_seeds(cells, mine), f", seeds {sorted(mine)}" if more else "")
+        view = common_seeds(cells, (name, MATCHED_L1.get(name, L1), MATCHED_L2.get(name, L2)))
+        more = seeds_of(view, name) - set(protocol)
+        targets(name, view, f", seeds {sorted(seeds_of(view, name))}" if more else "")
         if more:
             targets(name, on_seeds(cells, set(protocol)), f", seeds {protocol} alone")
     for name in (name for name in OWN_STAGES if name in own and name not in TARGETED):  # targeted: checked above
         ordered(name, L1, L2, f"L1 <= L2 <= {name} at 1 % (means; L2: the same model and schedule without T-MAE)",
-                per_seed=True, view=on_seeds(cells, seeds_of(cells, name)))
+                per_seed=True, view=common_seeds(cells, (name, L1, L2)))
     below = [f"{name} {100 * f:g} % seed {k}: {100 * run['miou']:.2f} <= {100 * refs[PRIOR]['miou']:.2f}"
              for name in own for f, c in cells[name].items()
              for k, run, refs in zip(c.seeds, c.best, c.references, strict=True)
@@ -564,24 +564,29 @@ def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int], own: tupl
     runs = sum(len(c.seeds) for name in own for c in cells[name].values())
     say("every run above its own seed's majority prior", not below if runs else None,
         f"{runs} runs; below: {'; '.join(below) or 'none'}")
-    for f in (f for f in cells[L3_BOTH] if L3_BOTH in own and ready((L3_BOTH, f), (L3_PAPER, f), (L1_SHARED, f))):
-        mb, m3, m1 = (means(cells[name][f])[0] for name in (L3_BOTH, L3_PAPER, L1_SHARED))
+    view = common_seeds(cells, (L3_BOTH, L3_PAPER, L1_SHARED))
+    for f in (f for f in view[L3_BOTH] if L3_BOTH in own and ready((L3_BOTH, f), (L3_PAPER, f), (L1_SHARED, f),
+                                                                     view=view)):
+        mb, m3, m1 = (means(view[name][f])[0] for name in (L3_BOTH, L3_PAPER, L1_SHARED))
         say(f"a frozen encoder that T-MAE trained too serves L3 (the paper's T-MAE settings) better at {100 * f:g} %: "
             "L3 with both pathways training the encoder in pretraining > L3", mb > m3,
             f"{mb:.2f} vs L3 {m3:.2f} (L1 {m1:.2f}); per seed against L3: "
-            f"{paired(cells[L3_BOTH][f], cells[L3_PAPER][f])}, against L1: "
-            f"{paired(cells[L3_BOTH][f], cells[L1_SHARED][f])}")
-    for f in (f for f in cells[L3_OWN] if L3_OWN in own and ready((L3_OWN, f), (L3_PAPER, f))):
-        mo, m3 = means(cells[L3_OWN][f])[0], means(cells[L3_PAPER][f])[0]
+            f"{paired(view[L3_BOTH][f], view[L3_PAPER][f])}, against L1: "
+            f"{paired(view[L3_BOTH][f], view[L1_SHARED][f])}")
+    view = common_seeds(cells, (L3_OWN, L3_PAPER))
+    for f in (f for f in view[L3_OWN] if L3_OWN in own and ready((L3_OWN, f), (L3_PAPER, f), view=view)):
+        mo, m3 = means(view[L3_OWN][f])[0], means(view[L3_PAPER][f])[0]
         say(f"a semantic encoder of its own (T-MAE, then the BEV labels train it; the geometric one stays frozen) "
             f"serves L3 with the paper's mask ratio better at {100 * f:g} % than one shared encoder", mo > m3,
-            f"{mo:.2f} vs {m3:.2f}; per seed: {paired(cells[L3_OWN][f], cells[L3_PAPER][f])}")
-    for f in (f for f in cells[L3_ALL] if L3_ALL in own and ready((L3_ALL, f), (L3_PAPER, f), (L1_SHARED, f))):
-        ma, m3, m1 = (means(cells[name][f])[0] for name in (L3_ALL, L3_PAPER, L1_SHARED))
+            f"{mo:.2f} vs {m3:.2f}; per seed: {paired(view[L3_OWN][f], view[L3_PAPER][f])}")
+    view = common_seeds(cells, (L3_ALL, L3_PAPER, L1_SHARED))
+    for f in (f for f in view[L3_ALL] if L3_ALL in own and ready((L3_ALL, f), (L3_PAPER, f), (L1_SHARED, f),
+                                                                   view=view)):
+        ma, m3, m1 = (means(view[name][f])[0] for name in (L3_ALL, L3_PAPER, L1_SHARED))
         say(f"training the encoder and the geometric pathway too closes L1's lead over L3 at {100 * f:g} %: "
             "L3 with everything trainable >= L1", ma >= m1 if m1 > m3 else None,
             f"{ma:.2f} vs L1 {m1:.2f}, L3 {m3:.2f} (L1 - L3 {m1 - m3:+.2f} pp, everything trainable - L3 "
-            f"{ma - m3:+.2f} pp); per seed against L1: {paired(cells[L3_ALL][f], cells[L1_SHARED][f])}",
+            f"{ma - m3:+.2f} pp); per seed against L1: {paired(view[L3_ALL][f], view[L1_SHARED][f])}",
             "L1 does not lead")
     for name in (n for n in (L3_STAGE, L3_PAPER_STAGE, L3_OWN_STAGE) if n in own):  # the quickstart; paper T-MAE
         c = cells[name][0.01]

@@ -145,13 +145,18 @@ def backbone_problems(recipe: Any, registry: Registry, model: nn.Module) -> list
     return [f"{where}: {problem}" for problem in output_problems(backbone, entry.spec.capabilities, config)]
 
 
+def _meta_task(registry: Registry, config: Any) -> nn.Module:
+    """The pretext task of ``config`` built on the meta device (no weights allocated), to ask it about a recipe."""
+    with torch.device("meta"):
+        return registry.build("pretext", config)
+
+
 def _task_problems(recipe: Any, registry: Registry, model: nn.Module) -> list[str]:
     """What each pretext task says about the built model (``PretextTask.problems``)."""
     problems = []
     for index, stage in enumerate(recipe.stages):
         for position, config in enumerate(stage.pretext):
-            with torch.device("meta"):
-                task = registry.build("pretext", config)
+            task = _meta_task(registry, config)
             for problem in getattr(task, "problems", lambda model: [])(model):
                 problems.append(f"stages.{index}.pretext.{position} ('{config.kind}'): {problem}")
     return problems
@@ -269,9 +274,8 @@ def window_problems(index: int, stage: StageRecipe, sample: Sample, registry: Re
         if timesteps < needs.timesteps:
             problems.append(f"{where} needs windows of {needs.timesteps} timesteps as configured, but this stage's "
                             f"hold {timesteps} (data.timesteps)")
-        with torch.device("meta"):
-            task = registry.build("pretext", config)
         size = (sample.images.shape[-2], sample.images.shape[-1])
+        task = _meta_task(registry, config)
         problems += [f"{where}: {problem}" for problem in getattr(task, "image_problems", lambda size: [])(size)]
     return problems
 
