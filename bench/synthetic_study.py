@@ -3,24 +3,24 @@
     python bench/synthetic_study.py --run [--seeds 0 1 2] [--extra-seeds 3 4 5] [--runs runs/synthetic]
                                     [--out docs/results]
 
-``--run`` runs, for the chosen seeds, every sweep of ``recipes/synthetic`` the page reads, in the order
-their checkpoints need (a finished run is skipped while its recipe is what the sweep resolves to now, so an
-interrupted study resumes): LetsMap (L3) as the quickstart has it (an encoder of the semantic pathway's own,
-T-MAE mask ratio 0) at 1 / 5 / 10 / 100 % and its pretraining runs' own 1 % stage, L2 (the same without T-MAE)
-and L1 (the same from scratch); L3 with the paper's T-MAE settings (one shared encoder, ratio 0.75) with its
-own L1 and L2, from its checkpoints everything trainable (and with the photometric loss kept), and pretrained
-with T-MAE training the encoder too, or at ratio 0; with the own encoder, the paper's ratio 0.75 (also
-everything trainable with the photometric loss kept), 0.25 / 0.5 / 0.9 (0.5 also at 1 / 5 / 10 % and everything
-trainable), pixels as the target and 16 px mask patches; SkyEye-style pretraining and finetuning, PoBEV-style.
-``--extra-seeds`` runs (and the page reads) more seeds for the arms issue 23's 1 % targets compare
-(``Arm.extra``: L3 and L1 at every fraction, L2 and PoBEV at 1 %), whose spread three seeds leave wide; the
-page reads each hypothesis on every finished seed and, for the targeted arms, on ``--seeds`` alone too.
-Without ``--run`` the page is written from the runs on disk. Each labelled cell is one finetuning run at
-1 / 5 / 10 / 100 % of the labels for the paper's 100 / 80 / 50 / 20 epochs; its score is its best evaluation
-(the one that picks ``best.safetensors``), and the final one is tabulated too. The majority prior is each
-seed's, on its own labelled windows; the ceilings are the validation town's. Writes ``synthetic_study.md``
-(LetsMap, its L2 and L1, the baselines), ``synthetic_study.png`` (OpenCV) and ``synthetic_tmae_study.md`` (the
-T-MAE settings and finetuning variants).
+``--run`` runs, for the chosen seeds, every sweep of ``recipes/synthetic`` the page reads, in the order their
+checkpoints need (a finished run is skipped while its recipe is what the sweep resolves to now, so an interrupted
+study resumes): LetsMap (L3) as the quickstart has it (an encoder of the semantic pathway's own, T-MAE mask ratio 0)
+at 1 / 5 / 10 / 100 %, its pretraining runs' own 1 % stage (also after 2x and 4x the pretraining steps, and after
+the paper's 20 epochs for seed 0 alone), with its BEV head alone trained at 1 %, L2 (the same without T-MAE) and L1
+(the same from scratch); L3 with the paper's T-MAE settings (one shared encoder, ratio 0.75) with its own L1 and L2,
+from its checkpoints everything trainable (and with the photometric loss kept), and pretrained with T-MAE training
+the encoder too, or at ratio 0; with the own encoder, the paper's ratio 0.75 (also everything trainable with the
+photometric loss kept), 0.25 / 0.5 / 0.9 (0.5 also at 1 / 5 / 10 % and everything trainable), pixels as the target
+and 16 px mask patches; SkyEye-style pretraining and finetuning, PoBEV-style. ``--extra-seeds`` runs (and the page
+reads) more seeds for the arms issue 23's 1 % targets compare (``Arm.extra``: L3 and L1 at every fraction, L2, the
+4x pretraining and PoBEV at 1 %), whose spread three seeds leave wide; the page reads each hypothesis on every
+finished seed and, for the targeted arms, on ``--seeds`` alone too. Without ``--run`` the page is written from the
+runs on disk. Each labelled cell is one finetuning run at 1 / 5 / 10 / 100 % of the labels for the paper's 100 / 80
+/ 50 / 20 epochs; its score is its best evaluation (the one that picks ``best.safetensors``), and the final one is
+tabulated too. The majority prior is each seed's, on its own labelled windows; the ceilings are the validation
+town's. Writes ``synthetic_study.md`` (LetsMap, its L2 and L1, the baselines), ``synthetic_study.png`` (OpenCV) and
+``synthetic_tmae_study.md`` (the T-MAE settings and finetuning variants).
 """
 
 from __future__ import annotations
@@ -62,6 +62,11 @@ class Arm:
     folder: str | None = None  # the arm of a sweep without a fraction grid (a pretraining run's own 1 % stage)
     pretraining_folder: str = "base"  # the pretraining sweep's arm whose checkpoints a label sweep starts from
     extra: tuple[float, ...] = ()  # the fractions also run for --extra-seeds
+    only: tuple[int, ...] | None = None  # the only seeds it runs, of those asked (an arm that costs hours a seed)
+
+    def chosen(self, seeds: list[int]) -> list[int]:
+        """The seeds of ``seeds`` this arm runs and is read on."""
+        return [k for k in seeds if self.only is None or k in self.only]
 
     def cell_folder(self, runs: Path, fraction: float) -> Path:
         return runs / self.sweep / (self.folder or arm_folder(fraction))
@@ -103,6 +108,11 @@ L3_R0_SHARED_STAGE = "L3, one shared encoder (T-MAE mask ratio 0): its pretraini
 L3_P16_STAGE = "L3, T-MAE mask ratio 0.75, mask patch 16: its pretraining runs' own 1 % stage"
 L3_R25_STAGE, L3_R90_STAGE = (f"L3, T-MAE mask ratio {r:g}: its pretraining runs' own 1 % stage"
                               for r in (0.25, 0.9))  # fmt: skip
+L3_STEPS2_STAGE, L3_STEPS4_STAGE = (f"L3, pretrained {n} steps ({n // 1200}x the quickstart's): its pretraining "
+                                    "runs' own 1 % stage" for n in (2400, 4800))  # fmt: skip
+L3_STEPS_PAPER_STAGE = "L3, pretrained 15200 steps (the paper's 20 epochs): its pretraining runs' own 1 % stage"
+STEPS = ((L3_STEPS2_STAGE, 2400), (L3_STEPS4_STAGE, 4800), (L3_STEPS_PAPER_STAGE, 15200))  # arm, pretraining steps
+L3_HEAD = "LetsMap (L3), its BEV head alone trains"
 L2, L1, SKYEYE, POBEV = "geometric pathway only (L2)", "no pretraining (L1)", "SkyEye-style", "PoBEV-style"
 L2_SHARED, L1_SHARED = "L2, one shared encoder", "no pretraining (L1), one shared encoder"
 LOW = (0.01, 0.05, 0.1)  # the variants' fractions
@@ -111,6 +121,8 @@ ARMS = (
         pretraining_folder="mask_ratio=0.0", extra=FRACTIONS),
     Arm(L3_STAGE, "pretrain_l3_own_mask_ratio", (0.01,), "pretrain_l3_own_mask_ratio", (60, 130, 0),
         folder="mask_ratio=0.0", extra=(0.01,)),
+    Arm(L3_HEAD, "labels_l3_own_ratio0_head", (0.01,), "pretrain_l3_own_mask_ratio", (0, 160, 110),
+        pretraining_folder="mask_ratio=0.0"),
     Arm(L3_PAPER, "labels_l3", pretraining="pretrain_l3", colour=(200, 120, 30)),
     Arm(L3_PAPER_STAGE, "pretrain_l3", (0.01,), "pretrain_l3", (230, 170, 90), folder="base"),
     Arm(L3_ALL, "labels_l3_all", LOW, "pretrain_l3", (200, 200, 40)),
@@ -127,6 +139,11 @@ ARMS = (
     Arm(L3_R0_SHARED_STAGE, "pretrain_l3_ratio0", (0.01,), "pretrain_l3_ratio0", (255, 200, 120), folder="base"),
     *(Arm(name, "pretrain_l3_own_mask_ratio", (0.01,), "pretrain_l3_own_mask_ratio", colour, folder=f"mask_ratio={r}")
       for name, r, colour in ((L3_R25_STAGE, 0.25, (130, 160, 230)), (L3_R90_STAGE, 0.9, (0, 90, 180)))),
+    Arm(L3_STEPS2_STAGE, "pretrain_l3_own_steps", (0.01,), "pretrain_l3_own_steps", (90, 200, 90), folder="steps=2400"),
+    Arm(L3_STEPS4_STAGE, "pretrain_l3_own_steps", (0.01,), "pretrain_l3_own_steps", (30, 100, 30), folder="steps=4800",
+        extra=(0.01,)),
+    Arm(L3_STEPS_PAPER_STAGE, "pretrain_l3_own_steps", (0.01,), "pretrain_l3_own_steps", (0, 60, 60),
+        folder="steps=15200", only=(0,)),
     Arm(L2, "pretrain_l2_own", (0.01,), "pretrain_l2_own", (40, 160, 40), folder="base", extra=(0.01,)),
     Arm(L2_SHARED, "labels_l2", (0.01,), "pretrain_l2", (100, 200, 100)),
     Arm(L1, "labels_scratch", colour=(60, 60, 220), extra=FRACTIONS),
@@ -141,7 +158,8 @@ MAIN_ARMS = (L3, L3_STAGE, L3_PAPER, L2, L2_SHARED, L1, L1_SHARED, SKYEYE, POBEV
 TMAE_ARMS = tuple(arm.name for arm in ARMS if arm.name not in (SKYEYE, POBEV))
 TMAE_OWN = tuple(name for name in TMAE_ARMS if name not in MAIN_ARMS)  # the arms the T-MAE page states claims of
 # LetsMap and the variants checked against issue 23's targets
-TARGETED = (L3, L3_STAGE, L3_PAPER, L3_OWN, L3_PHOTO, L3_OWN_PHOTO, L3_R50, L3_R50_PHOTO)
+TARGETED = (L3, L3_STAGE, L3_HEAD, L3_PAPER, L3_OWN, L3_PHOTO, L3_OWN_PHOTO, L3_R50, L3_R50_PHOTO,
+            *(name for name, _ in STEPS))
 # The same pretraining checkpoint finetuned twice at 1 % on the same labelled windows (label sweep, the pretraining
 # run's own stage): only the finetuning's random stream (batch order, flips) differs, so their gap is run noise
 TWICE = ((L3, L3_STAGE), (L3_PAPER, L3_PAPER_STAGE), (L3_OWN, L3_OWN_STAGE), (L3_R50, L3_R50_STAGE))
@@ -152,18 +170,23 @@ MATCHED_L1 = dict.fromkeys(SHARED_ARMS, L1_SHARED)
 MATCHED_L2 = dict.fromkeys(SHARED_ARMS, L2_SHARED)
 # The pretraining runs' own 1 % stages of the own-encoder model with T-MAE, against L2: the same model and
 # schedule without T-MAE, so L2 -> these isolates what T-MAE adds (the paper's L2 -> L3)
-OWN_STAGES = (L3_STAGE, L3_OWN_STAGE, L3_R25_STAGE, L3_R50_STAGE, L3_R90_STAGE, L3_P16_STAGE, L3_PIXELS)
+OWN_STAGES = (L3_STAGE, L3_OWN_STAGE, L3_R25_STAGE, L3_R50_STAGE, L3_R90_STAGE, L3_P16_STAGE, L3_PIXELS,
+              *(name for name, _ in STEPS))
 # the paper's mask-ratio ablation (Tab. 5: KITTI-360, 1 % of the labels, DINOv2): ratio -> (arm, the paper's mIoU)
 MASK_RATIOS = {"no T-MAE (L2)": (L2, 27.75), "0 % (the quickstart's)": (L3_STAGE, 27.75), "25 %": (L3_R25_STAGE, 27.87),
                "50 %": (L3_R50_STAGE, 28.22), "75 %": (L3_OWN_STAGE, 28.96), "90 %": (L3_R90_STAGE, 27.31)}  # fmt: skip
-# T-MAE settings, each against the paper's (normalised pixels, 75 %, 32 px patches) with the same encoders:
+# T-MAE settings, each against the paper's (normalised pixels, 75 %, 32 px patches) with the same encoders, and the
+# pretraining lengths against the quickstart's:
 # (arm, its setting, the arm with the paper's setting, that setting)
 TMAE_VARIANTS = ((L3_PIXELS, "on pixels", L3_OWN_STAGE, "on per-patch normalised pixels"),
                  (L3_R50_STAGE, "hiding 50 % of the mask patches", L3_OWN_STAGE, "the paper's 75 %"),
                  (L3_STAGE, "masking nothing (t1, t2 from an unmasked t0: the quickstart)", L3_OWN_STAGE,
                   "the paper's 75 %"),
                  (L3_R0_SHARED_STAGE, "masking nothing, one shared encoder", L3_PAPER_STAGE, "the paper's 75 %"),
-                 (L3_P16_STAGE, "with 16 px mask patches", L3_OWN_STAGE, "with 32 px ones"))  # fmt: skip
+                 (L3_P16_STAGE, "with 16 px mask patches", L3_OWN_STAGE, "with 32 px ones"),
+                 *((name, f"and the photometric loss for {n} steps ({n * 2 / 1520:.1f} epochs)", L3_STAGE,
+                    "for the quickstart's 1200 steps (1.6 epochs)")
+                   for name, n in STEPS))  # fmt: skip
 
 
 def arm_folder(fraction: float) -> str:
@@ -172,9 +195,12 @@ def arm_folder(fraction: float) -> str:
 
 def run_study(runs: Path, seeds: list[int], extra_seeds: list[int]) -> None:
     """Every arm's sweeps for ``seeds``, and the ``extra`` fractions' for ``extra_seeds``."""
-    run_sweeps(runs, seeds, {arm: arm.fractions for arm in ARMS})
-    if extra_seeds:
-        run_sweeps(runs, extra_seeds, {arm: arm.extra for arm in ARMS if arm.extra})
+    for asked, fractions in ((seeds, {arm: arm.fractions for arm in ARMS}),
+                             (extra_seeds, {arm: arm.extra for arm in ARMS if arm.extra})):  # fmt: skip
+        for subset in dict.fromkeys(tuple(arm.chosen(asked)) for arm in fractions):  # Arm.only: fewer seeds
+            chosen = {arm: f for arm, f in fractions.items() if tuple(arm.chosen(asked)) == subset}
+            if subset:
+                run_sweeps(runs, list(subset), chosen)
 
 
 def run_sweeps(runs: Path, seeds: list[int], fractions: dict[Arm, tuple[float, ...]]) -> None:
@@ -385,14 +411,15 @@ def classes_table(cells: dict[str, dict[float, Cell]], fraction: float) -> list[
     return table(header, rows)
 
 
-def depth_table(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int]) -> list[str]:
-    """Depth AbsRel after pretraining and after finetuning at each fraction (the per-row prior beside)."""
+def depth_table(cells: dict[str, dict[float, Cell]], runs: Path) -> list[str]:
+    """Depth AbsRel after pretraining and after finetuning at each fraction (the per-row prior beside), both on the
+    seeds the arm finished."""
     header = ["", "after pretraining", *[f"after finetuning, {100 * f:g} %" for f in FRACTIONS]]
     rows = []
     for arm in ARMS:
         if arm.name not in cells:
             continue
-        pre = pretraining_evals(runs, arm.name, seeds).values()
+        pre = pretraining_evals(runs, arm.name, sorted(seeds_of(cells, arm.name))).values()
         before = cell([p["model"]["depth/abs_rel"] for p in pre if "depth/abs_rel" in p["model"]], 1.0, 3)
         after = [cell(cells[arm.name][f].values("depth/abs_rel", "final"), 1.0, 3) if f in cells[arm.name] else "-"
                  for f in FRACTIONS]  # fmt: skip
@@ -573,6 +600,12 @@ def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int], own: tupl
             f"{mb:.2f} vs L3 {m3:.2f} (L1 {m1:.2f}); per seed against L3: "
             f"{paired(view[L3_BOTH][f], view[L3_PAPER][f])}, against L1: "
             f"{paired(view[L3_BOTH][f], view[L1_SHARED][f])}")
+    view = common_seeds(cells, (L3_HEAD, L3))
+    if L3_HEAD in own and ready((L3_HEAD, 0.01), (L3, 0.01), view=view):
+        mh, m3 = means(view[L3_HEAD][0.01])[0], means(view[L3][0.01])[0]
+        say("freezing LetsMap's pretrained semantic pathway in finetuning (the BEV head alone learns from the labels) "
+            "serves it better at 1 %", mh > m3, f"{mh:.2f} vs {m3:.2f}; per seed: "
+            f"{paired(view[L3_HEAD][0.01], view[L3][0.01])}")
     view = common_seeds(cells, (L3_OWN, L3_PAPER))
     for f in (f for f in view[L3_OWN] if L3_OWN in own and ready((L3_OWN, f), (L3_PAPER, f), view=view)):
         mo, m3 = means(view[L3_OWN][f])[0], means(view[L3_PAPER][f])[0]
@@ -664,7 +697,8 @@ def tmae_verdicts(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[i
     for variant, setting, reference, baseline in TMAE_VARIANTS:  # every variant is the T-MAE page's
         probes = {name: semantic_probes(runs, name, seeds) for name in (variant, reference)}
         common = sorted(set(probes[variant]) & set(probes[reference]))
-        ours, theirs = cells[variant][0.01], cells[reference][0.01]
+        view = common_seeds(cells, (variant, reference))
+        ours, theirs = view[variant][0.01], view[reference][0.01]
         gains = differences(ours, theirs).values()
         if not common or not gains:
             continue
@@ -770,6 +804,7 @@ def header(title: str, seeds: list[int], extra_seeds: list[int]) -> list[str]:
     command = f"python bench/synthetic_study.py --run --seeds {' '.join(map(str, seeds))}"
     extra = ", ".join(f"{name} at {', '.join(f'{100 * f:g} %' for f in ARM[name].extra)}"
                       for name in ARM if ARM[name].extra)  # fmt: skip
+    few = "; ".join(f"{arm.name} runs seeds {list(arm.only)} alone" for arm in ARMS if arm.only is not None)
     return [f"# {title} (generated by bench/synthetic_study.py)", "",
             f"`{command}{' --extra-seeds ' + ' '.join(map(str, extra_seeds)) if extra_seeds else ''}` ran (or found) "
             "every run and wrote both pages of the study ([synthetic_study.md](synthetic_study.md): LetsMap and L3 "
@@ -781,6 +816,7 @@ def header(title: str, seeds: list[int], extra_seeds: list[int]) -> list[str]:
                "comparison of means reads the seeds both sides ran; issue 23's targets are read on every seed the "
                f"arm finished and, where that is more than {seeds}, on {seeds} alone too (the issue's protocol).", ""]
               if extra_seeds else []),
+            *([f"Fewer seeds, for the cost: {few}.", ""] if few else []),
             READING, ""]  # fmt: skip
 
 
@@ -809,7 +845,7 @@ def main_page(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int],
             *fractions_table(view, key="bev/visible_miou"), "", *visible_share(view), "",
             "## Per class at 1 %", "", *classes_table(view, 0.01), "",
             "## Per class at 100 %", "", *classes_table(view, 1.0), "",
-            "## Depth (AbsRel) before and after finetuning", "", *depth_table(view, runs, every), "",
+            "## Depth (AbsRel) before and after finetuning", "", *depth_table(view, runs), "",
             "## Front-view linear probes after pretraining (FV mIoU)", "", *probe_table(runs, every, MAIN_ARMS), "",
             "## Run noise at 1 %: one checkpoint finetuned twice", "", NOISE, "", *noise_table(view, MAIN_ARMS), "",
             "## Convergence at 100 %: validation mIoU at each evaluation", "", *convergence_table(view, 1.0), ""]
@@ -835,14 +871,15 @@ def tmae_page(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int],
             "comparable.", "", *mask_ratio_table(cells, runs, every), "",
             "## Final evaluation and cost", "", *final_table(view), "",
             "## Per class at 1 %", "", *classes_table(view, 0.01), "",
-            "## Depth (AbsRel) before and after finetuning", "", *depth_table(view, runs, every), "",
+            "## Depth (AbsRel) before and after finetuning", "", *depth_table(view, runs), "",
             "## Front-view linear probes after pretraining (FV mIoU)", "", *probe_table(runs, every, TMAE_OWN), "",
             "## Run noise at 1 %: one checkpoint finetuned twice", "", NOISE, "", *noise_table(view, TMAE_OWN), ""]
 
 
 def write_pages(runs: Path, out: Path, seeds: list[int], extra_seeds: list[int]) -> list[str]:
     """Both pages and the plot; returns the main page's lines."""
-    cells = {arm.name: {f: read_cell(arm.cell_folder(runs, f), seeds + (extra_seeds if f in arm.extra else []))
+    cells = {arm.name: {f: read_cell(arm.cell_folder(runs, f),
+                                     arm.chosen(seeds + (extra_seeds if f in arm.extra else [])))
                         for f in arm.fractions} for arm in ARMS}  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     lines = main_page(cells, runs, seeds, extra_seeds)
