@@ -112,6 +112,13 @@ L3_STEPS2_STAGE, L3_STEPS4_STAGE = (f"L3, pretrained {n} steps ({n // 1200}x the
                                     "runs' own 1 % stage" for n in (2400, 4800))  # fmt: skip
 L3_STEPS_PAPER_STAGE = "L3, pretrained 15200 steps (the paper's 20 epochs): its pretraining runs' own 1 % stage"
 STEPS = ((L3_STEPS2_STAGE, 2400), (L3_STEPS4_STAGE, 4800), (L3_STEPS_PAPER_STAGE, 15200))  # arm, pretraining steps
+QUICKSTART_STEPS, WINDOWS_PER_STEP, TRAINING_WINDOWS = 1200, 2, 1520  # the quickstart's pretraining and world
+
+
+def epochs(steps: int) -> str:
+    """Pretraining steps of the quickstart's batch as epochs of its training windows, in words."""
+    return f"{round(steps * WINDOWS_PER_STEP / TRAINING_WINDOWS, 1):g} epochs"
+
 L3_HEAD = "LetsMap (L3), its BEV head alone trains"
 L2, L1, SKYEYE, POBEV = "geometric pathway only (L2)", "no pretraining (L1)", "SkyEye-style", "PoBEV-style"
 L2_SHARED, L1_SHARED = "L2, one shared encoder", "no pretraining (L1), one shared encoder"
@@ -170,8 +177,7 @@ MATCHED_L1 = dict.fromkeys(SHARED_ARMS, L1_SHARED)
 MATCHED_L2 = dict.fromkeys(SHARED_ARMS, L2_SHARED)
 # The pretraining runs' own 1 % stages of the own-encoder model with T-MAE, against L2: the same model and
 # schedule without T-MAE, so L2 -> these isolates what T-MAE adds (the paper's L2 -> L3)
-OWN_STAGES = (L3_STAGE, L3_OWN_STAGE, L3_R25_STAGE, L3_R50_STAGE, L3_R90_STAGE, L3_P16_STAGE, L3_PIXELS,
-              *(name for name, _ in STEPS))
+OWN_STAGES = (L3_STAGE, L3_OWN_STAGE, L3_R25_STAGE, L3_R50_STAGE, L3_R90_STAGE, L3_P16_STAGE, L3_PIXELS)
 # the paper's mask-ratio ablation (Tab. 5: KITTI-360, 1 % of the labels, DINOv2): ratio -> (arm, the paper's mIoU)
 MASK_RATIOS = {"no T-MAE (L2)": (L2, 27.75), "0 % (the quickstart's)": (L3_STAGE, 27.75), "25 %": (L3_R25_STAGE, 27.87),
                "50 %": (L3_R50_STAGE, 28.22), "75 %": (L3_OWN_STAGE, 28.96), "90 %": (L3_R90_STAGE, 27.31)}  # fmt: skip
@@ -184,8 +190,8 @@ TMAE_VARIANTS = ((L3_PIXELS, "on pixels", L3_OWN_STAGE, "on per-patch normalised
                   "the paper's 75 %"),
                  (L3_R0_SHARED_STAGE, "masking nothing, one shared encoder", L3_PAPER_STAGE, "the paper's 75 %"),
                  (L3_P16_STAGE, "with 16 px mask patches", L3_OWN_STAGE, "with 32 px ones"),
-                 *((name, f"and the photometric loss for {n} steps ({n * 2 / 1520:.1f} epochs)", L3_STAGE,
-                    "for the quickstart's 1200 steps (1.6 epochs)")
+                 *((name, f"and the photometric loss for {n} steps ({epochs(n)})", L3_STAGE,
+                    f"for the quickstart's {QUICKSTART_STEPS} steps ({epochs(QUICKSTART_STEPS)})")
                    for name, n in STEPS))  # fmt: skip
 
 
@@ -197,10 +203,12 @@ def run_study(runs: Path, seeds: list[int], extra_seeds: list[int]) -> None:
     """Every arm's sweeps for ``seeds``, and the ``extra`` fractions' for ``extra_seeds``."""
     for asked, fractions in ((seeds, {arm: arm.fractions for arm in ARMS}),
                              (extra_seeds, {arm: arm.extra for arm in ARMS if arm.extra})):  # fmt: skip
-        for subset in dict.fromkeys(tuple(arm.chosen(asked)) for arm in fractions):  # Arm.only: fewer seeds
-            chosen = {arm: f for arm, f in fractions.items() if tuple(arm.chosen(asked)) == subset}
+        groups: dict[tuple[int, ...], dict[Arm, tuple[float, ...]]] = {}  # Arm.only: the arms of fewer seeds
+        for arm, chosen in fractions.items():
+            groups.setdefault(tuple(arm.chosen(asked)), {})[arm] = chosen
+        for subset, group in groups.items():
             if subset:
-                run_sweeps(runs, list(subset), chosen)
+                run_sweeps(runs, list(subset), group)
 
 
 def run_sweeps(runs: Path, seeds: list[int], fractions: dict[Arm, tuple[float, ...]]) -> None:
@@ -295,7 +303,8 @@ def pretraining_eval(run: Path) -> dict[str, dict[str, float]]:
 def pretraining_evals(runs: Path, name: str, seeds: list[int]) -> dict[int, dict[str, dict[str, float]]]:
     """Per seed, ``pretraining_eval`` of the pretraining run arm ``name`` starts from (seeds without one left out)."""
     arm = ARM[name]
-    evaluations = {k: pretraining_eval(arm.pretraining_run(runs, k)) for k in seeds} if arm.pretraining else {}
+    evaluations = ({k: pretraining_eval(arm.pretraining_run(runs, k)) for k in arm.chosen(seeds)}
+                   if arm.pretraining else {})  # fmt: skip
     return {k: e for k, e in evaluations.items() if e}
 
 
@@ -564,9 +573,10 @@ def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int], own: tupl
                 f"{m:.2f} / {m1:.2f} = {m / m1:.0%}")
         if ready((name, 0.01), (l1, 0.01), view=view):
             (m, s), (m1, s1) = means(view[name][0.01]), means(view[l1][0.01])
+            spread = min(len(view[name][0.01].seeds), len(view[l1][0.01].seeds)) > 1
             say(f"{name} - L1 at 1 % >= 3 pp and above one std (the larger of the two; L1: {l1}){seeds}",
-                m - m1 >= 3 and m - m1 > max(s1, s), f"{m - m1:+.2f} pp; std {s:.2f}, L1 {s1:.2f}; per seed: "
-                f"{paired(view[name][0.01], view[l1][0.01])}")  # fmt: skip
+                m - m1 >= 3 and m - m1 > max(s1, s) if spread else None, f"{m - m1:+.2f} pp; std {s:.2f}, "
+                f"L1 {s1:.2f}; per seed: {paired(view[name][0.01], view[l1][0.01])}", "one seed: no std")  # fmt: skip
             gains = list(differences(view[name][0.01], view[l1][0.01]).values())
             if len(gains) > 1:  # the other reading: the seeds share label sets, so the spread of the differences
                 g, sg = mean_std(gains)
@@ -696,8 +706,8 @@ def tmae_verdicts(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[i
     lines = []
     for variant, setting, reference, baseline in TMAE_VARIANTS:  # every variant is the T-MAE page's
         probes = {name: semantic_probes(runs, name, seeds) for name in (variant, reference)}
-        common = sorted(set(probes[variant]) & set(probes[reference]))
         view = common_seeds(cells, (variant, reference))
+        common = sorted(set(probes[variant]) & set(probes[reference]) & seeds_of(view, variant))
         ours, theirs = view[variant][0.01], view[reference][0.01]
         gains = differences(ours, theirs).values()
         if not common or not gains:
@@ -785,9 +795,10 @@ def provenance(seeds: list[int]) -> list[str]:
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     threads = os.environ.get("OMP_NUM_THREADS", "all")
     host = platform.node() or "this host"
-    return [f"Seeds {seeds} for every arm; code at commit {commit or 'unknown'}; page written on {host} "
-            f"({os.cpu_count()} CPU cores, {platform.machine()}, OMP_NUM_THREADS={threads} for this command; the runs' "
-            f"own thread count is in their commands), Python {platform.python_version()}."]  # fmt: skip
+    return [f"Seeds {seeds} for every arm (fewer where said below); code at commit {commit or 'unknown'}; page "
+            f"written on {host} ({os.cpu_count()} CPU cores, {platform.machine()}, OMP_NUM_THREADS={threads} for this "
+            f"command; the runs' own thread count is in their commands), "
+            f"Python {platform.python_version()}."]  # fmt: skip
 
 
 NOISE = ("The same pretraining checkpoint and labelled windows at 1 %, finetuned by its label sweep and by its "
@@ -811,8 +822,9 @@ def header(title: str, seeds: list[int], extra_seeds: list[int]) -> list[str]:
             "with the paper's T-MAE settings, their L2 and L1, the baselines; "
             "[synthetic_tmae_study.md](synthetic_tmae_study.md): the T-MAE settings and finetuning variants).",
             *provenance(seeds), "",
-            *([f"Seeds {extra_seeds} were also asked of {extra}: LetsMap's L2 and L1 and the baselines it is ranked "
-               "against, whose spread three seeds leave wide (n in each cell counts the seeds that finished). A "
+            *([f"Seeds {extra_seeds} were also asked of {extra}: LetsMap, its L2 and L1, the baselines it is ranked "
+               "against and its longer pretraining, whose spread three seeds leave wide (n in each cell counts the "
+               "seeds that finished). A "
                "comparison of means reads the seeds both sides ran; issue 23's targets are read on every seed the "
                f"arm finished and, where that is more than {seeds}, on {seeds} alone too (the issue's protocol).", ""]
               if extra_seeds else []),
