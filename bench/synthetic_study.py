@@ -91,6 +91,14 @@ class Arm:
         return runs / self.pretraining_arm / f"seed{seed}"
 
 
+QUICKSTART_STEPS, WINDOWS_PER_STEP, TRAINING_WINDOWS = 1200, 2, 1520  # the quickstart's pretraining and world
+
+
+def epochs(steps: int) -> str:
+    """Pretraining steps of the quickstart's batch as epochs of its training windows, in words."""
+    return f"{round(steps * WINDOWS_PER_STEP / TRAINING_WINDOWS, 1):g} epochs"
+
+
 # LetsMap as the quickstart has it: the semantic pathway owns its encoder, T-MAE masks nothing (ratio 0)
 L3, L3_STAGE = "LetsMap (L3)", "L3, its pretraining runs' own 1 % stage"
 PAPER = "L3, the paper's T-MAE settings (one shared encoder, mask ratio 0.75)"  # the quickstart before
@@ -108,17 +116,10 @@ L3_R0_SHARED_STAGE = "L3, one shared encoder (T-MAE mask ratio 0): its pretraini
 L3_P16_STAGE = "L3, T-MAE mask ratio 0.75, mask patch 16: its pretraining runs' own 1 % stage"
 L3_R25_STAGE, L3_R90_STAGE = (f"L3, T-MAE mask ratio {r:g}: its pretraining runs' own 1 % stage"
                               for r in (0.25, 0.9))  # fmt: skip
-L3_STEPS2_STAGE, L3_STEPS4_STAGE = (f"L3, pretrained {n} steps ({n // 1200}x the quickstart's): its pretraining "
-                                    "runs' own 1 % stage" for n in (2400, 4800))  # fmt: skip
+L3_STEPS2_STAGE, L3_STEPS4_STAGE = (f"L3, pretrained {n} steps ({n // QUICKSTART_STEPS}x the quickstart's): its "
+                                    "pretraining runs' own 1 % stage" for n in (2400, 4800))  # fmt: skip
 L3_STEPS_PAPER_STAGE = "L3, pretrained 15200 steps (the paper's 20 epochs): its pretraining runs' own 1 % stage"
 STEPS = ((L3_STEPS2_STAGE, 2400), (L3_STEPS4_STAGE, 4800), (L3_STEPS_PAPER_STAGE, 15200))  # arm, pretraining steps
-QUICKSTART_STEPS, WINDOWS_PER_STEP, TRAINING_WINDOWS = 1200, 2, 1520  # the quickstart's pretraining and world
-
-
-def epochs(steps: int) -> str:
-    """Pretraining steps of the quickstart's batch as epochs of its training windows, in words."""
-    return f"{round(steps * WINDOWS_PER_STEP / TRAINING_WINDOWS, 1):g} epochs"
-
 L3_HEAD = "LetsMap (L3), its BEV head alone trains"
 L2, L1, SKYEYE, POBEV = "geometric pathway only (L2)", "no pretraining (L1)", "SkyEye-style", "PoBEV-style"
 L2_SHARED, L1_SHARED = "L2, one shared encoder", "no pretraining (L1), one shared encoder"
@@ -585,6 +586,15 @@ def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int], own: tupl
         ordered(name, l1, l2, f"L1 <= L2 <= {name} at 1 % (means; L1: {l1}; L2: {l2}){seeds}", per_seed=True,
                 view=view)
 
+    def better(name: str, reference: str, claim: str) -> None:
+        """``name`` above ``reference`` at each fraction both ran, on the seeds both ran (``claim`` takes the
+        fraction in %)."""
+        view = common_seeds(cells, (name, reference))
+        for f in (f for f in view[name] if name in own and ready((name, f), (reference, f), view=view)):
+            m, r = means(view[name][f])[0], means(view[reference][f])[0]
+            say(claim.format(f"{100 * f:g}"), m > r,
+                f"{m:.2f} vs {r:.2f}; per seed: {paired(view[name][f], view[reference][f])}")
+
     for name in (name for name in TARGETED if name in own):  # issue 23's 1 % targets, LetsMap and the variants
         view = common_seeds(cells, (name, MATCHED_L1.get(name, L1), MATCHED_L2.get(name, L2)))
         more = seeds_of(view, name) - set(protocol)
@@ -610,18 +620,10 @@ def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int], own: tupl
             f"{mb:.2f} vs L3 {m3:.2f} (L1 {m1:.2f}); per seed against L3: "
             f"{paired(view[L3_BOTH][f], view[L3_PAPER][f])}, against L1: "
             f"{paired(view[L3_BOTH][f], view[L1_SHARED][f])}")
-    view = common_seeds(cells, (L3_HEAD, L3))
-    if L3_HEAD in own and ready((L3_HEAD, 0.01), (L3, 0.01), view=view):
-        mh, m3 = means(view[L3_HEAD][0.01])[0], means(view[L3][0.01])[0]
-        say("freezing LetsMap's pretrained semantic pathway in finetuning (the BEV head alone learns from the labels) "
-            "serves it better at 1 %", mh > m3, f"{mh:.2f} vs {m3:.2f}; per seed: "
-            f"{paired(view[L3_HEAD][0.01], view[L3][0.01])}")
-    view = common_seeds(cells, (L3_OWN, L3_PAPER))
-    for f in (f for f in view[L3_OWN] if L3_OWN in own and ready((L3_OWN, f), (L3_PAPER, f), view=view)):
-        mo, m3 = means(view[L3_OWN][f])[0], means(view[L3_PAPER][f])[0]
-        say(f"a semantic encoder of its own (T-MAE, then the BEV labels train it; the geometric one stays frozen) "
-            f"serves L3 with the paper's mask ratio better at {100 * f:g} % than one shared encoder", mo > m3,
-            f"{mo:.2f} vs {m3:.2f}; per seed: {paired(view[L3_OWN][f], view[L3_PAPER][f])}")
+    better(L3_HEAD, L3, "freezing LetsMap's pretrained semantic pathway in finetuning (the BEV head alone learns "
+           "from the labels) serves it better at {} %")
+    better(L3_OWN, L3_PAPER, "a semantic encoder of its own (T-MAE, then the BEV labels train it; the geometric one "
+           "stays frozen) serves L3 with the paper's mask ratio better at {} % than one shared encoder")
     view = common_seeds(cells, (L3_ALL, L3_PAPER, L1_SHARED))
     for f in (f for f in view[L3_ALL] if L3_ALL in own and ready((L3_ALL, f), (L3_PAPER, f), (L1_SHARED, f),
                                                                    view=view)):
@@ -824,8 +826,8 @@ def header(title: str, seeds: list[int], extra_seeds: list[int]) -> list[str]:
             *provenance(seeds), "",
             *([f"Seeds {extra_seeds} were also asked of {extra}: LetsMap, its L2 and L1, the baselines it is ranked "
                "against and its longer pretraining, whose spread three seeds leave wide (n in each cell counts the "
-               "seeds that finished). A "
-               "comparison of means reads the seeds both sides ran; issue 23's targets are read on every seed the "
+               "seeds that finished). A comparison of means reads the seeds both sides ran; issue 23's targets are "
+               "read on every seed the "
                f"arm finished and, where that is more than {seeds}, on {seeds} alone too (the issue's protocol).", ""]
               if extra_seeds else []),
             *([f"Fewer seeds, for the cost: {few}.", ""] if few else []),
