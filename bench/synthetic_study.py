@@ -7,20 +7,22 @@
 checkpoints need (a finished run is skipped while its recipe is what the sweep resolves to now, so an interrupted
 study resumes): LetsMap (L3) as the quickstart has it (an encoder of the semantic pathway's own, T-MAE mask ratio 0)
 at 1 / 5 / 10 / 100 %, its pretraining runs' own 1 % stage (also after 2x and 4x the pretraining steps, and after
-the paper's 20 epochs for seed 0 alone), with its BEV head alone trained at 1 %, L2 (the same without T-MAE) and L1
-(the same from scratch); L3 with the paper's T-MAE settings (one shared encoder, ratio 0.75) with its own L1 and L2,
-from its checkpoints everything trainable (and with the photometric loss kept), and pretrained with T-MAE training
-the encoder too, or at ratio 0; with the own encoder, the paper's ratio 0.75 (also everything trainable with the
-photometric loss kept), 0.25 / 0.5 / 0.9 (0.5 also at 1 / 5 / 10 % and everything trainable), pixels as the target
-and 16 px mask patches; SkyEye-style pretraining and finetuning, PoBEV-style. ``--extra-seeds`` runs (and the page
-reads) more seeds for the arms issue 23's 1 % targets compare (``Arm.extra``: L3 and L1 at every fraction, L2, the
-4x pretraining and PoBEV at 1 %), whose spread three seeds leave wide; the page reads each hypothesis on every
-finished seed and, for the targeted arms, on ``--seeds`` alone too. Without ``--run`` the page is written from the
-runs on disk. Each labelled cell is one finetuning run at 1 / 5 / 10 / 100 % of the labels for the paper's 100 / 80
-/ 50 / 20 epochs; its score is its best evaluation (the one that picks ``best.safetensors``), and the final one is
-tabulated too. The majority prior is each seed's, on its own labelled windows; the ceilings are the validation
-town's. Writes ``synthetic_study.md`` (LetsMap, its L2 and L1, the baselines), ``synthetic_study.png`` (OpenCV) and
-``synthetic_tmae_study.md`` (the T-MAE settings and finetuning variants).
+the paper's 20 epochs for seed 0 alone), with its BEV head alone trained at 1 %, with a BEV head of 4 or 6 conv
+layers or a dilated one at 1 % (the dilated one also after the 4x pretraining, and in L2 at 1 % and L1 at 1 and 100
+%), L2 (the same without T-MAE) and L1 (the same from scratch); L3 with the paper's T-MAE settings (one shared
+encoder, ratio 0.75) with its own L1 and L2, from its checkpoints everything trainable (and with the photometric
+loss kept), and pretrained with T-MAE training the encoder too, or at ratio 0; with the own encoder, the paper's
+ratio 0.75 (also everything trainable with the photometric loss kept), 0.25 / 0.5 / 0.9 (0.5 also at 1 / 5 / 10 %
+and everything trainable), pixels as the target and 16 px mask patches; SkyEye-style pretraining and finetuning,
+PoBEV-style. ``--extra-seeds`` runs (and the page reads) more seeds for the arms issue 23's 1 % targets compare
+(``Arm.extra``: L3 and L1 at every fraction, L2, the 4x pretraining, the BEV head variants and PoBEV at 1 %), whose
+spread three seeds leave wide; the page reads each hypothesis on every finished seed and, for the targeted arms, on
+``--seeds`` alone too. Without ``--run`` the page is written from the runs on disk. Each labelled cell is one
+finetuning run at 1 / 5 / 10 / 100 % of the labels for the paper's 100 / 80 / 50 / 20 epochs; its score is its best
+evaluation (the one that picks ``best.safetensors``), and the final one is tabulated too. The majority prior is each
+seed's, on its own labelled windows; the ceilings are the validation town's. Writes ``synthetic_study.md`` (LetsMap,
+its L2 and L1, the baselines), ``synthetic_study.png`` (OpenCV) and ``synthetic_tmae_study.md`` (the T-MAE settings
+and finetuning variants).
 """
 
 from __future__ import annotations
@@ -121,6 +123,11 @@ L3_STEPS2_STAGE, L3_STEPS4_STAGE = (f"L3, pretrained {n} steps ({n // QUICKSTART
 L3_STEPS_PAPER_STAGE = "L3, pretrained 15200 steps (the paper's 20 epochs): its pretraining runs' own 1 % stage"
 STEPS = ((L3_STEPS2_STAGE, 2400), (L3_STEPS4_STAGE, 4800), (L3_STEPS_PAPER_STAGE, 15200))  # arm, pretraining steps
 L3_HEAD = "LetsMap (L3), its BEV head alone trains"
+# BEV heads that see more of the map than the quickstart's two 3x3 layers (5 cells of 1 m): deeper, and dilated
+L3_HEAD4, L3_HEAD6 = (f"LetsMap (L3), a BEV head of {n} conv layers (sees {1 + 2 * n} m)" for n in (4, 6))
+DILATED = "a dilated BEV head (6 layers, dilations 1, 2, 4, 8, 1, 1: sees 35 m)"
+L3_DILATED, L3_STEPS4_DILATED = f"LetsMap (L3), {DILATED}", f"L3, pretrained 4800 steps (4x), {DILATED}"
+L2_DILATED, L1_DILATED = f"geometric pathway only (L2), {DILATED}", f"no pretraining (L1), {DILATED}"
 L2, L1, SKYEYE, POBEV = "geometric pathway only (L2)", "no pretraining (L1)", "SkyEye-style", "PoBEV-style"
 L2_SHARED, L1_SHARED = "L2, one shared encoder", "no pretraining (L1), one shared encoder"
 LOW = (0.01, 0.05, 0.1)  # the variants' fractions
@@ -152,10 +159,20 @@ ARMS = (
         extra=(0.01,)),
     Arm(L3_STEPS_PAPER_STAGE, "pretrain_l3_own_steps", (0.01,), "pretrain_l3_own_steps", (0, 60, 60),
         folder="steps=15200", only=(0,)),
+    *(Arm(name, "labels_l3_own_ratio0_head_layers", (0.01,), "pretrain_l3_own_mask_ratio", colour,
+          folder=f"layers={n}", pretraining_folder="mask_ratio=0.0", extra=(0.01,))
+      for name, n, colour in ((L3_HEAD4, 4, (80, 180, 160)), (L3_HEAD6, 6, (40, 130, 110)))),
+    Arm(L3_DILATED, "labels_l3_own_ratio0_head_dilated", (0.01,), "pretrain_l3_own_mask_ratio", (0, 100, 200),
+        folder="base", pretraining_folder="mask_ratio=0.0", extra=(0.01,)),
+    Arm(L3_STEPS4_DILATED, "labels_l3_own_steps_head_dilated", (0.01,), "pretrain_l3_own_steps", (0, 40, 120),
+        folder="base", pretraining_folder="steps=4800", extra=(0.01,)),
     Arm(L2, "pretrain_l2_own", (0.01,), "pretrain_l2_own", (40, 160, 40), folder="base", extra=(0.01,)),
     Arm(L2_SHARED, "labels_l2", (0.01,), "pretrain_l2", (100, 200, 100)),
     Arm(L1, "labels_scratch", colour=(60, 60, 220), extra=FRACTIONS),
     Arm(L1_SHARED, "labels_scratch_shared", colour=(140, 140, 240)),
+    Arm(L2_DILATED, "labels_l2_own_head_dilated", (0.01,), "pretrain_l2_own", (20, 110, 20), folder="base",
+        extra=(0.01,)),
+    Arm(L1_DILATED, "labels_scratch_head_dilated", (0.01, 1.0), colour=(30, 30, 160), extra=(0.01,)),
     Arm(SKYEYE, "labels_skyeye", pretraining="pretrain_skyeye", colour=(160, 40, 160)),
     Arm(POBEV, "labels_pobev", colour=(40, 140, 200), extra=(0.01,)),
 )
@@ -167,15 +184,16 @@ TMAE_ARMS = tuple(arm.name for arm in ARMS if arm.name not in (SKYEYE, POBEV))
 TMAE_OWN = tuple(name for name in TMAE_ARMS if name not in MAIN_ARMS)  # the arms the T-MAE page states claims of
 # LetsMap and the variants checked against issue 23's targets
 TARGETED = (L3, L3_STAGE, L3_HEAD, L3_PAPER, L3_OWN, L3_PHOTO, L3_OWN_PHOTO, L3_R50, L3_R50_PHOTO,
-            *(name for name, _ in STEPS))
+            *(name for name, _ in STEPS), L3_DILATED, L3_STEPS4_DILATED)
 # The same pretraining checkpoint finetuned twice at 1 % on the same labelled windows (label sweep, the pretraining
 # run's own stage): only the finetuning's random stream (batch order, flips) differs, so their gap is run noise
 TWICE = ((L3, L3_STAGE), (L3_PAPER, L3_PAPER_STAGE), (L3_OWN, L3_OWN_STAGE), (L3_R50, L3_R50_STAGE))
 # The L1 and L2 a targeted arm is checked against: the quickstart's model (own semantic encoder) from scratch and
-# without T-MAE, except for the arms with one shared encoder, whose L1 and L2 have one too
-SHARED_ARMS = (L3_PAPER, L3_PHOTO)  # the targeted ones
-MATCHED_L1 = dict.fromkeys(SHARED_ARMS, L1_SHARED)
-MATCHED_L2 = dict.fromkeys(SHARED_ARMS, L2_SHARED)
+# without T-MAE, except for the arms with one shared encoder, whose L1 and L2 have one too, and those with the
+# dilated BEV head, whose L1 and L2 have it too
+SHARED_ARMS, DILATED_ARMS = (L3_PAPER, L3_PHOTO), (L3_DILATED, L3_STEPS4_DILATED)  # the targeted ones
+MATCHED_L1 = dict.fromkeys(SHARED_ARMS, L1_SHARED) | dict.fromkeys(DILATED_ARMS, L1_DILATED)
+MATCHED_L2 = dict.fromkeys(SHARED_ARMS, L2_SHARED) | dict.fromkeys(DILATED_ARMS, L2_DILATED)
 # The pretraining runs' own 1 % stages of the own-encoder model with T-MAE, against L2: the same model and
 # schedule without T-MAE, so L2 -> these isolates what T-MAE adds (the paper's L2 -> L3)
 OWN_STAGES = (L3_STAGE, L3_OWN_STAGE, L3_R25_STAGE, L3_R50_STAGE, L3_R90_STAGE, L3_P16_STAGE, L3_PIXELS)
@@ -622,6 +640,13 @@ def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int], own: tupl
             f"{paired(view[L3_BOTH][f], view[L1_SHARED][f])}")
     better(L3_HEAD, L3, "freezing LetsMap's pretrained semantic pathway in finetuning (the BEV head alone learns "
            "from the labels) serves it better at {} %")
+    for name, head in ((L3_HEAD4, "a BEV head of 4 conv layers (9 m seen)"), (L3_HEAD6, "one of 6 (13 m)"),
+                       (L3_DILATED, DILATED)):
+        better(name, L3, f"{head} serves LetsMap better at {{}} % than the quickstart's 2 layers (5 m)")
+    better(L3_DILATED, L3_HEAD6, "dilation serves LetsMap's 6-layer BEV head better at {} % (35 m seen, not 13)")
+    for name, reference, model in ((L2_DILATED, L2, "L2"), (L1_DILATED, L1, "L1"),
+                                   (L3_STEPS4_DILATED, L3_STEPS4_STAGE, "LetsMap pretrained 4x")):
+        better(name, reference, f"the dilated BEV head serves {model} better at {{}} %")
     better(L3_OWN, L3_PAPER, "a semantic encoder of its own (T-MAE, then the BEV labels train it; the geometric one "
            "stays frozen) serves L3 with the paper's mask ratio better at {} % than one shared encoder")
     view = common_seeds(cells, (L3_ALL, L3_PAPER, L1_SHARED))
@@ -825,9 +850,9 @@ def header(title: str, seeds: list[int], extra_seeds: list[int]) -> list[str]:
             "[synthetic_tmae_study.md](synthetic_tmae_study.md): the T-MAE settings and finetuning variants).",
             *provenance(seeds), "",
             *([f"Seeds {extra_seeds} were also asked of {extra}: LetsMap, its L2 and L1, the baselines it is ranked "
-               "against and its longer pretraining, whose spread three seeds leave wide (n in each cell counts the "
-               "seeds that finished). A comparison of means reads the seeds both sides ran; issue 23's targets are "
-               "read on every seed the "
+               "against, its longer pretraining and its BEV head variants, whose spread three seeds leave wide (n in "
+               "each cell counts the seeds that finished). A comparison of means reads the seeds both sides ran; "
+               "issue 23's targets are read on every seed the "
                f"arm finished and, where that is more than {seeds}, on {seeds} alone too (the issue's protocol).", ""]
               if extra_seeds else []),
             *([f"Fewer seeds, for the cost: {few}.", ""] if few else []),

@@ -2,8 +2,10 @@
 
 Height collapse options: ``mean`` (mean over the valid voxels of each column), ``learned``
 (a softmax-weighted mean with one learned weight per height cell) or ``conv`` (a 3D conv whose
-kernel spans the whole height, i.e. a linear map of the full column). Output rows and columns
-follow the BEV convention (``letsmap.geometry.bev``), ``upsample`` BEV pixels per voxel.
+kernel spans the whole height, i.e. a linear map of the full column). ``dilations`` (one per layer,
+1 when empty) widen what each cell sees: 3x3 layers of dilation d reach d cells further each, so a
+label can draw on the facade in front of a hidden cell. Output rows and columns follow the BEV
+convention (``letsmap.geometry.bev``), ``upsample`` BEV pixels per voxel.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from typing import Literal
 
 import torch
 import torch.nn.functional as F
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import Tensor, nn
 
 from letsmap.api import (
@@ -37,6 +39,15 @@ class BevHeadConfig(BaseModel):
     hidden: int = Field(128, ge=1)
     layers: int = Field(2, ge=1)
     upsample: int = Field(1, ge=1)
+    dilations: list[int] = Field(default_factory=list)  # per conv layer; empty: 1 for every layer
+
+    @model_validator(mode="after")
+    def _one_dilation_per_layer(self) -> BevHeadConfig:
+        if self.dilations and len(self.dilations) != self.layers:
+            raise ValueError(f"dilations: {len(self.dilations)} values for {self.layers} layers (one per layer)")
+        if any(d < 1 for d in self.dilations):
+            raise ValueError(f"dilations: {self.dilations} must all be >= 1")
+        return self
 
 
 class BevHead(nn.Module):
@@ -52,8 +63,9 @@ class BevHead(nn.Module):
             self.height_conv = nn.Conv3d(inputs.channels, inputs.channels, kernel_size=(height, 1, 1))
         layers: list[nn.Module] = []
         width = inputs.channels
-        for _ in range(config.layers):
-            layers += [nn.Conv2d(width, config.hidden, 3, padding=1), nn.BatchNorm2d(config.hidden), nn.ReLU()]
+        for dilation in config.dilations or [1] * config.layers:
+            conv = nn.Conv2d(width, config.hidden, 3, padding=dilation, dilation=dilation)
+            layers += [conv, nn.BatchNorm2d(config.hidden), nn.ReLU()]
             width = config.hidden
         layers.append(nn.Conv2d(width, config.classes, 1))
         self.layers = nn.Sequential(*layers)

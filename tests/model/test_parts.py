@@ -145,6 +145,27 @@ def test_bev_head_rows_run_from_far_to_near() -> None:
         assert other(VoxelFeatures(volume, valid=volume > -1)).logits.shape == (1, 3, GRID.nz, GRID.nx)
 
 
+@pytest.mark.parametrize(("layers", "dilations", "cells"), [(2, [], 5), (6, [], 13), (6, [1, 2, 4, 8, 1, 1], 35)])
+def test_bev_head_sees_the_cells_its_dilations_give(layers: int, dilations: list[int], cells: int) -> None:
+    """Which BEV cells reach the centre output cell, measured by the gradient: 1 + 2 * sum(dilations)."""
+    torch.manual_seed(0)
+    grid = VoxelGridSpec(voxel_size=1.0, nx=41, ny=2, nz=41, x_min=-20.5, y_min=-1.0, z_min=0.0)
+    head = build_bev_head(BevHeadConfig(classes=2, hidden=4, layers=layers, dilations=dilations))(
+        HeadInputs(channels=2, stride=8, grid=grid)
+    ).eval()  # batch norm of its running statistics: one cell's output depends on its neighbours alone
+    volume = torch.randn(1, 2, *grid.shape, requires_grad=True)
+    head(VoxelFeatures(volume, valid=torch.ones_like(volume, dtype=torch.bool))).logits[0, :, 20, 20].sum().backward()
+    seen = volume.grad.abs().sum(dim=(0, 1, 2)) > 0  # [Z, X]
+    rows, cols = seen.any(dim=1).nonzero().flatten(), seen.any(dim=0).nonzero().flatten()
+    assert (rows.max() - rows.min() + 1, cols.max() - cols.min() + 1) == (cells, cells)
+
+
+@pytest.mark.parametrize(("layers", "dilations"), [(2, [1, 2, 4]), (2, [1, 0])])
+def test_bev_head_refuses_dilations_that_do_not_match_its_layers(layers: int, dilations: list[int]) -> None:
+    with pytest.raises(ValueError, match="dilations"):
+        BevHeadConfig(layers=layers, dilations=dilations)
+
+
 @pytest.mark.parametrize(("dilations", "cells"), [("two_conv", 5), ("few_patches", 21), ([2, 3], 11)])
 def test_rgb_head_sees_the_receptive_field_its_dilations_give(dilations: object, cells: int) -> None:
     """Which feature cells reach the centre output cell: measured by the gradient, 1 + 2 * sum(dilations)."""
