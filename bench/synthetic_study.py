@@ -7,8 +7,9 @@
 checkpoints need (a finished run is skipped while its recipe is what the sweep resolves to now, so an interrupted
 study resumes): LetsMap (L3) as the quickstart has it (an encoder of the semantic pathway's own, T-MAE mask ratio 0)
 at 1 / 5 / 10 / 100 %, its pretraining runs' own 1 % stage (also after 2x and 4x the pretraining steps, and after
-the paper's 20 epochs for seed 0 alone), with its BEV head alone trained at 1 %, with a BEV head of 4 or 6 conv
-layers or a dilated one at 1 % (the dilated one also after the 4x pretraining, and in L2 at 1 % and L1 at 1 and 100
+the paper's 20 epochs for seed 0 alone), with its BEV head alone trained at 1 %, with its BEV head's other height
+collapses (learned weights, a conv over each column), with a BEV head of 4 or 6 conv layers or a dilated one with
+either collapse at 1 % (the dilated one also after the 4x pretraining and in L2 and L1, L1 with the mean also at 100
 %), L2 (the same without T-MAE) and L1 (the same from scratch); L3 with the paper's T-MAE settings (one shared
 encoder, ratio 0.75) with its own L1 and L2, from its checkpoints everything trainable (and with the photometric
 loss kept), and pretrained with T-MAE training the encoder too, or at ratio 0; with the own encoder, the paper's
@@ -62,6 +63,7 @@ class Arm:
     pretraining: str | None = None  # the pretraining sweep whose checkpoints the label sweep starts from
     colour: tuple[int, int, int] = (0, 0, 0)  # BGR in the plot
     folder: str | None = None  # the arm of a sweep without a fraction grid (a pretraining run's own 1 % stage)
+    suffix: str = ""  # the rest of a fraction arm's folder, where the sweep's grid has a second key
     pretraining_folder: str = "base"  # the pretraining sweep's arm whose checkpoints a label sweep starts from
     extra: tuple[float, ...] = ()  # the fractions also run for --extra-seeds
     only: tuple[int, ...] | None = None  # the only seeds it runs, of those asked (an arm that costs hours a seed)
@@ -71,7 +73,7 @@ class Arm:
         return [k for k in seeds if self.only is None or k in self.only]
 
     def cell_folder(self, runs: Path, fraction: float) -> Path:
-        return runs / self.sweep / (self.folder or arm_folder(fraction))
+        return runs / self.sweep / (self.folder or arm_folder(fraction) + self.suffix)
 
     @property
     def pretraining_arm(self) -> Path:
@@ -85,7 +87,7 @@ class Arm:
     def folders(self, fractions: tuple[float, ...]) -> dict[str, set[str]]:
         """Sweep -> the arm folders of it that ``fractions`` of this arm need run: its pretraining's, then its own."""
         needed = {self.pretraining: {self.pretraining_arm.name}} if self.pretraining else {}
-        own = {self.folder} if self.folder else {arm_folder(f) for f in fractions}
+        own = {self.folder} if self.folder else {arm_folder(f) + self.suffix for f in fractions}
         return needed | {self.sweep: needed.get(self.sweep, set()) | own}
 
     def pretraining_run(self, runs: Path, seed: int) -> Path:
@@ -123,12 +125,16 @@ L3_STEPS2_STAGE, L3_STEPS4_STAGE = (f"L3, pretrained {n} steps ({n // QUICKSTART
 L3_STEPS_PAPER_STAGE = "L3, pretrained 15200 steps (the paper's 20 epochs): its pretraining runs' own 1 % stage"
 STEPS = ((L3_STEPS2_STAGE, 2400), (L3_STEPS4_STAGE, 4800), (L3_STEPS_PAPER_STAGE, 15200))  # arm, pretraining steps
 L3_HEAD = "LetsMap (L3), its BEV head alone trains"
+L2, L1, SKYEYE, POBEV = "geometric pathway only (L2)", "no pretraining (L1)", "SkyEye-style", "PoBEV-style"
 # BEV heads that see more of the map than the quickstart's two 3x3 layers (5 cells of 1 m): deeper, and dilated
 L3_HEAD4, L3_HEAD6 = (f"LetsMap (L3), a BEV head of {n} conv layers (sees {1 + 2 * n} m)" for n in (4, 6))
 DILATED = "a dilated BEV head (6 layers, dilations 1, 2, 4, 8, 1, 1: sees 35 m)"
 L3_DILATED, L3_STEPS4_DILATED = f"LetsMap (L3), {DILATED}", f"L3, pretrained 4800 steps (4x), {DILATED}"
-L2_DILATED, L1_DILATED = f"geometric pathway only (L2), {DILATED}", f"no pretraining (L1), {DILATED}"
-L2, L1, SKYEYE, POBEV = "geometric pathway only (L2)", "no pretraining (L1)", "SkyEye-style", "PoBEV-style"
+L2_DILATED, L1_DILATED = f"{L2}, {DILATED}", f"{L1}, {DILATED}"
+CONV = "its height collapse a conv over the whole column"
+L3_LEARNED, L3_CONV = "LetsMap (L3), its height collapse a mean with learned weights per height", f"{L3}, {CONV}"
+L3_DILATED_CONV, L3_STEPS4_DILATED_CONV = f"{L3_DILATED}, {CONV}", f"{L3_STEPS4_DILATED}, {CONV}"
+L2_DILATED_CONV, L1_DILATED_CONV = f"{L2_DILATED}, {CONV}", f"{L1_DILATED}, {CONV}"
 L2_SHARED, L1_SHARED = "L2, one shared encoder", "no pretraining (L1), one shared encoder"
 LOW = (0.01, 0.05, 0.1)  # the variants' fractions
 ARMS = (
@@ -162,17 +168,27 @@ ARMS = (
     *(Arm(name, "labels_l3_own_ratio0_head_layers", (0.01,), "pretrain_l3_own_mask_ratio", colour,
           folder=f"layers={n}", pretraining_folder="mask_ratio=0.0", extra=(0.01,))
       for name, n, colour in ((L3_HEAD4, 4, (80, 180, 160)), (L3_HEAD6, 6, (40, 130, 110)))),
-    Arm(L3_DILATED, "labels_l3_own_ratio0_head_dilated", (0.01,), "pretrain_l3_own_mask_ratio", (0, 100, 200),
-        folder="base", pretraining_folder="mask_ratio=0.0", extra=(0.01,)),
-    Arm(L3_STEPS4_DILATED, "labels_l3_own_steps_head_dilated", (0.01,), "pretrain_l3_own_steps", (0, 40, 120),
-        folder="base", pretraining_folder="steps=4800", extra=(0.01,)),
+    *(Arm(name, "labels_l3_own_ratio0_head_collapse", (0.01,), "pretrain_l3_own_mask_ratio", colour,
+          folder=f"collapse={collapse}", pretraining_folder="mask_ratio=0.0", extra=(0.01,))
+      for name, collapse, colour in ((L3_LEARNED, "learned", (160, 100, 60)), (L3_CONV, "conv", (120, 60, 20)))),
+    *(Arm(name, "labels_l3_own_ratio0_head_dilated", (0.01,), "pretrain_l3_own_mask_ratio", colour,
+          folder=f"collapse={collapse}", pretraining_folder="mask_ratio=0.0", extra=(0.01,))
+      for name, collapse, colour in ((L3_DILATED, "mean", (0, 100, 200)), (L3_DILATED_CONV, "conv", (0, 70, 140)))),
+    *(Arm(name, "labels_l3_own_steps_head_dilated", (0.01,), "pretrain_l3_own_steps", colour,
+          folder=f"collapse={collapse}", pretraining_folder="steps=4800", extra=(0.01,))
+      for name, collapse, colour in ((L3_STEPS4_DILATED, "mean", (0, 40, 120)),
+                                     (L3_STEPS4_DILATED_CONV, "conv", (0, 20, 80)))),
     Arm(L2, "pretrain_l2_own", (0.01,), "pretrain_l2_own", (40, 160, 40), folder="base", extra=(0.01,)),
     Arm(L2_SHARED, "labels_l2", (0.01,), "pretrain_l2", (100, 200, 100)),
     Arm(L1, "labels_scratch", colour=(60, 60, 220), extra=FRACTIONS),
     Arm(L1_SHARED, "labels_scratch_shared", colour=(140, 140, 240)),
-    Arm(L2_DILATED, "labels_l2_own_head_dilated", (0.01,), "pretrain_l2_own", (20, 110, 20), folder="base",
+    *(Arm(name, "labels_l2_own_head_dilated", (0.01,), "pretrain_l2_own", colour, folder=f"collapse={collapse}",
+          extra=(0.01,))
+      for name, collapse, colour in ((L2_DILATED, "mean", (20, 110, 20)), (L2_DILATED_CONV, "conv", (10, 70, 10)))),
+    Arm(L1_DILATED, "labels_scratch_head_dilated", (0.01, 1.0), colour=(30, 30, 160), suffix="_collapse=mean",
         extra=(0.01,)),
-    Arm(L1_DILATED, "labels_scratch_head_dilated", (0.01, 1.0), colour=(30, 30, 160), extra=(0.01,)),
+    Arm(L1_DILATED_CONV, "labels_scratch_head_dilated", (0.01,), colour=(20, 20, 110), suffix="_collapse=conv",
+        extra=(0.01,)),
     Arm(SKYEYE, "labels_skyeye", pretraining="pretrain_skyeye", colour=(160, 40, 160)),
     Arm(POBEV, "labels_pobev", colour=(40, 140, 200), extra=(0.01,)),
 )
@@ -184,16 +200,20 @@ TMAE_ARMS = tuple(arm.name for arm in ARMS if arm.name not in (SKYEYE, POBEV))
 TMAE_OWN = tuple(name for name in TMAE_ARMS if name not in MAIN_ARMS)  # the arms the T-MAE page states claims of
 # LetsMap and the variants checked against issue 23's targets
 TARGETED = (L3, L3_STAGE, L3_HEAD, L3_PAPER, L3_OWN, L3_PHOTO, L3_OWN_PHOTO, L3_R50, L3_R50_PHOTO,
-            *(name for name, _ in STEPS), L3_DILATED, L3_STEPS4_DILATED)
+            *(name for name, _ in STEPS), L3_CONV, L3_DILATED, L3_STEPS4_DILATED, L3_DILATED_CONV,
+            L3_STEPS4_DILATED_CONV)
 # The same pretraining checkpoint finetuned twice at 1 % on the same labelled windows (label sweep, the pretraining
 # run's own stage): only the finetuning's random stream (batch order, flips) differs, so their gap is run noise
 TWICE = ((L3, L3_STAGE), (L3_PAPER, L3_PAPER_STAGE), (L3_OWN, L3_OWN_STAGE), (L3_R50, L3_R50_STAGE))
 # The L1 and L2 a targeted arm is checked against: the quickstart's model (own semantic encoder) from scratch and
 # without T-MAE, except for the arms with one shared encoder, whose L1 and L2 have one too, and those with the
-# dilated BEV head, whose L1 and L2 have it too
-SHARED_ARMS, DILATED_ARMS = (L3_PAPER, L3_PHOTO), (L3_DILATED, L3_STEPS4_DILATED)  # the targeted ones
-MATCHED_L1 = dict.fromkeys(SHARED_ARMS, L1_SHARED) | dict.fromkeys(DILATED_ARMS, L1_DILATED)
-MATCHED_L2 = dict.fromkeys(SHARED_ARMS, L2_SHARED) | dict.fromkeys(DILATED_ARMS, L2_DILATED)
+# dilated BEV head, whose L1 and L2 have it too (with the same height collapse)
+SHARED_ARMS = (L3_PAPER, L3_PHOTO)  # the targeted ones
+DILATED_ARMS, CONV_ARMS = (L3_DILATED, L3_STEPS4_DILATED), (L3_DILATED_CONV, L3_STEPS4_DILATED_CONV)
+MATCHED_L1 = (dict.fromkeys(SHARED_ARMS, L1_SHARED) | dict.fromkeys(DILATED_ARMS, L1_DILATED)
+              | dict.fromkeys(CONV_ARMS, L1_DILATED_CONV))
+MATCHED_L2 = (dict.fromkeys(SHARED_ARMS, L2_SHARED) | dict.fromkeys(DILATED_ARMS, L2_DILATED)
+              | dict.fromkeys(CONV_ARMS, L2_DILATED_CONV))
 # The pretraining runs' own 1 % stages of the own-encoder model with T-MAE, against L2: the same model and
 # schedule without T-MAE, so L2 -> these isolates what T-MAE adds (the paper's L2 -> L3)
 OWN_STAGES = (L3_STAGE, L3_OWN_STAGE, L3_R25_STAGE, L3_R50_STAGE, L3_R90_STAGE, L3_P16_STAGE, L3_PIXELS)
@@ -586,9 +606,9 @@ def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int], own: tupl
     def targets(name: str, view: dict[str, dict[float, Cell]], seeds: str) -> None:
         """Issue 23's 1 % targets for ``name``, on the runs of ``view`` (``seeds`` names them)."""
         l1, l2 = MATCHED_L1.get(name, L1), MATCHED_L2.get(name, L2)
-        if ready((name, 0.01), (l1, 1.0), view=view):
-            (m, _), (m1, _) = means(view[name][0.01]), means(view[l1][1.0])
-            say(f"{name} at 1 % >= 80 % of L1 at 100 % (L1: {l1}){seeds}", m >= 0.8 * m1,
+        for full in (full for full in dict.fromkeys((l1, L1)) if ready((name, 0.01), (full, 1.0), view=view)):
+            (m, _), (m1, _) = means(view[name][0.01]), means(view[full][1.0])  # the matched L1 and the study's
+            say(f"{name} at 1 % >= 80 % of L1 at 100 % (L1: {full}){seeds}", m >= 0.8 * m1,
                 f"{m:.2f} / {m1:.2f} = {m / m1:.0%}")
         if ready((name, 0.01), (l1, 0.01), view=view):
             (m, s), (m1, s1) = means(view[name][0.01]), means(view[l1][0.01])
@@ -644,6 +664,16 @@ def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int], own: tupl
                        (L3_DILATED, DILATED)):
         better(name, L3, f"{head} serves LetsMap better at {{}} % than the quickstart's 2 layers (5 m)")
     better(L3_DILATED, L3_HEAD6, "dilation serves LetsMap's 6-layer BEV head better at {} % (35 m seen, not 13)")
+    better(L3_LEARNED, L3, "a mean with a learned weight per height cell serves LetsMap's BEV head better at {} % "
+           "than the mean over each column's valid voxels")
+    for name, reference, head in ((L3_CONV, L3, "LetsMap's BEV head (the quickstart's two layers)"),
+                                  (L3_DILATED_CONV, L3_DILATED, "LetsMap's dilated BEV head"),
+                                  (L2_DILATED_CONV, L2_DILATED, "L2's dilated BEV head"),
+                                  (L1_DILATED_CONV, L1_DILATED, "L1's dilated BEV head"),
+                                  (L3_STEPS4_DILATED_CONV, L3_STEPS4_DILATED, "the dilated BEV head of LetsMap "
+                                   "pretrained 4x")):
+        better(name, reference, f"a conv over each whole voxel column serves {head} better at {{}} % than the mean "
+               "over its valid voxels")
     for name, reference, model in ((L2_DILATED, L2, "L2"), (L1_DILATED, L1, "L1"),
                                    (L3_STEPS4_DILATED, L3_STEPS4_STAGE, "LetsMap pretrained 4x")):
         better(name, reference, f"the dilated BEV head serves {model} better at {{}} %")
