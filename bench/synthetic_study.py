@@ -133,6 +133,7 @@ L3_DILATED, L3_STEPS4_DILATED = f"LetsMap (L3), {DILATED}", f"L3, pretrained 480
 L2_DILATED, L1_DILATED = f"{L2}, {DILATED}", f"{L1}, {DILATED}"
 CONV = "its height collapse a conv over the whole column"
 L3_LEARNED, L3_CONV = "LetsMap (L3), its height collapse a mean with learned weights per height", f"{L3}, {CONV}"
+L2_CONV, L1_CONV = f"{L2}, {CONV}", f"{L1}, {CONV}"
 L3_DILATED_CONV, L3_STEPS4_DILATED_CONV = f"{L3_DILATED}, {CONV}", f"{L3_STEPS4_DILATED}, {CONV}"
 L2_DILATED_CONV, L1_DILATED_CONV = f"{L2_DILATED}, {CONV}", f"{L1_DILATED}, {CONV}"
 L2_SHARED, L1_SHARED = "L2, one shared encoder", "no pretraining (L1), one shared encoder"
@@ -185,6 +186,9 @@ ARMS = (
     *(Arm(name, "labels_l2_own_head_dilated", (0.01,), "pretrain_l2_own", colour, folder=f"collapse={collapse}",
           extra=(0.01,))
       for name, collapse, colour in ((L2_DILATED, "mean", (20, 110, 20)), (L2_DILATED_CONV, "conv", (10, 70, 10)))),
+    Arm(L2_CONV, "labels_l2_own_head_collapse", (0.01,), "pretrain_l2_own", (60, 140, 60), folder="base",
+        extra=(0.01,)),
+    Arm(L1_CONV, "labels_scratch_head_collapse", (0.01, 1.0), colour=(90, 90, 200), extra=(0.01,)),
     Arm(L1_DILATED, "labels_scratch_head_dilated", (0.01, 1.0), colour=(30, 30, 160), suffix="_collapse=mean",
         extra=(0.01,)),
     Arm(L1_DILATED_CONV, "labels_scratch_head_dilated", (0.01,), colour=(20, 20, 110), suffix="_collapse=conv",
@@ -207,13 +211,13 @@ TARGETED = (L3, L3_STAGE, L3_HEAD, L3_PAPER, L3_OWN, L3_PHOTO, L3_OWN_PHOTO, L3_
 TWICE = ((L3, L3_STAGE), (L3_PAPER, L3_PAPER_STAGE), (L3_OWN, L3_OWN_STAGE), (L3_R50, L3_R50_STAGE))
 # The L1 and L2 a targeted arm is checked against: the quickstart's model (own semantic encoder) from scratch and
 # without T-MAE, except for the arms with one shared encoder, whose L1 and L2 have one too, and those with the
-# dilated BEV head, whose L1 and L2 have it too (with the same height collapse)
+# dilated BEV head or another height collapse, whose L1 and L2 have the same BEV head
 SHARED_ARMS = (L3_PAPER, L3_PHOTO)  # the targeted ones
 DILATED_ARMS, CONV_ARMS = (L3_DILATED, L3_STEPS4_DILATED), (L3_DILATED_CONV, L3_STEPS4_DILATED_CONV)
 MATCHED_L1 = (dict.fromkeys(SHARED_ARMS, L1_SHARED) | dict.fromkeys(DILATED_ARMS, L1_DILATED)
-              | dict.fromkeys(CONV_ARMS, L1_DILATED_CONV))
+              | dict.fromkeys(CONV_ARMS, L1_DILATED_CONV) | {L3_CONV: L1_CONV})
 MATCHED_L2 = (dict.fromkeys(SHARED_ARMS, L2_SHARED) | dict.fromkeys(DILATED_ARMS, L2_DILATED)
-              | dict.fromkeys(CONV_ARMS, L2_DILATED_CONV))
+              | dict.fromkeys(CONV_ARMS, L2_DILATED_CONV) | {L3_CONV: L2_CONV})
 # The pretraining runs' own 1 % stages of the own-encoder model with T-MAE, against L2: the same model and
 # schedule without T-MAE, so L2 -> these isolates what T-MAE adds (the paper's L2 -> L3)
 OWN_STAGES = (L3_STAGE, L3_OWN_STAGE, L3_R25_STAGE, L3_R50_STAGE, L3_R90_STAGE, L3_P16_STAGE, L3_PIXELS)
@@ -667,6 +671,8 @@ def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int], own: tupl
     better(L3_LEARNED, L3, "a mean with a learned weight per height cell serves LetsMap's BEV head better at {} % "
            "than the mean over each column's valid voxels")
     for name, reference, head in ((L3_CONV, L3, "LetsMap's BEV head (the quickstart's two layers)"),
+                                  (L2_CONV, L2, "L2's BEV head (two layers)"),
+                                  (L1_CONV, L1, "L1's BEV head (two layers)"),
                                   (L3_DILATED_CONV, L3_DILATED, "LetsMap's dilated BEV head"),
                                   (L2_DILATED_CONV, L2_DILATED, "L2's dilated BEV head"),
                                   (L1_DILATED_CONV, L1_DILATED, "L1's dilated BEV head"),
