@@ -612,8 +612,9 @@ def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int], own: tupl
         l1, l2 = MATCHED_L1.get(name, L1), MATCHED_L2.get(name, L2)
         for full in (full for full in dict.fromkeys((l1, L1)) if ready((name, 0.01), (full, 1.0), view=view)):
             (m, _), (m1, _) = means(view[name][0.01]), means(view[full][1.0])  # the matched L1 and the study's
+            n, n1 = len(view[name][0.01].seeds), len(view[full][1.0].seeds)
             say(f"{name} at 1 % >= 80 % of L1 at 100 % (L1: {full}){seeds}", m >= 0.8 * m1,
-                f"{m:.2f} / {m1:.2f} = {m / m1:.0%}")
+                f"{m:.2f} (n={n}) / {m1:.2f} (n={n1}) = {m / m1:.0%}")
         if ready((name, 0.01), (l1, 0.01), view=view):
             (m, s), (m1, s1) = means(view[name][0.01]), means(view[l1][0.01])
             spread = min(len(view[name][0.01].seeds), len(view[l1][0.01].seeds)) > 1
@@ -631,11 +632,11 @@ def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int], own: tupl
     def better(name: str, reference: str, claim: str) -> None:
         """``name`` above ``reference`` at each fraction both ran, on the seeds both ran (``claim`` takes the
         fraction in %)."""
-        view = common_seeds(cells, (name, reference))
-        for f in (f for f in view[name] if name in own and ready((name, f), (reference, f), view=view)):
-            m, r = means(view[name][f])[0], means(view[reference][f])[0]
-            say(claim.format(f"{100 * f:g}"), m > r,
-                f"{m:.2f} vs {r:.2f}; per seed: {paired(view[name][f], view[reference][f])}")
+        for f in (f for f in cells[name] if name in own and ready((name, f), (reference, f))):
+            both = sorted(set(cells[name][f].seeds) & set(cells[reference][f].seeds))  # at this fraction
+            ours, theirs = cells[name][f].only(both), cells[reference][f].only(both)
+            m, r = means(ours)[0], means(theirs)[0]
+            say(claim.format(f"{100 * f:g}"), m > r, f"{m:.2f} vs {r:.2f}; per seed: {paired(ours, theirs)}")
 
     for name in (name for name in TARGETED if name in own):  # issue 23's 1 % targets, LetsMap and the variants
         view = common_seeds(cells, (name, MATCHED_L1.get(name, L1), MATCHED_L2.get(name, L2)))
