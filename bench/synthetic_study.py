@@ -665,8 +665,8 @@ def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int], own: tupl
             f"{paired(view[L3_BOTH][f], view[L1_SHARED][f])}")
     better(L3_HEAD, L3, "freezing LetsMap's pretrained semantic pathway in finetuning (the BEV head alone learns "
            "from the labels) serves it better at {} %")
-    for name, head in ((L3_HEAD4, "a BEV head of 4 conv layers (9 m seen)"), (L3_HEAD6, "one of 6 (13 m)"),
-                       (L3_DILATED, DILATED)):
+    for name, head in ((L3_HEAD4, "a BEV head of 4 conv layers (9 m seen)"),
+                       (L3_HEAD6, "a BEV head of 6 conv layers (13 m seen)"), (L3_DILATED, DILATED)):
         better(name, L3, f"{head} serves LetsMap better at {{}} % than the quickstart's 2 layers (5 m)")
     better(L3_DILATED, L3_HEAD6, "dilation serves LetsMap's 6-layer BEV head better at {} % (35 m seen, not 13)")
     better(L3_LEARNED, L3, "a mean with a learned weight per height cell serves LetsMap's BEV head better at {} % "
