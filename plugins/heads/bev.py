@@ -11,7 +11,7 @@ convention (``letsmap.geometry.bev``), ``upsample`` BEV pixels per voxel.
 from __future__ import annotations
 
 from functools import partial
-from typing import Literal
+from typing import Annotated, Literal
 
 import torch
 import torch.nn.functional as F
@@ -39,14 +39,12 @@ class BevHeadConfig(BaseModel):
     hidden: int = Field(128, ge=1)
     layers: int = Field(2, ge=1)
     upsample: int = Field(1, ge=1)
-    dilations: list[int] = Field(default_factory=list)  # per conv layer; empty: 1 for every layer
+    dilations: list[Annotated[int, Field(ge=1)]] = Field(default_factory=list)  # per conv layer; empty: all 1
 
     @model_validator(mode="after")
     def _one_dilation_per_layer(self) -> BevHeadConfig:
         if self.dilations and len(self.dilations) != self.layers:
             raise ValueError(f"dilations: {len(self.dilations)} values for {self.layers} layers (one per layer)")
-        if any(d < 1 for d in self.dilations):
-            raise ValueError(f"dilations: {self.dilations} must all be >= 1")
         return self
 
 

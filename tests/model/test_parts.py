@@ -145,6 +145,12 @@ def test_bev_head_rows_run_from_far_to_near() -> None:
         assert other(VoxelFeatures(volume, valid=volume > -1)).logits.shape == (1, 3, GRID.nz, GRID.nx)
 
 
+def seen_extent(seen: torch.Tensor) -> tuple[int, int]:
+    """Rows and columns spanned by the True cells of a ``[H, W]`` mask (the cells a gradient reached)."""
+    rows, cols = seen.any(dim=1).nonzero().flatten(), seen.any(dim=0).nonzero().flatten()
+    return int(rows.max() - rows.min() + 1), int(cols.max() - cols.min() + 1)
+
+
 @pytest.mark.parametrize(("layers", "dilations", "cells"), [(2, [], 5), (6, [], 13), (6, [1, 2, 4, 8, 1, 1], 35)])
 def test_bev_head_sees_the_cells_its_dilations_give(layers: int, dilations: list[int], cells: int) -> None:
     """Which BEV cells reach the centre output cell, measured by the gradient: 1 + 2 * sum(dilations)."""
@@ -155,9 +161,7 @@ def test_bev_head_sees_the_cells_its_dilations_give(layers: int, dilations: list
     ).eval()  # batch norm of its running statistics: one cell's output depends on its neighbours alone
     volume = torch.randn(1, 2, *grid.shape, requires_grad=True)
     head(VoxelFeatures(volume, valid=torch.ones_like(volume, dtype=torch.bool))).logits[0, :, 20, 20].sum().backward()
-    seen = volume.grad.abs().sum(dim=(0, 1, 2)) > 0  # [Z, X]
-    rows, cols = seen.any(dim=1).nonzero().flatten(), seen.any(dim=0).nonzero().flatten()
-    assert (rows.max() - rows.min() + 1, cols.max() - cols.min() + 1) == (cells, cells)
+    assert seen_extent(volume.grad.abs().sum(dim=(0, 1, 2)) > 0) == (cells, cells)  # over [Z, X]
 
 
 @pytest.mark.parametrize(("layers", "dilations"), [(2, [1, 2, 4]), (2, [1, 0])])
@@ -174,10 +178,8 @@ def test_rgb_head_sees_the_receptive_field_its_dilations_give(dilations: object,
     head = build_rgb_head(config)(HeadInputs(channels=2, stride=2, grid=GRID))
     features = torch.randn(1, 2, 31, 31, requires_grad=True)
     head(features, (62, 62))[0, :, 30:32, 30:32].sum().backward()  # the output pixels of cell (15, 15)
-    seen = features.grad.abs().sum(dim=(0, 1)) > 0  # [31, 31]
-    rows, cols = seen.any(dim=1).nonzero().flatten(), seen.any(dim=0).nonzero().flatten()
     assert config.receptive_field() == cells
-    assert (rows.max() - rows.min() + 1, cols.max() - cols.min() + 1) == (cells, cells)
+    assert seen_extent(features.grad.abs().sum(dim=(0, 1)) > 0) == (cells, cells)  # over [31, 31]
 
 
 def test_rgb_head_returns_full_resolution_pixels() -> None:
