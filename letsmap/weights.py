@@ -12,6 +12,7 @@ module's ``state_dict()`` as safetensors. Which foreign layouts a kind reads is 
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -75,13 +76,13 @@ def read_state_dict(path: Path) -> dict[str, Tensor]:
     try:
         if path.suffix == ".safetensors":
             return load_file(path)
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # a legacy (non-zip) pickle of protocol > 2 warns and still loads
+            warnings.filterwarnings("ignore", message="Detected pickle protocol", category=UserWarning)
+            state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # noqa: BLE001 - unpickling, zip, safetensors and EOF errors all mean "unreadable"
-        # the first line only: torch's advice to retry with weights_only=False would let the file run code
-        reason = str(error).strip().splitlines()[0][:200] if str(error).strip() else ""
         raise ValueError(
-            f"checkpoint {path} cannot be read ({type(error).__name__}: {reason}); is it a truncated file or "
-            "another format (official .pth, HF .safetensors/.bin and LetsMap .safetensors are read)?"
+            f"checkpoint {path} cannot be read ({type(error).__name__}: {_unreadable_reason(error)}); is it a "
+            "truncated file or another format (official .pth, HF .safetensors/.bin and LetsMap .safetensors are read)?"
         ) from None
     if not isinstance(state, Mapping) or not all(isinstance(v, Tensor) for v in state.values()):
         raise ValueError(
@@ -89,6 +90,15 @@ def read_state_dict(path: Path) -> dict[str, Tensor]:
             "extract the backbone's state dict from a training checkpoint first"
         )
     return dict(state)
+
+
+def _unreadable_reason(error: Exception) -> str:
+    """What made a load fail, without torch's advice to retry with weights_only=False (that lets the file run code)."""
+    text = str(error).strip()
+    if "WeightsUnpickler error:" in text:  # torch's own diagnosis follows its advice
+        text = text.split("WeightsUnpickler error:", 1)[1].strip()
+        return text.split(". ")[0].splitlines()[0][:200]
+    return text.splitlines()[0][:200] if text else ""
 
 
 def load_matching(

@@ -13,6 +13,7 @@ import os
 import struct
 import subprocess
 import sys
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -958,11 +959,28 @@ def test_device_cuda_without_cuda_is_refused_by_validate_as_by_run(
     assert not (tmp_path / RUN).exists()
 
 
+def _pickle_with_code(path: Path) -> None:
+    torch.save({"weight": torch.zeros(2), "hook": Path("anything")}, path)  # a global not allowed
+
+
 @pytest.mark.slow
-def test_a_pickle_with_code_is_refused_without_torchs_advice_to_unpickle_it(tmp_path: Path) -> None:
-    torch.save({"weight": torch.zeros(2), "hook": Path("anything")}, tmp_path / "w.pth")  # a global not allowed
-    result = CliRunner().invoke(
-        cli.app, ["--no-plugins", "weights", "convert", str(tmp_path / "w.pth"), str(tmp_path / "o.safetensors")]
-    )
+@pytest.mark.parametrize(
+    ("write", "reason"),
+    [
+        (_pickle_with_code, "Unsupported global"),
+        (lambda path: path.write_bytes(b"\x80\x04garbage"), "Unsupported operand"),
+    ],
+    ids=["code", "protocol-4-garbage"],
+)
+def test_an_unsafe_pickle_is_refused_without_torchs_advice_to_unpickle_it(
+    tmp_path: Path, write: Callable[[Path], object], reason: str
+) -> None:
+    write(tmp_path / "w.pth")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # torch's pickle-protocol warning is not shown beside the message
+        result = CliRunner().invoke(
+            cli.app, ["--no-plugins", "weights", "convert", str(tmp_path / "w.pth"), str(tmp_path / "o.safetensors")]
+        )
     assert result.exit_code == 1 and "w.pth cannot be read" in result.output, result.output
+    assert reason in result.output, result.output
     assert "weights_only" not in result.output and not (tmp_path / "o.safetensors").exists()
