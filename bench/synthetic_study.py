@@ -169,9 +169,10 @@ ARMS = (
     *(Arm(name, "labels_l3_own_ratio0_head_layers", (0.01,), "pretrain_l3_own_mask_ratio", colour,
           folder=f"layers={n}", pretraining_folder="mask_ratio=0.0", extra=(0.01,))
       for name, n, colour in ((L3_HEAD4, 4, (80, 180, 160)), (L3_HEAD6, 6, (40, 130, 110)))),
-    *(Arm(name, "labels_l3_own_ratio0_head_collapse", (0.01,), "pretrain_l3_own_mask_ratio", colour,
-          folder=f"collapse={collapse}", pretraining_folder="mask_ratio=0.0", extra=(0.01,))
-      for name, collapse, colour in ((L3_LEARNED, "learned", (160, 100, 60)), (L3_CONV, "conv", (120, 60, 20)))),
+    *(Arm(name, "labels_l3_own_ratio0_head_collapse", fractions, "pretrain_l3_own_mask_ratio", colour,
+          suffix=f"_collapse={collapse}", pretraining_folder="mask_ratio=0.0", extra=(0.01,))
+      for name, collapse, fractions, colour in ((L3_LEARNED, "learned", (0.01,), (160, 100, 60)),
+                                                (L3_CONV, "conv", LOW, (120, 60, 20)))),
     *(Arm(name, "labels_l3_own_ratio0_head_dilated", (0.01,), "pretrain_l3_own_mask_ratio", colour,
           folder=f"collapse={collapse}", pretraining_folder="mask_ratio=0.0", extra=(0.01,))
       for name, collapse, colour in ((L3_DILATED, "mean", (0, 100, 200)), (L3_DILATED_CONV, "conv", (0, 70, 140)))),
@@ -188,7 +189,7 @@ ARMS = (
       for name, collapse, colour in ((L2_DILATED, "mean", (20, 110, 20)), (L2_DILATED_CONV, "conv", (10, 70, 10)))),
     Arm(L2_CONV, "labels_l2_own_head_collapse", (0.01,), "pretrain_l2_own", (60, 140, 60), folder="base",
         extra=(0.01,)),
-    Arm(L1_CONV, "labels_scratch_head_collapse", (0.01, 1.0), colour=(90, 90, 200), extra=(0.01,)),
+    Arm(L1_CONV, "labels_scratch_head_collapse", colour=(90, 90, 200), extra=(0.01, 1.0)),
     Arm(L1_DILATED, "labels_scratch_head_dilated", (0.01, 1.0), colour=(30, 30, 160), suffix="_collapse=mean",
         extra=(0.01,)),
     Arm(L1_DILATED_CONV, "labels_scratch_head_dilated", (0.01,), colour=(20, 20, 110), suffix="_collapse=conv",
@@ -644,6 +645,15 @@ def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int], own: tupl
         targets(name, view, f", seeds {sorted(seeds_of(view, name))}" if more else "")
         if more:
             targets(name, on_seeds(cells, set(protocol)), f", seeds {protocol} alone")
+    for name in (name for name in TARGETED if name in own and len(cells[name]) > 1):  # how many labels 80 % needs
+        full, shares = MATCHED_L1.get(name, L1), {}
+        for f in (f for f in sorted(cells[name]) if f < 1 and ready((name, f), (full, 1.0))):
+            both = sorted(set(cells[name][f].seeds) & set(cells[full][1.0].seeds))  # at this fraction
+            shares[f] = (means(cells[name][f].only(both))[0] / means(cells[full][1.0].only(both))[0], both)
+        if shares:
+            say(f"{name} reaches 80 % of L1 at 100 % (L1: {full}) with fewer than all the labels (the 1 % target "
+                "asks it of 1 %; each fraction on the seeds both ran)", max(r for r, _ in shares.values()) >= 0.8,
+                ", ".join(f"{100 * f:g} %: {r:.0%} (seeds {both})" for f, (r, both) in shares.items()))
     for name in (name for name in OWN_STAGES if name in own and name not in TARGETED):  # targeted: checked above
         ordered(name, L1, L2, f"L1 <= L2 <= {name} at 1 % (means; L2: the same model and schedule without T-MAE)",
                 per_seed=True, view=common_seeds(cells, (name, L1, L2)))

@@ -442,7 +442,8 @@ def build_model(cfg: BaseModel, registry: Registry) -> LetsMapModel:
     lifted = semantic.adapter if semantic is not None else geometric.adapter
     lifting = registry.build("lifting", cfg.lifting)(lifted.out_channels)
     grid = grid_spec(cfg.voxel_grid)
-    head_inputs = HeadInputs(channels=lifting.out_channels, stride=lifted.out_stride, grid=grid)
+    head_inputs = HeadInputs(channels=lifting.out_channels, stride=lifted.out_stride, grid=grid,
+                             density=geometric is not None)
     heads = {name: registry.build("head", head_cfg)(head_inputs) for name, head_cfg in cfg.heads.items()}
     return LetsMapModel(
         backbone, geometric, semantic, lifting, heads, grid, pretrain_lifting_gradient=cfg.pretrain_lifting_gradient,

@@ -151,11 +151,13 @@ class FeatureSpec:
 
 @dataclass(frozen=True)
 class HeadInputs:
-    """What a head is built for: the voxel feature width, the image-feature stride and the grid."""
+    """What a head is built for: the voxel feature width, the image-feature stride, the grid, and whether a geometric
+    pathway's density comes with the voxels (``VoxelFeatures.density``, where the lifting passes it on)."""
 
     channels: int
     stride: int
     grid: VoxelGridSpec
+    density: bool = False
 
 
 # --- the modules each slot provides ------------------------------------------------------------------

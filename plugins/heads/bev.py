@@ -5,7 +5,10 @@ Height collapse options: ``mean`` (mean over the valid voxels of each column), `
 kernel spans the whole height, i.e. a linear map of the full column). ``dilations`` (one per layer,
 1 when empty) widen what each cell sees: 3x3 layers of dilation d reach d cells further each, so a
 label can draw on the facade in front of a hidden cell. Output rows and columns follow the BEV
-convention (``letsmap.geometry.bev``), ``upsample`` BEV pixels per voxel.
+convention (``letsmap.geometry.bev``), ``upsample`` BEV pixels per voxel. ``density_profile`` also
+hands the 2D layers each column's density, one channel per height cell (log(1 + sigma), zero outside
+the image): the geometry the photometric loss taught without labels, read directly rather than
+only through the features it weights (the paper's head reads the weighted features alone).
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ class BevHeadConfig(BaseModel):
     layers: int = Field(2, ge=1)
     upsample: int = Field(1, ge=1)
     dilations: list[Annotated[int, Field(ge=1)]] = Field(default_factory=list)  # per conv layer; empty: all 1
+    density_profile: bool = False  # the density column as channels beside the collapsed features; off in the paper
 
     @model_validator(mode="after")
     def _one_dilation_per_layer(self) -> BevHeadConfig:
@@ -53,14 +57,16 @@ class BevHead(nn.Module):
 
     def __init__(self, config: BevHeadConfig, inputs: HeadInputs) -> None:
         super().__init__()
-        self.collapse, self.upsample = config.collapse, config.upsample
+        self.collapse, self.upsample, self.density_profile = config.collapse, config.upsample, config.density_profile
         height = inputs.grid.ny
+        if config.density_profile and not inputs.density:
+            raise ValueError("heads.bev.density_profile: the model has no geometric pathway, so no density to read")
         if config.collapse == "learned":
             self.height_logits = nn.Parameter(torch.zeros(height))
         elif config.collapse == "conv":
             self.height_conv = nn.Conv3d(inputs.channels, inputs.channels, kernel_size=(height, 1, 1))
         layers: list[nn.Module] = []
-        width = inputs.channels
+        width = inputs.channels + (height if config.density_profile else 0)
         for dilation in config.dilations or [1] * config.layers:
             conv = nn.Conv2d(width, config.hidden, 3, padding=dilation, dilation=dilation)
             layers += [conv, nn.BatchNorm2d(config.hidden), nn.ReLU()]
@@ -77,8 +83,19 @@ class BevHead(nn.Module):
             return collapse_bev(voxels.features, valid * per_height)
         return collapse_bev(self.height_conv(voxels.features))  # [B, F, 1, Z, X] -> [B, F, Z, X]
 
+    def _density_profile(self, voxels: VoxelFeatures) -> Tensor:
+        """Each column's log(1 + sigma) as channels ``[B, Y, Z, X]`` in the BEV convention."""
+        if voxels.density is None:
+            raise ValueError("heads.bev.density_profile: the lifting passes no density to the head (choose one that "
+                             "does, such as uniform, or turn density_profile off)")
+        profile = torch.log1p(voxels.density.clamp(min=0)) * voxels.valid  # [B, 1, Y, Z, X]
+        return collapse_bev(profile.transpose(1, 2))  # heights as channels, the mean over one slice: [B, Y, Z, X]
+
     def forward(self, voxels: VoxelFeatures) -> BevPrediction:
-        logits = self.layers(self._collapse(voxels))  # [B, K, rows, cols]
+        bev = self._collapse(voxels)  # [B, F, rows, cols]
+        if self.density_profile:
+            bev = torch.cat([bev, self._density_profile(voxels)], dim=1)  # [B, F + Y, rows, cols]
+        logits = self.layers(bev)  # [B, K, rows, cols]
         if self.upsample > 1:
             logits = F.interpolate(logits, scale_factor=self.upsample, mode="bilinear", align_corners=False)
         return BevPrediction(logits=logits)

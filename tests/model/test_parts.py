@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 import torch.nn.functional as F
@@ -168,6 +170,35 @@ def test_bev_head_sees_the_cells_its_dilations_give(layers: int, dilations: list
 def test_bev_head_refuses_dilations_that_do_not_match_its_layers(layers: int, dilations: list[int]) -> None:
     with pytest.raises(ValueError, match="dilations"):
         BevHeadConfig(layers=layers, dilations=dilations)
+
+
+def test_bev_head_density_profile_hands_each_height_cell_of_a_column_to_its_bev_cell() -> None:
+    """A dense voxel at one height of the farthest slice reaches channel F + that height at row 0, and only there."""
+    head = build_bev_head(BevHeadConfig(classes=1, density_profile=True))(
+        HeadInputs(channels=3, stride=8, grid=GRID, density=True)
+    )
+    features, valid = torch.randn(1, 3, *GRID.shape), torch.ones(1, 1, *GRID.shape, dtype=torch.bool)
+    density = torch.zeros(1, 1, *GRID.shape)
+    density[0, 0, 2, -1, 5] = math.e - 1  # height cell 2, the farthest slice, column 5: log(1 + sigma) = 1
+    profile = head._density_profile(VoxelFeatures(features, valid=valid, density=density))
+    assert profile.shape == (1, GRID.ny, GRID.nz, GRID.nx)
+    assert torch.isclose(profile[0, 2, 0, 5], torch.tensor(1.0)) and profile.sum() == pytest.approx(1.0)
+    off = density.clone()
+    off[0, 0, 2, -1, 5] = 0
+    assert not torch.equal(head(VoxelFeatures(features, valid, density)).logits,
+                           head(VoxelFeatures(features, valid, off)).logits)  # the 2D layers read it
+    plain = build_bev_head(BevHeadConfig(classes=1))(HeadInputs(channels=3, stride=8, grid=GRID, density=True))
+    assert plain.layers[0].in_channels == 3 and head.layers[0].in_channels == 3 + GRID.ny
+
+
+def test_bev_head_density_profile_is_refused_without_a_density() -> None:
+    config = BevHeadConfig(density_profile=True)
+    with pytest.raises(ValueError, match="density_profile: the model has no geometric pathway"):
+        build_bev_head(config)(HeadInputs(channels=3, stride=8, grid=GRID))
+    head = build_bev_head(config)(HeadInputs(channels=3, stride=8, grid=GRID, density=True))
+    volume = torch.randn(1, 3, *GRID.shape)
+    with pytest.raises(ValueError, match="the lifting passes no density"):  # dense_transformer's voxels carry none
+        head(VoxelFeatures(volume, valid=volume > -10))
 
 
 @pytest.mark.parametrize(("dilations", "cells"), [("two_conv", 5), ("few_patches", 21), ([2, 3], 11)])
