@@ -27,6 +27,7 @@ from torch import Tensor
 
 from letsmap.geometry.voxels import VoxelGridSpec, collapse_bev, lift_feature_image
 from letsmap.palette import BEV_CLASSES, IGNORE_INDEX
+from letsmap.parts import VoxelFeatures
 
 CEILING_PREFIX = "ceiling: "
 GEOMETRIC_CEILING = "ceiling: true FV classes lifted with true depth"
@@ -113,18 +114,30 @@ def true_density(points: SurfacePoints, grid: VoxelGridSpec) -> Tensor:
     return (counts > 0).float().reshape(batch, 1, *grid.shape)
 
 
-def lifted_through_grid(
+def true_class_voxels(
     classes: Tensor, points: SurfacePoints, intrinsics: Tensor, grid: VoxelGridSpec, stride: int,
-    label_shape: tuple[int, int], num_classes: int = len(BEV_CLASSES),
-) -> Tensor:
-    """Class maps ``[B, R, C]`` of true classes ``[B, H, W]`` through the grid at feature ``stride``."""
+    num_classes: int = len(BEV_CLASSES), density: Tensor | None = None,
+) -> VoxelFeatures:
+    """True classes ``[B, H, W]`` one-hot, pooled to feature ``stride`` and lifted like the uniform lifting, times
+    the true density (or ``density [B, 1, Y, Z, X]``, a model's): features ``[B, K, Y, Z, X]`` with their valid
+    mask and that density (the perfect input of a BEV head on this path)."""
     valid = (classes >= 0) & (classes < num_classes)
     one_hot = F.one_hot(torch.where(valid, classes.long(), 0), num_classes).permute(0, 3, 1, 2).float()
     one_hot = one_hot * valid[:, None]  # [B, K, H, W], zero where no class
     image_size = (classes.shape[-2], classes.shape[-1])
     pooled = F.avg_pool2d(one_hot, stride) if stride > 1 else one_hot  # [B, K, H/s, W/s]
     lifted, voxel_valid, _ = lift_feature_image(pooled, None, intrinsics.float(), image_size, grid)
-    mass = collapse_bev(lifted * true_density(points, grid), voxel_valid)  # [B, K, Z, X]
+    density = true_density(points, grid) if density is None else density
+    return VoxelFeatures(features=lifted * density, valid=voxel_valid, density=density)
+
+
+def lifted_through_grid(
+    classes: Tensor, points: SurfacePoints, intrinsics: Tensor, grid: VoxelGridSpec, stride: int,
+    label_shape: tuple[int, int], num_classes: int = len(BEV_CLASSES),
+) -> Tensor:
+    """Class maps ``[B, R, C]`` of true classes ``[B, H, W]`` through the grid at feature ``stride``."""
+    voxels = true_class_voxels(classes, points, intrinsics, grid, stride, num_classes)
+    mass = collapse_bev(voxels.features, voxels.valid)  # [B, K, Z, X]
     # to the labels' cells as the evaluation resizes the head's logits (bilinear), then argmax
     return _majority(F.interpolate(mass, size=label_shape, mode="bilinear", align_corners=False))
 

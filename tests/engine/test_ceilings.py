@@ -11,6 +11,7 @@ from letsmap.engine.ceilings import (
     lifted_through_grid,
     lifted_with_true_depth,
     surface_points,
+    true_class_voxels,
     true_density,
 )
 from letsmap.engine.metrics import BevScores
@@ -62,6 +63,23 @@ def test_true_density_marks_only_the_ground_voxels() -> None:
     occupied_rows = density[0, 0].sum(dim=(1, 2)).nonzero().flatten().tolist()
     assert occupied_rows == [6]  # y in [1, 2): the ground at 1.55 m below the camera
     assert density.sum() > 50
+
+
+def test_true_class_voxels_hold_one_hot_classes_in_the_surface_voxels_or_under_a_given_density() -> None:
+    depth, classes = _ground()
+    points = surface_points(classes, depth, K, 4)
+    voxels = true_class_voxels(classes, points, K, GRID, 1)  # [1, K, Y, Z, X]
+    surface = true_density(points, GRID)
+    assert torch.equal(voxels.density, surface)
+    mass = voxels.features.sum(dim=1, keepdim=True)
+    assert mass[surface == 0].eq(0).all() and mass[surface > 0].gt(0).any()
+    assert torch.allclose(mass[(surface > 0) & voxels.valid], torch.ones(()))  # one-hot: one unit per voxel
+    ground = voxels.features[0, :, 6]  # [K, Z, X], the ground's height cell
+    assert ground[ROAD, 6, 5] > 0 and ground[SIDEWALK, 6, 5] == 0  # x -2.5 m, z 6.5 m: road
+    assert ground[SIDEWALK, 6, 10] > 0 and ground[ROAD, 6, 10] == 0  # x +2.5 m: sidewalk
+    everywhere = true_class_voxels(classes, points, K, GRID, 1, density=torch.full_like(surface, 2.0))
+    assert torch.allclose(everywhere.features[surface.expand_as(everywhere.features) > 0],
+                          2 * voxels.features[surface.expand_as(voxels.features) > 0])
 
 
 def test_the_lifting_ceiling_at_stride_one_agrees_with_the_geometric_one_near_the_camera() -> None:
