@@ -37,6 +37,7 @@ import platform
 import statistics
 import subprocess
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -393,9 +394,32 @@ def table(header: list[str], rows: list[list[str]]) -> list[str]:
 # --- the tables -----------------------------------------------------------------------------------
 
 
-def fractions_table(cells: dict[str, dict[float, Cell]], key: str = "miou") -> list[str]:
+@dataclass(frozen=True)
+class TrainedCeiling:
+    """One row of bench/trained_ceiling.py's page: a BEV head trained from perfect inputs on each seed's labels."""
+
+    design: str
+    density: str
+    fraction: float
+    best: tuple[dict[str, float], ...]  # per seed, the best evaluation
+
+    @property
+    def label(self) -> str:
+        return f"ceiling: the BEV head ({self.design}) trained on these labels, true classes, {self.density} density"
+
+
+def read_trained_ceilings(path: Path) -> list[TrainedCeiling]:
+    """The rows of ``path`` (trained_ceiling.json), none where bench/trained_ceiling.py has not written it."""
+    if not path.is_file():
+        return []
+    rows = json.loads(path.read_text())["rows"]
+    return [TrainedCeiling(r["design"], r["density"], r["fraction"], tuple(r["best"])) for r in rows]
+
+
+def fractions_table(cells: dict[str, dict[float, Cell]], key: str = "miou",
+                    trained: Sequence[TrainedCeiling] = ()) -> list[str]:
     """``key`` (of the best evaluation: mIoU, or over the visible cells) per arm and fraction, the prior and the
-    ceilings beside on the same cells."""
+    ceilings beside on the same cells (the trained ones at the fractions they ran)."""
     header = ["", *[f"{100 * f:g} %" for f in FRACTIONS]]
     rows = [[name, *[cell(cells[name][f].values(key), count=True) if f in cells[name] else "-" for f in FRACTIONS]]
             for name in cells]  # fmt: skip
@@ -403,7 +427,26 @@ def fractions_table(cells: dict[str, dict[float, Cell]], key: str = "miou") -> l
     rows.append([PRIOR + " (each seed's labelled windows)",
                  *[cell(reference[f].reference(PRIOR, key), count=True) for f in FRACTIONS]])
     rows += [[label, *[cell(reference[f].reference(label, key)) for f in FRACTIONS]] for label in CEILINGS]
+    rows += [[row.label, *[cell([b[key] for b in row.best], count=True) if f == row.fraction else "-"
+                           for f in FRACTIONS]] for row in trained]  # fmt: skip
     return table(header, rows)
+
+
+def trained_lines(cells: dict[str, dict[float, Cell]], trained: list[TrainedCeiling]) -> list[str]:
+    """What the trained ceilings say of issue 23's 80 % target at 1 %: each row against L1 at 100 %."""
+    if not trained:
+        return ["No trained ceiling: `bench/trained_ceiling.py` (see its docstring) has not written "
+                "trained_ceiling.json beside this page."]
+    full = means(cells[L1][1.0])[0]
+    lines = [f"The trained ceilings ([trained_ceiling.md](trained_ceiling.md), `bench/trained_ceiling.py`) train "
+             "the BEV head on the same labelled windows from perfect semantics: camera 0's true FV classes lifted "
+             "through this model's grid, weighted by the true density or by a pretraining checkpoint's. Against "
+             f"{L1} at 100 % ({full:.2f}, 80 % = {0.8 * full:.2f}):", ""]
+    for row in trained:
+        if row.fraction < 1:
+            m = 100 * mean_std([b["miou"] for b in row.best])[0]
+            lines.append(f"- {row.label}, {100 * row.fraction:g} %: {m:.2f} (n={len(row.best)}) = {m / full:.0%}")
+    return lines
 
 
 def arms_table(cells: dict[str, dict[float, Cell]], runs: Path) -> list[str]:
@@ -929,7 +972,8 @@ def header(title: str, seeds: list[int], extra_seeds: list[int]) -> list[str]:
             READING, ""]  # fmt: skip
 
 
-def main_page(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int], extra_seeds: list[int]) -> list[str]:
+def main_page(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int], extra_seeds: list[int],
+              trained: list[TrainedCeiling]) -> list[str]:
     """LetsMap, the paper's T-MAE settings, their L2 and L1, and the baselines."""
     view = {name: cells[name] for name in MAIN_ARMS}
     every = seeds + extra_seeds  # the pretraining readings: every finished seed
@@ -938,8 +982,8 @@ def main_page(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int],
             "through this model's lifting with the true density), so they bound what lifting the visible image "
             "can give, not what a model can score: one trained on BEV labels also fills occluded and unobserved "
             "cells from what it has learnt, and with enough labels it passes them.", "",
-            "## mIoU against label fraction", "", *fractions_table(view), "",
-            "![mIoU against label fraction](synthetic_study.png)", "",
+            "## mIoU against label fraction", "", *fractions_table(view, trained=trained), "",
+            "![mIoU against label fraction](synthetic_study.png)", "", *trained_lines(cells, trained), "",
             "## The arms", "", "Each arm as its runs' recipes have it (seed k's run starts from seed k's "
             "pretraining): where a row disagrees with the paper, these differences are where to look; "
             "[synthetic_tmae_study.md](synthetic_tmae_study.md) tests some of them.", "", *arms_table(view, runs), "",
@@ -951,7 +995,7 @@ def main_page(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int],
             "visibility layer); the rest of the frustum is occluded, and the first table counts it too. The ceilings "
             "feed true classes of visible pixels through a lifting with nothing learnt from labels; models trained "
             "on many labels pass this model's lifting ceiling even on these cells.", "",
-            *fractions_table(view, key="bev/visible_miou"), "", *visible_share(view), "",
+            *fractions_table(view, key="bev/visible_miou", trained=trained), "", *visible_share(view), "",
             "## Per class at 1 %", "", *classes_table(view, 0.01), "",
             "## Per class at 100 %", "", *classes_table(view, 1.0), "",
             "## Depth (AbsRel) before and after finetuning", "", *depth_table(view, runs), "",
@@ -960,7 +1004,8 @@ def main_page(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int],
             "## Convergence at 100 %: validation mIoU at each evaluation", "", *convergence_table(view, 1.0), ""]
 
 
-def tmae_page(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int], extra_seeds: list[int]) -> list[str]:
+def tmae_page(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int], extra_seeds: list[int],
+              trained: list[TrainedCeiling]) -> list[str]:
     """The T-MAE settings and finetuning variants, with LetsMap, L2 and L1 as references."""
     view = {name: cells[name] for name in TMAE_ARMS}
     every = seeds + extra_seeds  # the pretraining readings: every finished seed
@@ -969,7 +1014,7 @@ def tmae_page(cells: dict[str, dict[float, Cell]], runs: Path, seeds: list[int],
             "L2 and L1 are rows here as references. Their targets and the baselines' order are on "
             "[synthetic_study.md](synthetic_study.md); the claims here are the variants', each against the "
             "reference it changes.", "",
-            "## mIoU against label fraction", "", *fractions_table(view), "",
+            "## mIoU against label fraction", "", *fractions_table(view, trained=trained), "",
             "## The arms", "", *arms_table(view, runs), "",
             "## Hypotheses", "", *verdicts(cells, seeds, TMAE_OWN), *pretraining_lines(cells, runs, every, TMAE_OWN),
             *tmae_verdicts(cells, runs, every), "",
@@ -991,9 +1036,10 @@ def write_pages(runs: Path, out: Path, seeds: list[int], extra_seeds: list[int])
                                      arm.chosen(seeds + (extra_seeds if f in arm.extra else [])))
                         for f in arm.fractions} for arm in ARMS}  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
-    lines = main_page(cells, runs, seeds, extra_seeds)
+    trained = read_trained_ceilings(out / "trained_ceiling.json")
+    lines = main_page(cells, runs, seeds, extra_seeds, trained)
     (out / "synthetic_study.md").write_text("\n".join(lines))
-    (out / "synthetic_tmae_study.md").write_text("\n".join(tmae_page(cells, runs, seeds, extra_seeds)))
+    (out / "synthetic_tmae_study.md").write_text("\n".join(tmae_page(cells, runs, seeds, extra_seeds, trained)))
     plot({name: cells[name] for name in MAIN_ARMS}, out / "synthetic_study.png")
     return lines
 

@@ -17,13 +17,15 @@ evaluation, as the study scores) bounds what any representation learnt without l
 this path with that many labels. A ``--density`` checkpoint's geometric pathway may weight the true classes
 instead: what perfect semantics would give on that geometry. Each window's input is computed once per
 orientation and density.
-Writes one Markdown page with the priors and the untrained ceilings of the same cells.
+Writes one Markdown page with the priors and the untrained ceilings of the same cells, and beside it (``.json``)
+each row's per-seed scores, which the synthetic study's page shows beside its arms.
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import math
 import shlex
 import statistics
@@ -325,6 +327,10 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(page(args.recipe, rows, overrides, densities, results, args.seeds, command),
                         encoding="utf-8")
+    records = [{"design": name, "density": density, "fraction": share, "seeds": args.seeds,
+                "best": [r["best"] for r in results[(name, density, share)]]} for name, density, share in rows]
+    args.out.with_suffix(".json").write_text(json.dumps({"command": command, "rows": records}, indent=1) + "\n",
+                                             encoding="utf-8")
 
 
 if __name__ == "__main__":
