@@ -11,12 +11,12 @@ nothing fills a hidden cell. A model trained on BEV labels does fill them, so a 
 ceiling and still be far from what the labels could teach. Here the recipe's BEV head (each ``--design``'s
 overrides) is trained on the finetuning stage's labelled windows (``labels.set_index`` = the seed, the study's
 label sets) with the stage's loss, optimiser, schedule and flips, but its voxels hold camera 0's true FV
-classes, one-hot at the lifted feature stride, lifted through the recipe's voxel grid and weighted by the true
-density (``true_class_voxels``): perfect semantics and geometry of the visible image. Its validation mIoU (best
-evaluation, as the study scores) bounds what any representation learnt without labels can give this head on
-this path with that many labels. A ``--density`` checkpoint's geometric pathway may weight the true classes
-instead: what perfect semantics would give on that geometry. Each window's input is computed once per
-orientation and density.
+classes, one-hot at the lifted feature stride (``true_class_features``), lifted by the recipe's own lifting
+through its voxel grid with the true density: perfect semantics and geometry of the visible image. Its
+validation mIoU (best evaluation, as the study scores) bounds what any representation learnt without labels
+can give this head on this path with that many labels. A ``--density`` checkpoint's geometric pathway may
+weight the true classes instead: what perfect semantics would give on that geometry. Each window's input is
+computed once per orientation, lifting and density.
 Writes one Markdown page with the priors and the untrained ceilings of the same cells, and beside it (``.json``)
 each row's per-seed scores, which the synthetic study's page shows beside its arms.
 """
@@ -49,7 +49,8 @@ from letsmap.engine.ceilings import (
     ceiling_predictions,
     subsamples_for,
     surface_points,
-    true_class_voxels,
+    true_class_features,
+    true_density,
 )
 from letsmap.engine.checkpoint import load_checkpoint
 from letsmap.engine.metrics import BevScores
@@ -58,7 +59,7 @@ from letsmap.engine.priors import MAJORITY_CLASS, fit_priors
 from letsmap.engine.runner import load_model_keys
 from letsmap.model import build_model
 from letsmap.palette import BEV_CLASSES
-from letsmap.parts import HeadInputs, VoxelFeatures
+from letsmap.parts import FeatureMap, HeadInputs, VoxelFeatures
 from letsmap.plugin_manager import load_plugins
 from letsmap.recipe import load_recipe
 
@@ -75,20 +76,21 @@ class Inputs:
     visibility: Tensor | None  # [N, rows, cols]
 
 
-_MEMO: dict[tuple, Inputs] = {}  # (ids, grid, stride, flip, density) -> inputs: designs and seeds share windows
+_MEMO: dict[tuple, Inputs] = {}  # (ids, lifting, grid, stride, flip, density) -> inputs: seeds share windows
 
 
-def perfect_inputs(source: object, ids: list[str], grid: object, stride: int, flip: bool,
+def perfect_inputs(source: object, ids: list[str], lifting: nn.Module, grid: object, stride: int, flip: bool,
                    density: tuple[str, nn.Module] | None) -> Inputs:
-    """``true_class_voxels`` of windows ``ids`` (mirrored first when ``flip``), four at a time, computed once; with
-    ``density`` (a checkpoint's name and its model) the model's density weights them instead of the true one."""
-    key = (tuple(ids), grid, stride, flip, None if density is None else density[0])
+    """Camera 0's true classes of windows ``ids`` (mirrored first when ``flip``) through the recipe's ``lifting``,
+    weighted by the true density or, with ``density`` (a checkpoint's name and its model), by the model's; four
+    windows at a time, computed once."""
+    key = (tuple(ids), repr(lifting), grid, stride, flip, None if density is None else density[0])
     if key not in _MEMO:
-        _MEMO[key] = _compute_inputs(source, ids, grid, stride, flip, None if density is None else density[1])
+        _MEMO[key] = _compute_inputs(source, ids, lifting, grid, stride, flip, None if density is None else density[1])
     return _MEMO[key]
 
 
-def _compute_inputs(source: object, ids: list[str], grid: object, stride: int, flip: bool,
+def _compute_inputs(source: object, ids: list[str], lifting: nn.Module, grid: object, stride: int, flip: bool,
                     model: nn.Module | None) -> Inputs:
     parts: list[Inputs] = []
     dataset = WindowDataset(source, ids)
@@ -96,13 +98,15 @@ def _compute_inputs(source: object, ids: list[str], grid: object, stride: int, f
         samples = [dataset[i] for i in range(start, min(start + 4, len(ids)))]
         batch = collate([flip_horizontally(s) for s in samples] if flip else samples)
         classes, depth, intrinsics = batch.fv_semantics[:, 0], batch.depth[:, 0, 0], batch.intrinsics[:, 0]
-        points = surface_points(classes, depth, intrinsics, subsamples_for(*classes.shape[-2:]))
-        density = None
-        if model is not None:
-            with torch.no_grad():
-                density = model(batch, wanted={"voxels"}).voxels.density  # [B, 1, Y, Z, X]
-        parts.append(Inputs(true_class_voxels(classes, points, intrinsics, grid, stride, density=density),
-                            batch.bev, batch.bev_visibility))
+        with torch.no_grad():
+            if model is None:
+                points = surface_points(classes, depth, intrinsics, subsamples_for(*classes.shape[-2:]))
+                density = true_density(points, grid)  # [B, 1, Y, Z, X]
+            else:
+                density = model(batch, wanted={"voxels"}).voxels.density
+            truth = FeatureMap(true_class_features(classes, stride), stride)
+            voxels = lifting(truth, intrinsics, tuple(classes.shape[-2:]), grid, density)
+        parts.append(Inputs(voxels, batch.bev, batch.bev_visibility))
     return Inputs(
         VoxelFeatures(features=torch.cat([p.voxels.features for p in parts]),
                       valid=torch.cat([p.voxels.valid for p in parts]),
@@ -168,11 +172,11 @@ def measure(recipe_path: Path, overrides: list[str], seed: int, fraction: tuple[
     if density_from is not None:
         checkpoint = Path(density_from.format(seed=seed))
         density = (str(checkpoint), density_model(recipe, plugins.registry, checkpoint))
-    inputs = perfect_inputs(source, train_ids, grid, stride, False, density)
+    inputs = perfect_inputs(source, train_ids, model.lifting, grid, stride, False, density)
     augment = getattr(recipe.data, "augment", None)  # a dataset config without one never flips
     flip = augment.horizontal_flip if augment is not None else 0.0
-    flipped = perfect_inputs(source, train_ids, grid, stride, True, density) if flip > 0 else inputs
-    val = perfect_inputs(source, val_ids, grid, stride, False, density)
+    flipped = perfect_inputs(source, train_ids, model.lifting, grid, stride, True, density) if flip > 0 else inputs
+    val = perfect_inputs(source, val_ids, model.lifting, grid, stride, False, density)
     prepared = time.perf_counter() - started
 
     torch.manual_seed(recipe.seed * 1000 + seed)

@@ -114,20 +114,24 @@ def true_density(points: SurfacePoints, grid: VoxelGridSpec) -> Tensor:
     return (counts > 0).float().reshape(batch, 1, *grid.shape)
 
 
-def true_class_voxels(
-    classes: Tensor, points: SurfacePoints, intrinsics: Tensor, grid: VoxelGridSpec, stride: int,
-    num_classes: int = len(BEV_CLASSES), density: Tensor | None = None,
-) -> VoxelFeatures:
-    """True classes ``[B, H, W]`` one-hot, pooled to feature ``stride`` and lifted like the uniform lifting, times
-    the true density (or ``density [B, 1, Y, Z, X]``, a model's): features ``[B, K, Y, Z, X]`` with their valid
-    mask and that density (the perfect input of a BEV head on this path)."""
+def true_class_features(classes: Tensor, stride: int, num_classes: int = len(BEV_CLASSES)) -> Tensor:
+    """True classes ``[B, H, W]`` one-hot (zero where none), average pooled to feature ``stride``: ``[B, K, h, w]``."""
     valid = (classes >= 0) & (classes < num_classes)
     one_hot = F.one_hot(torch.where(valid, classes.long(), 0), num_classes).permute(0, 3, 1, 2).float()
-    one_hot = one_hot * valid[:, None]  # [B, K, H, W], zero where no class
+    one_hot = one_hot * valid[:, None]  # [B, K, H, W]
+    return F.avg_pool2d(one_hot, stride) if stride > 1 else one_hot
+
+
+def true_class_voxels(
+    classes: Tensor, points: SurfacePoints, intrinsics: Tensor, grid: VoxelGridSpec, stride: int,
+    num_classes: int = len(BEV_CLASSES),
+) -> VoxelFeatures:
+    """``true_class_features`` lifted like the uniform lifting, times the true density: features
+    ``[B, K, Y, Z, X]`` with their valid mask and that density (the perfect input of a BEV head on this path)."""
+    pooled = true_class_features(classes, stride, num_classes)
     image_size = (classes.shape[-2], classes.shape[-1])
-    pooled = F.avg_pool2d(one_hot, stride) if stride > 1 else one_hot  # [B, K, H/s, W/s]
     lifted, voxel_valid, _ = lift_feature_image(pooled, None, intrinsics.float(), image_size, grid)
-    density = true_density(points, grid) if density is None else density
+    density = true_density(points, grid)
     return VoxelFeatures(features=lifted * density, valid=voxel_valid, density=density)
 
 

@@ -1,7 +1,9 @@
 """Uniform lifting (the paper): every voxel takes the 2D feature at its centre's projection, times sigma.
 
-Without a geometric pathway (the no-geometry ablation) the features are lifted unweighted, so
-every voxel along a pixel's ray holds the same feature.
+``weight = "occupancy"`` multiplies by 1 - exp(-sigma * voxel size) instead: the share of a ray that
+crosses the voxel and ends in it, bounded by 1, so a voxel deep inside a dense object weighs no more
+than one on its surface. Without a geometric pathway (the no-geometry ablation) the features are
+lifted unweighted, so every voxel along a pixel's ray holds the same feature.
 """
 
 from __future__ import annotations
@@ -9,6 +11,7 @@ from __future__ import annotations
 from functools import partial
 from typing import Literal
 
+import torch
 from pydantic import BaseModel, ConfigDict
 from torch import Tensor
 
@@ -29,14 +32,18 @@ from letsmap.api import (
 class UniformLiftingConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     kind: Literal["uniform"] = "uniform"
+    weight: Literal["density", "occupancy"] = "density"  # density: sigma itself (the paper)
 
 
 class UniformLifting(Lifting):
-    """V = lift(f) * sigma (or lift(f) alone without density)."""
+    """V = lift(f) * sigma, or lift(f) * (1 - exp(-sigma * voxel size)) (or lift(f) alone without density)."""
 
     def __init__(self, config: UniformLiftingConfig, in_channels: int) -> None:
         super().__init__()
-        self.out_channels = in_channels
+        self.out_channels, self.weight = in_channels, config.weight
+
+    def extra_repr(self) -> str:
+        return f"weight={self.weight}"
 
     def forward(
         self,
@@ -48,7 +55,7 @@ class UniformLifting(Lifting):
     ) -> VoxelFeatures:
         lifted, valid, visible = lift_feature_image(features.features, features.visible, intrinsics, image_size, grid)
         if density is not None:
-            lifted = lifted * density
+            lifted = lifted * (density if self.weight == "density" else -torch.expm1(-density * grid.voxel_size))
         return VoxelFeatures(features=lifted, valid=valid, density=density, visible=visible)
 
 

@@ -65,7 +65,7 @@ def test_true_density_marks_only_the_ground_voxels() -> None:
     assert density.sum() > 50
 
 
-def test_true_class_voxels_hold_one_hot_classes_in_the_surface_voxels_or_under_a_given_density() -> None:
+def test_true_class_voxels_hold_one_hot_classes_in_the_surface_voxels() -> None:
     depth, classes = _ground()
     points = surface_points(classes, depth, K, 4)
     voxels = true_class_voxels(classes, points, K, GRID, 1)  # [1, K, Y, Z, X]
@@ -77,9 +77,6 @@ def test_true_class_voxels_hold_one_hot_classes_in_the_surface_voxels_or_under_a
     ground = voxels.features[0, :, 6]  # [K, Z, X], the ground's height cell
     assert ground[ROAD, 6, 5] > 0 and ground[SIDEWALK, 6, 5] == 0  # x -2.5 m, z 6.5 m: road
     assert ground[SIDEWALK, 6, 10] > 0 and ground[ROAD, 6, 10] == 0  # x +2.5 m: sidewalk
-    everywhere = true_class_voxels(classes, points, K, GRID, 1, density=torch.full_like(surface, 2.0))
-    assert torch.allclose(everywhere.features[surface.expand_as(everywhere.features) > 0],
-                          2 * voxels.features[surface.expand_as(voxels.features) > 0])
 
 
 def test_the_lifting_ceiling_at_stride_one_agrees_with_the_geometric_one_near_the_camera() -> None:

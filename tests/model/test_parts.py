@@ -115,6 +115,10 @@ def test_uniform_lifting_is_the_projected_feature_times_density() -> None:
     valid = voxels.valid[0, 0]
     expected = column.clamp(0, 15) * density[0, 0]
     assert valid.any() and torch.allclose(voxels.features[0, 0][valid], expected[valid], atol=1e-4)
+    occupancy = build_uniform(UniformLiftingConfig(weight="occupancy"))(1)(features, k, (8, 16), GRID, 50 * density)
+    share = 1 - torch.exp(-50 * density[0, 0] * GRID.voxel_size)  # of a ray crossing the voxel, ending in it
+    assert torch.allclose(occupancy.features[0, 0][valid], (column.clamp(0, 15) * share)[valid], atol=1e-4)
+    assert occupancy.features.abs().max() <= 15 + 1e-4  # bounded by the feature: sigma 50 weighs as 1
 
 
 @pytest.mark.parametrize("bins", [12, 4])  # 4: the first and last slices lie beyond the outer bin centres
