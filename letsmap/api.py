@@ -40,7 +40,13 @@ from letsmap.geometry.chunking import map_chunks
 from letsmap.geometry.rays import sample_patches
 from letsmap.geometry.sampling import pixels_to_grid, sample_pixels
 from letsmap.geometry.se3 import relative_pose, transform_points
-from letsmap.geometry.voxels import VoxelGridSpec, collapse_bev, collapse_perspective, lift_feature_image
+from letsmap.geometry.voxels import (
+    VoxelGridSpec,
+    collapse_bev,
+    collapse_perspective,
+    lift_feature_image,
+    ray_termination,
+)
 from letsmap.geometry.warp import forward_warp, inverse_warp
 from letsmap.hookspecs import hookimpl
 from letsmap.palette import colourise_bev
@@ -131,6 +137,7 @@ __all__ = [
     "forward_warp",
     "inverse_warp",
     "lift_feature_image",
+    "ray_termination",
     "collapse_bev",
     "collapse_perspective",
     "mask_to_pixels",

@@ -2,8 +2,11 @@
 
 ``weight = "occupancy"`` multiplies by 1 - exp(-sigma * voxel size) instead: the share of a ray that
 crosses the voxel and ends in it, bounded by 1, so a voxel deep inside a dense object weighs no more
-than one on its surface. Without a geometric pathway (the no-geometry ablation) the features are
-lifted unweighted, so every voxel along a pixel's ray holds the same feature.
+than one on its surface. ``weight = "termination"`` also multiplies by the transmittance from the
+camera (``ray_termination``): the probability that the camera's ray ends in the voxel, so the features
+sit on the first surface each ray meets, as the depth the field renders does. Without a geometric
+pathway (the no-geometry ablation) the features are lifted unweighted, so every voxel along a pixel's
+ray holds the same feature.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from letsmap.api import (
     VoxelGridSpec,
     hookimpl,
     lift_feature_image,
+    ray_termination,
     spec,
 )
 
@@ -32,11 +36,11 @@ from letsmap.api import (
 class UniformLiftingConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     kind: Literal["uniform"] = "uniform"
-    weight: Literal["density", "occupancy"] = "density"  # density: sigma itself (the paper)
+    weight: Literal["density", "occupancy", "termination"] = "density"  # density: sigma itself (the paper)
 
 
 class UniformLifting(Lifting):
-    """V = lift(f) * sigma, or lift(f) * (1 - exp(-sigma * voxel size)) (or lift(f) alone without density)."""
+    """V = lift(f) * w(sigma), w as ``weight`` says (lift(f) alone without density)."""
 
     def __init__(self, config: UniformLiftingConfig, in_channels: int) -> None:
         super().__init__()
@@ -44,6 +48,14 @@ class UniformLifting(Lifting):
 
     def extra_repr(self) -> str:
         return f"weight={self.weight}"
+
+    def _weights(self, density: Tensor, grid: VoxelGridSpec) -> Tensor:
+        """Each voxel's weight ``[B, 1, Y, Z, X]`` from sigma at the voxel centres, as ``weight`` says."""
+        if self.weight == "density":
+            return density
+        if self.weight == "occupancy":
+            return -torch.expm1(-density * grid.voxel_size)
+        return ray_termination(density, grid)
 
     def forward(
         self,
@@ -55,7 +67,7 @@ class UniformLifting(Lifting):
     ) -> VoxelFeatures:
         lifted, valid, visible = lift_feature_image(features.features, features.visible, intrinsics, image_size, grid)
         if density is not None:
-            lifted = lifted * (density if self.weight == "density" else -torch.expm1(-density * grid.voxel_size))
+            lifted = lifted * self._weights(density, grid)
         return VoxelFeatures(features=lifted, valid=valid, density=density, visible=visible)
 
 

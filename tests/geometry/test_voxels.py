@@ -17,7 +17,7 @@ from letsmap.geometry import (
     resample_grid,
     resize_intrinsics,
 )
-from letsmap.geometry.voxels import _ray_sums, _sample_grid
+from letsmap.geometry.voxels import _ray_sums, _sample_grid, ray_termination
 
 SPEC = VoxelGridSpec(voxel_size=0.5, nx=6, ny=3, nz=8, x_min=-1.5, y_min=-0.5, z_min=1.0)
 IDENTITY = torch.eye(4)[None]
@@ -196,3 +196,17 @@ def test_ray_sums_equal_trilinear_grid_samples_summed_along_each_ray_with_their_
     (grad,) = torch.autograd.grad((sums**2).sum(), volume)
     (expected,) = torch.autograd.grad((reference**2).sum(), volume)
     torch.testing.assert_close(grad, expected, rtol=1e-5, atol=1e-5)
+
+
+def test_ray_termination_puts_the_weight_on_the_first_wall_and_follows_beer_lambert_in_fog() -> None:
+    grid = VoxelGridSpec(voxel_size=1.0, nx=8, ny=4, nz=12, x_min=-4.0, y_min=-2.0, z_min=0.0)
+    wall = torch.zeros(1, 1, *grid.shape)
+    wall[:, :, :, 6] = 20.0  # z 6-7 m, and a second one behind it
+    wall[:, :, :, 9] = 20.0
+    ahead = ray_termination(wall, grid)[0, 0, :, :, 3:5].mean(dim=(0, 2))  # the columns straight ahead, per z
+    torch.testing.assert_close(ahead, torch.eye(12)[6], atol=1e-4, rtol=0)  # nothing in front, nothing behind
+    fog = torch.full((2, 1, *grid.shape), 0.1)
+    distance = grid.centres().norm(dim=-1)  # [Y, Z, X]
+    expected = torch.exp(-0.1 * (distance - 0.5)) * (1 - torch.exp(torch.tensor(-0.1)))  # T to the near face
+    torch.testing.assert_close(ray_termination(fog, grid)[1, 0], expected, atol=1e-5, rtol=1e-4)
+    assert ray_termination(torch.zeros_like(fog), grid).eq(0).all()

@@ -17,7 +17,7 @@ from letsmap.builtins.lifting.depth_distribution import DepthDistributionConfig,
 from letsmap.builtins.lifting.uniform import UniformLiftingConfig, build_uniform
 from letsmap.geometry.camera import intrinsics_matrix, project
 from letsmap.geometry.sampling import pixels_to_grid, sample_pixels
-from letsmap.geometry.voxels import VoxelGridSpec
+from letsmap.geometry.voxels import VoxelGridSpec, ray_termination
 from letsmap.parts import FeatureMap, FeatureSpec, HeadInputs, VoxelFeatures
 
 SPEC = FeatureSpec(strides=(8, 16, 32), channels=(6, 10, 12))
@@ -119,6 +119,9 @@ def test_uniform_lifting_is_the_projected_feature_times_density() -> None:
     share = 1 - torch.exp(-50 * density[0, 0] * GRID.voxel_size)  # of a ray crossing the voxel, ending in it
     assert torch.allclose(occupancy.features[0, 0][valid], (column.clamp(0, 15) * share)[valid], atol=1e-4)
     assert occupancy.features.abs().max() <= 15 + 1e-4  # bounded by the feature: sigma 50 weighs as 1
+    termination = build_uniform(UniformLiftingConfig(weight="termination"))(1)(features, k, (8, 16), GRID, density)
+    ends = ray_termination(density, GRID)[0, 0]
+    assert torch.allclose(termination.features[0, 0][valid], (column.clamp(0, 15) * ends)[valid], atol=1e-4)
 
 
 @pytest.mark.parametrize("bins", [12, 4])  # 4: the first and last slices lie beyond the outer bin centres
