@@ -164,6 +164,9 @@ def measure(recipe_path: Path, overrides: list[str], seed: int, fraction: tuple[
         raise SystemExit(f"{recipe_path}: stages.0 must be a finetuning stage whose first loss is bev_ce")
     source = stage_source(plugins.registry.build("dataset", recipe.data), stage)
     model = build_model(recipe.model, plugins.registry)
+    if any(True for _ in model.lifting.parameters()):  # it would lift the classes with untrained weights
+        raise SystemExit(f"{recipe_path}: model.lifting {recipe.model.lifting.kind} learns; the trained ceiling "
+                         "lifts true classes through a lifting without weights (uniform)")
     grid, stride = model.grid, model.lifted_stride
     train_ids, _ = stage_train_ids(source, stage)
     val_ids = stage_val_ids(source, stage)
