@@ -139,9 +139,8 @@ L3_DILATED_CONV, L3_STEPS4_DILATED_CONV = f"{L3_DILATED}, {CONV}", f"{L3_STEPS4_
 L2_DILATED_CONV, L1_DILATED_CONV = f"{L2_DILATED}, {CONV}", f"{L1_DILATED}, {CONV}"
 # the BEV head also reading each column's density (the geometry the photometric loss taught), after either collapse
 DENSITY = "its BEV head reading the density column too"
-L3_DENSITY, L2_DENSITY, L1_DENSITY = f"{L3}, {DENSITY}", f"{L2}, {DENSITY}", f"{L1}, {DENSITY}"
-L3_DENSITY_CONV, L2_DENSITY_CONV, L1_DENSITY_CONV = (f"{name}, {CONV}" for name in (L3_DENSITY, L2_DENSITY,
-                                                                                   L1_DENSITY))  # fmt: skip
+L3_DENSITY = f"{L3}, {DENSITY}"
+L3_DENSITY_CONV, L2_DENSITY_CONV, L1_DENSITY_CONV = (f"{name}, {DENSITY}, {CONV}" for name in (L3, L2, L1))
 L2_SHARED, L1_SHARED = "L2, one shared encoder", "no pretraining (L1), one shared encoder"
 LOW = (0.01, 0.05, 0.1)  # the variants' fractions
 ARMS = (
@@ -187,8 +186,9 @@ ARMS = (
       for name, collapse, colour in ((L3_STEPS4_DILATED, "mean", (0, 40, 120)),
                                      (L3_STEPS4_DILATED_CONV, "conv", (0, 20, 80)))),
     *(Arm(name, "labels_l3_own_ratio0_head_density", (0.01,), "pretrain_l3_own_mask_ratio", colour,
-          folder=f"collapse={collapse}", pretraining_folder="mask_ratio=0.0", extra=(0.01,))
-      for name, collapse, colour in ((L3_DENSITY, "mean", (200, 60, 120)), (L3_DENSITY_CONV, "conv", (140, 30, 80)))),
+          folder=f"collapse={collapse}", pretraining_folder="mask_ratio=0.0", extra=extra)
+      for name, collapse, colour, extra in ((L3_DENSITY, "mean", (200, 60, 120), ()),
+                                            (L3_DENSITY_CONV, "conv", (140, 30, 80), (0.01,)))),
     Arm(L2, "pretrain_l2_own", (0.01,), "pretrain_l2_own", (40, 160, 40), folder="base", extra=(0.01,)),
     Arm(L2_SHARED, "labels_l2", (0.01,), "pretrain_l2", (100, 200, 100)),
     Arm(L1, "labels_scratch", colour=(60, 60, 220), extra=FRACTIONS),
@@ -203,12 +203,10 @@ ARMS = (
         extra=(0.01,)),
     Arm(L1_DILATED_CONV, "labels_scratch_head_dilated", (0.01,), colour=(20, 20, 110), suffix="_collapse=conv",
         extra=(0.01,)),
-    *(Arm(name, "labels_l2_own_head_density", (0.01,), "pretrain_l2_own", colour, folder=f"collapse={collapse}",
-          extra=(0.01,))
-      for name, collapse, colour in ((L2_DENSITY, "mean", (80, 200, 140)), (L2_DENSITY_CONV, "conv", (50, 150, 100)))),
-    *(Arm(name, "labels_scratch_head_density", (0.01, 1.0), colour=colour, suffix=f"_collapse={collapse}",
-          extra=(0.01,))
-      for name, collapse, colour in ((L1_DENSITY, "mean", (120, 80, 240)), (L1_DENSITY_CONV, "conv", (90, 50, 180)))),
+    Arm(L2_DENSITY_CONV, "labels_l2_own_head_density", (0.01,), "pretrain_l2_own", (50, 150, 100),
+        folder="collapse=conv", extra=(0.01,)),
+    Arm(L1_DENSITY_CONV, "labels_scratch_head_density", (0.01,), colour=(90, 50, 180), suffix="_collapse=conv",
+        extra=(0.01,)),
     Arm(SKYEYE, "labels_skyeye", pretraining="pretrain_skyeye", colour=(160, 40, 160)),
     Arm(POBEV, "labels_pobev", colour=(40, 140, 200), extra=(0.01,)),
 )
@@ -232,10 +230,10 @@ SHARED_ARMS = (L3_PAPER, L3_PHOTO)  # the targeted ones
 DILATED_ARMS, CONV_ARMS = (L3_DILATED, L3_STEPS4_DILATED), (L3_DILATED_CONV, L3_STEPS4_DILATED_CONV)
 MATCHED_L1 = (dict.fromkeys(SHARED_ARMS, L1_SHARED) | dict.fromkeys(DILATED_ARMS, L1_DILATED)
               | dict.fromkeys(CONV_ARMS, L1_DILATED_CONV)
-              | {L3_CONV: L1_CONV, L3_DENSITY: L1_DENSITY, L3_DENSITY_CONV: L1_DENSITY_CONV})
+              | {L3_CONV: L1_CONV, L3_DENSITY_CONV: L1_DENSITY_CONV})
 MATCHED_L2 = (dict.fromkeys(SHARED_ARMS, L2_SHARED) | dict.fromkeys(DILATED_ARMS, L2_DILATED)
               | dict.fromkeys(CONV_ARMS, L2_DILATED_CONV)
-              | {L3_CONV: L2_CONV, L3_DENSITY: L2_DENSITY, L3_DENSITY_CONV: L2_DENSITY_CONV})
+              | {L3_CONV: L2_CONV, L3_DENSITY_CONV: L2_DENSITY_CONV})
 # The pretraining runs' own 1 % stages of the own-encoder model with T-MAE, against L2: the same model and
 # schedule without T-MAE, so L2 -> these isolates what T-MAE adds (the paper's L2 -> L3)
 OWN_STAGES = (L3_STAGE, L3_OWN_STAGE, L3_R25_STAGE, L3_R50_STAGE, L3_R90_STAGE, L3_P16_STAGE, L3_PIXELS)
@@ -441,7 +439,7 @@ def trained_lines(cells: dict[str, dict[float, Cell]], trained: list[TrainedCeil
     lines = [f"The trained ceilings ([trained_ceiling.md](trained_ceiling.md), `bench/trained_ceiling.py`) train "
              "the BEV head on the same labelled windows from perfect semantics: camera 0's true FV classes lifted "
              "through this model's grid, weighted by the true density or by a pretraining checkpoint's. Against "
-             f"{L1} at 100 % ({full:.2f}, 80 % = {0.8 * full:.2f}):", ""]
+             f"{L1} at 100 % ({full:.2f}, 80 % = {0.8 * full:.2f}; every row is on trained_ceiling.md):", ""]
     for row in trained:
         if row.fraction < 1:
             m = 100 * mean_std([b["miou"] for b in row.best])[0]
@@ -750,8 +748,7 @@ def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int], own: tupl
                                    "pretrained 4x")):
         better(name, reference, f"a conv over each whole voxel column serves {head} better at {{}} % than the mean "
                "over its valid voxels")
-    for name, reference, head in ((L3_DENSITY, L3, "LetsMap's BEV head"), (L2_DENSITY, L2, "L2's BEV head"),
-                                  (L1_DENSITY, L1, "L1's BEV head"),
+    for name, reference, head in ((L3_DENSITY, L3, "LetsMap's BEV head"),
                                   (L3_DENSITY_CONV, L3_CONV, "LetsMap's BEV head with the conv collapse"),
                                   (L2_DENSITY_CONV, L2_CONV, "L2's BEV head with the conv collapse"),
                                   (L1_DENSITY_CONV, L1_CONV, "L1's BEV head with the conv collapse")):
@@ -1037,7 +1034,9 @@ def write_pages(runs: Path, out: Path, seeds: list[int], extra_seeds: list[int])
                         for f in arm.fractions} for arm in ARMS}  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     trained = read_trained_ceilings(out / "trained_ceiling.json")
-    lines = main_page(cells, runs, seeds, extra_seeds, trained)
+    # the main page: the bench's first design (its command's: the recipe's own head); this page has every row
+    own_head = [row for row in trained if row.design == trained[0].design] if trained else []
+    lines = main_page(cells, runs, seeds, extra_seeds, own_head)
     (out / "synthetic_study.md").write_text("\n".join(lines))
     (out / "synthetic_tmae_study.md").write_text("\n".join(tmae_page(cells, runs, seeds, extra_seeds, trained)))
     plot({name: cells[name] for name in MAIN_ARMS}, out / "synthetic_study.png")
