@@ -136,6 +136,7 @@ CONV = "its height collapse a conv over the whole column"
 L3_LEARNED, L3_CONV = "LetsMap (L3), its height collapse a mean with learned weights per height", f"{L3}, {CONV}"
 L2_CONV, L1_CONV = f"{L2}, {CONV}", f"{L1}, {CONV}"
 L3_DILATED_CONV, L3_STEPS4_DILATED_CONV = f"{L3_DILATED}, {CONV}", f"{L3_STEPS4_DILATED}, {CONV}"
+L3_STEPS4_CONV = f"L3, pretrained 4800 steps (4x), {CONV}"
 L2_DILATED_CONV, L1_DILATED_CONV = f"{L2_DILATED}, {CONV}", f"{L1_DILATED}, {CONV}"
 # the BEV head also reading each column's density (the geometry the photometric loss taught), after either collapse
 DENSITY = "its BEV head reading the density column too"
@@ -189,6 +190,8 @@ ARMS = (
           folder=f"collapse={collapse}", pretraining_folder="mask_ratio=0.0", extra=extra)
       for name, collapse, colour, extra in ((L3_DENSITY, "mean", (200, 60, 120), ()),
                                             (L3_DENSITY_CONV, "conv", (140, 30, 80), (0.01,)))),
+    Arm(L3_STEPS4_CONV, "labels_l3_own_steps_head_collapse", (0.01,), "pretrain_l3_own_steps", (10, 40, 10),
+        folder="collapse=conv", pretraining_folder="steps=4800", extra=(0.01,)),
     Arm(L2, "pretrain_l2_own", (0.01,), "pretrain_l2_own", (40, 160, 40), folder="base", extra=(0.01,)),
     Arm(L2_SHARED, "labels_l2", (0.01,), "pretrain_l2", (100, 200, 100)),
     Arm(L1, "labels_scratch", colour=(60, 60, 220), extra=FRACTIONS),
@@ -219,7 +222,7 @@ TMAE_OWN = tuple(name for name in TMAE_ARMS if name not in MAIN_ARMS)  # the arm
 # LetsMap and the variants checked against issue 23's targets
 TARGETED = (L3, L3_STAGE, L3_HEAD, L3_PAPER, L3_OWN, L3_PHOTO, L3_OWN_PHOTO, L3_R50, L3_R50_PHOTO,
             *(name for name, _ in STEPS), L3_CONV, L3_DILATED, L3_STEPS4_DILATED, L3_DILATED_CONV,
-            L3_STEPS4_DILATED_CONV, L3_DENSITY, L3_DENSITY_CONV)
+            L3_STEPS4_DILATED_CONV, L3_STEPS4_CONV, L3_DENSITY, L3_DENSITY_CONV)
 # The same pretraining checkpoint finetuned twice at 1 % on the same labelled windows (label sweep, the pretraining
 # run's own stage): only the finetuning's random stream (batch order, flips) differs, so their gap is run noise
 TWICE = ((L3, L3_STAGE), (L3_PAPER, L3_PAPER_STAGE), (L3_OWN, L3_OWN_STAGE), (L3_R50, L3_R50_STAGE))
@@ -230,10 +233,10 @@ SHARED_ARMS = (L3_PAPER, L3_PHOTO)  # the targeted ones
 DILATED_ARMS, CONV_ARMS = (L3_DILATED, L3_STEPS4_DILATED), (L3_DILATED_CONV, L3_STEPS4_DILATED_CONV)
 MATCHED_L1 = (dict.fromkeys(SHARED_ARMS, L1_SHARED) | dict.fromkeys(DILATED_ARMS, L1_DILATED)
               | dict.fromkeys(CONV_ARMS, L1_DILATED_CONV)
-              | {L3_CONV: L1_CONV, L3_DENSITY_CONV: L1_DENSITY_CONV})
+              | {L3_CONV: L1_CONV, L3_STEPS4_CONV: L1_CONV, L3_DENSITY_CONV: L1_DENSITY_CONV})
 MATCHED_L2 = (dict.fromkeys(SHARED_ARMS, L2_SHARED) | dict.fromkeys(DILATED_ARMS, L2_DILATED)
               | dict.fromkeys(CONV_ARMS, L2_DILATED_CONV)
-              | {L3_CONV: L2_CONV, L3_DENSITY_CONV: L2_DENSITY_CONV})
+              | {L3_CONV: L2_CONV, L3_STEPS4_CONV: L2_CONV, L3_DENSITY_CONV: L2_DENSITY_CONV})
 # The pretraining runs' own 1 % stages of the own-encoder model with T-MAE, against L2: the same model and
 # schedule without T-MAE, so L2 -> these isolates what T-MAE adds (the paper's L2 -> L3)
 OWN_STAGES = (L3_STAGE, L3_OWN_STAGE, L3_R25_STAGE, L3_R50_STAGE, L3_R90_STAGE, L3_P16_STAGE, L3_PIXELS)
@@ -735,6 +738,7 @@ def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int], own: tupl
     for name, head in ((L3_HEAD4, "a BEV head of 4 conv layers (9 m seen)"),
                        (L3_HEAD6, "a BEV head of 6 conv layers (13 m seen)"), (L3_DILATED, DILATED)):
         better(name, L3, f"{head} serves LetsMap better at {{}} % than the quickstart's 2 layers (5 m)")
+    better(L3_STEPS4_CONV, L3_CONV, "the 4x pretraining serves LetsMap with the conv collapse better at {} %")
     better(L3_DILATED, L3_HEAD6, "dilation serves LetsMap's 6-layer BEV head better at {} % (35 m seen, not 13)")
     better(L3_LEARNED, L3, "a mean with a learned weight per height cell serves LetsMap's BEV head better at {} % "
            "than the mean over each column's valid voxels")
@@ -745,7 +749,8 @@ def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int], own: tupl
                                   (L2_DILATED_CONV, L2_DILATED, "L2's dilated BEV head"),
                                   (L1_DILATED_CONV, L1_DILATED, "L1's dilated BEV head"),
                                   (L3_STEPS4_DILATED_CONV, L3_STEPS4_DILATED, "the dilated BEV head of LetsMap "
-                                   "pretrained 4x")):
+                                   "pretrained 4x"),
+                                  (L3_STEPS4_CONV, L3_STEPS4_STAGE, "the BEV head of LetsMap pretrained 4x")):
         better(name, reference, f"a conv over each whole voxel column serves {head} better at {{}} % than the mean "
                "over its valid voxels")
     for name, reference, head in ((L3_DENSITY, L3, "LetsMap's BEV head"),
