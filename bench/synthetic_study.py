@@ -201,7 +201,7 @@ ARMS = (
       for name, collapse, colour in ((L2_DILATED, "mean", (20, 110, 20)), (L2_DILATED_CONV, "conv", (10, 70, 10)))),
     Arm(L2_CONV, "labels_l2_own_head_collapse", (0.01,), "pretrain_l2_own", (60, 140, 60), folder="base",
         extra=(0.01,)),
-    Arm(L1_CONV, "labels_scratch_head_collapse", colour=(90, 90, 200), extra=(0.01,)),
+    Arm(L1_CONV, "labels_scratch_head_collapse", colour=(90, 90, 200), extra=(0.01, 1.0)),
     Arm(L1_DILATED, "labels_scratch_head_dilated", (0.01, 1.0), colour=(30, 30, 160), suffix="_collapse=mean",
         extra=(0.01,)),
     Arm(L1_DILATED_CONV, "labels_scratch_head_dilated", (0.01,), colour=(20, 20, 110), suffix="_collapse=conv",
