@@ -636,6 +636,12 @@ def means(c: Cell) -> tuple[float, float]:
     return 100 * m, 100 * s
 
 
+def on_both(a: Cell, b: Cell) -> tuple[Cell, Cell, list[int]]:
+    """``a`` and ``b`` cut to the seeds both finished, and those seeds: means compared over one set of label sets."""
+    both = sorted(set(a.seeds) & set(b.seeds))
+    return a.only(both), b.only(both), both
+
+
 def differences(a: Cell, b: Cell, which: str = "best") -> dict[int, float]:
     """Per seed both cells ran: a's mIoU minus b's in pp, of the ``which`` evaluation (each seed is one label set,
     so the pairs share windows)."""
@@ -694,8 +700,7 @@ def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int], own: tupl
         """``name`` above ``reference`` at each fraction both ran, on the seeds both ran (``claim`` takes the
         fraction in %)."""
         for f in (f for f in cells[name] if name in own and ready((name, f), (reference, f))):
-            both = sorted(set(cells[name][f].seeds) & set(cells[reference][f].seeds))  # at this fraction
-            ours, theirs = cells[name][f].only(both), cells[reference][f].only(both)
+            ours, theirs, _ = on_both(cells[name][f], cells[reference][f])  # the seeds both ran at this fraction
             m, r = means(ours)[0], means(theirs)[0]
             say(claim.format(f"{100 * f:g}"), m > r, f"{m:.2f} vs {r:.2f}; per seed: {paired(ours, theirs)}")
 
@@ -708,8 +713,8 @@ def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int], own: tupl
     for name in (name for name in TARGETED if name in own and len(cells[name]) > 1):  # how many labels 80 % needs
         full, shares = MATCHED_L1.get(name, L1), {}
         for f in (f for f in sorted(cells[name]) if f < 1 and ready((name, f), (full, 1.0))):
-            both = sorted(set(cells[name][f].seeds) & set(cells[full][1.0].seeds))  # at this fraction
-            shares[f] = (means(cells[name][f].only(both))[0] / means(cells[full][1.0].only(both))[0], both)
+            ours, theirs, both = on_both(cells[name][f], cells[full][1.0])  # the seeds both ran
+            shares[f] = (means(ours)[0] / means(theirs)[0], both)
         if shares:
             say(f"{name} reaches 80 % of L1 at 100 % (L1: {full}) with fewer than all the labels (the 1 % target "
                 "asks it of 1 %; each fraction on the seeds both ran)", max(r for r, _ in shares.values()) >= 0.8,
