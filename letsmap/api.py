@@ -46,6 +46,7 @@ from letsmap.geometry.voxels import (
     collapse_perspective,
     lift_feature_image,
     ray_termination,
+    voxel_occupancy,
 )
 from letsmap.geometry.warp import forward_warp, inverse_warp
 from letsmap.hookspecs import hookimpl
@@ -138,6 +139,7 @@ __all__ = [
     "inverse_warp",
     "lift_feature_image",
     "ray_termination",
+    "voxel_occupancy",
     "collapse_bev",
     "collapse_perspective",
     "mask_to_pixels",

@@ -258,13 +258,19 @@ def collapse_perspective(
     return Masked(values=image.reshape(batch, -1, height, width), valid=(total > 1e-6).reshape(batch, 1, height, width))
 
 
+def voxel_occupancy(density: Tensor, spec: VoxelGridSpec) -> Tensor:
+    """1 - exp(-sigma * voxel size) of ``density [B, 1, Y, Z, X]``: the share of a ray crossing a voxel that ends in
+    it, bounded by 1."""
+    return -torch.expm1(-density * spec.voxel_size)
+
+
 def ray_termination(density: Tensor, spec: VoxelGridSpec, samples: int = 32) -> Tensor:
     """Where the camera's rays end, ``[B, 1, Y, Z, X]``: T * (1 - exp(-sigma * voxel size)) per voxel.
 
     T is the transmittance from the camera (the grid frame's origin) to the voxel's near face, exp(-sum sigma *
     delta) over ``samples`` points evenly spaced on that segment, sigma of the voxel each point lies in (``density
     [B, 1, Y, Z, X]`` constant per voxel, zero outside the grid: an interpolated one would leak a wall's sigma
-    half a voxel in front of it); the second factor is the share of a ray crossing the voxel that ends in it. A
+    half a voxel in front of it); the second factor is ``voxel_occupancy``. A
     perfect field puts weight on the first surface a ray meets, none in front of it or behind it.
     """
     batch = density.shape[0]
@@ -276,8 +282,7 @@ def ray_termination(density: Tensor, spec: VoxelGridSpec, samples: int = 32) -> 
     where = spec.normalise(points).reshape(1, samples, spec.ny * spec.nz, spec.nx, 3).expand(batch, -1, -1, -1, -1)
     sigma = grid_sample_float32(density.float(), where, mode="nearest")  # [B, 1, K, Y * Z, X]
     optical_depth = sigma.sum(dim=2).reshape(batch, 1, *spec.shape) * reach / samples  # [B, 1, Y, Z, X]
-    ends = -torch.expm1(-density.float() * spec.voxel_size)
-    return (torch.exp(-optical_depth) * ends).to(density.dtype)
+    return (torch.exp(-optical_depth) * voxel_occupancy(density.float(), spec)).to(density.dtype)
 
 
 def collapse_bev(volume: Tensor, weights: Tensor | None = None) -> Tensor:

@@ -1,8 +1,8 @@
 """Uniform lifting (the paper): every voxel takes the 2D feature at its centre's projection, times sigma.
 
-``weight = "occupancy"`` multiplies by 1 - exp(-sigma * voxel size) instead: the share of a ray that
-crosses the voxel and ends in it, bounded by 1, so a voxel deep inside a dense object weighs no more
-than one on its surface. ``weight = "termination"`` also multiplies by the transmittance from the
+``weight = "occupancy"`` multiplies by 1 - exp(-sigma * voxel size) instead (``voxel_occupancy``):
+the share of a ray that crosses the voxel and ends in it, bounded by 1, so a voxel deep inside a dense
+object weighs no more than one on its surface. ``weight = "termination"`` also multiplies by the transmittance from the
 camera (``ray_termination``): the probability that the camera's ray ends in the voxel, so the features
 sit on the first surface each ray meets, as the depth the field renders does. Without a geometric
 pathway (the no-geometry ablation) the features are lifted unweighted, so every voxel along a pixel's
@@ -14,7 +14,6 @@ from __future__ import annotations
 from functools import partial
 from typing import Literal
 
-import torch
 from pydantic import BaseModel, ConfigDict
 from torch import Tensor
 
@@ -30,6 +29,7 @@ from letsmap.api import (
     lift_feature_image,
     ray_termination,
     spec,
+    voxel_occupancy,
 )
 
 
@@ -54,7 +54,7 @@ class UniformLifting(Lifting):
         if self.weight == "density":
             return density
         if self.weight == "occupancy":
-            return -torch.expm1(-density * grid.voxel_size)
+            return voxel_occupancy(density, grid)
         return ray_termination(density, grid)
 
     def forward(
