@@ -25,12 +25,14 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import functools
 import json
 import math
 import shlex
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -43,7 +45,7 @@ from letsmap.builtins.pretext.bev_ce import weighted_cross_entropy
 from letsmap.data.augment import flip_horizontally
 from letsmap.data.batch import collate
 from letsmap.data.source import WindowDataset
-from letsmap.engine.batches import EpochOrder, stage_source, stage_train_ids, stage_val_ids
+from letsmap.engine.batches import EpochOrder, eval_batches, stage_source, stage_train_ids, stage_val_ids
 from letsmap.engine.ceilings import (
     CEILINGS,
     ceiling_predictions,
@@ -80,13 +82,14 @@ _MEMO: dict[tuple, Inputs] = {}  # (ids, lifting, grid, stride, flip, density) -
 
 
 def perfect_inputs(source: object, ids: list[str], lifting: nn.Module, grid: object, stride: int, flip: bool,
-                   density: tuple[str, nn.Module] | None) -> Inputs:
+                   density: tuple[str, Callable[[], nn.Module]] | None) -> Inputs:
     """Camera 0's true classes of windows ``ids`` (mirrored first when ``flip``) through the recipe's ``lifting``,
-    weighted by the true density or, with ``density`` (a checkpoint's name and its model), by the model's; four
-    windows at a time, computed once."""
+    weighted by the true density or, with ``density`` (a checkpoint's name and what builds its model, called only
+    when the inputs are not computed yet), by the model's; four windows at a time, computed once."""
     key = (tuple(ids), repr(lifting), grid, stride, flip, None if density is None else density[0])
     if key not in _MEMO:
-        _MEMO[key] = _compute_inputs(source, ids, lifting, grid, stride, flip, None if density is None else density[1])
+        model = None if density is None else density[1]()
+        _MEMO[key] = _compute_inputs(source, ids, lifting, grid, stride, flip, model)
     return _MEMO[key]
 
 
@@ -174,7 +177,7 @@ def measure(recipe_path: Path, overrides: list[str], seed: int, fraction: tuple[
     density = None
     if density_from is not None:
         checkpoint = Path(density_from.format(seed=seed))
-        density = (str(checkpoint), density_model(recipe, plugins.registry, checkpoint))
+        density = (str(checkpoint), functools.cache(lambda: density_model(recipe, plugins.registry, checkpoint)))
     inputs = perfect_inputs(source, train_ids, model.lifting, grid, stride, False, density)
     augment = getattr(recipe.data, "augment", None)  # a dataset config without one never flips
     flip = augment.horizontal_flip if augment is not None else 0.0
@@ -233,9 +236,7 @@ def untrained_references(source: object, ids: list[str], grid: object, stride: i
     key = (tuple(ids), grid, stride)
     if key not in _REFERENCES:
         scores = {name: BevScores() for name in CEILINGS}
-        dataset = WindowDataset(source, ids)
-        for start in range(0, len(ids), 4):
-            batch = collate([dataset[i] for i in range(start, min(start + 4, len(ids)))])
+        for batch in eval_batches(source, ids, 4, 1, 0, 0):
             guesses = ceiling_predictions(batch.fv_semantics[:, 0], batch.depth[:, 0, 0], batch.intrinsics[:, 0],
                                           grid, stride, tuple(batch.bev.shape[-2:]))
             for name, guess in guesses.items():
