@@ -48,7 +48,7 @@ from letsmap.geometry.voxels import (
     ray_termination,
     voxel_occupancy,
 )
-from letsmap.geometry.warp import forward_warp, inverse_warp
+from letsmap.geometry.warp import composite_warp, forward_warp, inverse_warp
 from letsmap.hookspecs import hookimpl
 from letsmap.palette import colourise_bev
 from letsmap.parts import (
@@ -137,6 +137,7 @@ __all__ = [
     "map_chunks",
     "forward_warp",
     "inverse_warp",
+    "composite_warp",
     "lift_feature_image",
     "ray_termination",
     "voxel_occupancy",

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Literal, Protocol
 from torch import Tensor, nn
 
 from letsmap.geometry.rays import ray_points
-from letsmap.geometry.rendering import render_depth
+from letsmap.geometry.rendering import expected_depth, opacity, render_samples
 from letsmap.geometry.voxels import VoxelGridSpec
 
 if TYPE_CHECKING:
@@ -52,6 +52,8 @@ class RayDepth:
     uv: Tensor  # [B, R, 2] pixel centres of the rays
     depth: Tensor  # [B, R] expected camera-frame z (metres)
     opacity: Tensor  # [B, R] accumulated opacity in [0, 1]
+    sample_depth: Tensor  # [B, R, S] camera-frame z of each sample along the ray
+    weights: Tensor  # [B, R, S] each sample's compositing weight (depth = sum of weights * sample_depth)
 
 
 @dataclass
@@ -106,11 +108,12 @@ class RayRenderer:
         def density(directions: Tensor, distances: Tensor) -> Tensor:  # [B, r, 3], [B, r, S] -> [B, r, S]
             return field.along_rays(self.features, directions, distances, self.intrinsics, self.image_size)
 
-        depth, alpha = render_depth(
+        sample_depth, weights = render_samples(
             density, uv, self.intrinsics, field.near, field.far, field.samples_per_ray, field.spacing,
             stratified=self.stratified, chunk_size=self.chunk,
         )
-        return RayDepth(uv=uv, depth=depth, opacity=alpha)
+        return RayDepth(uv=uv, depth=expected_depth(weights, sample_depth), opacity=opacity(weights),
+                        sample_depth=sample_depth, weights=weights)
 
 
 @dataclass

@@ -25,9 +25,9 @@ Public API
 se3:        make_pose, axis_angle_to_rotation, invert_pose, compose_poses, relative_pose, transform_points
 camera:     Projection, intrinsics_matrix, resize_intrinsics, crop_intrinsics, project, backproject, pixel_grid
 sampling:   Masked, pixels_to_grid, in_image, sample_pixels, grid_sample_float32
-warp:       inverse_warp, forward_warp (soft z-buffer splatting)
+warp:       inverse_warp, composite_warp (colours along ray samples), forward_warp (soft z-buffer splatting)
 rays:       ray_directions, distance_to_depth, sample_patches, sample_along_rays, ray_points
-rendering:  render_weights, expected_depth, expected_values, opacity, render_depth
+rendering:  render_weights, expected_depth, expected_values, opacity, render_samples, render_depth
 bev:        BevSpec (cell_centres, kitti360_skyeye)
 voxels:     VoxelGridSpec (centres, normalise, bev_spec, kitti360_skyeye), lift_uniform,
             lift_feature_image, resample_grid, collapse_perspective, collapse_bev, columns_in_view
@@ -46,7 +46,14 @@ from letsmap.geometry.camera import (
 )
 from letsmap.geometry.chunking import map_chunks
 from letsmap.geometry.rays import distance_to_depth, ray_directions, ray_points, sample_along_rays, sample_patches
-from letsmap.geometry.rendering import expected_depth, expected_values, opacity, render_depth, render_weights
+from letsmap.geometry.rendering import (
+    expected_depth,
+    expected_values,
+    opacity,
+    render_depth,
+    render_samples,
+    render_weights,
+)
 from letsmap.geometry.sampling import Masked, grid_sample_float32, in_image, pixels_to_grid, sample_pixels
 from letsmap.geometry.se3 import (
     axis_angle_to_rotation,
@@ -65,7 +72,7 @@ from letsmap.geometry.voxels import (
     lift_uniform,
     resample_grid,
 )
-from letsmap.geometry.warp import forward_warp, inverse_warp
+from letsmap.geometry.warp import composite_warp, forward_warp, inverse_warp
 
 __all__ = [
     "BevSpec",
@@ -87,6 +94,7 @@ __all__ = [
     "intrinsics_matrix",
     "invert_pose",
     "inverse_warp",
+    "composite_warp",
     "columns_in_view",
     "lift_feature_image",
     "lift_uniform",
@@ -100,6 +108,7 @@ __all__ = [
     "ray_points",
     "relative_pose",
     "render_depth",
+    "render_samples",
     "render_weights",
     "resample_grid",
     "resize_intrinsics",

@@ -3,7 +3,8 @@
 alpha_i = 1 - exp(-sigma_i * delta_i), T_i = prod_{j<i} (1 - alpha_j) = exp(-sum_{j<i} sigma_j delta_j),
 w_i = T_i * alpha_i, with delta_i = d_{i+1} - d_i and a large last delta (the ray ends in a wall).
 The transmittance is computed from the summed optical depth, which is exact and stable.
-``render_depth`` renders a density field (any function of camera-frame points) along pixel rays.
+``render_samples`` renders a density field (any function of camera-frame points) along pixel rays: each
+sample's depth and weight; ``render_depth`` their expected depth and opacity.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ def opacity(weights: Tensor) -> Tensor:
     return weights.sum(dim=-1)
 
 
-def render_depth(
+def render_samples(
     density: Callable[[Tensor, Tensor], Tensor],
     uv: Tensor,
     intrinsics: Tensor,
@@ -53,7 +54,8 @@ def render_depth(
     stratified: bool,
     chunk_size: int,
 ) -> tuple[Tensor, Tensor]:
-    """Camera-frame depth and opacity ``[B, R]`` of the rays through pixels ``uv [B, R, 2]``.
+    """Camera-frame depth of every sample and its compositing weight, ``[B, R, S]`` each, along the rays
+    through pixels ``uv [B, R, 2]``.
 
     ``density(directions [B, r, 3], distances [B, r, S])`` gives sigma ``[B, r, S]`` at the points
     along unit camera rays; ``samples`` distances per ray in [near, far] (``sample_along_rays``),
@@ -65,8 +67,24 @@ def render_depth(
         distances = sample_along_rays(
             near, far, samples, shape=uv_chunk.shape[:2], spacing=spacing, stratified=stratified, device=uv.device
         )  # [B, r, S]
-        sigma = density(directions, distances)
-        weights = render_weights(sigma, distances)  # [B, r, S]
-        return distance_to_depth(expected_depth(weights, distances), directions), opacity(weights)
+        weights = render_weights(density(directions, distances), distances)  # [B, r, S]
+        return distance_to_depth(distances, directions[..., None, :]), weights
 
     return map_chunks(render, uv, chunk_size=chunk_size, dim=1)
+
+
+def render_depth(
+    density: Callable[[Tensor, Tensor], Tensor],
+    uv: Tensor,
+    intrinsics: Tensor,
+    near: float,
+    far: float,
+    samples: int,
+    spacing: Literal["depth", "disparity", "log"],
+    stratified: bool,
+    chunk_size: int,
+) -> tuple[Tensor, Tensor]:
+    """Camera-frame depth and opacity ``[B, R]`` of the rays through pixels ``uv [B, R, 2]``
+    (``render_samples``'s arguments)."""
+    depths, weights = render_samples(density, uv, intrinsics, near, far, samples, spacing, stratified, chunk_size)
+    return expected_depth(weights, depths), opacity(weights)

@@ -1,4 +1,5 @@
-"""Image warping between two cameras: inverse (sample the source) and forward (splat the source).
+"""Image warping between two cameras: inverse (sample the source), composite (sample it along rays) and forward
+(splat the source).
 
 Naming follows view synthesis: the *target* view is the one being synthesised, the *source* view
 is the one whose image supplies the colours. Depths are camera-frame z (see ``camera``).
@@ -62,6 +63,37 @@ def inverse_warp(
     sampled = sample_pixels(source_image, projection.uv)  # values [B, C, HW], valid [B, 1, HW]
     valid = sampled.valid & (projection.depth > min_depth)[:, None] & (target_depth.reshape(batch, 1, -1) > min_depth)
     return Masked(values=sampled.values.reshape(batch, -1, height, width), valid=valid.reshape(batch, 1, height, width))
+
+
+def composite_warp(
+    source_image: Tensor,
+    uv: Tensor,
+    sample_depth: Tensor,
+    weights: Tensor,
+    target_intrinsics: Tensor,
+    source_intrinsics: Tensor,
+    target_to_source: Tensor,
+    min_depth: float = 1e-3,
+    min_weight: float = 0.5,
+) -> Masked:
+    """Synthesise target pixels by compositing the source's colours along their rays (BehindTheScenes).
+
+    The rays through target pixels ``uv [B, R, 2]`` carry samples at camera-frame depths ``sample_depth``
+    with compositing weights ``weights`` (``[B, R, S]`` each); every sample is projected into the source
+    and the source ``[B, C, Hs, Ws]`` sampled there (bilinear, border padding). Returns per ray the
+    weighted mean ``[B, C, R]`` over the samples in view (positive depth in both cameras, inside the
+    source) and validity ``[B, 1, R]``: those samples hold at least ``min_weight`` of the ray's weight.
+    """
+    batch, rays, samples = sample_depth.shape
+    pixels = uv[:, :, None, :].expand(-1, -1, samples, -1).reshape(batch, rays * samples, 2)
+    points = transform_points(target_to_source, backproject(pixels, sample_depth.reshape(batch, -1), target_intrinsics))
+    projection = project(points, source_intrinsics, min_depth)
+    sampled = sample_pixels(source_image, projection.uv)  # values [B, C, R * S], valid [B, 1, R * S]
+    in_view = sampled.valid[:, 0] & (projection.depth > min_depth) & (sample_depth.reshape(batch, -1) > min_depth)
+    seen = weights * in_view.reshape(batch, rays, samples)  # [B, R, S]
+    held = seen.sum(dim=-1)  # [B, R]
+    values = (sampled.values.reshape(batch, -1, rays, samples) * seen[:, None]).sum(dim=-1)  # [B, C, R]
+    return Masked(values=values / held.clamp(min=1e-6)[:, None], valid=(held >= min_weight)[:, None])
 
 
 def forward_warp(

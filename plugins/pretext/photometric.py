@@ -17,8 +17,18 @@ mixes in (1 - SSIM) / 2 on 3x3 windows (monodepth2 uses 0.85), and ``auto_mask``
 whose unwarped source already matches better than any warp (static scenes, ego standing still).
 ``smoothness_weight`` > 0 adds the edge-aware smoothness of mean-normalised inverse depth inside
 each patch (monodepth2): textureless surfaces (road, walls) get depth from their edges.
+``distortion_weight`` > 0 adds mip-NeRF 360's distortion of each ray's rendering weights (in log depth):
+the photometric loss only sees where a ray ends on average, the distortion pulls its weight into one
+short interval, a surface instead of a haze spread over metres that the lifting then copies features into.
 ``blur_sigmas`` averages the loss over Gaussian-blurred copies of the window (a scale pyramid at
 full resolution): bilinear sampling only sees one pixel around a warp, blur widens that reach.
+
+``render = "colour"`` synthesises the inverse warp as BehindTheScenes does instead of from the rendered
+depth (the paper): every sample of a ray is projected into the source and the source's colours there are
+composited with the rendering weights. The expected depth alone leaves the spread of the weights free (a
+density smeared over metres renders the same depth); compositing blends the colours of every depth it
+spreads over, so a smeared density costs loss where texture changes along the ray. A ray whose in-view
+samples hold less than half its weight is dropped for that source.
 
 Forward warping is off by default: with the soft z-buffer's front depth held constant, the
 front-most splat of a pixel is pushed away from the camera by a gradient that does not match any
@@ -45,6 +55,7 @@ from letsmap.api import (
     PretextTask,
     Requires,
     backproject,
+    composite_warp,
     forward_warp,
     hookimpl,
     inverse_warp,
@@ -66,10 +77,13 @@ class PhotometricConfig(BaseModel):
     num_patches: int = Field(64, ge=1)
     patch_size: int = Field(8, ge=1)
     inverse: bool = True
+    render: Literal["depth", "colour"] = "depth"  # inverse warp from the rendered depth (the paper) or composited
+    # colours sampled at every ray sample (BehindTheScenes), see the module docstring
     forward: bool = False  # the paper uses both; see the module docstring for why it is off here
     forward_occlusion: Literal["soft", "detached"] = "detached"
     ssim_weight: float = Field(0.0, ge=0, le=1)  # 0 = L1 only (the paper)
     smoothness_weight: float = Field(0.0, ge=0)  # monodepth2: 1e-3
+    distortion_weight: float = Field(0.0, ge=0)  # 0 = none (the paper); mip-NeRF 360: 0.01
     blur_sigmas: list[float] = Field(default_factory=lambda: [0.0], min_length=1)  # px; [0] = one scale (the paper)
     auto_mask: bool = False
     splat_softness: float = Field(0.01, gt=0)
@@ -135,6 +149,27 @@ def edge_aware_smoothness(depth: Tensor, colours: Tensor) -> Tensor:
     return (grad_x * torch.exp(-edge_x)).mean() + (grad_y * torch.exp(-edge_y)).mean()
 
 
+def rays_to_map(values: Tensor, uv: Tensor, height: int, width: int) -> Tensor:
+    """Per-ray values ``[B, C, R]`` written at their pixels ``uv [B, R, 2]`` of an otherwise zero map
+    ``[B, C, H, W]``."""
+    batch_size, channels, _ = values.shape
+    index = (uv[..., 1].long() * width + uv[..., 0].long())[:, None].expand(-1, channels, -1)  # [B, C, R]
+    empty = torch.zeros(batch_size, channels, height * width, dtype=values.dtype, device=values.device)
+    return empty.scatter(2, index, values).reshape(batch_size, channels, height, width)
+
+
+def weight_distortion(weights: Tensor, sample_depth: Tensor) -> Tensor:
+    """mip-NeRF 360's distortion, mean over rays: sum_ij w_i w_j |s_i - s_j| + 1/3 sum_i w_i^2 delta_i for the
+    weights ``[B, R, S]`` at sample depths ``[B, R, S]``, s = log depth (a ray's depth and distance differ by a
+    factor, which log turns into a shift), delta_i the gap to the next sample. 0 for all weight on one sample of
+    no width; it grows with the spread of the weight along the ray."""
+    s = sample_depth.clamp(min=1e-3).log()
+    gaps = s[..., 1:] - s[..., :-1]
+    delta = torch.cat([gaps, gaps[..., -1:]], dim=-1)  # [B, R, S]
+    spread = (weights[..., :, None] * weights[..., None, :] * (s[..., :, None] - s[..., None, :]).abs()).sum((-2, -1))
+    return (spread + (weights**2 * delta).sum(-1) / 3).mean()
+
+
 def min_over_views(errors: list[Tensor], valids: list[Tensor]) -> tuple[Tensor, Tensor]:
     """Pixelwise minimum over the views where valid: error ``[B, 1, H, W]``, any-valid ``[B, 1, H, W]``."""
     stacked = torch.stack([e.masked_fill(~v, torch.inf) for e, v in zip(errors, valids, strict=True)])
@@ -160,7 +195,8 @@ class PhotometricLoss(PretextTask):
         reference = batch.images[:, 0, 0]  # [B, 3, H, W]
         uv = sample_patches(batch_size, height, width, self.config.num_patches, self.config.patch_size)
         rays = outputs.rays.render(uv.to(reference.device))  # uv [B, R, 2]
-        output = self.loss_from_depth(batch, rays.uv, rays.depth)
+        samples = (rays.sample_depth, rays.weights) if self.config.render == "colour" else None
+        output = self.loss_from_depth(batch, rays.uv, rays.depth, samples)
         if self.config.smoothness_weight > 0:
             size = self.config.patch_size
             patches = (batch_size, self.config.num_patches, size, size)
@@ -169,15 +205,24 @@ class PhotometricLoss(PretextTask):
             output.loss = output.loss + self.config.smoothness_weight * smooth
             output.logs["photometric_smoothness"] = smooth.item()
             output.logs["photometric"] = output.loss.item()
+        if self.config.distortion_weight > 0:
+            distortion = weight_distortion(rays.weights, rays.sample_depth)
+            output.loss = output.loss + self.config.distortion_weight * distortion
+            output.logs["photometric_distortion"] = distortion.item()
+            output.logs["photometric"] = output.loss.item()
         return output
 
-    def loss_from_depth(self, batch: Batch, uv: Tensor, depth: Tensor) -> PretextOutput:
+    def loss_from_depth(
+        self, batch: Batch, uv: Tensor, depth: Tensor, samples: tuple[Tensor, Tensor] | None = None
+    ) -> PretextOutput:
         """The loss for depths ``[B, R]`` of camera 0 at t0 at pixels ``uv [B, R, 2]`` (e.g. the true depth).
 
+        With ``samples`` (each ray sample's depth and weight, ``[B, R, S]`` each) the inverse warp composites
+        the sources' colours at the samples (``render = "colour"``); without, it samples them at ``depth``.
         The mean over the blur levels ``blur_sigmas`` (0 = the images as they are); logs of the first level.
         """
         outputs = [
-            self._loss_at_scale(replace(batch, images=gaussian_blur(batch.images, sigma)), uv, depth)
+            self._loss_at_scale(replace(batch, images=gaussian_blur(batch.images, sigma)), uv, depth, samples)
             for sigma in self.config.blur_sigmas
         ]
         if len(outputs) == 1:
@@ -186,15 +231,14 @@ class PhotometricLoss(PretextTask):
         logs = {**outputs[0].logs, "photometric": loss.item()}
         return PretextOutput(loss=loss, logs=logs, visuals=outputs[0].visuals)
 
-    def _loss_at_scale(self, batch: Batch, uv: Tensor, depth: Tensor) -> PretextOutput:
+    def _loss_at_scale(
+        self, batch: Batch, uv: Tensor, depth: Tensor, samples: tuple[Tensor, Tensor] | None
+    ) -> PretextOutput:
         config = self.config
         batch_size, steps, cameras, height, width = batch.shape
         reference = batch.images[:, 0, 0]
-        index = uv[..., 1].long() * width + uv[..., 0].long()  # [B, R]
-        depth_map = torch.zeros(batch_size, height * width, dtype=depth.dtype, device=depth.device)
-        depth_map = depth_map.scatter(1, index, depth).reshape(batch_size, 1, height, width)
-        rendered = torch.zeros(batch_size, height * width, dtype=torch.bool, device=depth.device)
-        rendered = rendered.scatter(1, index, True).reshape(batch_size, 1, height, width)
+        depth_map = rays_to_map(depth[:, None], uv, height, width)  # [B, 1, H, W], 0 = no depth
+        rendered = rays_to_map(torch.ones_like(depth, dtype=torch.bool)[:, None], uv, height, width)
 
         poses = batch.cam_to_world()  # [B, T, C, 4, 4] float64
         intrinsics = batch.intrinsics  # [B, C, 3, 3]
@@ -206,9 +250,15 @@ class PhotometricLoss(PretextTask):
                 source = batch.images[:, t, c]
                 to_source = relative_pose(poses[:, 0, 0], poses[:, t, c])  # [B, 4, 4]
                 if config.inverse:
-                    warped = inverse_warp(source, depth_map, intrinsics[:, 0], intrinsics[:, c], to_source)
-                    inverse_errors.append(photometric_error(warped.values, reference, config.ssim_weight))
-                    inverse_valid.append(warped.valid & rendered)
+                    if samples is None:
+                        warped = inverse_warp(source, depth_map, intrinsics[:, 0], intrinsics[:, c], to_source)
+                        values, valid = warped.values, warped.valid
+                    else:
+                        along = composite_warp(source, uv, *samples, intrinsics[:, 0], intrinsics[:, c], to_source)
+                        values = rays_to_map(along.values, uv, height, width)
+                        valid = rays_to_map(along.valid, uv, height, width)
+                    inverse_errors.append(photometric_error(values, reference, config.ssim_weight))
+                    inverse_valid.append(valid & rendered)
                 if config.forward:
                     error, valid = self._forward_error(
                         reference, source, depth_map, intrinsics[:, 0], intrinsics[:, c], to_source
@@ -237,6 +287,7 @@ class PhotometricLoss(PretextTask):
         loss = torch.stack(terms).sum()
         logs["photometric"] = loss.item()
         if batch.depth is not None:
+            index = uv[..., 1].long() * width + uv[..., 0].long()  # [B, R]
             truth = batch.depth[:, 0, 0].reshape(batch_size, -1).gather(1, index)  # [B, R]
             known = truth > 0
             if known.any():

@@ -6,6 +6,7 @@ import torch
 
 from letsmap.geometry import (
     axis_angle_to_rotation,
+    composite_warp,
     forward_warp,
     intrinsics_matrix,
     inverse_warp,
@@ -152,3 +153,49 @@ def test_forward_warp_valid_where_the_weight_reaches_min_weight() -> None:
     torch.testing.assert_close(reached.values, colour.expand(1, 3, 2, 2))
     short = forward_warp(colour, depth, source_k, target_k, identity, (2, 2), min_weight=0.26)
     assert not short.valid.any()
+
+
+def rays_of(depth: torch.Tensor, offsets: list[float], weights: list[float]) -> tuple:
+    """Every pixel's ray with samples at ``depth * offsets`` carrying ``weights``: uv ``[1, HW, 2]``, ``[1, HW, S]``."""
+    uv = pixel_grid(HEIGHT, WIDTH).reshape(1, -1, 2)
+    flat = depth.reshape(1, -1, 1)
+    samples = flat * torch.tensor(offsets)  # [1, HW, S]
+    return uv, samples, torch.tensor(weights).expand_as(samples).contiguous()
+
+
+def test_composite_warp_with_every_weight_on_the_surface_is_the_inverse_warp() -> None:
+    image_a, depth_a = render_plane(POSE_A)
+    image_b, _ = render_plane(POSE_B)
+    a_to_b = relative_pose(POSE_A, POSE_B)[None]
+    uv, samples, weights = rays_of(depth_a, [0.5, 1.0, 2.0], [0.0, 1.0, 0.0])
+    along = composite_warp(image_b, uv, samples, weights, K, K, a_to_b)
+    warped = inverse_warp(image_b, depth_a, K, K, a_to_b)
+    valid = warped.valid.reshape(1, 1, -1)
+    torch.testing.assert_close(along.values[valid.expand_as(along.values)],
+                               warped.values.reshape(1, 1, -1)[valid.expand_as(along.values)])
+    assert torch.equal(along.valid, valid)
+
+
+def test_composite_warp_penalises_weight_spread_that_the_expected_depth_hides() -> None:
+    """Weights split around the surface give its depth as their mean, so a warp from the expected depth cannot
+    tell them from a sharp surface; compositing blends the colours of both depths and can."""
+    image_a, depth_a = render_plane(POSE_A)
+    image_b, _ = render_plane(POSE_B)
+    a_to_b = relative_pose(POSE_A, POSE_B)[None]
+    sharp = composite_warp(image_b, *rays_of(depth_a, [0.7, 1.0, 1.3], [0.0, 1.0, 0.0]), K, K, a_to_b)
+    spread = composite_warp(image_b, *rays_of(depth_a, [0.7, 1.0, 1.3], [0.5, 0.0, 0.5]), K, K, a_to_b)
+    valid = sharp.valid & spread.valid
+    truth = image_a.reshape(1, 1, -1)
+    sharp_error = (sharp.values - truth).abs()[valid].mean().item()
+    assert sharp_error < 0.01
+    assert (spread.values - truth).abs()[valid].mean().item() > 5 * sharp_error
+
+
+def test_composite_warp_drops_rays_whose_weight_lies_mostly_out_of_view() -> None:
+    image = torch.rand(1, 3, HEIGHT, WIDTH)
+    depth = torch.full((1, 1, HEIGHT, WIDTH), 5.0)
+    identity = torch.eye(4)[None]
+    held = composite_warp(image, *rays_of(depth, [1.0, -1.0], [0.6, 0.4]), K, K, identity)  # behind the camera
+    lost = composite_warp(image, *rays_of(depth, [1.0, -1.0], [0.4, 0.6]), K, K, identity)
+    assert held.valid.all() and not lost.valid.any()
+    torch.testing.assert_close(held.values, image.reshape(1, 3, -1), atol=1e-5, rtol=0)  # renormalised in view

@@ -11,7 +11,12 @@ import torch.nn.functional as F
 
 from letsmap.builtins.pretext.bev_ce import BevCrossEntropy, BevCrossEntropyConfig
 from letsmap.builtins.pretext.depth_supervised import draw_supervised_pixels
-from letsmap.builtins.pretext.photometric import edge_aware_smoothness, gaussian_blur, whole_windows
+from letsmap.builtins.pretext.photometric import (
+    edge_aware_smoothness,
+    gaussian_blur,
+    weight_distortion,
+    whole_windows,
+)
 from letsmap.builtins.pretext.tmae import TemporalMae, TmaeConfig, patch_statistics, random_patch_mask
 from letsmap.data.batch import Batch
 from letsmap.model import build_model, build_pretexts
@@ -110,6 +115,17 @@ def test_edge_aware_smoothness_is_zero_for_a_flat_depth_and_damped_at_image_edge
     edge = colours.clone()
     edge[..., 2:, :] = 1.0  # an image edge at the same place
     assert edge_aware_smoothness(step, edge) < 0.5 * edge_aware_smoothness(step, colours)
+
+
+def test_weight_distortion_grows_with_the_spread_of_a_rays_weight_not_with_its_depth() -> None:
+    depths = torch.tensor([2.0, 4.0, 8.0, 16.0, 32.0])[None, None]  # [1, 1, S], evenly spaced in log depth
+    one = torch.tensor([0.0, 0.0, 1.0, 0.0, 0.0])[None, None]
+    near = torch.tensor([1.0, 0.0, 0.0, 0.0, 0.0])[None, None]
+    two = torch.tensor([0.0, 0.5, 0.0, 0.5, 0.0])[None, None]
+    far_apart = torch.tensor([0.5, 0.0, 0.0, 0.0, 0.5])[None, None]
+    torch.testing.assert_close(weight_distortion(one, depths), weight_distortion(near, depths))  # only the spread
+    torch.testing.assert_close(weight_distortion(one, depths), weight_distortion(one, 3 * depths))  # scale-free
+    assert weight_distortion(one, depths) < weight_distortion(two, depths) < weight_distortion(far_apart, depths)
 
 
 def test_whole_windows_drops_the_border_ring_of_a_patch() -> None:

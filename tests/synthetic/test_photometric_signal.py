@@ -90,3 +90,20 @@ def test_forward_warp_drifts_only_with_the_soft_zbuffer_gradient(window: Batch) 
     _, detached = _optimise_free_depth(window, FORWARD)
     assert soft > before + 0.05, f"soft z-buffer: {before:.3f} -> {soft:.3f}"
     assert detached < before + 0.01, f"detached occlusion: {before:.3f} -> {detached:.3f}"
+
+
+@pytest.mark.slow
+def test_composited_colours_penalise_a_spread_density_that_the_rendered_depth_hides(window: Batch) -> None:
+    """``render = "colour"``: all weight at the true depth scores like the depth warp; the same expected depth
+    from weights split at 0.7x and 1.3x the truth scores the same with the depth warp and worse composited."""
+    uv, truth, known = _all_pixels(window)
+    uv, truth = uv[:, known.all(0)], truth[:, known.all(0)]  # pixels with truth in both windows
+    depth_loss, colour_loss = PhotometricLoss(INVERSE), PhotometricLoss(PhotometricConfig(render="colour"))
+    samples = truth[..., None] * torch.tensor([0.7, 1.0, 1.3])  # [B, R, 3]
+    sharp = torch.tensor([0.0, 1.0, 0.0]).expand_as(samples)
+    spread = torch.tensor([0.5, 0.0, 0.5]).expand_as(samples)
+    by_depth = depth_loss.loss_from_depth(window, uv, truth).loss.item()
+    sharp_colour = colour_loss.loss_from_depth(window, uv, truth, (samples, sharp)).loss.item()
+    spread_colour = colour_loss.loss_from_depth(window, uv, truth, (samples, spread)).loss.item()
+    assert sharp_colour == pytest.approx(by_depth, rel=1e-4)
+    assert spread_colour > 1.5 * sharp_colour, f"spread {spread_colour:.4f} vs sharp {sharp_colour:.4f}"
