@@ -127,6 +127,8 @@ L3_STEPS_PAPER_STAGE = "L3, pretrained 15200 steps (the paper's 20 epochs): its 
 STEPS = ((L3_STEPS2_STAGE, 2400), (L3_STEPS4_STAGE, 4800), (L3_STEPS_PAPER_STAGE, 15200))  # arm, pretraining steps
 # the photometric loss's inverse warp composited along the ray samples (BehindTheScenes), not from the rendered depth
 L3_COLOUR_STAGE = "L3, photometric colours composited along the rays: its pretraining runs' own 1 % stage"
+# mip-NeRF 360's distortion of each ray's rendering weights beside the photometric loss (the sweep's 0.01)
+L3_DISTORTION_STAGE = "L3, ray weight distortion 0.01: its pretraining runs' own 1 % stage"
 L3_HEAD = "LetsMap (L3), its BEV head alone trains"
 L2, L1, SKYEYE, POBEV = "geometric pathway only (L2)", "no pretraining (L1)", "SkyEye-style", "PoBEV-style"
 # BEV heads that see more of the map than the quickstart's two 3x3 layers (5 cells of 1 m): deeper, and dilated
@@ -176,6 +178,8 @@ ARMS = (
         folder="steps=15200", only=(0,)),
     Arm(L3_COLOUR_STAGE, "pretrain_l3_own_render", (0.01,), "pretrain_l3_own_render", (200, 90, 200),
         folder="render=colour"),
+    Arm(L3_DISTORTION_STAGE, "pretrain_l3_own_distortion", (0.01,), "pretrain_l3_own_distortion", (140, 60, 140),
+        folder="distortion_weight=0.01"),
     *(Arm(name, "labels_l3_own_ratio0_head_layers", (0.01,), "pretrain_l3_own_mask_ratio", colour,
           folder=f"layers={n}", pretraining_folder="mask_ratio=0.0", extra=(0.01,))
       for name, n, colour in ((L3_HEAD4, 4, (80, 180, 160)), (L3_HEAD6, 6, (40, 130, 110)))),
@@ -244,7 +248,7 @@ MATCHED_L2 = (dict.fromkeys(SHARED_ARMS, L2_SHARED) | dict.fromkeys(DILATED_ARMS
 # The pretraining runs' own 1 % stages of the own-encoder model with T-MAE, against L2: the same model and
 # schedule without T-MAE, so L2 -> these isolates what T-MAE adds (the paper's L2 -> L3)
 OWN_STAGES = (L3_STAGE, L3_OWN_STAGE, L3_R25_STAGE, L3_R50_STAGE, L3_R90_STAGE, L3_P16_STAGE, L3_PIXELS,
-              L3_COLOUR_STAGE)
+              L3_COLOUR_STAGE, L3_DISTORTION_STAGE)
 # the paper's mask-ratio ablation (Tab. 5: KITTI-360, 1 % of the labels, DINOv2): ratio -> (arm, the paper's mIoU)
 MASK_RATIOS = {"no T-MAE (L2)": (L2, 27.75), "0 % (the quickstart's)": (L3_STAGE, 27.75), "25 %": (L3_R25_STAGE, 27.87),
                "50 %": (L3_R50_STAGE, 28.22), "75 %": (L3_OWN_STAGE, 28.96), "90 %": (L3_R90_STAGE, 27.31)}  # fmt: skip
@@ -751,6 +755,8 @@ def verdicts(cells: dict[str, dict[float, Cell]], protocol: list[int], own: tupl
     better(L3_STEPS4_CONV, L3_CONV, "the 4x pretraining serves LetsMap with the conv collapse better at {} %")
     better(L3_COLOUR_STAGE, L3_STAGE, "compositing the sources' colours along the rays (BehindTheScenes) serves "
            "LetsMap's pretraining better at {} % than warping with the rendered depth (the paper)")
+    better(L3_DISTORTION_STAGE, L3_STAGE, "pulling each ray's weights together (distortion 0.01) serves LetsMap's "
+           "pretraining better at {} % than the photometric loss alone (the paper)")
     better(L3_DILATED, L3_HEAD6, "dilation serves LetsMap's 6-layer BEV head better at {} % (35 m seen, not 13)")
     better(L3_LEARNED, L3, "a mean with a learned weight per height cell serves LetsMap's BEV head better at {} % "
            "than the mean over each column's valid voxels")
