@@ -28,6 +28,7 @@ from timing import machine
 from torch import Tensor, nn
 from trained_ceiling import TRUTH, density_model
 
+from letsmap.data.source import DatasetSource
 from letsmap.engine.batches import eval_batches, stage_source, stage_val_ids
 from letsmap.engine.ceilings import subsamples_for, surface_points, true_class_features, true_density
 from letsmap.geometry.voxels import VoxelGridSpec, lift_feature_image, voxel_occupancy
@@ -91,7 +92,7 @@ def add_windows(result: Profile, classes: Tensor, depth: Tensor, intrinsics: Ten
         result.add(name, occupancy[valid & (offset >= lo) & (offset < hi)])
 
 
-def profile(grid: VoxelGridSpec, source: object, ids: list[str], model: nn.Module | None) -> dict[str, float]:
+def profile(grid: VoxelGridSpec, source: DatasetSource, ids: list[str], model: nn.Module | None) -> dict[str, float]:
     """The occupancy profile of ``model``'s density (None: the true surface's) in ``grid`` over windows ``ids``."""
     result = Profile()
     for batch in eval_batches(source, ids, 4, 1, 0, 0):
