@@ -63,7 +63,7 @@ from letsmap.model import build_model
 from letsmap.palette import BEV_CLASSES
 from letsmap.parts import FeatureMap, HeadInputs, VoxelFeatures
 from letsmap.plugin_manager import load_plugins
-from letsmap.recipe import load_recipe
+from letsmap.recipe import RecipeError, load_recipe
 
 TRUTH = ("data.fv_masks=true", "data.depth=true")
 TRUE_DENSITY = "true"  # a --density source: the true surface's voxels (the lifting ceiling's)
@@ -317,6 +317,12 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     overrides = {name: shlex.split(sets) for name, sets in args.design}
+    registry = load_plugins().registry
+    for name, sets in overrides.items():  # a design the recipe refuses is refused before any training
+        try:
+            load_recipe(args.recipe, registry, [*TRUTH, *sets])
+        except RecipeError as error:
+            parser.error(f"--design {name!r}: {error}")
     densities = dict(args.density or [("true", TRUE_DENSITY)])
     fractions = [(float(share), int(epochs), int(every)) for share, epochs, every in args.fraction]
     rows = [(name, density, f[0]) for f in fractions for density in densities for name in overrides]
