@@ -192,10 +192,12 @@ def test_composite_warp_penalises_weight_spread_that_the_expected_depth_hides() 
 
 
 def test_composite_warp_drops_rays_whose_weight_lies_mostly_out_of_view() -> None:
-    image = torch.rand(1, 3, HEIGHT, WIDTH)
+    image = torch.rand(1, 3, HEIGHT, WIDTH, generator=torch.Generator().manual_seed(0))
     depth = torch.full((1, 1, HEIGHT, WIDTH), 5.0)
     identity = torch.eye(4)[None]
     held = composite_warp(image, *rays_of(depth, [1.0, -1.0], [0.6, 0.4]), K, K, identity)  # behind the camera
     lost = composite_warp(image, *rays_of(depth, [1.0, -1.0], [0.4, 0.6]), K, K, identity)
     assert held.valid.all() and not lost.valid.any()
-    torch.testing.assert_close(held.values, image.reshape(1, 3, -1), atol=1e-5, rtol=0)  # renormalised in view
+    # renormalised in view (without it, 0.6 of the colour); bilinear sampling at pixel centres projected in float32
+    # lands ~1e-5 px off them, which a step of up to 1 between random neighbours turns into ~1e-5 of colour
+    torch.testing.assert_close(held.values, image.reshape(1, 3, -1), atol=1e-4, rtol=0)
