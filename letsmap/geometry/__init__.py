@@ -27,7 +27,7 @@ camera:     Projection, intrinsics_matrix, resize_intrinsics, crop_intrinsics, p
 sampling:   Masked, pixels_to_grid, in_image, sample_pixels, grid_sample_float32
 warp:       inverse_warp, composite_warp (colours along ray samples), forward_warp (soft z-buffer splatting)
 rays:       ray_directions, distance_to_depth, sample_patches, sample_along_rays, ray_points
-rendering:  render_weights, expected_depth, expected_values, opacity, render_samples, render_depth
+rendering:  render_weights, expected_depth, expected_values, opacity, render_samples
 bev:        BevSpec (cell_centres, kitti360_skyeye)
 voxels:     VoxelGridSpec (centres, normalise, bev_spec, kitti360_skyeye), lift_uniform,
             lift_feature_image, resample_grid, collapse_perspective, collapse_bev, columns_in_view
@@ -50,7 +50,6 @@ from letsmap.geometry.rendering import (
     expected_depth,
     expected_values,
     opacity,
-    render_depth,
     render_samples,
     render_weights,
 )
@@ -107,7 +106,6 @@ __all__ = [
     "ray_directions",
     "ray_points",
     "relative_pose",
-    "render_depth",
     "render_samples",
     "render_weights",
     "resample_grid",

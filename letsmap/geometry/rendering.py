@@ -4,7 +4,7 @@ alpha_i = 1 - exp(-sigma_i * delta_i), T_i = prod_{j<i} (1 - alpha_j) = exp(-sum
 w_i = T_i * alpha_i, with delta_i = d_{i+1} - d_i and a large last delta (the ray ends in a wall).
 The transmittance is computed from the summed optical depth, which is exact and stable.
 ``render_samples`` renders a density field (any function of camera-frame points) along pixel rays: each
-sample's depth and weight; ``render_depth`` their expected depth and opacity.
+sample's depth and weight, which ``expected_depth`` and ``opacity`` reduce per ray.
 """
 
 from __future__ import annotations
@@ -71,20 +71,3 @@ def render_samples(
         return distance_to_depth(distances, directions[..., None, :]), weights
 
     return map_chunks(render, uv, chunk_size=chunk_size, dim=1)
-
-
-def render_depth(
-    density: Callable[[Tensor, Tensor], Tensor],
-    uv: Tensor,
-    intrinsics: Tensor,
-    near: float,
-    far: float,
-    samples: int,
-    spacing: Literal["depth", "disparity", "log"],
-    stratified: bool,
-    chunk_size: int,
-) -> tuple[Tensor, Tensor]:
-    """Camera-frame depth and opacity ``[B, R]`` of the rays through pixels ``uv [B, R, 2]``
-    (``render_samples``'s arguments)."""
-    depths, weights = render_samples(density, uv, intrinsics, near, far, samples, spacing, stratified, chunk_size)
-    return expected_depth(weights, depths), opacity(weights)

@@ -4,7 +4,7 @@ import math
 
 import torch
 
-from letsmap.geometry import expected_depth, expected_values, opacity, render_depth, render_weights, sample_along_rays
+from letsmap.geometry import expected_depth, expected_values, opacity, render_samples, render_weights, sample_along_rays
 
 
 def test_step_density_renders_its_depth_within_one_sample_interval() -> None:
@@ -47,7 +47,7 @@ def test_weights_match_the_cumulative_product_form() -> None:
     torch.testing.assert_close(render_weights(sigma, distances), transmittance * alpha)
 
 
-def test_render_depth_finds_a_wall_at_the_sample_it_starts_on_through_every_pixel() -> None:
+def test_rendered_rays_find_a_wall_at_the_sample_it_starts_on_through_every_pixel() -> None:
     """A wall at camera-frame z >= 4.8 m, samples every 1 m of ray distance from 1 to 9 m (bin centres, chunks of 3):
     the ray through the principal point stops at its first sample past the wall, distance 5 (depth 5); the
     oblique ray along (3, 0, 4) / 5 at distance 6 (z = 4.8, depth 4.8)."""
@@ -57,6 +57,7 @@ def test_render_depth_finds_a_wall_at_the_sample_it_starts_on_through_every_pixe
     def wall(directions: torch.Tensor, distances: torch.Tensor) -> torch.Tensor:
         return torch.where(directions[..., None, 2] * distances >= 4.8 - 1e-4, 1e4, 0.0)
 
-    depth, alpha = render_depth(wall, uv, intrinsics, 0.5, 9.5, 9, "depth", stratified=False, chunk_size=3)
+    depths, weights = render_samples(wall, uv, intrinsics, 0.5, 9.5, 9, "depth", stratified=False, chunk_size=3)
+    depth, alpha = expected_depth(weights, depths), opacity(weights)
     torch.testing.assert_close(depth, torch.tensor([[5.0, 4.8, 5.0, 4.8]]))
     torch.testing.assert_close(alpha, torch.ones(1, 4))
